@@ -1,0 +1,63 @@
+"""The ``ijpf`` command.
+
+Each subcommand lives in its own module, imported only when it runs (so that
+``ijpf bench filter`` does not pay for importing Drake). A module registered
+in :data:`COMMANDS` provides two functions::
+
+    def add_arguments(parser: argparse.ArgumentParser) -> None: ...
+    def run_cli(args: argparse.Namespace) -> int: ...
+
+and a one-line ``__doc__`` summary used by ``ijpf --help``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# (group, command) or (command,) -> (module, one-line help).
+COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
+    ("bench", "filter"): (
+        "ijpf_drake.experiments.bench_filter",
+        "particle-filter iterations per second against a filterpy reference",
+    ),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: ijpf COMMAND [options]   (ijpf COMMAND --help for its options)", "", "commands:"]
+    for key, (_, summary) in COMMANDS.items():
+        lines.append(f"  {' '.join(key):<22} {summary}")
+    return "\n".join(lines)
+
+
+def _find(argv: list[str]) -> tuple[tuple[str, ...], list[str]]:
+    for length in (2, 1):
+        key = tuple(argv[:length])
+        if len(key) == length and key in COMMANDS:
+            return key, argv[length:]
+    raise KeyError(" ".join(argv[:2]))
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0
+    try:
+        key, rest = _find(argv)
+    except KeyError:
+        print(f"ijpf: unknown command {' '.join(argv[:2])!r}\n", file=sys.stderr)
+        print(_usage(), file=sys.stderr)
+        return 2
+    module_name, summary = COMMANDS[key]
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(prog="ijpf " + " ".join(key), description=summary)
+    module.add_arguments(parser)
+    args = parser.parse_args(rest)
+    return int(module.run_cli(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
