@@ -18,9 +18,33 @@ import sys
 
 # (group, command) or (command,) -> (module, one-line help).
 COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
+    ("run",): (
+        "ijpf_drake.experiments.run_command",
+        "build and run a scenario's Diagram: grasp, self-identify, write the path",
+    ),
+    ("diagram",): (
+        "ijpf_drake.experiments.diagram_command",
+        "write the Graphviz picture of a scenario's Diagram",
+    ),
     ("bench", "filter"): (
         "ijpf_drake.experiments.bench_filter",
         "particle-filter iterations per second against a filterpy reference",
+    ),
+    ("sim", "grasp"): (
+        "ijpf_drake.sim.grasp_report",
+        "grasp quality of the simulated Model O: holding, drift, Jacobian, tag (one object or all)",
+    ),
+    ("hardware", "check"): (
+        "ijpf_drake.hardware.check",
+        "ping and read the Dynamixel motors on a serial port",
+    ),
+    ("hardware", "emulate"): (
+        "ijpf_drake.hardware.emulate",
+        "serve an emulated Dynamixel bus on a pseudo-terminal (prints its path)",
+    ),
+    ("hardware", "calibrate"): (
+        "ijpf_drake.hardware.calibrate",
+        "checkerboard camera calibration, written as a camera_info YAML",
     ),
 }
 

@@ -1,0 +1,58 @@
+"""The simulated Yale Model O: plant, objects, motors and tendons, palm camera.
+
+Recommended import::
+
+    from ijpf_drake.sim import (AddModelOScene, AcquireGrasp, CalcPomPoseInCamera,
+                                DetectTagPose, HandSimulationConfig, get_object)
+
+See :mod:`ijpf_drake.sim.scene` for the model and its ports,
+:mod:`ijpf_drake.sim.grasp` for the grasp sequence, :mod:`ijpf_drake.sim.pom`
+for the POM pose, :mod:`ijpf_drake.sim.grasp_report` for the grasp quality
+report (``ijpf sim grasp``), and :mod:`ijpf_drake.sim.model_o_parameters` for
+every number of the model.
+"""
+
+from ijpf_drake.sim.grasp import AcquireGrasp, FindMotorGoalPort, GraspReport
+from ijpf_drake.sim.model_o_parameters import FINGER_NAMES, MODEL_O
+from ijpf_drake.sim.objects import OBJECT_NAMES, ObjectSpec, get_object
+from ijpf_drake.sim.pom import CalcPomPoseInCamera, DetectTagPose, PoseToVector
+from ijpf_drake.sim.scene import (
+    CAMERA_INTRINSICS,
+    MOTOR_GOAL_LOWER,
+    MOTOR_GOAL_UPPER,
+    MOTOR_MAX_SPEED,
+    AddModelOScene,
+    CalcTendonTensions,
+    CameraIntrinsics,
+    ConfigureParser,
+    ExportModelOScenePorts,
+    HandSimulationConfig,
+    ModelOScene,
+    MotorServo,
+)
+
+__all__ = [
+    "AcquireGrasp",
+    "AddModelOScene",
+    "CAMERA_INTRINSICS",
+    "CalcPomPoseInCamera",
+    "CalcTendonTensions",
+    "CameraIntrinsics",
+    "ConfigureParser",
+    "DetectTagPose",
+    "ExportModelOScenePorts",
+    "FINGER_NAMES",
+    "FindMotorGoalPort",
+    "GraspReport",
+    "HandSimulationConfig",
+    "MODEL_O",
+    "MOTOR_GOAL_LOWER",
+    "MOTOR_GOAL_UPPER",
+    "MOTOR_MAX_SPEED",
+    "ModelOScene",
+    "MotorServo",
+    "OBJECT_NAMES",
+    "ObjectSpec",
+    "PoseToVector",
+    "get_object",
+]

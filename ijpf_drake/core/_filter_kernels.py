@@ -1,0 +1,381 @@
+"""Numba kernels behind ``InverseJacobianParticleFilter(backend="numba")``.
+
+Private: use :class:`ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`.
+The functions are importable for the tests.
+
+One filter update is two parallel passes over the particles and one small
+serial step between them:
+
+1. :func:`weigh` (parallel over fixed chunks of :data:`CHUNK` particles):
+   predict ``u_pred_i = rho_i @ chi_delta``, the log likelihood ``l_i``, the
+   chunk's maximum ``M_c``, the local weights ``exp(l_i - M_c)``, their running
+   sum inside the chunk (the chunk-local CDF), and the chunk's float64 sums
+   of ``w``, ``w^2``, ``w |u - u_pred|``, ``w (rho - K)`` and
+   ``w (rho - K)^2`` with a shift ``K`` (the previous estimate), which keeps
+   the one-pass variance accurate when the cloud is narrow.
+2. :func:`combine` (serial, O(chunks * m * d)): the log-sum-exp rescaling of
+   the chunks, the global CDF offsets, weighted mean, weighted per-entry std
+   and effective sample size.
+3. :func:`resample_move` (parallel over chunks of output particles): the
+   inverse CDF (a binary search for each chunk's first output, then a merge
+   walk) and the jitter ``rho_new_j = rho_{a_j} + s * z_j`` in one pass.
+
+Determinism: chunks have a fixed size and the partial sums are combined in
+chunk order, and every random number is a pure function of (seed, output
+particle index, entry), so the result does not depend on the number of
+threads.
+
+Random numbers come from a counter-based generator: the splitmix64 finaliser
+of ``base + counter * 0x9E3779B97F4A7C15`` (``base`` is itself a hashed
+per-update seed drawn from the filter's ``numpy.random.Generator``). Each
+64-bit hash gives one standard normal pair by Box--Muller: 24 bits for the
+radius uniform ``(k + 1/2) 2^-24``, 2 bits for the quadrant and 24 bits for
+the angle within it; the logarithm, sine and cosine are branch-free float32
+polynomials (relative error below 1e-6), so the loop vectorises. The normals
+therefore have float32 resolution and are truncated at
+``sqrt(2 * 25 * ln 2) = 5.89`` standard deviations (probability 4e-9), which
+does not matter for a jitter. Stratified uniforms use a 53-bit hash of the
+output index under a second key.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+CHUNK = 512
+"""Particles per parallel work item (fixed, so results do not depend on threads)."""
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+
+_JIT = {"cache": True, "error_model": "numpy"}
+
+
+@njit(**_JIT)
+def mix64(z):
+    """The splitmix64 finaliser: a bijective 64-bit hash."""
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(fastmath=True, **_JIT)
+def normal_pair(base, counter):
+    """Two independent standard normals (float32) for one counter value."""
+    f32 = np.float32
+    z = mix64(base + counter * _GOLDEN)
+    # Radius: u1 = (k + 1/2) 2^-24 in (0, 1); ln(u1) from exponent + mantissa.
+    k = np.int32(np.int64(z >> np.uint64(40)))
+    u1 = (f32(k) + f32(0.5)) * f32(5.9604645e-08)
+    bits = np.float32(u1).view(np.int32)
+    exponent = f32((bits >> np.int32(23)) - np.int32(127))
+    mantissa = np.int32((bits & np.int32(0x007FFFFF)) | np.int32(0x3F800000)).view(np.float32)
+    big = f32(mantissa > f32(1.4142135))
+    mantissa = mantissa * (f32(1.0) - f32(0.5) * big)
+    exponent = exponent + big
+    s = (mantissa - f32(1.0)) / (mantissa + f32(1.0))
+    s2 = s * s
+    log_mantissa = (
+        f32(2.0)
+        * s
+        * (f32(1.0) + s2 * (f32(1.0 / 3.0) + s2 * (f32(0.2) + s2 * (f32(1.0 / 7.0) + s2 * f32(1.0 / 9.0)))))
+    )
+    radius = np.sqrt(f32(-2.0) * (exponent * f32(0.6931472) + log_mantissa))
+    # Angle: a quadrant q and an angle a in [-pi/4, pi/4) inside it.
+    quadrant = np.int32(np.int64((z >> np.uint64(38)) & np.uint64(3)))
+    angle = (
+        f32(np.int32(np.int64((z >> np.uint64(14)) & np.uint64(0xFFFFFF)))) * f32(5.9604645e-08)
+        - f32(0.5)
+    ) * f32(1.5707964)
+    a2 = angle * angle
+    sine = angle * (f32(1.0) + a2 * (f32(-1.0 / 6.0) + a2 * (f32(1.0 / 120.0) + a2 * f32(-1.0 / 5040.0))))
+    cosine = f32(1.0) + a2 * (
+        f32(-0.5) + a2 * (f32(1.0 / 24.0) + a2 * (f32(-1.0 / 720.0) + a2 * f32(1.0 / 40320.0)))
+    )
+    # Rotate by q * pi/2: (c, s), (-s, c), (-c, -s), (s, -c).
+    odd = f32(quadrant & np.int32(1))
+    x = odd * sine + (f32(1.0) - odd) * cosine
+    y = odd * cosine + (f32(1.0) - odd) * sine
+    sign_x = f32(1.0) - f32(2.0) * f32(((quadrant + np.int32(1)) >> np.int32(1)) & np.int32(1))
+    sign_y = f32(1.0) - f32(2.0) * f32(quadrant >> np.int32(1))
+    return radius * x * sign_x, radius * y * sign_y
+
+
+@njit(**_JIT)
+def uniform53(base, counter):
+    """A float64 uniform in [0, 1) for one counter value."""
+    z = mix64(base + counter * _GOLDEN)
+    return np.float64(np.int64(z >> np.uint64(11))) * 1.1102230246251565e-16
+
+
+@njit(**_JIT)
+def hash_seed(seed):
+    """Hash a user seed (int64) into a stream key."""
+    return mix64(np.uint64(seed) ^ np.uint64(0x5851F42D4C957F2D))
+
+
+@njit(parallel=True, **_JIT)
+def fill_normals(seed, out):
+    """Fill the (N, width) array ``out`` with the jitter normals.
+
+    Entry ``(j, e)`` gets exactly the normal that :func:`resample_move` adds
+    (times the std) to entry ``e`` of output particle ``j`` of an N-particle
+    cloud: pair ``p = e // 2`` of particle ``j`` is counter ``p * N + j``.
+    For the tests.
+    """
+    n, width = out.shape
+    pairs = (width + 1) // 2
+    base = hash_seed(seed)
+    for j in prange(n):
+        for p in range(pairs):
+            x, y = normal_pair(base, np.uint64(p * n + j))
+            out[j, 2 * p] = x
+            if 2 * p + 1 < width:
+                out[j, 2 * p + 1] = y
+
+
+@njit(**_JIT)
+def stratified_uniforms(seed, n):
+    """The sorted uniforms ``(j + U_j) / n`` that :func:`resample_move` uses."""
+    base = hash_seed(seed)
+    out = np.empty(n, np.float64)
+    for j in range(n):
+        out[j] = min((j + uniform53(base, np.uint64(j))) / n, 1.0 - 2.0**-53)
+    return out
+
+
+@njit(fastmath=True, inline="always", **_JIT)
+def exp_nonpositive(x):
+    """``exp(x)`` for ``-300 <= x <= 0`` (relative error < 1e-13), 0 below -300.
+
+    A vectorisable replacement for the libm call: ``x = n ln 2 + r``, a
+    degree-11 Taylor polynomial in ``r`` and ``2^n`` built from its bits.
+    Relative weights below ``exp(-300)`` (about 5e-131) become exactly zero,
+    so that no weight, nor its square, is a subnormal number (arithmetic on
+    subnormals is some hundred times slower).
+    """
+    if x < -300.0:
+        return 0.0
+    n = np.floor(x * 1.4426950408889634 + 0.5)
+    r = x - n * 0.6931471805598903 - n * 5.497923018708371e-14
+    p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6 + r * (1.0 / 24 + r * (1.0 / 120 + r * (
+        1.0 / 720 + r * (1.0 / 5040 + r * (1.0 / 40320 + r * (1.0 / 362880 + r * (
+            1.0 / 3628800 + r * (1.0 / 39916800)))))))))))
+    return p * np.int64((np.int64(n) + 1023) << 52).view(np.float64)
+
+
+@njit(parallel=True, fastmath=True, **_JIT)
+def weigh(particles, u, chi, shift, log_scale, squared, loglik, wloc, cdfloc, chunk_max, chunk_sums,
+          chunk_moments):
+    """Pass 1 over the particles; see the module docstring.
+
+    ``particles`` is the entry-major (m*d, N) cloud: row ``k * d + c`` holds
+    entry ``(k, c)`` of every particle, so every inner loop runs over
+    particles contiguously and vectorises. ``shift`` is flat (m*d,).
+    ``log_scale`` is ``-1 / (2 sigma^2)``; ``squared`` picks the squared norm
+    (Gaussian) or the norm (the paper's Eq. 8). Writes ``loglik`` (N,),
+    ``wloc`` (N,) the weights ``exp(l_i - M_c)`` (it holds the prediction
+    errors in between), ``cdfloc`` (N,), ``chunk_max`` (C,), ``chunk_sums``
+    (C, 3 + 2m) holding sum w, sum w^2, sum w |u - u_pred|, then for each
+    motor k sum w e_k and sum w e_k^2 with ``e = u - u_pred``, and
+    ``chunk_moments`` (C, 2, m*d) holding sum w (rho - K) and
+    sum w (rho - K)^2.
+    """
+    md, n = particles.shape
+    m = u.shape[0]
+    d = chi.shape[0]
+    n_chunks = chunk_max.shape[0]
+    for c in prange(n_chunks):
+        start = c * CHUNK
+        stop = min(n, start + CHUNK)
+        size = stop - start
+        # Loops run from 0 over slices: LLVM then knows no index is negative
+        # and vectorises (with range(start, stop) it does not).
+        lik = loglik[start:stop]
+        weight = wloc[start:stop]
+        cdf = cdfloc[start:stop]
+        r2 = np.zeros(size)
+        err = np.empty((m, size))
+        for k in range(m):
+            acc = err[k]
+            acc[:] = u[k]
+            for col in range(d):
+                row = particles[k * d + col, start:stop]
+                x = chi[col]
+                for i in range(size):
+                    acc[i] -= np.float64(row[i]) * x
+            for i in range(size):
+                r2[i] += acc[i] * acc[i]
+        top = -np.inf
+        for i in range(size):
+            r = np.sqrt(r2[i])
+            value = log_scale * (r2[i] if squared else r)
+            lik[i] = value
+            weight[i] = r
+            top = max(top, value)
+        chunk_max[c] = top
+        s_w2 = 0.0
+        s_err = 0.0
+        for i in range(size):
+            w = exp_nonpositive(lik[i] - top)
+            s_err += w * weight[i]
+            weight[i] = w
+            s_w2 += w * w
+        s_w = 0.0
+        for i in range(size):
+            s_w += weight[i]
+            cdf[i] = s_w
+        chunk_sums[c, 0] = s_w
+        chunk_sums[c, 1] = s_w2
+        chunk_sums[c, 2] = s_err
+        for k in range(m):
+            acc = err[k]
+            sum1 = 0.0
+            sum2 = 0.0
+            for i in range(size):
+                wd = weight[i] * acc[i]
+                sum1 += wd
+                sum2 += wd * acc[i]
+            chunk_sums[c, 3 + 2 * k] = sum1
+            chunk_sums[c, 4 + 2 * k] = sum2
+        for e in range(md):
+            row = particles[e, start:stop]
+            sum1 = 0.0
+            sum2 = 0.0
+            k = shift[e]
+            for i in range(size):
+                delta = np.float64(row[i]) - k
+                wd = weight[i] * delta
+                sum1 += wd
+                sum2 += wd * delta
+            chunk_moments[c, 0, e] = sum1
+            chunk_moments[c, 1, e] = sum2
+
+
+@njit(**_JIT)
+def combine(chunk_max, chunk_sums, chunk_moments, shift, factor, offset, mean, std):
+    """Serial step: rescale the chunks to the global maximum and reduce them.
+
+    ``shift``, ``mean`` and ``std`` are flat (m*d,) float64. Writes ``factor``
+    (C,) = exp(M_c - M), ``offset`` (C,) the global CDF before each chunk,
+    ``mean`` and ``std`` (weighted), and returns ``(total, log_normaliser,
+    ess, mean_error)``: the unnormalised total weight, ``M + log(total)``, the
+    effective sample size and the weighted mean prediction error.
+    """
+    n_chunks = chunk_max.shape[0]
+    md = shift.shape[0]
+    n_pred = chunk_sums.shape[1] - 3
+    top = chunk_max.max()
+    total = 0.0
+    total2 = 0.0
+    err = 0.0
+    m1 = np.zeros(md)
+    m2 = np.zeros(md)
+    pred = np.zeros(n_pred)
+    for c in range(n_chunks):
+        f = np.exp(chunk_max[c] - top)
+        factor[c] = f
+        offset[c] = total
+        total += f * chunk_sums[c, 0]
+        total2 += f * f * chunk_sums[c, 1]
+        err += f * chunk_sums[c, 2]
+        for k in range(n_pred):
+            pred[k] += f * chunk_sums[c, 3 + k]
+        for e in range(md):
+            m1[e] += f * chunk_moments[c, 0, e]
+            m2[e] += f * chunk_moments[c, 1, e]
+    for e in range(md):
+        centred = m1[e] / total
+        mean[e] = shift[e] + centred
+        var = m2[e] / total - centred * centred
+        std[e] = np.sqrt(var) if var > 0.0 else 0.0
+    variance = 0.0
+    for k in range(n_pred // 2):
+        first = pred[2 * k] / total
+        variance += max(pred[2 * k + 1] / total - first * first, 0.0)
+    ess = total * total / total2
+    return total, top + np.log(total), ess, err / total, np.sqrt(variance)
+
+
+@njit(**_JIT)
+def _cdf_at(i, cdfloc, factor, offset):
+    c = i // CHUNK
+    return offset[c] + factor[c] * cdfloc[i]
+
+
+@njit(**_JIT)
+def _first_above(p, cdfloc, factor, offset, n):
+    """Smallest i with global CDF(i) > p (p < total), by binary search."""
+    lo = 0
+    hi = n - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if _cdf_at(mid, cdfloc, factor, offset) > p:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@njit(parallel=True, fastmath=True, **_JIT)
+def resample_move(particles, out, cdfloc, factor, offset, total, mode, systematic_u, ancestors,
+                  seed_uniforms, seed_normals, shrink, mean, jitter_std):
+    """Pass 2: ancestors by inverse CDF, then ``out_j = particles_{a_j} + s * z_j``.
+
+    ``particles`` and ``out`` are entry-major (m*d, N). ``mode`` 0 =
+    stratified (uniforms from ``seed_uniforms``), 1 = systematic (the single
+    uniform ``systematic_u``), 2 = the ``ancestors`` given (read, not
+    computed); in modes 0 and 1 the ancestors are written into ``ancestors``.
+    The move is ``out_j = a rho_{a_j} + (1 - a) mean + s z_j`` with ``a`` =
+    ``shrink`` (1 for the paper's jitter), ``mean`` and ``jitter_std`` ``s``
+    flat (m*d,) float64; the normals come from ``seed_normals`` keyed by
+    output index and entry (see :func:`fill_normals`).
+    """
+    md, n = particles.shape
+    pairs = (md + 1) // 2
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    base_u = hash_seed(seed_uniforms)
+    base_z = hash_seed(seed_normals)
+    limit = total * (1.0 - 2.0**-52)
+    for c in prange(n_chunks):
+        start = c * CHUNK
+        stop = min(n, start + CHUNK)
+        size = stop - start
+        if mode != 2:
+            i = 0
+            for j in range(start, stop):
+                if mode == 0:
+                    p = (j + uniform53(base_u, np.uint64(j))) / n * total
+                else:
+                    p = (j + systematic_u) / n * total
+                p = min(p, limit)
+                if j == start:
+                    i = _first_above(p, cdfloc, factor, offset, n)
+                else:
+                    while i < n - 1 and _cdf_at(i, cdfloc, factor, offset) <= p:
+                        i += 1
+                ancestors[j] = i
+        z = np.empty((2, size), np.float32)
+        chosen = ancestors[start:stop]
+        for q in range(pairs):
+            counter = np.uint64(q * n + start)
+            for jl in range(size):
+                x, y = normal_pair(base_z, counter + np.uint64(jl))
+                z[0, jl] = x
+                z[1, jl] = y
+            for h in range(2):
+                e = 2 * q + h
+                if e < md:
+                    source = particles[e]
+                    target = out[e, start:stop]
+                    scale = jitter_std[e]
+                    centre = (1.0 - shrink) * mean[e]
+                    noise = z[h]
+                    if shrink == 1.0:
+                        for jl in range(size):
+                            target[jl] = source[chosen[jl]] + scale * noise[jl]
+                    else:
+                        for jl in range(size):
+                            target[jl] = shrink * source[chosen[jl]] + centre + scale * noise[jl]

@@ -1,0 +1,351 @@
+"""Synthetic hand-object problems for tests and benchmarks (pure NumPy).
+
+Recommended import::
+
+    from ijpf_drake.core.synthetic import make_problem, make_move_sequence
+
+A :class:`SyntheticProblem` is a linear hand-object system
+``chi_delta = jacobian @ u + noise`` with a known true inverse Jacobian and an
+:class:`~ijpf_drake.core.prior.InverseJacobianPrior` whose mean is off from
+the truth; it stands in for a grasp when testing the particle filter and the
+baseline estimators. ``u`` is an ``(m,)`` motor move in radians,
+``chi_delta`` a ``(d,)`` task-space delta (metres, then radians for the
+rotation-vector rows of task space ``"pose"``).
+
+How :func:`make_problem` builds a problem (everything drawn from ``rng``,
+in this order, so a seed fixes the problem):
+
+1. **Jacobian.** Row scales ``scale`` are the reference noise levels of an
+   AprilTag: :data:`REFERENCE_NOISE_POSITION_M` (5e-5 m) for position rows and
+   :data:`REFERENCE_NOISE_ROTATION_RAD` (1e-3 rad) for rotation rows. In
+   these noise-scaled units the Jacobian is ``U diag(s) V^T`` with ``U`` a
+   random ``(d, m)`` matrix with orthonormal columns, ``V`` a random ``(m, m)``
+   orthogonal matrix (both Haar-distributed, from QR of Gaussian matrices) and
+   singular values ``s`` spaced geometrically from ``s_min`` up to
+   ``condition_number * s_min``; then ``jacobian = diag(scale) U diag(s) V^T``.
+   ``s_min`` is set so that a typical exploratory move of the reference
+   amplitude (0.02 rad, per-motor rms ``0.02 / sqrt(3)``) moves the POM along
+   the weakest direction by ``weakest_signal_to_noise`` reference noise
+   standard deviations: ``s_min = weakest_signal_to_noise * sqrt(3) / 0.02``.
+
+   ``condition_number`` is therefore exactly the condition number of the
+   noise-scaled Jacobian ``diag(1 / scale) @ jacobian`` (the one that governs
+   how hard the problem is); for task space ``"position"`` that is the
+   condition number of ``jacobian`` itself. With the defaults the position
+   singular values run from 0.035 m/rad (0.7 mm per 0.02 rad) to
+   ``0.035 * condition_number`` m/rad: realistic for the Model O up to a
+   condition number of about 5, larger than a real grasp beyond that (1.7
+   m/rad at 50). That is the price of keeping the weakest direction
+   observable under AprilTag noise; lower ``weakest_signal_to_noise`` for
+   smaller gains and a weak direction that drowns in the noise. For task space
+   ``"pose"`` the rotation rows come out about 20 times the position rows
+   (roughly 0.5 to 2 rad/rad at condition number 5).
+
+2. **Truth.** ``inverse_jacobian = pinv(jacobian)`` (Moore-Penrose), the
+   paper's target.
+
+3. **Prior.** Entrywise ``mean = truth * (1 + prior_mean_offset * r)`` with
+   ``r = sign * magnitude``, signs +/-1 with equal probability and magnitudes
+   uniform in [0.5, 1.5] (so the mean is off by ``prior_mean_offset``
+   relative on average, between half and one and a half times that per
+   entry). ``std = prior_std_factor * max(|mean - truth|, floor)`` with
+   ``floor = 0.01 * max|truth|``, so every truth entry lies within
+   ``1 / prior_std_factor`` standard deviations of its prior mean.
+
+4. **Noise.** ``noise_std`` is ``noise_position_m`` for position rows and
+   ``noise_rotation_rad`` for rotation rows (independent of the reference
+   scales of step 1, so raising the noise lowers the signal-to-noise ratio).
+
+The inverse Jacobian of a ``"pose"`` problem is not fully identifiable from
+data: the data fix ``B @ jacobian = I`` (how a motion the hand can make maps
+back to motors) but not what ``B`` does to deltas outside the range of the
+Jacobian. Least-squares-type estimators fed noisy ``chi_delta`` converge to
+the noise-weighted left inverse :attr:`SyntheticProblem.noise_weighted_inverse_jacobian`
+rather than to ``pinv(jacobian)``; the two agree for ``"position"`` (square
+Jacobian) and can differ by several times the norm of the truth for
+``"pose"``. :meth:`SyntheticProblem.relative_motion_error` measures only the
+identifiable part.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from ijpf_drake.core.pose import task_space_dimension
+from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
+
+REFERENCE_NOISE_POSITION_M = 5e-5
+"""Row scale of position rows (an AprilTag's 0.05 mm), metres."""
+
+REFERENCE_NOISE_ROTATION_RAD = 1e-3
+"""Row scale of rotation rows, radians."""
+
+REFERENCE_AMPLITUDE_RAD = 0.02
+"""Exploratory amplitude at which ``weakest_signal_to_noise`` is defined, radians."""
+
+_UNITS = {
+    "position": "rad/m",
+    "pose": "rad/m (position columns), rad/rad (rotation columns)",
+}
+
+
+def _row_values(task_space: str, position_value: float, rotation_value: float) -> np.ndarray:
+    dimension = task_space_dimension(task_space)
+    values = np.full(dimension, float(position_value))
+    values[3:] = rotation_value
+    return values
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SyntheticProblem:
+    """A linear hand-object system with a known inverse Jacobian.
+
+    Attributes:
+        jacobian: ``(d, m)`` motor-to-POM map (m/rad; rad/rad for rotation rows).
+        inverse_jacobian: ``(m, d)`` ``pinv(jacobian)``, the truth to recover.
+        prior: an :class:`InverseJacobianPrior` with its mean off from the
+            truth and its std covering it.
+        noise_std: ``(d,)`` standard deviation of the Gaussian noise added to
+            each ``chi_delta`` entry.
+        amplitude: exploratory move amplitude, radians (``u`` uniform in
+            ``[-amplitude, amplitude]`` per motor).
+    """
+
+    jacobian: np.ndarray
+    inverse_jacobian: np.ndarray
+    prior: InverseJacobianPrior
+    noise_std: np.ndarray
+    amplitude: float
+
+    @property
+    def task_space(self) -> str:
+        """``"position"`` or ``"pose"``."""
+        return self.prior.task_space
+
+    @property
+    def n_motors(self) -> int:
+        """m."""
+        return self.jacobian.shape[1]
+
+    @property
+    def n_task(self) -> int:
+        """d."""
+        return self.jacobian.shape[0]
+
+    @property
+    def noise_weighted_inverse_jacobian(self) -> np.ndarray:
+        """``(J^T S^-1 J)^-1 J^T S^-1`` with ``S = diag(noise_std**2)``, ``(m, d)``.
+
+        The left inverse that least-squares regression of ``u`` on noisy
+        ``chi_delta`` tends to (as the noise shrinks against the signal). It
+        equals :attr:`inverse_jacobian` when ``d == m`` or the noise is
+        isotropic. Raises ``ValueError`` if some ``noise_std`` is 0.
+        """
+        if not (self.noise_std > 0).all():
+            raise ValueError(
+                f"noise_std must be > 0 for a noise-weighted inverse, got {self.noise_std!r}"
+            )
+        return np.linalg.pinv(self.jacobian / self.noise_std[:, np.newaxis]) / self.noise_std
+
+    def _check_estimate(self, estimate) -> np.ndarray:
+        array = np.asarray(estimate, dtype=np.float64)
+        if array.shape != self.inverse_jacobian.shape:
+            raise ValueError(
+                f"estimate has shape {array.shape!r}; expected {self.inverse_jacobian.shape!r}"
+            )
+        return array
+
+    def relative_error(self, estimate) -> float:
+        """``||estimate - inverse_jacobian||_F / ||inverse_jacobian||_F``."""
+        estimate = self._check_estimate(estimate)
+        truth = self.inverse_jacobian
+        return float(np.linalg.norm(estimate - truth) / np.linalg.norm(truth))
+
+    def relative_motion_error(self, estimate) -> float:
+        """``||estimate @ jacobian - I||_F / sqrt(m)``: the identifiable error.
+
+        The relative error of the motor move predicted for the POM deltas the
+        hand can actually produce, ``(B - J^+) J`` against ``J^+ J = I``.
+        """
+        estimate = self._check_estimate(estimate)
+        identity = np.eye(self.n_motors)
+        return float(np.linalg.norm(estimate @ self.jacobian - identity) / math.sqrt(self.n_motors))
+
+    def observe(self, u, rng: np.random.Generator) -> np.ndarray:
+        """``chi_delta = jacobian @ u + noise`` for a given ``(m,)`` move ``u`` (rad).
+
+        Raises:
+            ValueError: ``u`` not a finite ``(m,)`` array, or ``rng`` not a
+                ``np.random.Generator``.
+        """
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (self.n_motors,) or not np.isfinite(u).all():
+            raise ValueError(
+                f"u must be a finite array of shape ({self.n_motors},), got {u.tolist()!r} "
+                f"of shape {u.shape!r}"
+            )
+        _check_rng(rng)
+        return self.jacobian @ u + self.noise_std * rng.standard_normal(self.n_task)
+
+    def explore(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """One random exploratory move of the paper's kind.
+
+        Returns:
+            ``(u, chi_delta)``: ``u ~ Uniform(-amplitude, amplitude)^m`` and
+            its noisy observed task-space delta.
+        """
+        _check_rng(rng)
+        u = rng.uniform(-self.amplitude, self.amplitude, self.n_motors)
+        return u, self.observe(u, rng)
+
+
+def _check_rng(rng) -> None:
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {rng!r}")
+
+
+def _check_number(value, *, name: str, minimum: float, inclusive: bool = True) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    value = float(value)
+    below = value < minimum if inclusive else value <= minimum
+    if not math.isfinite(value) or below:
+        relation = ">=" if inclusive else ">"
+        raise ValueError(f"{name} must be finite and {relation} {minimum!r}, got {value!r}")
+    return value
+
+
+def _random_orthonormal(rows: int, columns: int, rng: np.random.Generator) -> np.ndarray:
+    """Haar-distributed ``(rows, columns)`` matrix with orthonormal columns."""
+    gaussian = rng.standard_normal((rows, columns))
+    q, r = np.linalg.qr(gaussian)
+    return q * np.sign(np.diag(r))
+
+
+def make_problem(
+    *,
+    task_space: str = "position",
+    condition_number: float = 5.0,
+    prior_mean_offset: float = 0.3,
+    prior_std_factor: float = 2.0,
+    noise_position_m: float = 5e-5,
+    noise_rotation_rad: float = 1e-3,
+    amplitude: float = 0.02,
+    weakest_signal_to_noise: float = 8.0,
+    n_motors: int = 3,
+    rng: np.random.Generator,
+) -> SyntheticProblem:
+    """Draw a synthetic problem; the module docstring gives the construction.
+
+    Args:
+        task_space: ``"position"`` (d = 3) or ``"pose"`` (d = 6).
+        condition_number: of the noise-scaled Jacobian, >= 1.
+        prior_mean_offset: mean relative entrywise offset of the prior mean
+            from the truth, >= 0.
+        prior_std_factor: prior std over the offset, > 0 (the truth lies
+            within ``1 / prior_std_factor`` std of the prior mean).
+        noise_position_m, noise_rotation_rad: observation noise std, >= 0.
+        amplitude: exploratory amplitude in radians, > 0.
+        weakest_signal_to_noise: POM motion along the weakest direction for a
+            typical 0.02 rad exploratory move, in reference noise std, > 0.
+        n_motors: m, an integer from 1 to d.
+        rng: the generator every draw comes from.
+
+    Raises:
+        ValueError: any argument out of range (the message shows it).
+    """
+    dimension = task_space_dimension(task_space)
+    condition_number = _check_number(condition_number, name="condition_number", minimum=1.0)
+    prior_mean_offset = _check_number(prior_mean_offset, name="prior_mean_offset", minimum=0.0)
+    prior_std_factor = _check_number(
+        prior_std_factor, name="prior_std_factor", minimum=0.0, inclusive=False
+    )
+    noise_position_m = _check_number(noise_position_m, name="noise_position_m", minimum=0.0)
+    noise_rotation_rad = _check_number(noise_rotation_rad, name="noise_rotation_rad", minimum=0.0)
+    amplitude = _check_number(amplitude, name="amplitude", minimum=0.0, inclusive=False)
+    weakest_signal_to_noise = _check_number(
+        weakest_signal_to_noise, name="weakest_signal_to_noise", minimum=0.0, inclusive=False
+    )
+    if (
+        isinstance(n_motors, bool)
+        or not isinstance(n_motors, (int, np.integer))
+        or not 1 <= n_motors <= dimension
+    ):
+        raise ValueError(
+            f"n_motors must be an integer from 1 to {dimension} for task space "
+            f"{task_space!r}, got {n_motors!r}"
+        )
+    _check_rng(rng)
+
+    scale = _row_values(task_space, REFERENCE_NOISE_POSITION_M, REFERENCE_NOISE_ROTATION_RAD)
+    smallest = weakest_signal_to_noise * math.sqrt(3.0) / REFERENCE_AMPLITUDE_RAD
+    singular_values = smallest * np.geomspace(condition_number, 1.0, n_motors)
+    left = _random_orthonormal(dimension, n_motors, rng)
+    right = _random_orthonormal(n_motors, n_motors, rng)
+    jacobian = scale[:, np.newaxis] * ((left * singular_values) @ right.T)
+    truth = np.linalg.pinv(jacobian)
+
+    signs = rng.choice(np.array([-1.0, 1.0]), size=truth.shape)
+    magnitudes = rng.uniform(0.5, 1.5, size=truth.shape)
+    mean = truth * (1.0 + prior_mean_offset * signs * magnitudes)
+    floor = 0.01 * np.abs(truth).max()
+    std = prior_std_factor * np.maximum(np.abs(mean - truth), floor)
+    parameters = {
+        "condition_number": condition_number,
+        "prior_mean_offset": prior_mean_offset,
+        "prior_std_factor": prior_std_factor,
+        "weakest_signal_to_noise": weakest_signal_to_noise,
+        "n_motors": int(n_motors),
+    }
+    metadata = PriorMetadata(
+        hand="synthetic",
+        task_space=task_space,
+        units=_UNITS[task_space],
+        n_samples=0,
+        perturbation_rad=0.0,
+        method="ijpf_drake.core.synthetic.make_problem("
+        + ", ".join(f"{key}={value!r}" for key, value in parameters.items())
+        + ")",
+        extra=parameters,
+    )
+    prior = InverseJacobianPrior(mean=mean, std=std, metadata=metadata)
+    noise_std = _row_values(task_space, noise_position_m, noise_rotation_rad)
+    for array in (jacobian, truth, noise_std):
+        array.flags.writeable = False
+    return SyntheticProblem(
+        jacobian=jacobian,
+        inverse_jacobian=truth,
+        prior=prior,
+        noise_std=noise_std,
+        amplitude=amplitude,
+    )
+
+
+def make_move_sequence(
+    problem: SyntheticProblem, n: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` precomputed exploratory moves.
+
+    Same distribution as :meth:`SyntheticProblem.explore` (not the same
+    numbers: all moves are drawn first, then all the noise).
+
+    For benchmarks that must not time the simulation of the hand (the
+    paper's Table III protocol).
+
+    Returns:
+        ``(u, chi_delta)`` of shapes ``(n, m)`` and ``(n, d)``.
+
+    Raises:
+        ValueError: ``n`` not an integer >= 1, or ``rng`` not a Generator.
+    """
+    if not isinstance(problem, SyntheticProblem):
+        raise ValueError(f"problem must be a SyntheticProblem, got {problem!r}")
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    _check_rng(rng)
+    u = rng.uniform(-problem.amplitude, problem.amplitude, (n, problem.n_motors))
+    noise = rng.standard_normal((n, problem.n_task)) * problem.noise_std
+    return u, u @ problem.jacobian.T + noise

@@ -1,0 +1,344 @@
+"""Particle-filter iterations per second against a filterpy reference.
+
+Run it as ``ijpf bench filter`` (``--help`` lists the options)::
+
+    ijpf bench filter                                   # the full table, about 5 minutes
+    ijpf bench filter --particles 10000 --dims 3 --json # one cell, JSON records
+    ijpf bench filter --study                           # failure rates of the variants
+
+The protocol is the paper's (Section IV-E): the moves are precomputed
+(:func:`ijpf_drake.core.synthetic.make_move_sequence`), the clock starts
+before the initial particles are drawn and stops when ``--iterations``
+updates are complete, and the rate is iterations divided by that time; the
+median and the spread (min, max and interquartile range) are over
+``--repeats`` runs. The numba kernels are compiled before any timed run.
+
+In the same run the same protocol times
+:class:`ijpf_drake.core.reference_filter.ReferenceParticleFilter`, the filter a
+user would write with NumPy and ``filterpy.monte_carlo.stratified_resample``.
+It is slow, so it runs ``--reference-iterations`` updates (a rate is a rate;
+the table says how many); ``speedup`` is the ratio of the two medians.
+
+``--json`` prints a list of records, one per (particles, dims), with the keys
+``particles``, ``dims``, ``dtype``, ``backend``, ``threads``, ``iterations``,
+``repeats``, ``hz_median``, ``hz_min``, ``hz_max``, ``hz_iqr``,
+``reference_iterations``, ``reference_hz_median``, ``reference_hz_min``,
+``reference_hz_max``, ``reference_resampler`` and ``speedup``.
+
+``--study`` instead runs the failure-rate study of the jitter modes and
+likelihoods on the synthetic problems (see :func:`failure_study`) and prints
+its table (or JSON records with ``--json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from ijpf_drake.core.particle_filter import (
+    JITTERS,
+    LIKELIHOODS,
+    InverseJacobianParticleFilter,
+)
+from ijpf_drake.core.reference_filter import ReferenceParticleFilter
+from ijpf_drake.core.synthetic import make_move_sequence, make_problem
+
+_TASK_SPACE = {3: "position", 6: "pose"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``ijpf bench filter``."""
+    parser.add_argument("--particles", type=int, nargs="+", default=[1_000, 10_000, 100_000],
+                        help="particle counts N (default: 1000 10000 100000)")
+    parser.add_argument("--dims", type=int, nargs="+", default=[3, 6], choices=[3, 6],
+                        help="task-space dimensions d (default: 3 6)")
+    parser.add_argument("--iterations", type=int, default=10_000,
+                        help="updates per timed run (default: 10000, the paper's)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed runs per cell (default: 5)")
+    parser.add_argument("--reference-iterations", type=int, default=500,
+                        help="updates per timed run of the slow reference (default: 500)")
+    parser.add_argument("--reference-repeats", type=int, default=None,
+                        help="timed runs of the reference (default: --repeats)")
+    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32",
+                        help="particle storage of the fast filter (default: float32)")
+    parser.add_argument("--backend", choices=["numba", "numpy"], default="numba",
+                        help="backend of the fast filter (default: numba)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    parser.add_argument("--json", action="store_true", help="print JSON records instead of a table")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    parser.add_argument("--study", action="store_true",
+                        help="run the failure-rate study of jitter modes and likelihoods instead")
+    parser.add_argument("--study-seeds", type=int, default=25,
+                        help="problems per (task space, condition number) in --study (default: 25)")
+    parser.add_argument("--study-particles", type=int, default=10_000,
+                        help="particles in --study (default: 10000)")
+    parser.add_argument("--study-updates", type=int, default=20,
+                        help="updates per run in --study (default: 20)")
+
+
+def _progress(total: int, disable: bool, description: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, disable=disable, file=sys.stderr, desc=description, leave=False)
+
+
+def _threads() -> int:
+    import numba
+
+    return int(numba.get_num_threads())
+
+
+def time_fast(problem, moves, *, n_particles: int, dtype, backend: str, seed: int) -> float:
+    """Seconds from before the initial particles are drawn to the last update."""
+    u_moves, chi_moves = moves
+    start = time.perf_counter()
+    pf = InverseJacobianParticleFilter(
+        problem.prior,
+        n_particles=n_particles,
+        dtype=dtype,
+        backend=backend,
+        rng=np.random.default_rng(seed),
+    )
+    update = pf.update
+    for k in range(u_moves.shape[0]):
+        update(u_moves[k], chi_moves[k])
+    return time.perf_counter() - start
+
+
+def time_reference(problem, moves, *, n_particles: int, seed: int) -> float:
+    """The same protocol on the filterpy-style reference."""
+    u_moves, chi_moves = moves
+    start = time.perf_counter()
+    pf = ReferenceParticleFilter(
+        problem.prior,
+        n_particles=n_particles,
+        rng=np.random.default_rng(seed),
+        use_filterpy=True,
+    )
+    for k in range(u_moves.shape[0]):
+        pf.update(u_moves[k], chi_moves[k])
+    return time.perf_counter() - start
+
+
+def _rates(iterations: int, seconds: list[float]) -> dict[str, float]:
+    hz = np.array([iterations / s for s in seconds])
+    q1, q3 = np.percentile(hz, [25, 75])
+    return {
+        "median": float(np.median(hz)),
+        "min": float(hz.min()),
+        "max": float(hz.max()),
+        "iqr": float(q3 - q1),
+    }
+
+
+def _warm_up(problem, dtype, backend: str) -> None:
+    """Compile (or load from the cache) the kernels outside every timed region."""
+    u, chi = make_move_sequence(problem, 3, np.random.default_rng(1))
+    for scheme in ("stratified",):
+        pf = InverseJacobianParticleFilter(
+            problem.prior, n_particles=600, dtype=dtype, backend=backend,
+            resampling=scheme, rng=np.random.default_rng(1),
+        )
+        for k in range(3):
+            pf.update(u[k], chi[k])
+
+
+def benchmark(args: argparse.Namespace) -> list[dict]:
+    """Run the timing table; returns the JSON records."""
+    for name, value in (("--iterations", args.iterations), ("--repeats", args.repeats),
+                        ("--reference-iterations", args.reference_iterations)):
+        if value < 1:
+            raise ValueError(f"{name} must be >= 1, got {value!r}")
+    if any(n < 1 for n in args.particles):
+        raise ValueError(f"--particles must all be >= 1, got {args.particles!r}")
+    reference_repeats = args.reference_repeats or args.repeats
+    dtype = np.dtype(args.dtype)
+    cells = [(n, d) for n in args.particles for d in args.dims]
+    records = []
+    total = len(cells) * (args.repeats + reference_repeats)
+    with _progress(total, args.no_progress, "bench filter") as bar:
+        for n, d in cells:
+            rng = np.random.default_rng([args.seed, d])
+            problem = make_problem(task_space=_TASK_SPACE[d], rng=rng)
+            moves = make_move_sequence(problem, args.iterations, rng)
+            reference_moves = (moves[0][: args.reference_iterations],
+                               moves[1][: args.reference_iterations])
+            if args.reference_iterations > args.iterations:
+                reference_moves = make_move_sequence(problem, args.reference_iterations, rng)
+            _warm_up(problem, dtype, args.backend)
+            fast = []
+            for r in range(args.repeats):
+                fast.append(time_fast(problem, moves, n_particles=n, dtype=dtype,
+                                      backend=args.backend, seed=args.seed + r))
+                bar.update(1)
+            slow = []
+            for r in range(reference_repeats):
+                slow.append(time_reference(problem, reference_moves, n_particles=n,
+                                           seed=args.seed + r))
+                bar.update(1)
+            fast_hz = _rates(args.iterations, fast)
+            slow_hz = _rates(reference_moves[0].shape[0], slow)
+            resampler = ReferenceParticleFilter(
+                problem.prior, n_particles=1, rng=np.random.default_rng(0), use_filterpy=True
+            ).resampler
+            records.append({
+                "particles": n,
+                "dims": d,
+                "dtype": dtype.name,
+                "backend": args.backend,
+                "threads": _threads() if args.backend == "numba" else 1,
+                "iterations": args.iterations,
+                "repeats": args.repeats,
+                "hz_median": fast_hz["median"],
+                "hz_min": fast_hz["min"],
+                "hz_max": fast_hz["max"],
+                "hz_iqr": fast_hz["iqr"],
+                "reference_iterations": int(reference_moves[0].shape[0]),
+                "reference_repeats": reference_repeats,
+                "reference_hz_median": slow_hz["median"],
+                "reference_hz_min": slow_hz["min"],
+                "reference_hz_max": slow_hz["max"],
+                "reference_resampler": resampler,
+                "speedup": fast_hz["median"] / slow_hz["median"],
+            })
+    return records
+
+
+def format_table(records: list[dict]) -> str:
+    """The human-readable table of :func:`benchmark` records."""
+    if not records:
+        return "(no cells)"
+    first = records[0]
+    lines = [
+        f"ijpf bench filter: iterations/s, median [min, max] over {first['repeats']} runs; "
+        f"fast = InverseJacobianParticleFilter({first['backend']}, {first['dtype']}, "
+        f"{first['threads']} threads), {first['iterations']} iterations per run; "
+        f"reference = NumPy + {first['reference_resampler']} stratified_resample, float64, "
+        f"{first['reference_iterations']} iterations per run",
+        "",
+        f"{'N':>8} {'d':>2} | {'fast Hz':>9} {'[min, max]':>21} | {'reference Hz':>12} "
+        f"{'[min, max]':>17} | {'speed-up':>8}",
+        "-" * 92,
+    ]
+    for r in records:
+        lines.append(
+            f"{r['particles']:>8} {r['dims']:>2} | {r['hz_median']:>9.1f} "
+            f"[{r['hz_min']:>8.1f}, {r['hz_max']:>8.1f}] | {r['reference_hz_median']:>12.1f} "
+            f"[{r['reference_hz_min']:>6.1f}, {r['reference_hz_max']:>6.1f}] | "
+            f"{r['speedup']:>7.1f}x"
+        )
+    return "\n".join(lines)
+
+
+STUDY_CONDITION_NUMBERS = (1.0, 5.0, 20.0, 50.0)
+FAILURE_THRESHOLD = 0.2
+
+
+def _study_error(problem, estimate) -> float:
+    if problem.task_space == "position":
+        return problem.relative_error(estimate)
+    return problem.relative_motion_error(estimate)
+
+
+def failure_study(*, seeds: int, n_particles: int, updates: int, seed: int = 0,
+                  progress: bool = False) -> list[dict]:
+    """Failure rates of every (jitter, likelihood) pair on the synthetic problems.
+
+    For each task space (position, pose), condition number (1, 5, 20, 50) and
+    ``seeds`` problems (prior mean off by 30 %, AprilTag-level noise), every
+    variant runs ``updates`` updates on the same exploratory moves from the
+    same initial seed; a run fails when its final estimate is more than
+    :data:`FAILURE_THRESHOLD` (20 %) off: the relative Frobenius error for
+    position, the relative motion error ``||rho J - I|| / sqrt(m)`` (the
+    identifiable part) for pose. Returns one record per (task space,
+    variant) with the failure rate, the median error, and the fraction that
+    converged.
+    """
+    variants = [(jitter, likelihood) for jitter in JITTERS for likelihood in LIKELIHOODS]
+    results: dict[tuple, list] = {}
+    total = 2 * len(STUDY_CONDITION_NUMBERS) * seeds
+    with _progress(total, not progress, "failure study") as bar:
+        for task_space in ("position", "pose"):
+            for condition_number in STUDY_CONDITION_NUMBERS:
+                for index in range(seeds):
+                    rng = np.random.default_rng([seed, int(condition_number), index,
+                                                 len(task_space)])
+                    problem = make_problem(task_space=task_space,
+                                           condition_number=condition_number, rng=rng)
+                    u_moves, chi_moves = make_move_sequence(problem, updates, rng)
+                    for jitter, likelihood in variants:
+                        pf = InverseJacobianParticleFilter(
+                            problem.prior, n_particles=n_particles, jitter=jitter,
+                            likelihood=likelihood, rng=np.random.default_rng([seed, index]),
+                        )
+                        converged_at = None
+                        for k in range(updates):
+                            record = pf.update(u_moves[k], chi_moves[k])
+                            if record.converged and converged_at is None:
+                                converged_at = k + 1
+                        error = _study_error(problem, pf.estimate())
+                        results.setdefault((task_space, jitter, likelihood), []).append(
+                            (error, converged_at)
+                        )
+                    bar.update(1)
+    records = []
+    for (task_space, jitter, likelihood), runs in results.items():
+        errors = np.array([e for e, _ in runs])
+        converged = [c for _, c in runs if c is not None]
+        records.append({
+            "task_space": task_space,
+            "jitter": jitter,
+            "likelihood": likelihood,
+            "runs": len(runs),
+            "failure_rate": float(np.mean(~(errors <= FAILURE_THRESHOLD))),
+            "median_error": float(np.median(errors)),
+            "converged_fraction": len(converged) / len(runs),
+            "median_converged_at": float(np.median(converged)) if converged else math.nan,
+        })
+    return records
+
+
+def format_study(records: list[dict], *, n_particles: int, updates: int) -> str:
+    """The human-readable table of :func:`failure_study` records."""
+    lines = [
+        f"failure rate = fraction of runs whose estimate is > {FAILURE_THRESHOLD:.0%} off after "
+        f"{updates} updates (N = {n_particles}, condition numbers "
+        f"{', '.join(f'{c:g}' for c in STUDY_CONDITION_NUMBERS)}; pose: identifiable "
+        "motion error)",
+        "",
+        f"{'task space':<10} {'jitter':<10} {'likelihood':<11} {'runs':>5} {'failures':>9} "
+        f"{'median err':>10} {'converged':>9} {'at (median)':>11}",
+        "-" * 82,
+    ]
+    for r in records:
+        lines.append(
+            f"{r['task_space']:<10} {r['jitter']:<10} {r['likelihood']:<11} {r['runs']:>5} "
+            f"{r['failure_rate']:>8.1%} {r['median_error']:>10.3f} "
+            f"{r['converged_fraction']:>8.0%} {r['median_converged_at']:>11.1f}"
+        )
+    return "\n".join(lines)
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Entry point of ``ijpf bench filter``."""
+    if args.study:
+        records = failure_study(seeds=args.study_seeds, n_particles=args.study_particles,
+                                updates=args.study_updates, seed=args.seed,
+                                progress=not args.no_progress)
+        if args.json:
+            print(json.dumps(records, indent=2))
+        else:
+            print(format_study(records, n_particles=args.study_particles,
+                               updates=args.study_updates))
+        return 0
+    records = benchmark(args)
+    if args.json:
+        print(json.dumps(records, indent=2))
+    else:
+        print(format_table(records))
+    return 0

@@ -1,0 +1,291 @@
+"""Run a scenario: grasp, self-identify, write the path; log, plot and summarise.
+
+``ijpf run diagrams/simulation.yaml --scenario write_I_cuboid_truth --out out/I`` or,
+from Python::
+
+    from ijpf_drake.run import run
+    from ijpf_drake.scenario import LoadScenario
+    result = run(scenario=LoadScenario(filename="diagrams/simulation.yaml",
+                                       scenario_name="write_I_cuboid_truth"),
+                 out_dir="out/I")
+    print(result.summary["waypoint_error_mm_mean"])
+
+On the simulated hand the run first acquires the grasp (on its own copy of
+the station, cached per simulation config within a process), copies the
+settled state into the full Diagram, and starts self-identification from the
+goals that hold the grasp. On hardware the Diagram runs in real time from the
+measured motor angles.
+
+What the output folder receives:
+
+- ``summary.json``: ``converged``, ``iterations``, ``waypoints_reached``,
+  ``waypoints_total``, ``waypoint_error_mm_mean`` / ``_std``,
+  ``step_error_mm_mean`` / ``_std`` (x, y, z), ``sim_seconds``,
+  ``wall_seconds``, and more (see :func:`summarise`);
+- ``log.npz``: every signal of :data:`ijpf_drake.diagram.LOGGED_SIGNALS`
+  against time; ``steps.csv`` (one row per control step), ``waypoints.csv``
+  (one row per reached waypoint), ``filter.csv`` (one row per filter update),
+  ``estimate.json`` (the identified inverse Jacobian);
+- ``path.png``: goal path (red) against the POM's path (green), in mm.
+
+The per-step error of a control step is ``|target - POM|`` per axis, with
+the POM measured at the next step, i.e. once the commanded move has
+settled: how well each step reached the goal it was computed for (the
+paper's Table II). The waypoint error is the L2 residual when a waypoint is
+declared reached (Section IV-D).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import json
+import logging
+import time as wall_clock
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.yaml import yaml_dump_typed
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+
+from ijpf_drake.core import metrics
+from ijpf_drake.diagram import BuildHandDiagram, HandDiagram
+from ijpf_drake.scenario import Scenario
+from ijpf_drake.systems.particle_filter import Phase
+
+_logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class RunResult:
+    """What :func:`run` returns: the summary, the handles and the final context."""
+
+    summary: dict
+    handles: HandDiagram
+    simulator: Simulator
+    out_dir: Path | None
+
+
+@functools.lru_cache(maxsize=4)
+def _settled_grasp(simulation_yaml: str, scenario_yaml: str):
+    """(grasp station, its settled context, GraspReport) for one simulation config."""
+    from pydrake.common.yaml import yaml_load_typed
+
+    from ijpf_drake.sim.grasp import AcquireGrasp
+    from ijpf_drake.station import MakeHandStation
+
+    scenario = yaml_load_typed(schema=Scenario, data=scenario_yaml)
+    station = MakeHandStation(scenario)
+    simulator = Simulator(station)
+    report = AcquireGrasp(simulator, station.scene, config=scenario.simulation)
+    if not report.closed:
+        raise RuntimeError(f"the hand did not close on {scenario.simulation.object_name!r} "
+                           f"(tendon tensions {report.tendon_tensions!r} N)")
+    return station, simulator, report
+
+
+def AcquireSettledGrasp(scenario: Scenario):
+    """The settled grasp of ``scenario.simulation``: (station, simulator, GraspReport)."""
+    return _settled_grasp(yaml_dump_typed(scenario.simulation),
+                          yaml_dump_typed(Scenario(simulation=scenario.simulation)))
+
+
+def _phase_name(value: float) -> str:
+    return Phase(int(round(value))).name.lower()
+
+
+def run(*, scenario: Scenario, out_dir=None, meshcat=None, progress: bool = True) -> RunResult:
+    """Builds and runs the Diagram of ``scenario`` (see the module docstring)."""
+    hardware = scenario.station == "hardware"
+    if scenario.station not in ("simulation", "hardware"):
+        raise ValueError(f"station must be 'simulation' or 'hardware', got {scenario.station!r}")
+    started = wall_clock.perf_counter()
+    grasp = None
+    if hardware:
+        handles = BuildHandDiagram(scenario, meshcat=meshcat, hardware=True)
+    else:
+        _, grasp_simulator, grasp = AcquireSettledGrasp(scenario)
+        handles = BuildHandDiagram(scenario, meshcat=meshcat, initial_goals=grasp.motor_goals)
+    simulator = Simulator(handles.diagram)
+    ApplySimulatorConfig(scenario.simulator_config, simulator)
+    context = simulator.get_mutable_context()
+    if grasp is not None:
+        context.SetTime(grasp_simulator.get_context().get_time())
+        handles.station.GetMyMutableContextFromRoot(context).SetStateAndParametersFrom(
+            grasp_simulator.get_context())
+    start_time = context.get_time()
+    try:
+        _advance(handles, simulator, scenario, progress)
+    finally:
+        handles.station.close()
+    wall_seconds = wall_clock.perf_counter() - started
+    summary = summarise(handles, simulator.get_context(), start_time=start_time,
+                        wall_seconds=wall_seconds)
+    if grasp is not None:
+        summary["grasp_motor_goals"] = grasp.motor_goals.tolist()
+    out = None
+    if out_dir is not None:
+        out = Path(out_dir)
+        write_outputs(handles, simulator.get_context(), summary, out)
+    return RunResult(summary=summary, handles=handles, simulator=simulator, out_dir=out)
+
+
+def _advance(handles: HandDiagram, simulator: Simulator, scenario: Scenario, progress: bool):
+    context = simulator.get_mutable_context()
+    controller = handles.controller
+    self_id = handles.self_identification
+    end = context.get_time() + scenario.duration
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(handles.waypoints), unit="waypoint", leave=True)
+    try:
+        while context.get_time() < end - 1e-9:
+            simulator.AdvanceTo(min(end, context.get_time() + 0.1))
+            control = controller.get_state(controller.GetMyContextFromRoot(context))
+            identification = self_id.get_state(self_id.GetMyContextFromRoot(context))
+            if bar is not None:
+                bar.n = len(control.waypoints)
+                bar.set_postfix_str(
+                    f"t={context.get_time():.1f}s phase={identification.phase.name.lower()}"
+                    f"/{control.phase.name.lower()} iter={identification.iterations}")
+                bar.refresh()
+            if control.phase == Phase.DONE or identification.phase == Phase.GAVE_UP:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _step_errors(steps) -> np.ndarray:
+    """|target_k - position_(k+1)| for consecutive steps (see module docstring)."""
+    if len(steps) < 2:
+        return np.zeros((0, 3))
+    targets = np.array([step.target for step in steps[:-1]])
+    reached = np.array([step.position for step in steps[1:]])
+    return metrics.step_errors(targets, reached)
+
+
+def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds: float) -> dict:
+    """The run's ``summary.json`` content (lengths in mm where the key says so)."""
+    control = handles.controller.get_state(handles.controller.GetMyContextFromRoot(context))
+    identification = handles.self_identification.get_state(
+        handles.self_identification.GetMyContextFromRoot(context))
+    converged = identification.phase == Phase.CONVERGED
+    converged_time = (identification.phase_start_time if converged else None)
+    step_error = _step_errors(control.steps)
+    # The last step's settled position closes the final waypoint.
+    residuals = np.array([result.error for result in control.waypoints]).reshape(-1, 3)
+    waypoint_error = metrics.waypoint_errors(residuals) if len(residuals) else np.zeros(0)
+    step_mean, step_std = metrics.mean_std(step_error)
+    waypoint_mean, waypoint_std = metrics.mean_std(waypoint_error)
+    sim_seconds = context.get_time() - start_time
+
+    def mm(values):
+        return [float(v) * 1e3 for v in np.atleast_1d(values)]
+
+    return {
+        "scenario_object": handles.scenario.simulation.object_name,
+        "path": handles.scenario.path.name,
+        "random_seed": handles.scenario.random_seed,
+        "converged": bool(converged),
+        "iterations": int(identification.iterations),
+        "identification_seconds": (None if converged_time is None
+                                   else float(converged_time - start_time)),
+        "waypoints_reached": len(control.waypoints),
+        "waypoints_total": len(handles.waypoints),
+        "completed": bool(control.phase == Phase.DONE
+                          and len(control.waypoints) == len(handles.waypoints)),
+        "control_steps": len(control.steps),
+        "saturated_steps": int(sum(step.saturated for step in control.steps)),
+        "clipped_goals": int(control.clipped_goals),
+        "waypoint_error_mm_mean": mm(waypoint_mean)[0],
+        "waypoint_error_mm_std": mm(waypoint_std)[0],
+        "step_error_mm_mean": mm(step_mean) if step_error.size else [float("nan")] * 3,
+        "step_error_mm_std": mm(step_std) if step_error.size else [float("nan")] * 3,
+        "inverse_jacobian": np.asarray(identification.estimate).tolist(),
+        "sim_seconds": float(sim_seconds),
+        "wall_seconds": float(wall_seconds),
+        "realtime_rate": float(sim_seconds / wall_seconds) if wall_seconds > 0 else None,
+    }
+
+
+def _write_csv(path: Path, header: list[str], rows):
+    with open(path, "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(header)
+        writer.writerows(rows)
+
+
+def write_outputs(handles: HandDiagram, context, summary: dict, out: Path) -> None:
+    """Writes the files listed in the module docstring into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    logs = {}
+    for name, logger in handles.loggers.items():
+        log = logger.FindLog(context)
+        logs[name.replace(".", "_")] = log.data().T.copy()
+        logs[name.replace(".", "_") + "_time"] = log.sample_times().copy()
+    np.savez_compressed(out / "log.npz", waypoints=handles.waypoints, **logs)
+    control = handles.controller.get_state(handles.controller.GetMyContextFromRoot(context))
+    identification = handles.self_identification.get_state(
+        handles.self_identification.GetMyContextFromRoot(context))
+    _write_csv(out / "steps.csv",
+               ["time", "waypoint", "target_x", "target_y", "target_z", "pom_x", "pom_y",
+                "pom_z"] + [f"command_{i}" for i in range(len(handles.station.motor_lower))]
+               + ["saturated"],
+               ([s.time, s.waypoint_index, *s.target, *s.position, *s.command, int(s.saturated)]
+                for s in control.steps))
+    _write_csv(out / "waypoints.csv", ["time", "waypoint", "error_x", "error_y", "error_z",
+                                       "error_norm_mm", "steps"],
+               ([w.time, w.waypoint_index, *w.error, 1e3 * np.linalg.norm(w.error), w.steps]
+                for w in control.waypoints))
+    n_task = handles.prior.n_task
+    _write_csv(out / "filter.csv",
+               ["time", "iteration", "effective_sample_size", "spread", "prediction_error"]
+               + [f"u_{i}" for i in range(handles.prior.n_motors)]
+               + [f"chi_delta_{i}" for i in range(n_task)],
+               ([entry["time"], entry["record"].iteration,
+                 # Baseline estimators have no particles, hence no sample size.
+                 getattr(entry["record"], "effective_sample_size", float("nan")),
+                 entry["record"].spread, entry["record"].prediction_error, *entry["move"],
+                 *entry["chi_delta"]] for entry in identification.history))
+    (out / "estimate.json").write_text(json.dumps({
+        "inverse_jacobian": np.asarray(identification.estimate).tolist(),
+        "task_space": handles.prior.task_space,
+        "units": handles.prior.metadata.units}, indent=2))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot_path(handles, context, out / "path.png", title=(
+        f"{summary['scenario_object']}: {summary['path']} (goal red, POM green)"))
+
+
+def plot_path(handles: HandDiagram, context, filename: Path, *, title: str = "") -> None:
+    """Goal path (red) and the POM's path during control (green), in the path plane, mm."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    control = handles.controller.get_state(handles.controller.GetMyContextFromRoot(context))
+    axes_index = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}[handles.scenario.path.plane]
+    figure, axes = plt.subplots(figsize=(5, 5))
+    if control.anchor is not None:
+        goal = (control.anchor[:3] + handles.waypoints) * 1e3
+        pose_log = handles.loggers["pom.pose"].FindLog(context)
+        phase_log = handles.loggers["controller.phase"].FindLog(context)
+        controlling = phase_log.data()[0] >= Phase.CONTROL
+        actual = pose_log.data()[:3, controlling].T * 1e3
+        a, b = axes_index
+        axes.plot(goal[:, a], goal[:, b], "r.-", label="goal", linewidth=1)
+        axes.plot(actual[:, a], actual[:, b], "g-", label="POM", linewidth=1)
+        if handles.scenario.path.plane == "xy":
+            axes.invert_yaxis()  # image y points down: show the path as the camera sees it
+    axes.set_xlabel(f"{'xyz'[axes_index[0]]} (mm, camera frame)")
+    axes.set_ylabel(f"{'xyz'[axes_index[1]]} (mm, camera frame)")
+    axes.set_aspect("equal", adjustable="datalim")
+    axes.legend(loc="best")
+    axes.set_title(title, fontsize=9)
+    figure.tight_layout()
+    figure.savefig(filename, dpi=120)
+    plt.close(figure)

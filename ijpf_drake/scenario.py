@@ -1,0 +1,204 @@
+"""Typed scenario configuration, loaded from YAML with ``pydrake.common.yaml``.
+
+One :class:`Scenario` holds everything a run needs; the YAML schema *is* the
+dataclasses below (unknown keys are errors). Files in ``diagrams/`` hold named
+scenarios as top-level keys::
+
+    write_I_cuboid_truth:
+      random_seed: 1
+      simulation: {object_name: white_cuboid}
+      pom: !GroundTruthPom {position_noise: 5.0e-5}
+      path: {name: letter_I, size: 0.01}
+
+Load one with :func:`LoadScenario` (``scenario_text`` merges YAML overrides on
+top, as Drake's hardware_sim example does)::
+
+    from ijpf_drake.scenario import LoadScenario
+    scenario = LoadScenario(filename="diagrams/simulation.yaml",
+                            scenario_name="write_I_cuboid_truth",
+                            scenario_text="{filter: {n_particles: 2000}}")
+
+Units are SI: metres, radians, seconds.
+"""
+
+
+import dataclasses
+import os
+from pathlib import Path
+
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.systems.analysis import SimulatorConfig
+
+from ijpf_drake.hardware.camera import UsbCameraConfig
+from ijpf_drake.hardware.dynamixel import DynamixelConfig
+from ijpf_drake.sim import HandSimulationConfig
+
+
+@dataclasses.dataclass
+class FilterConfig:
+    """Options of the core particle filter (see ``core/particle_filter.py``)."""
+
+    n_particles: int = 10_000
+    sigma: float = 0.002
+    # None: the filter's default for the jitter mode (9e-15, the paper's, for
+    # jitter "paper"; a relative spread for "roughened").
+    epsilon: float | None = None
+    patience: int = 3
+    resampling: str = "stratified"
+    likelihood: str = "gaussian"
+    jitter: str = "roughened"
+    min_jitter_relative: float = 1e-3
+    dtype: str = "float32"
+    backend: str = "numba"
+
+
+@dataclasses.dataclass
+class EstimatorConfig:
+    """Which estimator identifies the inverse Jacobian.
+
+    ``name`` is ``"particle_filter"`` (the paper's; options in ``filter``) or a
+    baseline of ``core/estimators.py`` (``"broyden"``, ``"rls"``, ``"kalman"``)
+    whose keyword arguments are ``options``.
+    """
+
+    name: str = "particle_filter"
+    options: dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass
+class ExplorationConfig:
+    """The self-identification state machine (``systems/particle_filter.py``)."""
+
+    amplitude: float = 0.02
+    max_excursion: float = 0.08
+    period: float = 0.01
+    dwell: float = 0.25
+    settle_threshold: float = 2e-5
+    max_wait: float = 1.0
+    max_iterations: int = 40
+
+
+@dataclasses.dataclass
+class ControllerConfig:
+    """The inverse-Jacobian controller (``systems/controller.py``)."""
+
+    tolerance: float = 1e-3
+    max_step: float = 0.03
+    period: float = 0.3
+    max_steps_per_waypoint: int = 30
+
+
+@dataclasses.dataclass
+class GroundTruthPom:
+    """POM from the simulation's true tag pose plus Gaussian noise."""
+
+    position_noise: float = 5e-5
+    rotation_noise: float = 1e-3
+    period: float = 1.0 / 30.0
+    hidden_intervals: list[list[float]] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
+class CameraPom:
+    """POM from AprilTag detection in the palm camera image."""
+
+    family: str = "tag36h11"
+    period: float = 1.0 / 30.0
+    quad_decimate: float = 1.0
+    threads: int = 1
+    tag_id: int = -1  # -1: the id of the simulated object's tag (required on hardware)
+    tag_size: float = 0.0  # 0: the simulated object's tag size (required on hardware)
+
+
+@dataclasses.dataclass
+class PathConfig:
+    """The path written by the POM (``core/paths.py``)."""
+
+    name: str = "letter_I"
+    size: float = 0.01
+    spacing: float = 0.002
+    plane: str = "xy"
+    offset: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+@dataclasses.dataclass
+class HardwareConfig:
+    """The real hand: Dynamixel bus and USB palm camera."""
+
+    dynamixel: DynamixelConfig = dataclasses.field(default_factory=DynamixelConfig)
+    camera: UsbCameraConfig = dataclasses.field(default_factory=UsbCameraConfig)
+
+
+@dataclasses.dataclass
+class Scenario:
+    """Everything one run of the Diagram needs."""
+
+    random_seed: int = 0
+    # "simulation" (the Model O MultibodyPlant) or "hardware" (Dynamixel + USB camera).
+    station: str = "simulation"
+    # The prior over inverse Jacobians (.npz of core/prior.py); package:// or a path.
+    prior_file: str = "package://ijpf_drake/priors/model_o_position.npz"
+    task_space: str = "position"
+    simulation: HandSimulationConfig = dataclasses.field(default_factory=HandSimulationConfig)
+    hardware: HardwareConfig = dataclasses.field(default_factory=HardwareConfig)
+    filter: FilterConfig = dataclasses.field(default_factory=FilterConfig)
+    estimator: EstimatorConfig = dataclasses.field(default_factory=EstimatorConfig)
+    exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
+    controller: ControllerConfig = dataclasses.field(default_factory=ControllerConfig)
+    pom: GroundTruthPom | CameraPom = dataclasses.field(
+        default_factory=GroundTruthPom)
+    path: PathConfig = dataclasses.field(default_factory=PathConfig)
+    simulator_config: SimulatorConfig = dataclasses.field(
+        default_factory=lambda: SimulatorConfig(target_realtime_rate=0.0,
+                                                publish_every_time_step=False))
+    # Longest simulated time of a run (s); the run also stops when the path is done.
+    duration: float = 60.0
+
+
+def LoadScenario(*, filename: "str | os.PathLike | None" = None,
+                 scenario_name: "str | None" = None, scenario_text: str = "{}") -> Scenario:
+    """Loads a :class:`Scenario` from a file (one named scenario of it) plus overrides.
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: the scenario name is not in the file (the known names are
+            listed) or the YAML does not match the schema.
+    """
+    result = Scenario()
+    if filename is not None:
+        path = Path(filename)
+        if not path.is_file():
+            raise FileNotFoundError(f"scenario file {str(path)!r} does not exist")
+        if scenario_name is None:
+            names = scenario_names(path)
+            if len(names) != 1:
+                raise ValueError(
+                    f"{str(path)!r} holds scenarios {names!r}: choose one with scenario_name")
+            scenario_name = names[0]
+        names = scenario_names(path)
+        if scenario_name not in names:
+            raise ValueError(
+                f"scenario {scenario_name!r} is not in {str(path)!r}; it holds {names!r}")
+        try:
+            result = yaml_load_typed(schema=Scenario, filename=str(path),
+                                     child_name=scenario_name, defaults=result)
+        except Exception as error:
+            raise ValueError(
+                f"scenario {scenario_name!r} in {str(path)!r} does not match the schema: "
+                f"{error}") from error
+    try:
+        result = yaml_load_typed(schema=Scenario, data=scenario_text, defaults=result)
+    except Exception as error:
+        raise ValueError(f"scenario overrides {scenario_text!r} do not match the schema: "
+                         f"{error}") from error
+    return result
+
+
+def scenario_names(filename: "str | os.PathLike") -> list[str]:
+    """The top-level scenario names of a YAML file, in file order."""
+    from pydrake.common.yaml import yaml_load
+
+    data = yaml_load(filename=str(filename))
+    if not isinstance(data, dict):
+        raise ValueError(f"{str(filename)!r} must map scenario names to scenarios")
+    return list(data.keys())

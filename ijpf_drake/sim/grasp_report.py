@@ -1,0 +1,240 @@
+"""Grasp quality of the simulated Model O: ``ijpf sim grasp --object NAME [--json]``.
+
+For one object (or ``--object all``) this builds the scene, acquires the grasp
+(:func:`ijpf_drake.sim.grasp.AcquireGrasp`) and measures, in this order:
+
+- the tag: the palm camera's image of the settled grasp is decoded with
+  pupil-apriltags; ``tag_error_mm`` is the detected tag position against the
+  plant's POM, ``tag_in_view`` whether the whole tag (white border included)
+  plus a margin lies in the image;
+- ``drift_mm_per_s``: the POM displacement over ``hold_time`` (10 s) at
+  constant goals divided by that time; ``holds``: the object is still held
+  at the end (POM within ``hold_tolerance_mm`` of where it settled, every
+  tendon still taut); ``realtime_rate``: simulated over wall-clock time of
+  that hold (camera not rendered), a benchmark;
+- the Jacobian: for each motor a goal step of ``+step`` and ``-step`` (rad)
+  from the settled goals, each held ``step_time`` and then returned to the
+  settled goals; column ``i`` of ``jacobian_mm_per_rad`` is the central
+  difference ``(p(+) - p(-)) / (2 step)`` of the POM position (camera frame,
+  mm); ``condition_number`` its 2-norm condition number;
+  ``step_response_mm`` the POM displacement of each ``+step``;
+  ``settling_time_s`` the longest time, over the six steps, after which the
+  POM stays within 5 % of that step's displacement (at least 1 um) of its
+  final value; ``return_error_mm`` the largest POM offset after a
+  ``+step``/return cycle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from ijpf_drake.sim.grasp import AcquireGrasp, FindMotorGoalPort
+from ijpf_drake.sim.model_files import TAG_BLACK_CELLS, TAG_TOTAL_CELLS
+from ijpf_drake.sim.objects import OBJECT_NAMES
+from ijpf_drake.sim.pom import CalcPomPoseInCamera, DetectTagPose, ProjectTagCorners
+from ijpf_drake.sim.scene import (
+    CAMERA_INTRINSICS,
+    AddModelOScene,
+    CalcTendonTensions,
+    ExportModelOScenePorts,
+    HandSimulationConfig,
+)
+
+_SAMPLE_PERIOD = 0.004
+
+
+@dataclasses.dataclass
+class GraspQuality:
+    """One object's measurements (see the module docstring); units in the names."""
+
+    object: str
+    holds: bool
+    drift_mm_per_s: float
+    jacobian_mm_per_rad: list
+    condition_number: float
+    step_response_mm: list
+    return_error_mm: float
+    settling_time_s: float
+    tag_detected: bool
+    tag_in_view: bool
+    tag_error_mm: float | None
+    realtime_rate: float
+    motor_goals_rad: list
+    tendon_tensions_n: list
+    release_displacement_mm: float
+
+
+def _position_mm(scene, context) -> np.ndarray:
+    return 1e3 * CalcPomPoseInCamera(scene, context)[:3]
+
+
+def _run_step(simulator, scene, port, context, goals, duration):
+    """Holds ``goals`` for ``duration``; returns (times, POM positions in mm)."""
+    _fix(port, scene, context, goals)
+    start = context.get_time()
+    times, positions = [0.0], [_position_mm(scene, context)]
+    steps = int(round(duration / _SAMPLE_PERIOD))
+    for k in range(1, steps + 1):
+        simulator.AdvanceTo(start + k * _SAMPLE_PERIOD)
+        times.append(k * _SAMPLE_PERIOD)
+        positions.append(_position_mm(scene, context))
+    return np.array(times), np.array(positions)
+
+
+def _fix(port, scene, context, goals):
+    if port.get_system() is scene.servo:
+        port.FixValue(scene.servo.GetMyMutableContextFromRoot(context), goals)
+    else:
+        port.FixValue(context, goals)
+
+
+def _settling_time(times: np.ndarray, positions: np.ndarray) -> float:
+    final = positions[-1]
+    size = np.linalg.norm(final - positions[0])
+    band = max(0.05 * size, 1e-3)
+    outside = np.nonzero(np.linalg.norm(positions - final, axis=1) > band)[0]
+    return 0.0 if outside.size == 0 else float(times[min(outside[-1] + 1, len(times) - 1)])
+
+
+def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None = None,
+                        hold_time: float = 10.0, step: float = 0.02, step_time: float = 0.4,
+                        hold_tolerance_mm: float = 5.0) -> GraspQuality:
+    """Builds, grasps and measures ``object_name`` (see the module docstring)."""
+    if config is None:
+        config = HandSimulationConfig()
+    config = dataclasses.replace(config, object_name=object_name, camera_enabled=True)
+    builder = DiagramBuilder()
+    scene = AddModelOScene(builder, config=config)
+    ExportModelOScenePorts(builder, scene)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    grasp = AcquireGrasp(simulator, scene, config=config)
+    port = FindMotorGoalPort(simulator, scene)
+    goals = grasp.motor_goals
+
+    # The tag in the settled grasp.
+    truth = CalcPomPoseInCamera(scene, context)
+    image = scene.rgb_image_output.Eval(scene.camera.GetMyContextFromRoot(context))
+    spec = scene.object_spec
+    seen = DetectTagPose(image, tag_id=spec.tag_id, tag_size_m=spec.tag_size_m,
+                         intrinsics=CAMERA_INTRINSICS)
+    corners = ProjectTagCorners(
+        truth, full_edge_m=spec.tag_size_m * TAG_TOTAL_CELLS / TAG_BLACK_CELLS,
+        intrinsics=CAMERA_INTRINSICS)
+    margin = 10.0
+    in_view = bool(np.all(corners[:, 0] > margin)
+                   and np.all(corners[:, 0] < CAMERA_INTRINSICS.width - margin)
+                   and np.all(corners[:, 1] > margin)
+                   and np.all(corners[:, 1] < CAMERA_INTRINSICS.height - margin))
+    tag_error = None if seen is None else 1e3 * float(np.linalg.norm(seen[:3] - truth[:3]))
+
+    # Hold at constant goals.
+    start = _position_mm(scene, context)
+    wall = time.perf_counter()
+    simulator.AdvanceTo(context.get_time() + hold_time)
+    wall = time.perf_counter() - wall
+    end = _position_mm(scene, context)
+    drift = float(np.linalg.norm(end - start)) / hold_time
+    plant_context = scene.plant.GetMyContextFromRoot(context)
+    holds = bool(np.linalg.norm(end - start) < hold_tolerance_mm
+                 and np.all(CalcTendonTensions(scene, plant_context) > 0.0))
+
+    # Motor steps.
+    num_motors = goals.size
+    jacobian = np.zeros((3, num_motors))
+    step_response = []
+    settling, returns = 0.0, 0.0
+    for motor in range(num_motors):
+        delta = np.zeros(num_motors)
+        delta[motor] = step
+        ends = {}
+        for sign in (+1.0, -1.0):
+            base = _position_mm(scene, context)
+            times, positions = _run_step(simulator, scene, port, context,
+                                         goals + sign * delta, step_time)
+            ends[sign] = positions[-1]
+            settling = max(settling, _settling_time(times, positions))
+            if sign > 0:
+                step_response.append(float(np.linalg.norm(positions[-1] - base)))
+            times, positions = _run_step(simulator, scene, port, context, goals, step_time)
+            settling = max(settling, _settling_time(times, positions))
+            if sign > 0:
+                returns = max(returns, float(np.linalg.norm(positions[-1] - base)))
+        jacobian[:, motor] = (ends[+1.0] - ends[-1.0]) / (2.0 * step)
+
+    return GraspQuality(
+        object=object_name,
+        holds=holds,
+        drift_mm_per_s=drift,
+        jacobian_mm_per_rad=jacobian.tolist(),
+        condition_number=float(np.linalg.cond(jacobian)),
+        step_response_mm=step_response,
+        return_error_mm=returns,
+        settling_time_s=settling,
+        tag_detected=seen is not None,
+        tag_in_view=in_view,
+        tag_error_mm=tag_error,
+        realtime_rate=hold_time / wall,
+        motor_goals_rad=goals.tolist(),
+        tendon_tensions_n=grasp.tendon_tensions.tolist(),
+        release_displacement_mm=grasp.release_displacement_mm,
+    )
+
+
+def FormatTable(results: list[GraspQuality]) -> str:
+    """A Markdown table of the results."""
+    header = ("| object | holds | drift mm/s | cond | step mm (min-max) | return mm | "
+              "settle s | tag err mm | RT rate |")
+    lines = [header, "|" + " --- |" * 9]
+    for r in results:
+        tag = "not found" if r.tag_error_mm is None else f"{r.tag_error_mm:.3f}"
+        lines.append(
+            f"| {r.object} | {r.holds} | {r.drift_mm_per_s:.4f} | {r.condition_number:.1f} | "
+            f"{min(r.step_response_mm):.3f}-{max(r.step_response_mm):.3f} | "
+            f"{r.return_error_mm:.4f} | {r.settling_time_s:.3f} | {tag} | "
+            f"{r.realtime_rate:.2f} |")
+    return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The command's options."""
+    parser.add_argument("--object", default="white_cuboid",
+                        help=f"one of {', '.join(OBJECT_NAMES)}, or all")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    parser.add_argument("--hold_time", type=float, default=10.0,
+                        help="seconds at constant goals for drift and holding (default 10)")
+    parser.add_argument("--step", type=float, default=0.02,
+                        help="motor step for the Jacobian (rad, default 0.02)")
+    defaults = HandSimulationConfig()
+    parser.add_argument("--time_step", type=float, default=defaults.time_step,
+                        help=f"plant time step (s, default {defaults.time_step})")
+    parser.add_argument("--contact_model", default=defaults.contact_model,
+                        help=f"plant contact model (default {defaults.contact_model})")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Runs the report; returns 0."""
+    if args.object == "all":
+        names = OBJECT_NAMES
+    elif args.object in OBJECT_NAMES:
+        names = (args.object,)
+    else:
+        raise SystemExit(f"unknown object {args.object!r}; expected one of "
+                         f"{list(OBJECT_NAMES) + ['all']}")
+    config = HandSimulationConfig(time_step=args.time_step, contact_model=args.contact_model)
+    results = [MeasureGraspQuality(name, config=config, hold_time=args.hold_time, step=args.step)
+               for name in names]
+    if args.json:
+        payload = [dataclasses.asdict(r) for r in results]
+        print(json.dumps(payload if args.object == "all" else payload[0], indent=2))
+    else:
+        print(FormatTable(results))
+    return 0

@@ -1,0 +1,327 @@
+"""Every geometric and physical parameter of the simulated Model O and its objects.
+
+This module is the single source of the numbers behind ``models/``: the
+generator ``scripts/generate_models.py`` writes ``models/model_o/model_o.sdf``
+and ``models/objects/*`` from the frozen dataclasses below, and the scene
+builder (:mod:`ijpf_drake.sim.scene`) reads the motor and camera values from
+here too. Each value names its source: ``MODEL_O.md`` (public facts collected
+from the open-source Yale OpenHand CAD, the ROBOTIS data sheet and a published
+C920 calibration) or ``assumed: why``. Units are SI (m, kg, rad, s, N).
+
+Hand frame ``H`` (the ``palm`` body frame): origin at the centre of the palm's
+inner face, ``+z`` out of the palm towards the fingers (the palm camera's view
+direction), ``+x`` from the left finger towards the right finger, ``+y`` from
+the thumb towards the two swivelling fingers.
+
+What "45 degrees abduction" means here: at abduction 0 the flexion planes of
+the right and left fingers are parallel (both curl straight towards the thumb,
+along ``-y``); abduction ``phi`` swivels each finger base about its own axis
+parallel to ``z`` by ``phi`` in opposite directions so that both curl inwards
+(toe-in), the right finger's closing direction becoming
+``(-sin phi, -cos phi, 0)`` and the left's ``(+sin phi, -cos phi, 0)``. At
+90 degrees the two fingers would face each other. The abduction motor is held,
+so the swivel is a fixed joint at :attr:`HandParameters.abduction_rad`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+
+@dataclasses.dataclass(frozen=True)
+class FingerGeometry:
+    """One pin-pin finger (the thumb and the two swivelling fingers are identical).
+
+    Args:
+        proximal_length: pivot to pivot (MODEL_O.md: about 62.5 mm).
+        distal_length: pivot to tip (MODEL_O.md: about 48 mm).
+        link_width: along the joint axis (MODEL_O.md: 16 mm).
+        link_thickness: normal to the flexion plane's link axis (assumed: 12 mm,
+            a printed link with a tendon channel).
+        pivot_height: proximal pivot above the palm face (assumed: 12 mm, the
+            finger base bracket).
+        pad_thickness: how far the soft fingertip pad (half an ellipsoid)
+            stands out of the distal link's inner face (assumed: 4 mm;
+            MODEL_O.md: soft durometer-30 fingertips).
+        pad_length: pad extent along the distal link, ending at its tip
+            (assumed: 34 mm).
+        pad_tip_overhang: how far the pad covers the tip beyond the rigid
+            link (assumed: 6 mm; the rigid link ends there so that only the
+            soft pad touches at the tip).
+        distal_collision_inset: the rigid distal collision box is this much
+            narrower on each side and set back from the inner face (assumed:
+            3 mm; the printed link's chamfered edges behind the pad).
+        proximal_mass, distal_mass: (assumed: printed link plus bearing, pins,
+            pad; 25 g and 20 g).
+    """
+
+    proximal_length: float = 0.0625
+    distal_length: float = 0.048
+    link_width: float = 0.016
+    link_thickness: float = 0.012
+    pivot_height: float = 0.012
+    pad_thickness: float = 0.004
+    pad_length: float = 0.034
+    pad_tip_overhang: float = 0.006
+    distal_collision_inset: float = 0.003
+    proximal_mass: float = 0.025
+    distal_mass: float = 0.020
+
+
+@dataclasses.dataclass(frozen=True)
+class JointParameters:
+    """Joint ranges, springs and damping of one finger (not public: all assumed).
+
+    Angles are flexion (closing) angles; 0 is the straight, open finger.
+
+    Args:
+        proximal_lower, proximal_upper: proximal range (assumed: 0 to 100 deg).
+        distal_lower, distal_upper: distal range (assumed: 0 to 100 deg).
+        proximal_stiffness: torsion spring (assumed: 0.10 N m/rad).
+        distal_stiffness: extension spring acting at the distal joint; 1.6 times
+            the proximal one (assumed; the prototype's ratio that closes the
+            finger proximal-first with the 2:1 pulleys below).
+        proximal_spring_reference, distal_spring_reference: spring rest angles
+            below the lower limit, i.e. a preload that holds the open finger on
+            its stop (assumed: -0.3 rad).
+        proximal_damping, distal_damping: joint viscous damping (assumed:
+            0.004 and 0.003 N m s/rad, settles a 0.02 rad motor step in well
+            under 0.3 s).
+    """
+
+    proximal_lower: float = 0.0
+    proximal_upper: float = math.radians(100.0)
+    distal_lower: float = 0.0
+    distal_upper: float = math.radians(100.0)
+    proximal_stiffness: float = 0.10
+    distal_stiffness: float = 0.16
+    proximal_spring_reference: float = -0.1
+    distal_spring_reference: float = -0.1
+    proximal_damping: float = 0.004
+    distal_damping: float = 0.003
+
+
+@dataclasses.dataclass(frozen=True)
+class TendonParameters:
+    """The tendon of one finger: tension = k max(0, r_m theta_m - (r_1 q_1 + r_2 q_2)).
+
+    Args:
+        motor_spool_radius: r_m (assumed: 6 mm, so that a full close of about
+            4 rad uses most of the driver's 0.7-turn finger range, MODEL_O.md).
+        proximal_pulley_radius: r_1 (assumed: 10 mm).
+        distal_pulley_radius: r_2 (assumed: 5 mm; r_1 / r_2 = 2, the
+            prototype's ratio for clean fingertip grasps).
+        stiffness: tendon stiffness k (assumed: 2e4 N/m, a braided line plus
+            spool and routing compliance).
+        damping: tendon damping (assumed: 20 N s/m).
+    """
+
+    motor_spool_radius: float = 0.006
+    proximal_pulley_radius: float = 0.010
+    distal_pulley_radius: float = 0.005
+    stiffness: float = 2.0e4
+    damping: float = 20.0
+
+
+@dataclasses.dataclass(frozen=True)
+class MotorParameters:
+    """A Dynamixel XM430-W350 in position mode.
+
+    Args:
+        stall_torque: effort limit of the servo (MODEL_O.md: about 4.1 N m).
+        no_load_speed: speed limit of the goal profile (MODEL_O.md: 46 rpm).
+        rotor_inertia: reflected rotor and gear inertia at the horn (assumed:
+            2e-5 kg m^2).
+        position_gain, velocity_gain: the servo's PD gains at the horn
+            (assumed: 20 N m/rad, 0.4 N m s/rad; a stiff servo that still
+            settles the motor in about 20 ms).
+        goal_lower, goal_upper: accepted goal angles (MODEL_O.md: the driver's
+            finger range is 0.7 of a turn from its minimum).
+    """
+
+    stall_torque: float = 4.1
+    no_load_speed: float = 46.0 * 2.0 * math.pi / 60.0
+    rotor_inertia: float = 2.0e-5
+    position_gain: float = 20.0
+    velocity_gain: float = 0.4
+    goal_lower: float = 0.0
+    goal_upper: float = 0.7 * 2.0 * math.pi
+
+
+@dataclasses.dataclass(frozen=True)
+class ContactParameters:
+    """Contact properties of the hand.
+
+    Args:
+        pad_hydroelastic_modulus: soft fingertip (assumed: 1 MPa, a durometer
+            30 Shore A elastomer is 1 to 2 MPa).
+        pad_hunt_crossley_dissipation: (assumed: 5 s/m, a lossy elastomer).
+        pad_mesh_resolution: hydroelastic mesh resolution hint of the pads
+            (assumed: 1.5 mm; a fine pad mesh spreads a contact over many
+            quadrature points, which is what keeps SAP's regularised friction
+            from creeping).
+        pad_friction: (assumed: 1.0, rubber on printed plastic).
+        link_friction: bare printed finger links and palm (assumed: 0.4).
+    """
+
+    pad_hydroelastic_modulus: float = 1.0e6
+    pad_hunt_crossley_dissipation: float = 5.0
+    pad_mesh_resolution: float = 0.008
+    pad_friction: float = 1.0
+    link_friction: float = 0.4
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraParameters:
+    """The palm camera: a Logitech C920 at 640 x 480 (MODEL_O.md calibration).
+
+    Args:
+        width, height, fx, fy, cx, cy: the published 640 x 480 calibration.
+        position_in_palm: the optical centre in the palm frame (assumed: at
+            the palm centre, 1 mm in front of the palm face, looking along +z).
+        near, far: clipping range (assumed: 5 mm to 0.5 m).
+    """
+
+    width: int = 640
+    height: int = 480
+    fx: float = 622.0
+    fy: float = 622.0
+    cx: float = 319.8
+    cy: float = 241.3
+    position_in_palm: tuple[float, float, float] = (0.0, 0.0, 0.001)
+    near: float = 0.005
+    far: float = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class HandParameters:
+    """The whole hand.
+
+    Args:
+        palm_size: palm plate x, y, thickness (MODEL_O.md: 99 x 129 mm plate;
+            thickness assumed 10 mm). The long side is along y.
+        palm_mass: (assumed: 0.35 kg, the plate; the hand is welded to the
+            world so this only matters for completeness).
+        right_base, left_base: proximal pivot centres of the swivelling
+            fingers in the palm plane (MODEL_O.md: x = +/-26 mm; y assumed
+            +35 mm so that the thumb is 70 mm away).
+        thumb_base: (MODEL_O.md: opposite, about 70 mm from the fingers).
+        abduction_rad: the held abduction angle (the paper: 45 degrees; see
+            the module docstring for its meaning).
+        spool_offset: where the motor spools sit, behind the palm (assumed).
+    """
+
+    palm_size: tuple[float, float, float] = (0.099, 0.129, 0.010)
+    palm_mass: float = 0.35
+    right_base: tuple[float, float] = (0.026, 0.035)
+    left_base: tuple[float, float] = (-0.026, 0.035)
+    thumb_base: tuple[float, float] = (0.0, -0.035)
+    abduction_rad: float = math.radians(45.0)
+    spool_offset: float = -0.030
+    finger: FingerGeometry = FingerGeometry()
+    joints: JointParameters = JointParameters()
+    tendon: TendonParameters = TendonParameters()
+    motor: MotorParameters = MotorParameters()
+    contact: ContactParameters = ContactParameters()
+    camera: CameraParameters = CameraParameters()
+
+    def finger_closing_directions(self) -> dict[str, tuple[float, float]]:
+        """The in-palm closing direction of each finger, keyed right, left, thumb."""
+        s, c = math.sin(self.abduction_rad), math.cos(self.abduction_rad)
+        return {"right": (-s, -c), "left": (s, -c), "thumb": (0.0, 1.0)}
+
+    def finger_bases(self) -> dict[str, tuple[float, float]]:
+        """The proximal pivot centre of each finger in the palm plane, keyed right, left, thumb."""
+        return {"right": self.right_base, "left": self.left_base, "thumb": self.thumb_base}
+
+
+#: Finger order of the motor goal/measured ports: the real hand's motor order
+#: [abduction, right, left, thumb] (MODEL_O.md) without the held abduction.
+FINGER_NAMES: tuple[str, str, str] = ("right", "left", "thumb")
+
+MODEL_O = HandParameters()
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectParameters:
+    """One of the paper's objects.
+
+    The object frame ``O`` has its origin at the object's centre, ``-z`` is the
+    face that looks at the palm camera (the tag face), ``x`` and ``y`` parallel
+    to the hand's ``x`` and ``y`` in the grasp. The POM frame (tag centre) has
+    the AprilTag convention of pupil-apriltags: ``x`` right and ``y`` down in
+    the tag image, ``z`` into the tag (here parallel to the object's ``+z``).
+
+    Args:
+        name: the object's name.
+        shape: "box", "cylinder", "ellipse_prism", "hexagon_prism",
+            "triangle_prism", "pear" or "brush".
+        size: the shape's dimensions (m); meaning per shape in the generator.
+        mass: (assumed per object: a printed or wooden object of that size).
+        color: RGBA diffuse colour (the paper's colour names).
+        tag_id: the tag36h11 id (assumed: 0 to 7 in the paper's order).
+        tag_size: edge of the tag's black square (assumed: fits the tag face
+            and stays in the camera view, see ``tag_in_view`` tests).
+        tag_offset: the tag centre's offset in the object's x, y (m) (the
+            pear: 17 mm along its long axis, the paper).
+        tag_face_z: the tag face height in the object frame (m, negative: the
+            face towards the palm).
+        grasp_height: the object centre's height above the palm face at the
+            start of the grasp (assumed per object: the fingertip pads reach
+            its sides).
+        grasp_y: the object centre's y in the hand frame at the start of the
+            grasp (assumed: between the thumb and the fingers).
+        friction: (assumed: printed plastic 0.6, wood 0.5).
+    """
+
+    name: str
+    shape: str
+    size: tuple[float, ...]
+    mass: float
+    color: tuple[float, float, float, float]
+    tag_id: int
+    tag_size: float
+    tag_face_z: float
+    grasp_height: float
+    tag_offset: tuple[float, float] = (0.0, 0.0)
+    grasp_y: float = 0.0
+    friction: float = 0.6
+
+
+#: The paper's eight objects (Fig. 3b and Sec. IV); sizes in the paper where
+#: given (cuboid, cylinder, oval, hexagon, pear), plausible otherwise.
+OBJECTS: tuple[ObjectParameters, ...] = (
+    ObjectParameters(
+        name="white_cuboid", shape="box", size=(0.050, 0.038, 0.075), mass=0.060,
+        color=(0.92, 0.92, 0.90, 1.0), tag_id=0, tag_size=0.016,
+        tag_face_z=-0.0375, grasp_height=0.085),
+    ObjectParameters(
+        name="yellow_cylinder", shape="cylinder", size=(0.025, 0.077), mass=0.070,
+        color=(0.95, 0.80, 0.10, 1.0), tag_id=1, tag_size=0.016,
+        tag_face_z=-0.0385, grasp_height=0.085),
+    ObjectParameters(
+        name="blue_oval", shape="ellipse_prism", size=(0.0225, 0.016, 0.040), mass=0.025,
+        color=(0.15, 0.30, 0.85, 1.0), tag_id=2, tag_size=0.016,
+        tag_face_z=-0.020, grasp_height=0.090),
+    ObjectParameters(
+        name="red_hexagon", shape="hexagon_prism", size=(0.021, 0.040), mass=0.030,
+        color=(0.85, 0.12, 0.10, 1.0), tag_id=3, tag_size=0.016,
+        tag_face_z=-0.020, grasp_height=0.090),
+    ObjectParameters(
+        name="yellow_pear", shape="pear", size=(0.060, 0.019), mass=0.040,
+        color=(0.95, 0.85, 0.20, 1.0), tag_id=4, tag_size=0.012,
+        tag_face_z=-0.0195, grasp_height=0.090, tag_offset=(0.017, 0.0)),
+    ObjectParameters(
+        name="green_cube", shape="box", size=(0.040, 0.040, 0.040), mass=0.035,
+        color=(0.15, 0.70, 0.25, 1.0), tag_id=5, tag_size=0.016,
+        tag_face_z=-0.020, grasp_height=0.090),
+    ObjectParameters(
+        name="blue_prism", shape="triangle_prism", size=(0.046, 0.040), mass=0.030,
+        color=(0.20, 0.40, 0.90, 1.0), tag_id=6, tag_size=0.012,
+        tag_face_z=-0.020, grasp_height=0.090),
+    ObjectParameters(
+        name="brush", shape="brush", size=(0.030, 0.024, 0.070, 0.045, 0.036, 0.016),
+        mass=0.055, color=(0.45, 0.28, 0.12, 1.0), tag_id=7, tag_size=0.016,
+        tag_face_z=-0.035, grasp_height=0.080, friction=0.5),
+)

@@ -1,0 +1,124 @@
+"""The POM pose: ground truth from the plant, and AprilTag detection in an image.
+
+Both return the project's pose 7-vector ``[x, y, z, qw, qx, qy, qz]`` (m) of
+the POM frame (the tag centre) expressed in the palm camera's optical frame
+(``x`` right, ``y`` down, ``z`` forward). The POM frame is oriented like the
+tag frame that pupil-apriltags reports (``pose_R``, ``pose_t``: ``x`` right,
+``y`` down in the upright tag image, ``z`` into the tag), so a detection and
+the truth are directly comparable::
+
+    truth = CalcPomPoseInCamera(scene, root_context)
+    image = scene.rgb_image_output.Eval(camera_context)
+    seen = DetectTagPose(image, tag_id=spec.tag_id, tag_size_m=spec.tag_size_m,
+                         intrinsics=CAMERA_INTRINSICS)
+    error_mm = 1e3 * np.linalg.norm(seen[:3] - truth[:3])
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+from pydrake.common.eigen_geometry import Quaternion
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import Context
+from pydrake.systems.sensors import ImageRgba8U
+
+from ijpf_drake.sim.scene import CameraIntrinsics, ModelOScene
+
+#: Drake's image coordinates put the top-left pixel's corner at (0, 0); the
+#: detector's put that pixel's centre there. The detector's principal point is
+#: the Drake one shifted by this much (pixels).
+DRAKE_TO_DETECTOR_PIXEL_OFFSET = -0.5
+
+
+def PoseToVector(X: RigidTransform) -> np.ndarray:
+    """``[x, y, z, qw, qx, qy, qz]`` of ``X`` (quaternion with ``qw >= 0``)."""
+    q = X.rotation().ToQuaternion()
+    quaternion = np.array([q.w(), q.x(), q.y(), q.z()])
+    if quaternion[0] < 0.0:
+        quaternion = -quaternion
+    return np.concatenate([X.translation(), quaternion])
+
+
+def VectorToPose(pose: np.ndarray) -> RigidTransform:
+    """The inverse of :func:`PoseToVector` (the quaternion is normalised)."""
+    pose = np.asarray(pose, dtype=float)
+    if pose.shape != (7,) or not np.all(np.isfinite(pose)):
+        raise ValueError(f"pose {pose!r} is not a finite 7-vector [x, y, z, qw, qx, qy, qz]")
+    quaternion = pose[3:] / np.linalg.norm(pose[3:])
+    return RigidTransform(Quaternion(quaternion), pose[:3])
+
+
+def CalcPomPoseInCamera(scene: ModelOScene, root_context: Context) -> np.ndarray:
+    """The true POM pose in the camera's optical frame, ``[x, y, z, qw, qx, qy, qz]``."""
+    plant_context = scene.plant.GetMyContextFromRoot(root_context)
+    X_CP = scene.plant.CalcRelativeTransform(plant_context, scene.camera_frame, scene.pom_frame)
+    return PoseToVector(X_CP)
+
+
+@functools.lru_cache(maxsize=1)
+def _detector():
+    from pupil_apriltags import Detector
+
+    return Detector(families="tag36h11", nthreads=1, quad_decimate=1.0, refine_edges=True)
+
+
+def _grey(image) -> np.ndarray:
+    if isinstance(image, ImageRgba8U):
+        array = np.asarray(image.data)
+    else:
+        array = np.asarray(image)
+    if array.ndim == 2:
+        grey = array
+    elif array.ndim == 3 and array.shape[2] in (3, 4):
+        rgb = array[:, :, :3].astype(np.float32)
+        grey = rgb @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+    else:
+        raise ValueError(f"image of shape {array.shape!r} is neither grey (H, W) nor "
+                         "RGB(A) (H, W, 3 or 4)")
+    return np.ascontiguousarray(np.clip(grey, 0, 255).astype(np.uint8))
+
+
+def DetectTagPose(image, *, tag_id: int, tag_size_m: float,
+                  intrinsics: CameraIntrinsics) -> np.ndarray | None:
+    """Detects tag36h11 ``tag_id`` in ``image`` and returns its pose in the camera frame.
+
+    Args:
+        image: an ``ImageRgba8U`` or an array (H x W grey, or H x W x 3/4 RGB(A)).
+        tag_id: the tag to find.
+        tag_size_m: edge of its black square (m).
+        intrinsics: the camera (Drake pixel convention, see
+            :data:`DRAKE_TO_DETECTOR_PIXEL_OFFSET`).
+
+    Returns:
+        ``[x, y, z, qw, qx, qy, qz]`` of the tag frame (pupil-apriltags
+        convention, as the POM frame) in the camera frame, or None when the
+        tag is not found.
+    """
+    if not tag_size_m > 0.0:
+        raise ValueError(f"tag_size_m {tag_size_m!r} must be positive")
+    grey = _grey(image)
+    camera_params = (intrinsics.fx, intrinsics.fy,
+                     intrinsics.cx + DRAKE_TO_DETECTOR_PIXEL_OFFSET,
+                     intrinsics.cy + DRAKE_TO_DETECTOR_PIXEL_OFFSET)
+    detections = _detector().detect(grey, estimate_tag_pose=True, camera_params=camera_params,
+                                    tag_size=tag_size_m)
+    for detection in detections:
+        if detection.tag_id == tag_id:
+            R = RotationMatrix.ProjectToRotationMatrix(np.asarray(detection.pose_R))
+            return PoseToVector(RigidTransform(R, np.asarray(detection.pose_t).reshape(3)))
+    return None
+
+
+def ProjectTagCorners(pose: np.ndarray, *, full_edge_m: float,
+                      intrinsics: CameraIntrinsics) -> np.ndarray:
+    """Pixel coordinates (4 x 2, Drake convention) of a square of edge ``full_edge_m``
+    centred on the tag frame ``pose`` (e.g. the tag with its white border)."""
+    X_CT = VectorToPose(pose)
+    half = full_edge_m / 2
+    corners = np.array([[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]])
+    points = np.array([X_CT.multiply(corner) for corner in corners])
+    u = intrinsics.fx * points[:, 0] / points[:, 2] + intrinsics.cx
+    v = intrinsics.fy * points[:, 1] / points[:, 2] + intrinsics.cy
+    return np.stack([u, v], axis=1)

@@ -1,0 +1,450 @@
+"""The simulated Model O: plant, scene graph, motors and tendons, palm camera.
+
+Recommended use::
+
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from ijpf_drake.sim import (AcquireGrasp, AddModelOScene, ExportModelOScenePorts,
+                                HandSimulationConfig)
+
+    config = HandSimulationConfig(object_name="yellow_pear")
+    builder = DiagramBuilder()
+    scene = AddModelOScene(builder, config=config)
+    ExportModelOScenePorts(builder, scene)        # hand.position, hand.position_measured, ...
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    grasp = AcquireGrasp(simulator, scene, config=config)
+    # Continue from the settled grasp; goals are absolute, so command offsets:
+    diagram.GetInputPort("hand.position").FixValue(
+        simulator.get_mutable_context(), grasp.motor_goals + [0.02, 0.0, 0.0])
+
+The model (numbers in :mod:`ijpf_drake.sim.model_o_parameters`, files in
+``models/``): the palm is welded to the world facing down (gravity pulls the
+object out of the grasp, along the fingers, as on a hand mounted above a
+work surface); each finger is a proximal and a distal link on revolute joints
+with limits, joint springs (``RevoluteSpring`` from the SDF) and damping, and
+a compliant-hydroelastic fingertip pad; each object is rigid-hydroelastic.
+
+Motors and tendons, and why this way. Each finger's motor is a revolute
+"spool" joint in the plant with the servo's rotor inertia, driven by a
+``JointActuator`` with PD gains (the plant's implicit PD: the plant's
+``desired_state`` input, the servo's torque limit as the effort limit, so the
+stall torque caps tendon tension times spool radius), and its tendon is a
+``drake:tendon_constraint`` on ``l = r_m theta_m - r_1 q_1 - r_2 q_2 <= 0``
+with finite stiffness and damping: tension = k max(0, l) (plus damping), a
+unilateral, compliant SAP constraint. All of the stiff parts (servo gains,
+tendon, contact) are therefore solved implicitly by SAP in the same step, so
+a stiff tendon is stable at a 2 ms step; an explicit tendon-force LeafSystem
+through the applied-force input would need a much smaller step for the same
+stiffness. The Dynamixel's speed limit (46 rpm) is a goal profile: the
+:class:`MotorServo` system moves its setpoint towards the goal at most that
+fast (discrete state, updated every plant step) and feeds the plant's desired
+state (setpoint and its rate).
+
+Contact and time step (defaults of :class:`HandSimulationConfig`): SAP with
+hydroelastic contact (point contact where no hydroelastic pair exists, e.g.
+the bare finger links) at a 2 ms step. Point contact crept about 0.2 mm/s
+under gravity (SAP's regularised friction creeps in proportion to the step),
+hydroelastic contact spreads each contact over many quadrature points and
+crept one to two orders of magnitude less; the measured rates are in the
+README table (``ijpf sim grasp --object all``).
+
+Ports. ``motor_goal_input`` (``hand.position`` when exported): motor goal
+angles in rad, ``[right, left, thumb]`` (the real hand's motor order without
+the held abduction motor), each within :data:`MOTOR_GOAL_LOWER` ..
+:data:`MOTOR_GOAL_UPPER` (a goal outside raises ``ValueError`` in the servo's
+update). ``motor_measured_output`` (``hand.position_measured``): the spool
+angles in rad. ``rgb_image_output`` (``camera.rgb_image``): the palm camera's
+``ImageRgba8U`` (rendered when evaluated).
+
+The object starts at its grasp pose held by a weld constraint to the palm
+(active in the default context; :func:`ijpf_drake.sim.grasp.AcquireGrasp`
+closes the fingers, then deactivates it).
+"""
+
+
+import dataclasses
+import math
+
+import numpy as np
+from pydrake.geometry import (
+    ClippingRange,
+    ColorRenderCamera,
+    DepthRange,
+    DepthRenderCamera,
+    MakeRenderEngineVtk,
+    RenderCameraCore,
+    RenderEngineVtkParams,
+    SceneGraph,
+)
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import (
+    AddMultibodyPlant,
+    MultibodyPlant,
+    MultibodyPlantConfig,
+)
+from pydrake.multibody.tree import (
+    Frame,
+    ModelInstanceIndex,
+    MultibodyConstraintId,
+    RigidBody,
+)
+from pydrake.systems.framework import (
+    Context,
+    DiagramBuilder,
+    DiscreteValues,
+    InputPort,
+    LeafSystem,
+    OutputPort,
+)
+from pydrake.systems.primitives import MatrixGain
+from pydrake.systems.sensors import CameraInfo, RgbdSensor
+
+from ijpf_drake.sim.model_o_parameters import FINGER_NAMES, MODEL_O
+from ijpf_drake.sim.objects import MODELS_DIR, ObjectSpec, get_object
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics of the palm camera (pixels)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+#: The Logitech C920 at 640 x 480 (MODEL_O.md).
+CAMERA_INTRINSICS = CameraIntrinsics(
+    width=MODEL_O.camera.width, height=MODEL_O.camera.height, fx=MODEL_O.camera.fx,
+    fy=MODEL_O.camera.fy, cx=MODEL_O.camera.cx, cy=MODEL_O.camera.cy)
+
+#: Accepted motor goal angles (rad), per motor [right, left, thumb].
+MOTOR_GOAL_LOWER = np.full(len(FINGER_NAMES), MODEL_O.motor.goal_lower)
+MOTOR_GOAL_UPPER = np.full(len(FINGER_NAMES), MODEL_O.motor.goal_upper)
+
+#: The motor speed limit of the goal profile (rad/s; XM430-W350, 46 rpm).
+MOTOR_MAX_SPEED = MODEL_O.motor.no_load_speed
+
+_RENDERER_NAME = "ijpf_vtk"
+_CONTACT_MODELS = ("hydroelastic_with_fallback", "hydroelastic", "point")
+_APPROXIMATIONS = ("sap", "similar", "lagged")
+
+
+@dataclasses.dataclass
+class HandSimulationConfig:
+    """The simulated hand and its grasp (YAML-friendly: plain fields with defaults).
+
+    Args:
+        object_name: one of :data:`ijpf_drake.sim.objects.OBJECT_NAMES`.
+        time_step: the plant's discrete step (s).
+        contact_model: a ``MultibodyPlantConfig.contact_model``
+            ("hydroelastic_with_fallback", "hydroelastic" or "point").
+        discrete_contact_approximation: "sap", "similar" or "lagged".
+        camera_enabled: add the palm ``RgbdSensor`` (VTK).
+        hand_height: palm face height above the world origin (m).
+        palm_down: the palm faces down (gravity along the fingers); False
+            faces it up.
+        grasp_tension: tendon tension (N) at which the closing motors stop.
+        close_speed: goal ramp speed while closing (rad/s).
+        close_timeout: give up closing after this long (s).
+        support_hold_time: time with the closed fingers before the support
+            is released (s).
+        settle_time: time after the release for the grasp to settle (s).
+    """
+
+    object_name: str = "white_cuboid"
+    time_step: float = 0.002
+    contact_model: str = "hydroelastic_with_fallback"
+    discrete_contact_approximation: str = "sap"
+    camera_enabled: bool = True
+    hand_height: float = 0.3
+    palm_down: bool = True
+    grasp_tension: float = 30.0
+    close_speed: float = 2.0
+    close_timeout: float = 4.0
+    support_hold_time: float = 0.2
+    settle_time: float = 1.0
+
+
+@dataclasses.dataclass
+class ModelOScene:
+    """Handles to what :func:`AddModelOScene` added to a builder.
+
+    Args:
+        config: the configuration it was built from.
+        object_spec: the grasped object.
+        plant, scene_graph: the plant (finalized) and its scene graph.
+        hand_instance, object_instance: model instances.
+        servo: the :class:`MotorServo`.
+        camera: the palm ``RgbdSensor`` (None when disabled).
+        motor_goal_input: the servo's goal input (3, rad).
+        motor_measured_output: measured spool angles (3, rad).
+        rgb_image_output: the camera's colour image (None when disabled).
+        body_poses_output: the plant's abstract body poses output.
+        state_output: the plant's full state output.
+        palm_body, object_body: the two bodies of the grasp.
+        camera_frame: the camera's optical frame (a frame of the hand model).
+        pom_frame: the POM frame (tag centre) on the object.
+        support_constraint: the temporary palm-object weld constraint.
+        motor_joints: the three spool joints, [right, left, thumb].
+        finger_joints: {finger: (proximal joint, distal joint)}.
+    """
+
+    config: HandSimulationConfig
+    object_spec: ObjectSpec
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    hand_instance: ModelInstanceIndex
+    object_instance: ModelInstanceIndex
+    servo: LeafSystem
+    camera: RgbdSensor | None
+    motor_goal_input: InputPort
+    motor_measured_output: OutputPort
+    rgb_image_output: OutputPort | None
+    body_poses_output: OutputPort
+    state_output: OutputPort
+    palm_body: RigidBody
+    object_body: RigidBody
+    camera_frame: Frame
+    pom_frame: Frame
+    support_constraint: MultibodyConstraintId
+    motor_joints: tuple
+    finger_joints: dict
+
+
+class MotorServo(LeafSystem):
+    """A Dynamixel in position mode: a speed-limited goal profile for the plant's PD.
+
+    .. pydrake_system::
+
+        name: MotorServo
+        input_ports:
+        - position
+        output_ports:
+        - desired_state
+
+    ``position`` holds the goal angles (rad); ``desired_state`` is
+    ``[setpoint, setpoint rate]`` for the plant's desired-state input, where
+    the setpoint (discrete state) moves towards the goal at most
+    ``max_speed`` each ``time_step``. A goal outside ``[goal_lower,
+    goal_upper]`` raises ``ValueError`` when the update runs.
+
+    Args:
+        num_motors: the number of motors (from the plant's actuators).
+        time_step: update period (s), the plant's step.
+        max_speed: the speed limit (rad/s).
+        goal_lower, goal_upper: accepted goals per motor (rad).
+    """
+
+    def __init__(self, *, num_motors: int, time_step: float, max_speed: float,
+                 goal_lower, goal_upper):
+        super().__init__()
+        if time_step <= 0.0:
+            raise ValueError(f"time_step {time_step!r} must be positive")
+        if max_speed <= 0.0:
+            raise ValueError(f"max_speed {max_speed!r} must be positive")
+        self._num_motors = num_motors
+        self._time_step = time_step
+        self._max_step = max_speed * time_step
+        self._lower = np.asarray(goal_lower, dtype=float).reshape(num_motors)
+        self._upper = np.asarray(goal_upper, dtype=float).reshape(num_motors)
+        self._goal = self.DeclareVectorInputPort("position", num_motors)
+        state = self.DeclareDiscreteState(2 * num_motors)
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        self.DeclareStateOutputPort("desired_state", state)
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        goal = self._goal.Eval(context)
+        if (not np.all(np.isfinite(goal)) or np.any(goal < self._lower - 1e-9)
+                or np.any(goal > self._upper + 1e-9)):
+            raise ValueError(
+                f"motor goal {goal.tolist()!r} rad is outside the limits "
+                f"[{self._lower.tolist()!r}, {self._upper.tolist()!r}]")
+        n = self._num_motors
+        setpoint = context.get_discrete_state_vector().value()[:n]
+        step = np.clip(goal - setpoint, -self._max_step, self._max_step)
+        discrete_state.set_value(np.concatenate([setpoint + step, step / self._time_step]))
+
+    def SetSetpoint(self, context: Context, setpoint) -> None:
+        """Sets the profile's setpoint (rad) with zero rate, e.g. to the measured angles."""
+        value = np.asarray(setpoint, dtype=float).reshape(self._num_motors)
+        context.SetDiscreteState(np.concatenate([value, np.zeros(self._num_motors)]))
+
+
+def ConfigureParser(parser: Parser) -> None:
+    """Registers the ``ijpf_drake`` package (``models/``) with ``parser``."""
+    package_map = parser.package_map()
+    if not package_map.Contains("ijpf_drake"):
+        package_map.Add("ijpf_drake", str(MODELS_DIR))
+
+
+def _check_config(config: HandSimulationConfig) -> None:
+    if config.contact_model not in _CONTACT_MODELS:
+        raise ValueError(
+            f"contact_model {config.contact_model!r} is not one of {list(_CONTACT_MODELS)}")
+    if config.discrete_contact_approximation not in _APPROXIMATIONS:
+        raise ValueError(
+            f"discrete_contact_approximation {config.discrete_contact_approximation!r} "
+            f"is not one of {list(_APPROXIMATIONS)}")
+    if not config.time_step > 0.0:
+        raise ValueError(f"time_step {config.time_step!r} must be positive (a discrete plant)")
+
+
+def HandPoseInWorld(config: HandSimulationConfig) -> RigidTransform:
+    """The palm frame in the world: palm face at ``hand_height``, facing down or up."""
+    roll = math.pi if config.palm_down else 0.0
+    return RigidTransform(RollPitchYaw(roll, 0.0, 0.0), [0.0, 0.0, config.hand_height])
+
+
+def ObjectGraspPoseInPalm(spec: ObjectSpec) -> RigidTransform:
+    """The object's start pose in the palm frame (held there by the support)."""
+    parameters = spec.parameters
+    return RigidTransform([0.0, parameters.grasp_y, parameters.grasp_height])
+
+
+def _add_camera(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: SceneGraph,
+                palm: RigidBody, camera_frame: Frame) -> RgbdSensor:
+    if not scene_graph.HasRenderer(_RENDERER_NAME):
+        scene_graph.AddRenderer(_RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams()))
+    intrinsics = CAMERA_INTRINSICS
+    info = CameraInfo(width=intrinsics.width, height=intrinsics.height, focal_x=intrinsics.fx,
+                      focal_y=intrinsics.fy, center_x=intrinsics.cx, center_y=intrinsics.cy)
+    clipping = ClippingRange(MODEL_O.camera.near, MODEL_O.camera.far)
+    core = RenderCameraCore(_RENDERER_NAME, info, clipping, RigidTransform())
+    camera = RgbdSensor(
+        parent_id=plant.GetBodyFrameIdOrThrow(palm.index()),
+        X_PB=camera_frame.GetFixedPoseInBodyFrame(),
+        color_camera=ColorRenderCamera(core, False),
+        depth_camera=DepthRenderCamera(core, DepthRange(MODEL_O.camera.near, MODEL_O.camera.far)))
+    camera.set_name("palm_camera")
+    builder.AddSystem(camera)
+    builder.Connect(scene_graph.get_query_output_port(), camera.query_object_input_port())
+    return camera
+
+
+def AddModelOScene(builder: DiagramBuilder, *, config: HandSimulationConfig,
+                   meshcat=None) -> ModelOScene:
+    """Adds the Model O, ``config.object_name``, motors, tendons and camera to ``builder``.
+
+    Returns the :class:`ModelOScene` handles; the plant is finalized. The
+    caller drives ``scene.motor_goal_input`` (export it with
+    :func:`ExportModelOScenePorts`, or connect a goal source) and runs
+    :func:`ijpf_drake.sim.grasp.AcquireGrasp` before anything else. Pass a
+    ``pydrake.geometry.Meshcat`` as ``meshcat`` to visualise (optional).
+    """
+    _check_config(config)
+    spec = get_object(config.object_name)
+    plant, scene_graph = AddMultibodyPlant(
+        MultibodyPlantConfig(
+            time_step=config.time_step,
+            contact_model=config.contact_model,
+            discrete_contact_approximation=config.discrete_contact_approximation),
+        builder)
+    parser = Parser(plant)
+    ConfigureParser(parser)
+    (hand_instance,) = parser.AddModels(url="package://ijpf_drake/model_o/model_o.sdf")
+    (object_instance,) = parser.AddModels(url=spec.sdf_url)
+    palm = plant.GetBodyByName("palm", hand_instance)
+    object_body = plant.GetBodyByName(spec.body_name, object_instance)
+    X_WH = HandPoseInWorld(config)
+    plant.WeldFrames(plant.world_frame(), palm.body_frame(), X_WH)
+    X_HO = ObjectGraspPoseInPalm(spec)
+    # The temporary support: a weld to the palm (a weld to the world body
+    # crashed on the first step in pydrake 1.51), deactivated by AcquireGrasp.
+    support = plant.AddWeldConstraint(body_A=palm, X_AP=X_HO, body_B=object_body,
+                                      X_BQ=RigidTransform())
+    plant.Finalize()
+    plant.SetDefaultFloatingBaseBodyPose(object_body, X_WH @ X_HO)
+
+    motor_joints = tuple(plant.GetJointByName(f"{name}_motor_joint", hand_instance)
+                         for name in FINGER_NAMES)
+    actuators = [plant.get_joint_actuator(index)
+                 for index in plant.GetJointActuatorIndices(hand_instance)]
+    if [actuator.joint().name() for actuator in actuators] != [
+            joint.name() for joint in motor_joints]:
+        raise RuntimeError(
+            f"hand actuators {[a.name() for a in actuators]!r} are not the motor joints in "
+            f"the order {FINGER_NAMES!r}")
+    num_motors = plant.num_actuated_dofs(hand_instance)
+    finger_joints = {
+        name: (plant.GetJointByName(f"{name}_proximal_joint", hand_instance),
+               plant.GetJointByName(f"{name}_distal_joint", hand_instance))
+        for name in FINGER_NAMES}
+
+    servo = builder.AddSystem(MotorServo(
+        num_motors=num_motors, time_step=config.time_step, max_speed=MOTOR_MAX_SPEED,
+        goal_lower=MOTOR_GOAL_LOWER, goal_upper=MOTOR_GOAL_UPPER))
+    servo.set_name("hand_motor_servo")
+    builder.Connect(servo.get_output_port(),
+                    plant.get_desired_state_input_port(hand_instance))
+
+    # Measured spool angles: select them from the hand instance's state.
+    instance_positions = plant.GetPositionsFromArray(
+        hand_instance, np.arange(plant.num_positions(), dtype=float)).astype(int).tolist()
+    hand_state_size = plant.get_state_output_port(hand_instance).size()
+    selector = np.zeros((num_motors, hand_state_size))
+    for row, joint in enumerate(motor_joints):
+        selector[row, instance_positions.index(joint.position_start())] = 1.0
+    measured = builder.AddSystem(MatrixGain(selector))
+    measured.set_name("hand_motor_measured")
+    builder.Connect(plant.get_state_output_port(hand_instance), measured.get_input_port())
+
+    camera_frame = plant.GetFrameByName("camera_optical", hand_instance)
+    camera = None
+    if config.camera_enabled:
+        camera = _add_camera(builder, plant, scene_graph, palm, camera_frame)
+    if meshcat is not None:
+        from pydrake.visualization import AddDefaultVisualization
+
+        AddDefaultVisualization(builder, meshcat=meshcat)
+
+    return ModelOScene(
+        config=config,
+        object_spec=spec,
+        plant=plant,
+        scene_graph=scene_graph,
+        hand_instance=hand_instance,
+        object_instance=object_instance,
+        servo=servo,
+        camera=camera,
+        motor_goal_input=servo.get_input_port(),
+        motor_measured_output=measured.get_output_port(),
+        rgb_image_output=None if camera is None else camera.color_image_output_port(),
+        body_poses_output=plant.get_body_poses_output_port(),
+        state_output=plant.get_state_output_port(),
+        palm_body=palm,
+        object_body=object_body,
+        camera_frame=camera_frame,
+        pom_frame=plant.GetFrameByName(spec.pom_frame_name, object_instance),
+        support_constraint=support,
+        motor_joints=motor_joints,
+        finger_joints=finger_joints,
+    )
+
+
+def ExportModelOScenePorts(builder: DiagramBuilder, scene: ModelOScene) -> None:
+    """Exports the station ports: ``hand.position``, ``hand.position_measured``,
+    ``camera.rgb_image`` (when the camera is enabled) and ``plant.body_poses``."""
+    builder.ExportInput(scene.motor_goal_input, "hand.position")
+    builder.ExportOutput(scene.motor_measured_output, "hand.position_measured")
+    if scene.rgb_image_output is not None:
+        builder.ExportOutput(scene.rgb_image_output, "camera.rgb_image")
+    builder.ExportOutput(scene.body_poses_output, "plant.body_poses")
+
+
+def CalcTendonTensions(scene: ModelOScene, plant_context: Context) -> np.ndarray:
+    """The three tendons' elastic tensions (N), ``k max(0, r_m theta_m - r_1 q_1 - r_2 q_2)``."""
+    tendon = MODEL_O.tendon
+    tensions = []
+    for name, motor in zip(FINGER_NAMES, scene.motor_joints):
+        proximal, distal = scene.finger_joints[name]
+        slack = (tendon.motor_spool_radius * motor.get_angle(plant_context)
+                 - tendon.proximal_pulley_radius * proximal.get_angle(plant_context)
+                 - tendon.distal_pulley_radius * distal.get_angle(plant_context))
+        tensions.append(tendon.stiffness * max(0.0, slack))
+    return np.array(tensions)
+

@@ -1,0 +1,271 @@
+"""The inverse-Jacobian controller (the paper's Algorithm 2) as a Drake LeafSystem.
+
+Until self-identification reports convergence the controller passes the
+exploration goals through unchanged (it is also the command selector of the
+Diagram). From then on, every control period it samples the POM, computes the
+task-space error to the current waypoint and adds ``u = J+ @ error`` (Eq. 10),
+scaled down so that no motor moves more than ``max_step`` in one step, to its
+motor goals. A waypoint counts as reached when, after at least one step
+towards it, the position error is below ``tolerance`` (1 mm in the paper); the
+controller then moves on to the next one and reports ``done`` after the last.
+
+Waypoints are offsets (m, camera frame) from the POM position at the moment
+control starts, so that a path is written around wherever the grasp settled.
+With the ``pose`` task space the orientation target is the orientation at
+that moment (the object keeps its attitude while the POM writes).
+
+Every control step is recorded in the Context (:class:`ControlStep`), so the
+per-step and per-waypoint errors of the paper's Tables can be computed from
+the final context (see :mod:`ijpf_drake.core.metrics`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from ijpf_drake.core.pose import pose_delta, task_space_dimension
+from ijpf_drake.systems.particle_filter import Phase, _check_limits
+
+_logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlStep:
+    """One control step: when, towards which waypoint, from where, what was sent."""
+
+    time: float
+    waypoint_index: int
+    target: np.ndarray  # (3,) absolute waypoint position, m
+    position: np.ndarray  # (3,) POM position when the step was computed, m
+    command: np.ndarray  # (m,) motor delta sent, rad
+    saturated: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class WaypointResult:
+    """A waypoint reached: the residual error when it was declared reached."""
+
+    time: float
+    waypoint_index: int
+    error: np.ndarray  # (3,) target - position, m
+    steps: int
+
+
+@dataclasses.dataclass
+class ControllerState:
+    phase: Phase
+    goals: np.ndarray | None = None
+    anchor: np.ndarray | None = None  # pose (7,) when control started
+    inverse_jacobian: np.ndarray | None = None  # (m, d) frozen at the start of control
+    waypoint_index: int = 0
+    steps_on_waypoint: int = 0
+    next_step_time: float = 0.0
+    clipped_goals: int = 0
+    steps: list = dataclasses.field(default_factory=list)
+    waypoints: list = dataclasses.field(default_factory=list)
+
+
+class InverseJacobianController(LeafSystem):
+    """Moves the POM through waypoints with the identified inverse Jacobian.
+
+    .. pydrake_system::
+
+        name: InverseJacobianController
+        input_ports:
+        - pom.pose
+        - pom.valid
+        - ijpf.inverse_jacobian
+        - ijpf.converged
+        - ijpf.motor_goals
+        output_ports:
+        - controller.motor_goals
+        - controller.waypoint_index
+        - controller.target
+        - controller.done
+        - controller.phase
+
+    ``controller.motor_goals`` are the goals for ``hand.position``: the
+    exploration goals until ``ijpf.converged``, then the controller's own.
+    ``controller.target`` is the current waypoint (absolute, camera frame; NaN
+    before control starts); ``controller.phase`` is a :class:`Phase` value.
+
+    Args:
+        waypoints: (k, 3) offsets of the path from the POM position at the
+            start of control (m).
+        task_space: ``"position"`` or ``"pose"``; must match the estimate.
+        n_motors: number of motors m.
+        motor_lower, motor_upper: goal limits (rad); goals never leave them
+            (a clipped goal is logged and counted).
+        tolerance: a waypoint is reached below this position error (m).
+        max_step: largest motor move of one step (rad); a larger command is
+            scaled down along its direction.
+        period: time between control steps (s): one move and its settling.
+        max_steps_per_waypoint: steps after which a waypoint is abandoned
+            (logged; the run then reports it as not reached).
+    """
+
+    def __init__(
+        self,
+        *,
+        waypoints,
+        task_space: str = "position",
+        n_motors: int = 3,
+        motor_lower,
+        motor_upper,
+        tolerance: float = 1e-3,
+        max_step: float = 0.03,
+        period: float = 0.3,
+        max_steps_per_waypoint: int = 30,
+    ):
+        super().__init__()
+        waypoints = np.asarray(waypoints, dtype=float)
+        if waypoints.ndim != 2 or waypoints.shape[1] != 3 or waypoints.shape[0] < 1:
+            raise ValueError(f"waypoints must have shape (k, 3) with k >= 1, got {waypoints.shape!r}")
+        if not np.all(np.isfinite(waypoints)):
+            raise ValueError("waypoints contain non-finite values")
+        self._n_task = task_space_dimension(task_space)
+        self._task_space = task_space
+        self._n_motors = int(n_motors)
+        self._lower, self._upper = _check_limits(motor_lower, motor_upper, self._n_motors)
+        for name, value in (("tolerance", tolerance), ("max_step", max_step), ("period", period)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if int(max_steps_per_waypoint) < 1:
+            raise ValueError(
+                f"max_steps_per_waypoint must be >= 1, got {max_steps_per_waypoint!r}")
+        self._waypoints = waypoints.copy()
+        self._tolerance = float(tolerance)
+        self._max_step = float(max_step)
+        self._period = float(period)
+        self._max_steps = int(max_steps_per_waypoint)
+        self._tick_period = min(0.01, self._period)
+
+        self._state_index = self.DeclareAbstractState(
+            AbstractValue.Make(ControllerState(phase=Phase.EXPLORE)))
+        self.DeclareVectorInputPort("pom.pose", 7)
+        self.DeclareVectorInputPort("pom.valid", 1)
+        self.DeclareVectorInputPort("ijpf.inverse_jacobian", self._n_motors * self._n_task)
+        self.DeclareVectorInputPort("ijpf.converged", 1)
+        self.DeclareVectorInputPort("ijpf.motor_goals", self._n_motors)
+        ticket = {self.abstract_state_ticket(self._state_index), self.all_input_ports_ticket()}
+        self.DeclareVectorOutputPort("controller.motor_goals", self._n_motors, self._calc_goals,
+                                     prerequisites_of_calc=ticket)
+        state_ticket = {self.abstract_state_ticket(self._state_index)}
+        self.DeclareVectorOutputPort("controller.waypoint_index", 1, self._calc_index,
+                                     prerequisites_of_calc=state_ticket)
+        self.DeclareVectorOutputPort("controller.target", 3, self._calc_target,
+                                     prerequisites_of_calc=state_ticket)
+        self.DeclareVectorOutputPort("controller.done", 1, self._calc_done,
+                                     prerequisites_of_calc=state_ticket)
+        self.DeclareVectorOutputPort("controller.phase", 1, self._calc_phase,
+                                     prerequisites_of_calc=state_ticket)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._tick_period, 0.0, self._tick)
+
+    @property
+    def waypoints(self) -> np.ndarray:
+        return self._waypoints.copy()
+
+    def get_state(self, context) -> ControllerState:
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def _target(self, state: ControllerState) -> np.ndarray:
+        index = min(state.waypoint_index, len(self._waypoints) - 1)
+        return state.anchor[:3] + self._waypoints[index]
+
+    def _tick(self, context, next_state):
+        state: ControllerState = (
+            next_state.get_mutable_abstract_state(self._state_index).get_mutable_value())
+        time = context.get_time()
+        if state.phase == Phase.DONE:
+            return EventStatus.Succeeded()
+        valid = self.get_input_port(1).Eval(context)[0] > 0.5
+        pose = np.array(self.get_input_port(0).Eval(context), dtype=float)
+        if state.phase != Phase.CONTROL:
+            if self.get_input_port(3).Eval(context)[0] < 0.5 or not valid:
+                return EventStatus.Succeeded()
+            estimate = np.array(self.get_input_port(2).Eval(context), dtype=float)
+            if not np.all(np.isfinite(estimate)):
+                raise ValueError(f"ijpf.inverse_jacobian is not finite: {estimate!r}")
+            state.phase = Phase.CONTROL
+            state.goals = np.array(self.get_input_port(4).Eval(context), dtype=float)
+            state.anchor = pose.copy()
+            state.inverse_jacobian = estimate.reshape(self._n_motors, self._n_task)
+            state.next_step_time = time
+        if time + 1e-9 < state.next_step_time or not valid:
+            return EventStatus.Succeeded()
+        if not np.all(np.isfinite(pose)):
+            raise ValueError(f"pom.pose is not finite while pom.valid is set: {pose!r}")
+
+        position = pose[:3]
+        error = self._target(state) - position
+        while state.steps_on_waypoint > 0 and np.linalg.norm(error) < self._tolerance:
+            state.waypoints.append(WaypointResult(
+                time=time, waypoint_index=state.waypoint_index, error=error.copy(),
+                steps=state.steps_on_waypoint))
+            self._advance(state)
+            if state.phase == Phase.DONE:
+                return EventStatus.Succeeded()
+            error = self._target(state) - position
+        if state.steps_on_waypoint >= self._max_steps:
+            _logger.warning("waypoint %d not reached after %d steps (error %.3f mm); moving on",
+                            state.waypoint_index, state.steps_on_waypoint,
+                            1e3 * np.linalg.norm(error))
+            self._advance(state)
+            if state.phase == Phase.DONE:
+                return EventStatus.Succeeded()
+            error = self._target(state) - position
+
+        target_pose = np.concatenate([self._target(state), state.anchor[3:]])
+        delta = pose_delta(pose, target_pose, task_space=self._task_space)
+        command = state.inverse_jacobian @ delta
+        largest = np.max(np.abs(command))
+        saturated = bool(largest > self._max_step)
+        if saturated:
+            command = command * (self._max_step / largest)
+        goals = state.goals + command
+        clipped = np.clip(goals, self._lower, self._upper)
+        if np.any(clipped != goals):
+            state.clipped_goals += 1
+            _logger.warning("controller goal %r clipped to the motor limits", goals)
+        state.steps.append(ControlStep(
+            time=time, waypoint_index=state.waypoint_index, target=self._target(state).copy(),
+            position=position.copy(), command=clipped - state.goals, saturated=saturated))
+        state.goals = clipped
+        state.steps_on_waypoint += 1
+        state.next_step_time = time + self._period
+        return EventStatus.Succeeded()
+
+    def _advance(self, state: ControllerState):
+        state.waypoint_index += 1
+        state.steps_on_waypoint = 0
+        if state.waypoint_index >= len(self._waypoints):
+            state.waypoint_index = len(self._waypoints) - 1
+            state.phase = Phase.DONE
+
+    def _calc_goals(self, context, output: BasicVector):
+        state = self.get_state(context)
+        if state.goals is None:
+            output.SetFromVector(self.get_input_port(4).Eval(context))
+        else:
+            output.SetFromVector(state.goals)
+
+    def _calc_index(self, context, output: BasicVector):
+        output.SetAtIndex(0, float(self.get_state(context).waypoint_index))
+
+    def _calc_target(self, context, output: BasicVector):
+        state = self.get_state(context)
+        if state.anchor is None:
+            output.SetFromVector(np.full(3, np.nan))
+        else:
+            output.SetFromVector(self._target(state))
+
+    def _calc_done(self, context, output: BasicVector):
+        output.SetAtIndex(0, 1.0 if self.get_state(context).phase == Phase.DONE else 0.0)
+
+    def _calc_phase(self, context, output: BasicVector):
+        output.SetAtIndex(0, float(int(self.get_state(context).phase)))

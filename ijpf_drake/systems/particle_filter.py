@@ -1,0 +1,345 @@
+"""Self-identification of the inverse Jacobian as a Drake LeafSystem.
+
+The system runs the paper's Algorithm 1 against the hand: it samples the POM,
+commands a small random exploratory move of the finger motors, waits until
+the hand has settled, samples the POM again and feeds the pair to the core
+:class:`~ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`,
+until the filter has converged (Eq. 9). All numerics live in ``core/``; this
+module only sequences them.
+
+Recommended use (the Diagram of :mod:`ijpf_drake.diagram` does this)::
+
+    from ijpf_drake.systems.particle_filter import SelfIdentificationSystem
+
+    self_id = builder.AddNamedSystem("ijpf", SelfIdentificationSystem(
+        prior=prior, filter_options=dict(n_particles=10_000),
+        motor_lower=lower, motor_upper=upper, initial_goals=goals,
+        random_seed=scenario.random_seed))
+
+The phases (output ``ijpf.phase``, values of :class:`Phase`) are::
+
+    EXPLORE -> WAIT -> UPDATE -> EXPLORE -> ... -> UPDATE -> CONVERGED
+                                                        \\-> GAVE_UP (max iterations)
+
+``EXPLORE`` samples the POM and commands the move, ``WAIT`` lasts at least the
+dwell time and until the POM has stopped moving (or the longest wait has
+passed), ``UPDATE`` samples the POM again and updates the filter. While
+``pom.valid`` is false the system holds its motor goals and waits in the phase
+it is in: a stale pose is never fed to the filter.
+
+State (one abstract value, :class:`SelfIdentificationState`) lives in the
+Context, including the filter itself and the exploration random generator, so
+that cloned contexts evolve independently and a run is repeatable for a seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import logging
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from ijpf_drake.core.estimators import ESTIMATORS, make_estimator
+from ijpf_drake.core.particle_filter import InverseJacobianParticleFilter
+from ijpf_drake.core.pose import pose_delta, task_space_dimension
+from ijpf_drake.core.prior import InverseJacobianPrior
+
+_logger = logging.getLogger(__name__)
+
+
+class Phase(enum.IntEnum):
+    """Phases of self-identification and control, as reported on ``*.phase`` ports."""
+
+    EXPLORE = 0
+    WAIT = 1
+    UPDATE = 2
+    CONVERGED = 3
+    GAVE_UP = 4
+    CONTROL = 5
+    DONE = 6
+
+
+@dataclasses.dataclass
+class SelfIdentificationState:
+    """Everything the self-identification system remembers between ticks."""
+
+    phase: Phase
+    filter: object  # the particle filter, or a baseline of core/estimators.py
+    rng: np.random.Generator
+    goals: np.ndarray | None  # None until latched from hand.position_measured
+    origin: np.ndarray | None  # the goals exploration stays around
+    pose_before: np.ndarray | None = None
+    last_pose: np.ndarray | None = None
+    move: np.ndarray | None = None
+    phase_start_time: float = 0.0
+    iterations: int = 0
+    estimate: np.ndarray | None = None
+    history: list = dataclasses.field(default_factory=list)
+
+
+def _check_limits(lower, upper, n_motors):
+    lower = np.asarray(lower, dtype=float).reshape(-1)
+    upper = np.asarray(upper, dtype=float).reshape(-1)
+    if lower.shape != (n_motors,) or upper.shape != (n_motors,):
+        raise ValueError(
+            f"motor limits must have {n_motors} entries each, got lower={lower!r}, upper={upper!r}"
+        )
+    if not np.all(np.isfinite(lower)) or not np.all(np.isfinite(upper)) or np.any(lower >= upper):
+        raise ValueError(f"motor limits must be finite with lower < upper, got {lower!r}, {upper!r}")
+    return lower, upper
+
+
+class SelfIdentificationSystem(LeafSystem):
+    """Explores with random motor moves and identifies the inverse Jacobian.
+
+    .. pydrake_system::
+
+        name: SelfIdentificationSystem
+        input_ports:
+        - pom.pose
+        - pom.valid
+        - hand.position_measured
+        output_ports:
+        - ijpf.motor_goals
+        - ijpf.inverse_jacobian
+        - ijpf.converged
+        - ijpf.iterations
+        - ijpf.phase
+
+    ``pom.pose`` is ``[x, y, z, qw, qx, qy, qz]`` in the camera frame and
+    ``pom.valid`` a 1-vector (1.0 when the tag is seen). ``ijpf.inverse_jacobian``
+    is the current weighted-mean estimate, an (m, d) matrix flattened row by
+    row (``np.reshape(value, (m, d))`` recovers it). Flags are 1-vectors of
+    0.0 / 1.0 so that they can be logged with Drake's vector loggers.
+
+    Args:
+        prior: the :class:`InverseJacobianPrior` the particles are drawn from;
+            it fixes m (motors) and d (task-space dimension).
+        filter_options: keyword arguments of the core particle filter
+            (``n_particles``, ``sigma``, ``epsilon``, ``patience``, ...).
+        estimator: ``"particle_filter"`` (the paper's, default) or one of the
+            classic baselines of :mod:`ijpf_drake.core.estimators`
+            (``"broyden"``, ``"rls"``, ``"kalman"``), started from the prior
+            mean, with the same exploration; ``estimator_options`` are then
+            its keyword arguments.
+        motor_lower, motor_upper: goal limits per motor (rad); every goal
+            this system outputs lies inside them.
+        initial_goals: the motor goals that hold the settled grasp (rad). If
+            None they are latched from ``hand.position_measured`` at the first
+            tick (the hardware path: the hand does not jump).
+        amplitude: half-width of the uniform exploratory move per motor (rad).
+        max_excursion: exploration stays within this distance of the initial
+            goals per motor (a component that would leave it is reflected).
+        period: tick of the state machine (s).
+        dwell: shortest wait after a move (s).
+        settle_threshold: the POM counts as settled when it moves less than
+            this between two ticks (m).
+        max_wait: longest wait after a move before sampling anyway (s).
+        max_iterations: updates after which identification gives up.
+        random_seed: seeds the filter and the exploratory moves.
+    """
+
+    def __init__(
+        self,
+        *,
+        prior: InverseJacobianPrior,
+        filter_options: dict | None = None,
+        estimator: str = "particle_filter",
+        estimator_options: dict | None = None,
+        motor_lower,
+        motor_upper,
+        initial_goals=None,
+        amplitude: float = 0.02,
+        max_excursion: float = 0.08,
+        period: float = 0.01,
+        dwell: float = 0.25,
+        settle_threshold: float = 2e-5,
+        max_wait: float = 1.0,
+        max_iterations: int = 40,
+        random_seed: int = 0,
+    ):
+        super().__init__()
+        if not isinstance(prior, InverseJacobianPrior):
+            raise ValueError(f"prior must be an InverseJacobianPrior, got {type(prior).__name__!r}")
+        self._n_motors, self._n_task = prior.shape
+        self._task_space = prior.task_space
+        task_space_dimension(self._task_space)
+        self._lower, self._upper = _check_limits(motor_lower, motor_upper, self._n_motors)
+        for name, value in (("amplitude", amplitude), ("max_excursion", max_excursion),
+                            ("period", period), ("max_wait", max_wait)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if not (0 <= dwell <= max_wait):
+            raise ValueError(f"dwell must lie in [0, max_wait={max_wait!r}], got {dwell!r}")
+        if settle_threshold < 0:
+            raise ValueError(f"settle_threshold must be >= 0, got {settle_threshold!r}")
+        if int(max_iterations) < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {max_iterations!r}")
+        if initial_goals is not None:
+            initial_goals = np.asarray(initial_goals, dtype=float).reshape(-1)
+            if initial_goals.shape != (self._n_motors,):
+                raise ValueError(
+                    f"initial_goals must have {self._n_motors} entries, got {initial_goals!r}"
+                )
+            self._check_goals(initial_goals, "initial_goals")
+        self._initial_goals = initial_goals
+        self._amplitude = float(amplitude)
+        self._max_excursion = float(max_excursion)
+        self._period = float(period)
+        self._dwell = float(dwell)
+        self._settle_threshold = float(settle_threshold)
+        self._max_wait = float(max_wait)
+        self._max_iterations = int(max_iterations)
+
+        seed_sequence = np.random.SeedSequence(int(random_seed))
+        filter_seed, explore_seed = seed_sequence.spawn(2)
+        if estimator == "particle_filter":
+            filter_options = dict(filter_options or {})
+            filter_options["rng"] = np.random.default_rng(filter_seed)
+            particle_filter = InverseJacobianParticleFilter(prior, **filter_options)
+        elif estimator in ESTIMATORS:
+            particle_filter = make_estimator(estimator, prior, **dict(estimator_options or {}))
+        else:
+            raise ValueError(f"unknown estimator {estimator!r}; expected 'particle_filter' or "
+                             f"one of {sorted(ESTIMATORS)!r}")
+        initial_state = SelfIdentificationState(
+            phase=Phase.EXPLORE,
+            filter=particle_filter,
+            rng=np.random.default_rng(explore_seed),
+            goals=None if initial_goals is None else initial_goals.copy(),
+            origin=None if initial_goals is None else initial_goals.copy(),
+            estimate=particle_filter.estimate(),
+        )
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial_state))
+
+        self.DeclareVectorInputPort("pom.pose", 7)
+        self.DeclareVectorInputPort("pom.valid", 1)
+        self.DeclareVectorInputPort("hand.position_measured", self._n_motors)
+        self.DeclareVectorOutputPort(
+            "ijpf.motor_goals", self._n_motors, self._calc_goals,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
+        self.DeclareVectorOutputPort(
+            "ijpf.inverse_jacobian", self._n_motors * self._n_task, self._calc_estimate,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
+        for name, calc in (("ijpf.converged", self._calc_converged),
+                           ("ijpf.iterations", self._calc_iterations),
+                           ("ijpf.phase", self._calc_phase)):
+            self.DeclareVectorOutputPort(
+                name, 1, calc, prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._tick)
+
+    # ----------------------------------------------------------------- helpers
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(m, d) of the identified inverse Jacobian."""
+        return self._n_motors, self._n_task
+
+    @property
+    def motor_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._lower.copy(), self._upper.copy()
+
+    def get_state(self, context) -> SelfIdentificationState:
+        """The (read-only) state of this system in ``context``."""
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def _check_goals(self, goals, what):
+        if np.any(goals < self._lower) or np.any(goals > self._upper):
+            raise ValueError(
+                f"{what} {goals!r} lie outside the motor limits [{self._lower!r}, {self._upper!r}]"
+            )
+
+    def _held_goals(self, state, context):
+        if state.goals is not None:
+            return state.goals
+        measured = self.get_input_port(2).Eval(context)
+        return np.clip(measured, self._lower, self._upper)
+
+    def _draw_move(self, state: SelfIdentificationState) -> np.ndarray:
+        """A uniform random move that keeps the goals inside the excursion box and limits."""
+        move = state.rng.uniform(-self._amplitude, self._amplitude, size=self._n_motors)
+        low = np.maximum(self._lower, state.origin - self._max_excursion)
+        high = np.minimum(self._upper, state.origin + self._max_excursion)
+        target = state.goals + move
+        outside = (target < low) | (target > high)
+        move[outside] = -move[outside]  # reflect back towards the centre
+        target = state.goals + move
+        if np.any(target < low) or np.any(target > high):
+            clipped = np.clip(target, low, high)
+            _logger.info("exploratory move %r clipped to stay within %r..%r", move, low, high)
+            move = clipped - state.goals
+        return move
+
+    # -------------------------------------------------------------- the tick
+    def _tick(self, context, next_state):
+        # Drake hands an unrestricted update a copy of the current state
+        # (abstract values are deep-copied), so it is mutated in place here.
+        state: SelfIdentificationState = (
+            next_state.get_mutable_abstract_state(self._state_index).get_mutable_value())
+        time = context.get_time()
+        if state.goals is None:
+            state.goals = self._held_goals(state, context).copy()
+            state.origin = state.goals.copy()
+        valid = self.get_input_port(1).Eval(context)[0] > 0.5
+        pose = np.array(self.get_input_port(0).Eval(context), dtype=float)
+        if valid and not np.all(np.isfinite(pose)):
+            raise ValueError(f"pom.pose is not finite while pom.valid is set: {pose!r}")
+        previous_pose = state.last_pose
+        state.last_pose = pose.copy() if valid else None
+
+        if state.phase in (Phase.CONVERGED, Phase.GAVE_UP) or not valid:
+            return EventStatus.Succeeded()
+
+        if state.phase == Phase.EXPLORE:
+            state.pose_before = pose.copy()
+            state.move = self._draw_move(state)
+            state.goals = state.goals + state.move
+            self._enter(state, Phase.WAIT, time)
+        elif state.phase == Phase.WAIT:
+            waited = time - state.phase_start_time
+            settled = (
+                previous_pose is not None
+                and np.linalg.norm(pose[:3] - previous_pose[:3]) <= self._settle_threshold
+            )
+            if waited >= self._max_wait - 1e-9 or (waited >= self._dwell - 1e-9 and settled):
+                self._enter(state, Phase.UPDATE, time)
+        elif state.phase == Phase.UPDATE:
+            chi_delta = pose_delta(state.pose_before, pose, task_space=self._task_space)
+            record = state.filter.update(state.move, chi_delta)
+            state.iterations += 1
+            state.estimate = state.filter.estimate()
+            state.history.append(
+                dict(time=time, move=state.move.copy(), chi_delta=chi_delta, record=record))
+            if state.filter.converged:
+                self._enter(state, Phase.CONVERGED, time)
+            elif state.iterations >= self._max_iterations:
+                _logger.warning(
+                    "self-identification gave up after %d updates without converging",
+                    state.iterations)
+                self._enter(state, Phase.GAVE_UP, time)
+            else:
+                self._enter(state, Phase.EXPLORE, time)
+        return EventStatus.Succeeded()
+
+    @staticmethod
+    def _enter(state, phase, time):
+        state.phase = phase
+        state.phase_start_time = time
+
+    # -------------------------------------------------------------- outputs
+    def _calc_goals(self, context, output: BasicVector):
+        output.SetFromVector(self._held_goals(self.get_state(context), context))
+
+    def _calc_estimate(self, context, output: BasicVector):
+        output.SetFromVector(np.asarray(self.get_state(context).estimate).reshape(-1))
+
+    def _calc_converged(self, context, output: BasicVector):
+        output.SetAtIndex(0, 1.0 if self.get_state(context).phase == Phase.CONVERGED else 0.0)
+
+    def _calc_iterations(self, context, output: BasicVector):
+        output.SetAtIndex(0, float(self.get_state(context).iterations))
+
+    def _calc_phase(self, context, output: BasicVector):
+        output.SetAtIndex(0, float(int(self.get_state(context).phase)))

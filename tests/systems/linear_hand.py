@@ -1,0 +1,45 @@
+"""A linear stand-in for the hand, for testing the Drake systems quickly.
+
+Motor positions approach their goals with a first-order lag; the POM moves by
+``jacobian @ (motor - motor0)`` (position) and its orientation by a rotation
+vector ``rotation_jacobian @ (motor - motor0)``. It exports the same
+``hand.position`` / ``hand.position_measured`` ports as the hand stations and
+the ground truth as ``pom.true_pose``.
+"""
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from ijpf_drake.core.pose import quaternion_multiply, rotation_vector_to_quaternion
+
+
+class LinearHand(LeafSystem):
+    def __init__(self, *, jacobian, initial_motors, rotation_jacobian=None, time_constant=0.03,
+                 time_step=0.002, initial_position=(0.0, 0.0, 0.06)):
+        super().__init__()
+        self._jacobian = np.asarray(jacobian, dtype=float)
+        m = self._jacobian.shape[1]
+        self._rotation_jacobian = (np.zeros((3, m)) if rotation_jacobian is None
+                                   else np.asarray(rotation_jacobian, dtype=float))
+        self._motor0 = np.asarray(initial_motors, dtype=float)
+        self._position0 = np.asarray(initial_position, dtype=float)
+        self._alpha = time_step / time_constant
+        self._motor_state = self.DeclareDiscreteState(self._motor0)
+        self.DeclareVectorInputPort("hand.position", m)
+        self.DeclareStateOutputPort("hand.position_measured", self._motor_state)
+        self.DeclareVectorOutputPort("pom.true_pose", 7, self._calc_pose,
+                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+
+    def _update(self, context, discrete_state):
+        motors = context.get_discrete_state(self._motor_state).get_value()
+        goals = self.get_input_port(0).Eval(context)
+        discrete_state.get_mutable_vector(self._motor_state).SetFromVector(
+            motors + self._alpha * (goals - motors))
+
+    def _calc_pose(self, context, output: BasicVector):
+        motion = context.get_discrete_state(self._motor_state).get_value() - self._motor0
+        position = self._position0 + self._jacobian @ motion
+        q = quaternion_multiply(np.array([1.0, 0, 0, 0]),
+                                rotation_vector_to_quaternion(self._rotation_jacobian @ motion))
+        output.SetFromVector(np.concatenate([position, q]))

@@ -1,0 +1,157 @@
+"""The self-identification system, the controller and the POM estimators on a
+linear stand-in hand (fast); the Model O station is tested in tests/test_diagram.py."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from ijpf_drake.core.paths import make_path
+from ijpf_drake.core.synthetic import make_problem
+from ijpf_drake.systems.controller import InverseJacobianController
+from ijpf_drake.systems.particle_filter import Phase, SelfIdentificationSystem
+from ijpf_drake.systems.pom_estimator import GroundTruthPomEstimator
+from tests.systems.linear_hand import LinearHand
+
+LOWER = np.array([0.0, 0.0, 0.0])
+UPPER = np.array([2.0, 2.0, 2.0])
+START = np.array([1.0, 1.0, 1.0])
+
+
+def build(*, seed=0, hidden_intervals=(), amplitude=0.02, lower=LOWER, upper=UPPER,
+          start=START, waypoints=None, n_particles=2000):
+    problem = make_problem(task_space="position", condition_number=5.0,
+                           rng=np.random.default_rng(seed))
+    builder = DiagramBuilder()
+    hand = builder.AddNamedSystem("hand", LinearHand(jacobian=problem.jacobian,
+                                                     initial_motors=start))
+    pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
+        position_noise=2e-5, period=0.01, random_seed=seed, hidden_intervals=hidden_intervals))
+    self_id = builder.AddNamedSystem("ijpf", SelfIdentificationSystem(
+        prior=problem.prior, filter_options=dict(n_particles=n_particles),
+        motor_lower=lower, motor_upper=upper, initial_goals=start, amplitude=amplitude,
+        dwell=0.15, max_wait=0.3, random_seed=seed))
+    if waypoints is None:
+        waypoints = make_path("square", size=0.004, spacing=0.002)
+    controller = builder.AddNamedSystem("controller", InverseJacobianController(
+        waypoints=waypoints, motor_lower=lower, motor_upper=upper, period=0.15))
+    builder.Connect(hand.GetOutputPort("pom.true_pose"), pom.GetInputPort("pom.true_pose"))
+    for system in (self_id, controller):
+        builder.Connect(pom.GetOutputPort("pom.pose"), system.GetInputPort("pom.pose"))
+        builder.Connect(pom.GetOutputPort("pom.valid"), system.GetInputPort("pom.valid"))
+    builder.Connect(hand.GetOutputPort("hand.position_measured"),
+                    self_id.GetInputPort("hand.position_measured"))
+    for name in ("ijpf.inverse_jacobian", "ijpf.converged", "ijpf.motor_goals"):
+        builder.Connect(self_id.GetOutputPort(name), controller.GetInputPort(name))
+    builder.Connect(controller.GetOutputPort("controller.motor_goals"),
+                    hand.GetInputPort("hand.position"))
+    goals_log = LogVectorOutput(controller.GetOutputPort("controller.motor_goals"), builder, 0.01)
+    phase_log = LogVectorOutput(self_id.GetOutputPort("ijpf.phase"), builder, 0.01)
+    control_log = LogVectorOutput(controller.GetOutputPort("controller.phase"), builder, 0.01)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    return dict(problem=problem, diagram=diagram, simulator=simulator, self_id=self_id,
+                controller=controller, logs=(goals_log, phase_log, control_log))
+
+
+def run_until_done(handles, limit=30.0):
+    simulator = handles["simulator"]
+    context = simulator.get_mutable_context()
+    controller = handles["controller"]
+    time = 0.0
+    while time < limit:
+        time += 0.5
+        simulator.AdvanceTo(time)
+        state = controller.get_state(controller.GetMyContextFromRoot(context))
+        if state.phase == Phase.DONE:
+            break
+    return context
+
+
+def test_identifies_then_writes_the_square():
+    handles = build(seed=3)
+    context = run_until_done(handles)
+    self_id, controller = handles["self_id"], handles["controller"]
+    id_state = self_id.get_state(self_id.GetMyContextFromRoot(context))
+    control_state = controller.get_state(controller.GetMyContextFromRoot(context))
+    assert id_state.phase == Phase.CONVERGED
+    assert 3 <= id_state.iterations <= 20
+    relative = (np.linalg.norm(id_state.estimate - handles["problem"].inverse_jacobian)
+                / np.linalg.norm(handles["problem"].inverse_jacobian))
+    assert relative < 0.1
+    assert control_state.phase == Phase.DONE
+    reached = [result.waypoint_index for result in control_state.waypoints]
+    assert reached == list(range(len(controller.waypoints)))
+    errors = np.array([np.linalg.norm(result.error) for result in control_state.waypoints])
+    assert np.all(errors < 1e-3)
+
+
+def test_phases_occur_in_order():
+    handles = build(seed=1)
+    run_until_done(handles)
+    _, phase_log, control_log = handles["logs"]
+    context = handles["simulator"].get_context()
+    phases = phase_log.FindLog(context).data()[0].astype(int)
+    control = control_log.FindLog(context).data()[0].astype(int)
+    # Collapse repeats: the sequence of distinct phases.
+    sequence = [int(p) for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
+    assert sequence[:3] == [Phase.EXPLORE, Phase.WAIT, Phase.UPDATE]
+    assert sequence[-1] == Phase.CONVERGED
+    body = sequence[:-1]
+    assert body == [Phase.EXPLORE, Phase.WAIT, Phase.UPDATE] * (len(body) // 3)
+    control_sequence = [int(p) for i, p in enumerate(control) if i == 0 or p != control[i - 1]]
+    assert control_sequence == [Phase.EXPLORE, Phase.CONTROL, Phase.DONE]
+    # Control starts only after convergence.
+    first_control = np.argmax(control == Phase.CONTROL)
+    assert phases[first_control] == Phase.CONVERGED
+
+
+def test_lost_tag_holds_the_motors_and_recovers():
+    hidden = (0.5, 1.5)
+    handles = build(seed=2, hidden_intervals=[hidden])
+    context = run_until_done(handles)
+    goals_log = handles["logs"][0].FindLog(context)
+    times, goals = goals_log.sample_times(), goals_log.data().T
+    # Goals may change once right at the start of the window (the tick that
+    # sees the tag vanish); from then until it returns, they are held still.
+    during = (times > hidden[0] + 0.02) & (times < hidden[1])
+    assert np.ptp(goals[during], axis=0).max() == 0.0
+    self_id = handles["self_id"]
+    state = self_id.get_state(self_id.GetMyContextFromRoot(context))
+    assert state.phase == Phase.CONVERGED
+    # No update used a pose from the hidden window.
+    assert all(not (hidden[0] <= entry["time"] < hidden[1]) for entry in state.history)
+    assert handles["controller"].get_state(
+        handles["controller"].GetMyContextFromRoot(context)).phase == Phase.DONE
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), amplitude=st.floats(0.005, 0.08),
+       width=st.floats(0.03, 0.3))
+def test_motor_goals_never_leave_their_limits(seed, amplitude, width):
+    lower, upper = START - width / 2, START + width / 2
+    handles = build(seed=seed, amplitude=amplitude, lower=lower, upper=upper,
+                    waypoints=make_path("square", size=0.03, spacing=0.01), n_particles=500)
+    handles["simulator"].AdvanceTo(4.0)
+    goals = handles["logs"][0].FindLog(handles["simulator"].get_context()).data()
+    assert np.all(goals >= lower[:, None] - 1e-12) and np.all(goals <= upper[:, None] + 1e-12)
+
+
+def test_bad_configuration_is_rejected():
+    problem = make_problem(task_space="position", rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match="motor limits"):
+        SelfIdentificationSystem(prior=problem.prior, motor_lower=[0, 0], motor_upper=[1, 1])
+    with pytest.raises(ValueError, match="outside the motor limits"):
+        SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
+                                 initial_goals=[3.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="amplitude"):
+        SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
+                                 amplitude=0.0)
+    with pytest.raises(ValueError, match="waypoints"):
+        InverseJacobianController(waypoints=np.zeros((2, 2)), motor_lower=LOWER,
+                                  motor_upper=UPPER)
+    with pytest.raises(ValueError, match="hidden interval"):
+        GroundTruthPomEstimator(hidden_intervals=[(1.0, 0.5)])

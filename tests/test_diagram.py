@@ -1,0 +1,86 @@
+"""The whole Diagram on the simulated Model O: scenarios, build-time errors, end to end."""
+
+import json
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
+from ijpf_drake.diagram import BuildHandDiagram
+from ijpf_drake.run import run
+from ijpf_drake.scenario import LoadScenario, scenario_names
+from ijpf_drake.station import SIMULATION_ONLY_PORTS, STATION_PORTS, StationPortSizes
+
+SIMULATION = "diagrams/simulation.yaml"
+
+
+@pytest.mark.parametrize("name", scenario_names(SIMULATION))
+def test_every_simulation_scenario_builds_and_simulates_briefly(name):
+    scenario = LoadScenario(filename=SIMULATION, scenario_name=name)
+    handles = BuildHandDiagram(scenario, initial_goals=np.zeros(3))
+    simulator = Simulator(handles.diagram)
+    simulator.AdvanceTo(0.05)
+    pose = handles.pom.GetOutputPort("pom.pose").Eval(
+        handles.pom.GetMyContextFromRoot(simulator.get_context()))
+    assert np.all(np.isfinite(pose))
+
+
+def test_station_exports_the_station_ports():
+    scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_cuboid_truth")
+    handles = BuildHandDiagram(scenario, initial_goals=np.zeros(3))
+    sizes = StationPortSizes(handles.station)
+    assert sizes["inputs"] == STATION_PORTS["inputs"]
+    assert sizes["outputs"] == {**STATION_PORTS["outputs"], **SIMULATION_ONLY_PORTS}
+
+
+@pytest.mark.parametrize("override, error, message", [
+    ("{simulation: {object_name: teapot}}", ValueError, "teapot"),
+    ("{prior_file: /nonexistent/prior.npz}", FileNotFoundError, "nonexistent"),
+    ("{path: {name: spiral}}", ValueError, "spiral"),
+    ("{task_space: orientation}", ValueError, "orientation"),
+    ("{filter: {resampling: lottery}}", ValueError, "lottery"),
+])
+def test_bad_scenarios_fail_at_build_time(override, error, message):
+    scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_cuboid_truth",
+                            scenario_text=override)
+    with pytest.raises(error, match=message):
+        BuildHandDiagram(scenario, initial_goals=np.zeros(3))
+
+
+def test_a_prior_of_the_wrong_shape_fails_at_build_time(tmp_path):
+    metadata = PriorMetadata(hand="yale_model_o", task_space="pose", units="rad/m, rad/rad",
+                             n_samples=0, perturbation_rad=0.0, method="test")
+    path = tmp_path / "pose_prior.npz"
+    InverseJacobianPrior(mean=np.ones((3, 6)), std=np.ones((3, 6)), metadata=metadata).save(path)
+    scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_cuboid_truth",
+                            scenario_text=f"{{prior_file: {path}}}")
+    with pytest.raises(ValueError, match=r"\(3, 6\)"):
+        BuildHandDiagram(scenario, initial_goals=np.zeros(3))
+
+
+def test_unknown_scenario_name_and_yaml_errors_are_clear(tmp_path):
+    with pytest.raises(ValueError, match="write_I_cuboid_truth"):
+        LoadScenario(filename=SIMULATION, scenario_name="no_such_scenario")
+    with pytest.raises(ValueError, match="schema"):
+        LoadScenario(filename=SIMULATION, scenario_name="write_I_cuboid_truth",
+                     scenario_text="{filter: {particles: 3}}")
+    with pytest.raises(FileNotFoundError):
+        LoadScenario(filename=tmp_path / "missing.yaml")
+
+
+@pytest.mark.parametrize("name", ["write_I_cuboid_truth", "square_oval_truth"])
+def test_end_to_end_identifies_and_writes(name, tmp_path):
+    scenario = LoadScenario(filename=SIMULATION, scenario_name=name)
+    result = run(scenario=scenario, out_dir=tmp_path, progress=False)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary == pytest.approx(result.summary, nan_ok=True)
+    assert summary["converged"]
+    assert 1 <= summary["iterations"] <= 20
+    assert summary["waypoints_reached"] == summary["waypoints_total"] > 5
+    assert summary["completed"]
+    assert 0 < summary["waypoint_error_mm_mean"] < 1.0
+    assert all(0 < value < 1.0 for value in summary["step_error_mm_mean"])
+    for name in ("log.npz", "steps.csv", "waypoints.csv", "filter.csv", "estimate.json",
+                 "path.png"):
+        assert (tmp_path / name).stat().st_size > 0
