@@ -30,9 +30,33 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "ijpf_drake.experiments.bench_filter",
         "particle-filter iterations per second against a filterpy reference",
     ),
+    ("experiment", "writing"): (
+        "ijpf_drake.experiments.writing",
+        "the paper's writing tests in simulation: Table II, waypoint error, iterations, Fig. 4/5",
+    ),
+    ("experiment", "convergence"): (
+        "ijpf_drake.experiments.convergence",
+        "particle filter against Broyden, RLS and Kalman on the same grasps",
+    ),
+    ("experiment", "frequency"): (
+        "ijpf_drake.experiments.frequency",
+        "the paper's Table III: filter iterations per second, CPU and GPU",
+    ),
     ("sim", "grasp"): (
         "ijpf_drake.sim.grasp_report",
         "grasp quality of the simulated Model O: holding, drift, Jacobian, tag (one object or all)",
+    ),
+    ("prior", "sample"): (
+        "ijpf_drake.prior_sampling.sample_cli",
+        "sample the Model O inverse-Jacobian prior from the plant (chunked, resumable, parallel)",
+    ),
+    ("prior", "validate"): (
+        "ijpf_drake.prior_sampling.validate_cli",
+        "score a prior against inverse Jacobians measured in the contact simulation",
+    ),
+    ("bench", "prior"): (
+        "ijpf_drake.experiments.bench_prior",
+        "quasi-static prior-sampling throughput (samples per second)",
     ),
     ("hardware", "check"): (
         "ijpf_drake.hardware.check",

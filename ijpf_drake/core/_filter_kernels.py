@@ -10,15 +10,19 @@ serial step between them:
    predict ``u_pred_i = rho_i @ chi_delta``, the log likelihood ``l_i``, the
    chunk's maximum ``M_c``, the local weights ``exp(l_i - M_c)``, their running
    sum inside the chunk (the chunk-local CDF), and the chunk's float64 sums
-   of ``w``, ``w^2``, ``w |u - u_pred|``, ``w (rho - K)`` and
-   ``w (rho - K)^2`` with a shift ``K`` (the previous estimate), which keeps
-   the one-pass variance accurate when the cloud is narrow.
+   of ``w``, ``w^2``, ``w |u - u_pred|``, ``w (u - u_pred)`` and its square
+   per motor, ``w (rho - K_c)`` and ``w (rho - K_c)^2`` about the chunk's
+   heaviest particle ``K_c``, which keeps the one-pass variance accurate
+   however narrow the cloud. Weights below ``exp(-300)`` of the chunk's
+   largest are set to zero (:func:`exp_nonpositive`).
 2. :func:`combine` (serial, O(chunks * m * d)): the log-sum-exp rescaling of
-   the chunks, the global CDF offsets, weighted mean, weighted per-entry std
-   and effective sample size.
+   the chunks, the global CDF offsets, the weighted mean and per-entry std
+   (the chunks' centred moments merged exactly), the effective sample size
+   and the spread of the predicted moves.
 3. :func:`resample_move` (parallel over chunks of output particles): the
    inverse CDF (a binary search for each chunk's first output, then a merge
-   walk) and the jitter ``rho_new_j = rho_{a_j} + s * z_j`` in one pass.
+   walk) and the move ``rho_new_j = a rho_{a_j} + (1 - a) mean + s * z_j`` in
+   one pass.
 
 Determinism: chunks have a fixed size and the partial sums are combined in
 chunk order, and every random number is a pure function of (seed, output
@@ -61,7 +65,7 @@ def mix64(z):
     return z ^ (z >> np.uint64(31))
 
 
-@njit(fastmath=True, **_JIT)
+@njit(**_JIT)
 def normal_pair(base, counter):
     """Two independent standard normals (float32) for one counter value."""
     f32 = np.float32
@@ -122,8 +126,9 @@ def fill_normals(seed, out):
 
     Entry ``(j, e)`` gets exactly the normal that :func:`resample_move` adds
     (times the std) to entry ``e`` of output particle ``j`` of an N-particle
-    cloud: pair ``p = e // 2`` of particle ``j`` is counter ``p * N + j``.
-    For the tests.
+    cloud: pair ``p = e // 2`` of particle ``j`` is counter ``p * N + j``
+    (equal to the last bit of a float32 or one unit in it: the loops are
+    vectorised differently). For the tests.
     """
     n, width = out.shape
     pairs = (width + 1) // 2
@@ -167,21 +172,21 @@ def exp_nonpositive(x):
 
 
 @njit(parallel=True, fastmath=True, **_JIT)
-def weigh(particles, u, chi, shift, log_scale, squared, loglik, wloc, cdfloc, chunk_max, chunk_sums,
+def weigh(particles, u, chi, log_scale, squared, loglik, wloc, cdfloc, chunk_max, chunk_sums,
           chunk_moments):
     """Pass 1 over the particles; see the module docstring.
 
     ``particles`` is the entry-major (m*d, N) cloud: row ``k * d + c`` holds
     entry ``(k, c)`` of every particle, so every inner loop runs over
-    particles contiguously and vectorises. ``shift`` is flat (m*d,).
-    ``log_scale`` is ``-1 / (2 sigma^2)``; ``squared`` picks the squared norm
+    particles contiguously and vectorises. ``log_scale`` is ``-1 / (2 sigma^2)``; ``squared`` picks the squared norm
     (Gaussian) or the norm (the paper's Eq. 8). Writes ``loglik`` (N,),
     ``wloc`` (N,) the weights ``exp(l_i - M_c)`` (it holds the prediction
     errors in between), ``cdfloc`` (N,), ``chunk_max`` (C,), ``chunk_sums``
     (C, 3 + 2m) holding sum w, sum w^2, sum w |u - u_pred|, then for each
     motor k sum w e_k and sum w e_k^2 with ``e = u - u_pred``, and
-    ``chunk_moments`` (C, 2, m*d) holding sum w (rho - K) and
-    sum w (rho - K)^2.
+    ``chunk_moments`` (C, 3, m*d) holding sum w (rho - K_c),
+    sum w (rho - K_c)^2 and the shift K_c: the chunk's heaviest particle,
+    which keeps the one-pass variance accurate however narrow the cloud.
     """
     md, n = particles.shape
     m = u.shape[0]
@@ -209,12 +214,15 @@ def weigh(particles, u, chi, shift, log_scale, squared, loglik, wloc, cdfloc, ch
             for i in range(size):
                 r2[i] += acc[i] * acc[i]
         top = -np.inf
+        heaviest = 0
         for i in range(size):
             r = np.sqrt(r2[i])
             value = log_scale * (r2[i] if squared else r)
             lik[i] = value
             weight[i] = r
-            top = max(top, value)
+            if value > top:
+                top = value
+                heaviest = i
         chunk_max[c] = top
         s_w2 = 0.0
         s_err = 0.0
@@ -244,7 +252,7 @@ def weigh(particles, u, chi, shift, log_scale, squared, loglik, wloc, cdfloc, ch
             row = particles[e, start:stop]
             sum1 = 0.0
             sum2 = 0.0
-            k = shift[e]
+            k = np.float64(row[heaviest])
             for i in range(size):
                 delta = np.float64(row[i]) - k
                 wd = weight[i] * delta
@@ -252,27 +260,29 @@ def weigh(particles, u, chi, shift, log_scale, squared, loglik, wloc, cdfloc, ch
                 sum2 += wd * delta
             chunk_moments[c, 0, e] = sum1
             chunk_moments[c, 1, e] = sum2
+            chunk_moments[c, 2, e] = k
 
 
 @njit(**_JIT)
-def combine(chunk_max, chunk_sums, chunk_moments, shift, factor, offset, mean, std):
+def combine(chunk_max, chunk_sums, chunk_moments, factor, offset, mean, std):
     """Serial step: rescale the chunks to the global maximum and reduce them.
 
-    ``shift``, ``mean`` and ``std`` are flat (m*d,) float64. Writes ``factor``
-    (C,) = exp(M_c - M), ``offset`` (C,) the global CDF before each chunk,
-    ``mean`` and ``std`` (weighted), and returns ``(total, log_normaliser,
-    ess, mean_error)``: the unnormalised total weight, ``M + log(total)``, the
-    effective sample size and the weighted mean prediction error.
+    ``mean`` and ``std`` are flat (m*d,) float64. Writes ``factor`` (C,) =
+    exp(M_c - M), ``offset`` (C,) the global CDF before each chunk, ``mean``
+    and ``std`` (weighted; the chunks' centred moments are merged exactly, as
+    in Chan et al.'s parallel variance), and returns ``(total,
+    log_normaliser, ess, mean_error, prediction_std)``: the unnormalised total
+    weight, ``M + log(total)``, the effective sample size, the weighted mean
+    prediction error and ``sqrt(sum_k Var_w(u_pred_k))``, the weighted spread
+    of the particles' predicted moves.
     """
     n_chunks = chunk_max.shape[0]
-    md = shift.shape[0]
+    md = chunk_moments.shape[2]
     n_pred = chunk_sums.shape[1] - 3
     top = chunk_max.max()
     total = 0.0
     total2 = 0.0
     err = 0.0
-    m1 = np.zeros(md)
-    m2 = np.zeros(md)
     pred = np.zeros(n_pred)
     for c in range(n_chunks):
         f = np.exp(chunk_max[c] - top)
@@ -283,14 +293,24 @@ def combine(chunk_max, chunk_sums, chunk_moments, shift, factor, offset, mean, s
         err += f * chunk_sums[c, 2]
         for k in range(n_pred):
             pred[k] += f * chunk_sums[c, 3 + k]
-        for e in range(md):
-            m1[e] += f * chunk_moments[c, 0, e]
-            m2[e] += f * chunk_moments[c, 1, e]
     for e in range(md):
-        centred = m1[e] / total
-        mean[e] = shift[e] + centred
-        var = m2[e] / total - centred * centred
-        std[e] = np.sqrt(var) if var > 0.0 else 0.0
+        # Weighted mean of the chunk means, then the merged centred moment.
+        acc = 0.0
+        for c in range(n_chunks):
+            weight = factor[c] * chunk_sums[c, 0]
+            if weight > 0.0:
+                acc += weight * (chunk_moments[c, 2, e] + chunk_moments[c, 0, e] / chunk_sums[c, 0])
+        centre = acc / total
+        m2 = 0.0
+        for c in range(n_chunks):
+            weight_c = chunk_sums[c, 0]
+            if factor[c] * weight_c > 0.0:
+                offset_c = chunk_moments[c, 0, e] / weight_c
+                within = chunk_moments[c, 1, e] - weight_c * offset_c * offset_c
+                between = chunk_moments[c, 2, e] + offset_c - centre
+                m2 += factor[c] * (max(within, 0.0) + weight_c * between * between)
+        mean[e] = centre
+        std[e] = np.sqrt(m2 / total)
     variance = 0.0
     for k in range(n_pred // 2):
         first = pred[2 * k] / total

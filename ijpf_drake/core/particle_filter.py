@@ -29,43 +29,61 @@ lines 7-9):
        printed (the norm, not its square).
 
    ``sigma`` is in motor radians; the default (:data:`DEFAULT_SIGMA`,
-   2e-3 rad) is the scale of ``||u - J^+ chi_delta||`` for the true inverse
-   Jacobian under AprilTag-level noise (0.05 mm) on the synthetic problems of
-   :mod:`ijpf_drake.core.synthetic`. The Gaussian is the default because it
-   is the correct likelihood for Gaussian observation noise and converges
-   better (see the study below).
+   3e-3 rad) is about twice the scale of ``||u - J^+ chi_delta||`` for the
+   true inverse Jacobian under AprilTag-level noise (0.05 mm) on the
+   synthetic problems of :mod:`ijpf_drake.core.synthetic` (a mildly tempered
+   likelihood survives the first, very informative, updates better). The
+   Gaussian is the default: it is the correct likelihood for Gaussian noise,
+   and it converges far better in the study below; the printed norm form is
+   much more peaked for the same ``sigma`` and collapses the cloud.
 3. **Normalise** by log-sum-exp: the weights never underflow all at once and
    never become NaN, however far every particle is from the data.
 4. **Resample** with any scheme of :mod:`ijpf_drake.core.resampling`
    (``resampling="stratified"``, the paper's, by default).
-5. **Move** every resampled particle by Gaussian noise whose per-entry std is
-   the weighted per-entry std of the weighed cloud (the paper's jitter).
+5. **Move** every resampled particle by Gaussian noise with the weighted
+   per-entry std of the weighed cloud (the paper's jitter), in one of three
+   modes.
 
-The paper's jitter is fragile. The first update typically collapses the cloud
-onto a handful of particles; the weighted std, hence the jitter, then shrinks
-geometrically and soon is whatever float rounding leaves, so a cloud that
-collapsed onto a wrong particle can no longer move. Two jitter modes:
+The paper's jitter is fragile, for two reasons. It adds the cloud's whole
+variance again at every update, so along every direction the move does not
+inform the cloud's variance doubles (and an inverse Jacobian has m*d = 9 or
+18 entries, of which one move informs m); and where an update collapses the
+cloud onto a few particles, the weighted std (the jitter) is then whatever
+float rounding leaves, and a cloud that collapsed onto a wrong particle can no
+longer move. Three jitter modes:
 
 ``jitter="roughened"`` (the default)
-    the jitter std of entry ``e`` is ``max(weighted_std_e,
-    min_jitter_relative * prior.std_e)``: a floor relative to the prior's
-    width of that entry (scale-free per entry, and well defined for entries
-    whose value is near zero, unlike a floor relative to ``|estimate|``).
+    a kernel move that keeps the cloud's mean and variance (Liu and West's
+    shrinkage): ``rho_new = a rho_anc + (1 - a) mean + s z`` with
+    ``a = sqrt(1 - h^2)`` and ``s_e = max(h * weighted_std_e,
+    min_jitter_relative * prior.std_e)``; ``h`` is ``jitter_bandwidth``
+    (default :data:`DEFAULT_JITTER_BANDWIDTH`, 0.3). The floor is relative to
+    the prior's width of each entry (scale-free per entry, and well defined
+    for entries near zero, unlike a floor relative to ``|estimate|``);
     ``min_jitter_relative`` defaults to 1e-3.
+``jitter="floor"``
+    the paper's jitter with only the floor:
+    ``s_e = max(weighted_std_e, min_jitter_relative * prior.std_e)``.
 ``jitter="paper"``
-    the weighted std exactly as printed, no floor.
+    the weighted std exactly as printed, no floor, no shrinkage.
 
 Convergence (Eq. 9) needs ``patience`` (3) consecutive updates whose spread
-statistic is below ``epsilon``; :attr:`~FilterUpdate.spread` reports it:
+statistic is below ``epsilon``; :attr:`FilterUpdate.spread` reports it:
 
 * ``jitter="paper"``: the statistic is Eq. 9 itself, the Frobenius norm of the
   weighted per-entry std of the weighed cloud, and ``epsilon`` defaults to the
   paper's 9e-15.
-* ``jitter="roughened"``: with a floor on the jitter, an absolute std of
-  9e-15 is never reached, so the statistic is scale-free instead: the
-  root-mean-square over entries of ``weighted_std_e / prior.std_e`` (how far
-  the cloud has shrunk from the prior's width), and ``epsilon`` defaults to
-  :data:`DEFAULT_RELATIVE_EPSILON` (0.1).
+* ``jitter="roughened"`` or ``"floor"``: with a floor on the jitter an
+  absolute std of 9e-15 is never reached, and the per-entry std of a pose
+  inverse Jacobian includes directions no data can inform, so the statistic
+  is the spread of what the particles *predict* instead: the weighted std of
+  the predicted move ``rho_i @ chi_delta`` (root of the summed per-motor
+  variances) over ``||u||``, i.e. how much the particles disagree about the
+  move just made, relative to it. ``epsilon`` defaults to
+  :data:`DEFAULT_RELATIVE_EPSILON` (0.2): with AprilTag-level noise the
+  prediction of a move has a relative error of about 1/8 in the weakest
+  direction, so a cloud that agrees to 20 % for three moves in a row has
+  learnt what the data can teach.
 
 :meth:`~InverseJacobianParticleFilter.estimate` is the weighted average of the
 last weighed cloud (Algorithm 1's ``Avg(rho, w)``; averaging before the
@@ -83,11 +101,32 @@ bitwise. ``dtype`` (``np.float32`` by default, or ``np.float64``) is the
 storage precision of the particles; sums, the estimate and the spread are
 float64 either way.
 
-Failure rates (estimate more than 20 % off after 20 updates; ``python
-scripts/filter_failure_rates.py``, 40 seeds per cell, N = 10,000, condition
-numbers 1, 5, 20, 50, the synthetic problems of :mod:`ijpf_drake.core.synthetic`):
-see that script's output; the figures measured when this was written are in
-the table of :data:`FAILURE_RATE_NOTE`.
+Failure rates: ``ijpf bench filter --study`` runs every (jitter, likelihood)
+pair on the same synthetic problems (N = 10,000, 20 updates, condition
+numbers 1, 5, 20 and 50, prior mean off by 30 %, 0.05 mm noise) and counts a
+run as failed when its estimate is more than 20 % off (relative Frobenius
+error for position; for pose, where part of the inverse Jacobian is not
+identifiable, the motion error ``||rho J - I|| / sqrt(m)``).
+:data:`FAILURE_RATES` holds the figures measured with
+``ijpf bench filter --study --study-seeds 25`` when this was written. In
+short (failure rate, position / pose): the default (roughened, gaussian)
+7 % / 31 %; the paper's jitter as printed 80 % / 100 %; the paper's jitter
+with only the floor 80 % / 100 % (the floor alone does not help: the
+variance doubling is the main problem); ``paper_norm`` at the default
+``sigma`` 77-97 % in every jitter mode (the norm makes the likelihood so
+peaked that the cloud collapses at the first update and "converges" at
+update 3 on a wrong particle). Given its own scale (``ijpf bench filter
+--study --study-sigma 0.04``, so that ``2 sigma^2`` is the size of a good
+particle's residual; 40 runs per row) ``paper_norm`` with the roughened
+jitter is about as accurate as the Gaussian (failures 5 % / 27.5 %) but its
+cloud stays wider: only about half the runs pass the convergence test within
+20 updates (median at update 11 / 16, against 94 % / 92 % of the Gaussian
+runs, at update 7.5 / 8). Hence the Gaussian default. The targets of the issue (error below 10 %
+and convergence within 20 updates) are met by the default for position at
+condition numbers 1 and 5 in every seed tried, for about 2 runs in 3 at
+condition number 20 and 1 in 2 at 50, and for pose by about half the runs
+(median identifiable error 8-14 % at condition numbers 1-5, about 20 % at
+50).
 
 Errors: a wrong-shaped or non-finite ``u`` or ``chi_delta``, a prior that is
 not an :class:`~ijpf_drake.core.prior.InverseJacobianPrior`, an unknown
@@ -111,7 +150,7 @@ __all__ = [
     "DEFAULT_JITTER_BANDWIDTH",
     "DEFAULT_RELATIVE_EPSILON",
     "DEFAULT_SIGMA",
-    "FAILURE_RATE_NOTE",
+    "FAILURE_RATES",
     "FilterUpdate",
     "InverseJacobianParticleFilter",
     "JITTERS",
@@ -135,15 +174,33 @@ DEFAULT_SIGMA = 3e-3
 PAPER_EPSILON = 9e-15
 """The paper's convergence threshold on the absolute spread (``jitter="paper"``)."""
 
-DEFAULT_RELATIVE_EPSILON = 0.05
+DEFAULT_RELATIVE_EPSILON = 0.2
 """Default threshold on the relative prediction spread (``jitter`` other than ``"paper"``)."""
 
 DEFAULT_JITTER_BANDWIDTH = 0.3
 """Default kernel bandwidth ``h`` of ``jitter="roughened"``."""
 
-FAILURE_RATE_NOTE = """\
-(filled in from scripts/filter_failure_rates.py)
+FAILURE_RATES = """\
+failure rate = fraction of runs whose estimate is > 20% off after 20 updates (N = 10000, condition numbers 1, 5, 20, 50; pose: identifiable motion error)
+
+task space jitter     likelihood   runs  failures median err converged at (median)
+----------------------------------------------------------------------------------
+position   roughened  gaussian      100     7.0%      0.048      94%         7.5
+position   roughened  paper_norm    100    87.0%      0.321     100%         3.0
+position   floor      gaussian      100    80.0%      0.381      12%        14.5
+position   floor      paper_norm    100    77.0%      0.321     100%         3.0
+position   paper      gaussian      100    80.0%      0.381       0%         nan
+position   paper      paper_norm    100    80.0%      0.334      36%         4.0
+pose       roughened  gaussian      100    31.0%      0.122      92%         8.0
+pose       roughened  paper_norm    100    96.0%      0.770     100%         3.0
+pose       floor      gaussian      100   100.0%      1.489      29%        10.0
+pose       floor      paper_norm    100    96.0%      0.718     100%         3.0
+pose       paper      gaussian      100   100.0%      1.490       2%         8.5
+pose       paper      paper_norm    100    97.0%      0.808      32%         3.0
 """
+"""Output of ``ijpf bench filter --study --study-seeds 25`` (numba backend,
+float32, seed 0) when this module was written: 25 problems per condition
+number, 4 condition numbers, so 100 runs per row."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,8 +212,8 @@ class FilterUpdate:
         effective_sample_size: ``1 / sum w_i^2`` of the normalised weights,
             in ``[1, N]``.
         spread: the convergence statistic compared with ``epsilon`` (the
-            absolute Eq. 9 norm for ``jitter="paper"``, the relative one for
-            ``jitter="roughened"``; see the module docstring).
+            absolute Eq. 9 norm for ``jitter="paper"``, the relative
+            prediction spread otherwise; see the module docstring).
         prediction_error: ``||u - rho_hat @ chi_delta||`` (rad) with
             ``rho_hat`` the estimate *before* this update: how well the model
             predicted a move it had not seen.
@@ -211,12 +268,14 @@ class InverseJacobianParticleFilter:
             paper: 3).
         resampling: a scheme name of :data:`ijpf_drake.core.resampling.SCHEMES`.
         likelihood: ``"gaussian"`` or ``"paper_norm"``.
-        jitter: ``"roughened"`` or ``"paper"``.
-        min_jitter_relative: the roughening floor relative to the prior std,
+        jitter: ``"roughened"``, ``"floor"`` or ``"paper"``.
+        min_jitter_relative: the jitter floor relative to the prior std,
             > 0 (ignored for ``jitter="paper"``).
         dtype: particle storage, ``np.float32`` or ``np.float64``.
         rng: the ``numpy.random.Generator`` every draw comes from.
         backend: ``"numba"`` or ``"numpy"``.
+        jitter_bandwidth: the kernel bandwidth ``h`` of
+            ``jitter="roughened"``, in (0, 1].
 
     Raises:
         ValueError: any bad option (the message shows it).
@@ -295,7 +354,7 @@ class InverseJacobianParticleFilter:
             self._cdfloc = np.empty(n)
             self._chunk_max = np.empty(n_chunks)
             self._chunk_sums = np.empty((n_chunks, 3 + 2 * self._m))
-            self._chunk_moments = np.empty((n_chunks, 2, md))
+            self._chunk_moments = np.empty((n_chunks, 3, md))
             self._factor = np.empty(n_chunks)
             self._offset = np.empty(n_chunks)
             self._ancestors = np.empty(n, np.int64)
@@ -490,14 +549,14 @@ class InverseJacobianParticleFilter:
             np.maximum(self._jitter_factor * self._std, self._floor_flat, out=self._jitter_std)
         return self._jitter_std
 
-    def _update_numba(self, u: np.ndarray, chi: np.ndarray) -> tuple[float, float]:
-        from ijpf_drake.core import _filter_kernels as kernels  # no module in self: deep-copyable
-        shift = self._estimate.copy()
+    def _update_numba(self, u: np.ndarray, chi: np.ndarray) -> tuple[float, float, float]:
+        # Imported here, not kept on self, so that the filter stays deep-copyable.
+        from ijpf_drake.core import _filter_kernels as kernels
+
         kernels.weigh(
             self._cloud,
             u,
             chi,
-            shift,
             self._log_scale,
             self._likelihood == "gaussian",
             self._loglik,
@@ -511,7 +570,6 @@ class InverseJacobianParticleFilter:
             self._chunk_max,
             self._chunk_sums,
             self._chunk_moments,
-            shift,
             self._factor,
             self._offset,
             self._estimate,

@@ -1,0 +1,33 @@
+"""Scripted experiments: the paper's evaluation in simulation, and benchmarks.
+
+The Python API mirrors ``ijpf experiment ...``::
+
+    from ijpf_drake.experiments import run_writing, run_convergence, run_frequency
+
+    writing = run_writing(seeds=3, out="out/writing")          # Table II, Fig. 4/5
+    convergence = run_convergence(seeds=1, out="out/convergence")
+    frequency = run_frequency(out="out/frequency")             # Table III
+    print(writing.tables, convergence.tables, frequency.tables)
+
+Each function writes ``summary.json``, raw CSV/JSON, ``tables.md`` and
+figures into ``out`` and returns the records; see
+:mod:`ijpf_drake.experiments.writing`, :mod:`ijpf_drake.experiments.convergence`
+and :mod:`ijpf_drake.experiments.frequency`. The modules are imported on first
+use, so importing this package costs nothing (no Drake).
+"""
+
+import importlib
+
+_API = {
+    "run_writing": "ijpf_drake.experiments.writing",
+    "run_convergence": "ijpf_drake.experiments.convergence",
+    "run_frequency": "ijpf_drake.experiments.frequency",
+}
+
+__all__ = sorted(_API)
+
+
+def __getattr__(name: str):
+    if name in _API:
+        return getattr(importlib.import_module(_API[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

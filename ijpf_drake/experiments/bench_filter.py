@@ -17,7 +17,10 @@ In the same run the same protocol times
 :class:`ijpf_drake.core.reference_filter.ReferenceParticleFilter`, the filter a
 user would write with NumPy and ``filterpy.monte_carlo.stratified_resample``.
 It is slow, so it runs ``--reference-iterations`` updates (a rate is a rate;
-the table says how many); ``speedup`` is the ratio of the two medians.
+the table says how many); ``speedup`` is the ratio of the two medians. By
+default a run is the paper's 10,000 updates (2,000 for N = 100,000) and the
+reference's 500 (20 for N = 100,000), which keeps the full default table to
+a few minutes.
 
 ``--json`` prints a list of records, one per (particles, dims), with the keys
 ``particles``, ``dims``, ``dtype``, ``backend``, ``threads``, ``iterations``,
@@ -57,11 +60,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="particle counts N (default: 1000 10000 100000)")
     parser.add_argument("--dims", type=int, nargs="+", default=[3, 6], choices=[3, 6],
                         help="task-space dimensions d (default: 3 6)")
-    parser.add_argument("--iterations", type=int, default=10_000,
-                        help="updates per timed run (default: 10000, the paper's)")
+    parser.add_argument("--iterations", type=int, default=None,
+                        help="updates per timed run (default: the paper's 10000, "
+                             "2000 for N = 100000 to keep the full run short)")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per cell (default: 5)")
-    parser.add_argument("--reference-iterations", type=int, default=500,
-                        help="updates per timed run of the slow reference (default: 500)")
+    parser.add_argument("--reference-iterations", type=int, default=None,
+                        help="updates per timed run of the slow reference "
+                             "(default: 500, 20 for N = 100000)")
     parser.add_argument("--reference-repeats", type=int, default=None,
                         help="timed runs of the reference (default: --repeats)")
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32",
@@ -79,6 +84,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="particles in --study (default: 10000)")
     parser.add_argument("--study-updates", type=int, default=20,
                         help="updates per run in --study (default: 20)")
+    parser.add_argument("--study-sigma", type=float, default=None,
+                        help="sigma of every variant in --study (default: the filter's, 3e-3 rad)")
 
 
 def _progress(total: int, disable: bool, description: str):
@@ -148,11 +155,22 @@ def _warm_up(problem, dtype, backend: str) -> None:
             pf.update(u[k], chi[k])
 
 
+def default_iterations(n_particles: int) -> int:
+    """Updates per timed run when ``--iterations`` is not given."""
+    return int(min(10_000, max(100, 200_000_000 // n_particles)))
+
+
+def default_reference_iterations(n_particles: int) -> int:
+    """Updates per timed reference run when ``--reference-iterations`` is not given."""
+    return int(min(500, max(10, 2_000_000 // n_particles)))
+
+
 def benchmark(args: argparse.Namespace) -> list[dict]:
     """Run the timing table; returns the JSON records."""
     for name, value in (("--iterations", args.iterations), ("--repeats", args.repeats),
-                        ("--reference-iterations", args.reference_iterations)):
-        if value < 1:
+                        ("--reference-iterations", args.reference_iterations),
+                        ("--reference-repeats", args.reference_repeats)):
+        if value is not None and value < 1:
             raise ValueError(f"{name} must be >= 1, got {value!r}")
     if any(n < 1 for n in args.particles):
         raise ValueError(f"--particles must all be >= 1, got {args.particles!r}")
@@ -163,13 +181,13 @@ def benchmark(args: argparse.Namespace) -> list[dict]:
     total = len(cells) * (args.repeats + reference_repeats)
     with _progress(total, args.no_progress, "bench filter") as bar:
         for n, d in cells:
+            iterations = args.iterations or default_iterations(n)
+            reference_iterations = args.reference_iterations or default_reference_iterations(n)
             rng = np.random.default_rng([args.seed, d])
             problem = make_problem(task_space=_TASK_SPACE[d], rng=rng)
-            moves = make_move_sequence(problem, args.iterations, rng)
-            reference_moves = (moves[0][: args.reference_iterations],
-                               moves[1][: args.reference_iterations])
-            if args.reference_iterations > args.iterations:
-                reference_moves = make_move_sequence(problem, args.reference_iterations, rng)
+            moves = make_move_sequence(problem, max(iterations, reference_iterations), rng)
+            reference_moves = (moves[0][:reference_iterations], moves[1][:reference_iterations])
+            moves = (moves[0][:iterations], moves[1][:iterations])
             _warm_up(problem, dtype, args.backend)
             fast = []
             for r in range(args.repeats):
@@ -181,7 +199,7 @@ def benchmark(args: argparse.Namespace) -> list[dict]:
                 slow.append(time_reference(problem, reference_moves, n_particles=n,
                                            seed=args.seed + r))
                 bar.update(1)
-            fast_hz = _rates(args.iterations, fast)
+            fast_hz = _rates(iterations, fast)
             slow_hz = _rates(reference_moves[0].shape[0], slow)
             resampler = ReferenceParticleFilter(
                 problem.prior, n_particles=1, rng=np.random.default_rng(0), use_filterpy=True
@@ -192,7 +210,7 @@ def benchmark(args: argparse.Namespace) -> list[dict]:
                 "dtype": dtype.name,
                 "backend": args.backend,
                 "threads": _threads() if args.backend == "numba" else 1,
-                "iterations": args.iterations,
+                "iterations": iterations,
                 "repeats": args.repeats,
                 "hz_median": fast_hz["median"],
                 "hz_min": fast_hz["min"],
@@ -215,22 +233,23 @@ def format_table(records: list[dict]) -> str:
         return "(no cells)"
     first = records[0]
     lines = [
-        f"ijpf bench filter: iterations/s, median [min, max] over {first['repeats']} runs; "
-        f"fast = InverseJacobianParticleFilter({first['backend']}, {first['dtype']}, "
-        f"{first['threads']} threads), {first['iterations']} iterations per run; "
-        f"reference = NumPy + {first['reference_resampler']} stratified_resample, float64, "
-        f"{first['reference_iterations']} iterations per run",
+        f"ijpf bench filter: iterations/s, median [min, max] over {first['repeats']} runs "
+        f"({first['reference_repeats']} for the reference), clock from before the initial "
+        "particles to the last update",
+        f"fast = InverseJacobianParticleFilter(backend={first['backend']!r}, "
+        f"dtype={first['dtype']}, {first['threads']} threads); reference = NumPy float64 + "
+        f"{first['reference_resampler']} stratified_resample; 'its' = updates per run",
         "",
-        f"{'N':>8} {'d':>2} | {'fast Hz':>9} {'[min, max]':>21} | {'reference Hz':>12} "
-        f"{'[min, max]':>17} | {'speed-up':>8}",
-        "-" * 92,
+        f"{'N':>7} {'d':>2} | {'its':>6} {'fast Hz':>9} {'[min, max]':>21} | {'its':>4} "
+        f"{'ref. Hz':>8} {'[min, max]':>17} | {'speed-up':>8}",
+        "-" * 96,
     ]
     for r in records:
         lines.append(
-            f"{r['particles']:>8} {r['dims']:>2} | {r['hz_median']:>9.1f} "
-            f"[{r['hz_min']:>8.1f}, {r['hz_max']:>8.1f}] | {r['reference_hz_median']:>12.1f} "
-            f"[{r['reference_hz_min']:>6.1f}, {r['reference_hz_max']:>6.1f}] | "
-            f"{r['speedup']:>7.1f}x"
+            f"{r['particles']:>7} {r['dims']:>2} | {r['iterations']:>6} {r['hz_median']:>9.1f} "
+            f"[{r['hz_min']:>8.1f}, {r['hz_max']:>8.1f}] | {r['reference_iterations']:>4} "
+            f"{r['reference_hz_median']:>8.1f} [{r['reference_hz_min']:>6.1f}, "
+            f"{r['reference_hz_max']:>6.1f}] | {r['speedup']:>7.1f}x"
         )
     return "\n".join(lines)
 
@@ -246,7 +265,7 @@ def _study_error(problem, estimate) -> float:
 
 
 def failure_study(*, seeds: int, n_particles: int, updates: int, seed: int = 0,
-                  progress: bool = False) -> list[dict]:
+                  sigma: float | None = None, progress: bool = False) -> list[dict]:
     """Failure rates of every (jitter, likelihood) pair on the synthetic problems.
 
     For each task space (position, pose), condition number (1, 5, 20, 50) and
@@ -255,10 +274,12 @@ def failure_study(*, seeds: int, n_particles: int, updates: int, seed: int = 0,
     same initial seed; a run fails when its final estimate is more than
     :data:`FAILURE_THRESHOLD` (20 %) off: the relative Frobenius error for
     position, the relative motion error ``||rho J - I|| / sqrt(m)`` (the
-    identifiable part) for pose. Returns one record per (task space,
-    variant) with the failure rate, the median error, and the fraction that
+    identifiable part) for pose. ``sigma`` (default: the filter's default)
+    applies to every variant. Returns one record per (task space, variant)
+    with the failure rate, the median error, and the fraction that
     converged.
     """
+    options = {} if sigma is None else {"sigma": sigma}
     variants = [(jitter, likelihood) for jitter in JITTERS for likelihood in LIKELIHOODS]
     results: dict[tuple, list] = {}
     total = 2 * len(STUDY_CONDITION_NUMBERS) * seeds
@@ -275,6 +296,7 @@ def failure_study(*, seeds: int, n_particles: int, updates: int, seed: int = 0,
                         pf = InverseJacobianParticleFilter(
                             problem.prior, n_particles=n_particles, jitter=jitter,
                             likelihood=likelihood, rng=np.random.default_rng([seed, index]),
+                            **options,
                         )
                         converged_at = None
                         for k in range(updates):
@@ -303,11 +325,13 @@ def failure_study(*, seeds: int, n_particles: int, updates: int, seed: int = 0,
     return records
 
 
-def format_study(records: list[dict], *, n_particles: int, updates: int) -> str:
+def format_study(records: list[dict], *, n_particles: int, updates: int,
+                 sigma: float | None = None) -> str:
     """The human-readable table of :func:`failure_study` records."""
+    sigma_text = "default sigma" if sigma is None else f"sigma = {sigma:g}"
     lines = [
         f"failure rate = fraction of runs whose estimate is > {FAILURE_THRESHOLD:.0%} off after "
-        f"{updates} updates (N = {n_particles}, condition numbers "
+        f"{updates} updates (N = {n_particles}, {sigma_text}, condition numbers "
         f"{', '.join(f'{c:g}' for c in STUDY_CONDITION_NUMBERS)}; pose: identifiable "
         "motion error)",
         "",
@@ -325,16 +349,29 @@ def format_study(records: list[dict], *, n_particles: int, updates: int) -> str:
 
 
 def run_cli(args: argparse.Namespace) -> int:
-    """Entry point of ``ijpf bench filter``."""
+    """Entry point of ``ijpf bench filter``; 2 (and a message) for a bad option."""
+    try:
+        return _run(args)
+    except ValueError as error:
+        print(f"ijpf bench filter: error: {error}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.study:
+        for name, value in (("--study-seeds", args.study_seeds),
+                            ("--study-particles", args.study_particles),
+                            ("--study-updates", args.study_updates)):
+            if value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value!r}")
         records = failure_study(seeds=args.study_seeds, n_particles=args.study_particles,
                                 updates=args.study_updates, seed=args.seed,
-                                progress=not args.no_progress)
+                                sigma=args.study_sigma, progress=not args.no_progress)
         if args.json:
             print(json.dumps(records, indent=2))
         else:
             print(format_study(records, n_particles=args.study_particles,
-                               updates=args.study_updates))
+                               updates=args.study_updates, sigma=args.study_sigma))
         return 0
     records = benchmark(args)
     if args.json:

@@ -373,8 +373,22 @@ def _axis_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
+def distal_rotations(model: HandModel, joint_angles: np.ndarray) -> np.ndarray:
+    """Orientations ``(n, F, 3, 3)`` of the distal bodies in the camera frame."""
+    q = np.asarray(joint_angles, dtype=float)
+    rotations = np.empty((q.shape[0], len(model.finger_names), 3, 3))
+    for f in range(len(model.finger_names)):
+        R_C1 = (model.parent_rotation[f, 0] @ _axis_rotation(model.axes[f, 0], q[:, f, 0])
+                @ model.child_rotation[f, 0])
+        rotations[:, f] = (R_C1 @ model.parent_rotation[f, 1]
+                           @ _axis_rotation(model.axes[f, 1], q[:, f, 1])
+                           @ model.child_rotation[f, 1])
+    return rotations
+
+
 def fingertip_positions_and_jacobians(
-    model: HandModel, joint_angles: np.ndarray, points: np.ndarray, *, second: bool = True
+    model: HandModel, joint_angles: np.ndarray, points: np.ndarray, *, second: bool = True,
+    frames: bool = False,
 ):
     """Positions of distal-body points, and derivatives w.r.t. each finger's joints.
 
@@ -383,12 +397,16 @@ def fingertip_positions_and_jacobians(
         joint_angles: ``(n, F, 2)`` (proximal, distal) angles (rad).
         points: ``(n, F, 3)`` points fixed in each finger's distal body (m).
         second: also return the second derivatives.
+        frames: also return the distal bodies' orientations ``(n, F, 3, 3)``
+            and the joint axes in the camera frame ``(n, F, 2, 3)`` (the
+            angular velocity of the distal body is ``sum_k axes[..., k, :] qdot_k``).
 
     Returns:
         ``(p, J, H)``: ``p`` ``(n, F, 3)`` in the camera frame; ``J``
         ``(n, F, 3, 2)`` with ``J[..., k] = dp / dq_k`` (finger ``f``'s point
         depends only on its own two joints); ``H`` ``(n, F, 3, 2, 2)``
-        second derivatives (None unless ``second``).
+        second derivatives (None unless ``second``); with ``frames``, then
+        the orientations and the axes.
     """
     q = np.asarray(joint_angles, dtype=float)
     n = q.shape[0]
@@ -396,6 +414,8 @@ def fingertip_positions_and_jacobians(
     p = np.empty((n, n_fingers, 3))
     J = np.empty((n, n_fingers, 3, 2))
     H = np.empty((n, n_fingers, 3, 2, 2)) if second else None
+    rotations = np.empty((n, n_fingers, 3, 3)) if frames else None
+    axes = np.empty((n, n_fingers, 2, 3)) if frames else None
     for f in range(n_fingers):
         # Proximal joint frame F1 in the camera frame (fixed).
         R_F1 = model.parent_rotation[f, 0]
@@ -416,6 +436,10 @@ def fingertip_positions_and_jacobians(
         point = t_C2 + np.einsum("nij,nj->ni", R_C2, points[:, f])
         p[:, f] = point
         a1b = np.broadcast_to(a1, point.shape)
+        if frames:
+            rotations[:, f] = R_C2
+            axes[:, f, 0] = a1b
+            axes[:, f, 1] = a2
         r1 = point - o1
         r2 = point - o2
         J[:, f, :, 0] = np.cross(a1b, r1)
@@ -428,4 +452,6 @@ def fingertip_positions_and_jacobians(
             H[:, f, :, 0, 1] = mixed
             H[:, f, :, 1, 0] = mixed
             H[:, f, :, 1, 1] = np.cross(a2, np.cross(a2, r2))
+    if frames:
+        return p, J, H, rotations, axes
     return p, J, H

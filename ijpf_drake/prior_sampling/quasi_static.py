@@ -27,7 +27,7 @@ Model O simulator, all numbers read from the plant by
   closure constraints ``c_k(q) = d_k(q) - d_k0 = 0`` with Lagrange
   multipliers ``lambda_k`` (the internal forces along the three sides of the
   contact triangle, N; negative = compression). A finite
-  ``contact_stiffness`` makes them compliant: ``c_k = lambda_k / k_c``.
+  ``closure_stiffness`` makes them compliant: ``c_k = lambda_k / k_c``.
 * A joint may rest on its lower stop: it is then held (an equality
   ``dq_j = 0``) and the stop's reaction ``tau_j >= 0`` enters the balance.
 * Equilibrium (stationarity of the Lagrangian):
@@ -39,8 +39,9 @@ stop reaction uniform in ``[0, max_stop_torque]``), a contact point uniform
 along each pad, then the tensions and internal forces that make this
 configuration an equilibrium are solved for (a 6 x 6 linear system), and the
 motor goals follow from the tendon law. A sample is kept when it is a
-plausible grasp: tensions within ``tension_range``, every internal force
-compressive, motor goals within the servo's limits, the fingertips in front of
+plausible grasp: tensions within ``tension_range``, every fingertip pressed
+by the object (its contact force, at least ``min_contact_force``, inside the
+friction cone about the pad's normal), motor goals within the servo's limits, the fingertips in front of
 the camera and at least ``min_fingertip_distance`` apart. The POM is a point
 uniform within the palm camera's view (a pixel uniform over the image, the
 depth uniform in ``pom_depth_range``), rigidly attached to the contact
@@ -71,9 +72,14 @@ import numpy as np
 from ijpf_drake.core.pose import poses_delta
 from ijpf_drake.prior_sampling.hand_model import (
     HandModel,
+    distal_rotations,
     fingertip_positions_and_jacobians,
+    pad_normals,
     pad_points,
 )
+
+CONTACT_MODELS = ("compliant", "point")
+"""The fingertip contact models (see :class:`QuasiStaticConfig`)."""
 
 PAIRS = ((0, 1), (0, 2), (1, 2))
 """The fingertip pairs of the three closure constraints."""
@@ -101,20 +107,41 @@ class QuasiStaticConfig:
         min_fingertip_distance: smallest accepted fingertip-to-fingertip
             distance (m): an object fits between them.
         min_fingertip_depth: fingertips at least this far in front of the camera (m).
+        min_contact_force: smallest accepted fingertip contact force (N).
+        friction: Coulomb friction bound on the fingertip contact forces;
+            ``math.inf`` (default) only asks that the object presses each pad
+            (a positive normal force). The pads' own friction (1.0, in
+            ``HandModel.pad_friction``) keeps about 0.03 % of the candidates
+            and the paper kept every sample, so the default is the weaker test.
+        max_kkt_condition: reject systems whose equilibrium (KKT) matrix has a
+            larger condition number (a locally undetermined equilibrium).
         pom_depth_range: the POM's depth in the camera frame (m); None: the
             objects' tag faces +/- 15 mm (from the parameters module).
-        contact_stiffness: closure stiffness k_c (N/m); ``math.inf`` is the
-            paper's rigid object (fingertip distances exactly constant).
+        contact_model: ``"compliant"`` (default): compliant fingertip contacts
+            (see the module doc), or ``"point"``: the paper's object held at
+            three points with constant fingertip distances.
+        contact_stiffness: translational stiffness of each compliant
+            fingertip contact (N/m).
+        contact_rotational_stiffness: rotational stiffness of each compliant
+            fingertip contact (N m/rad).
+        closure_stiffness: for the ``"point"`` model, the stiffness k_c of the
+            closure (N/m); ``math.inf`` keeps the distances exactly constant.
     """
 
-    stop_probability: float = 0.25
+    stop_probability: float = 0.0
     max_stop_torque: float = 0.1
     pad_coordinate_range: tuple[float, float] = (-0.8, 0.8)
     tension_range: tuple[float, float] = (2.0, 80.0)
     min_fingertip_distance: float = 0.015
     min_fingertip_depth: float = 0.01
+    min_contact_force: float = 0.5
+    friction: float = math.inf
+    max_kkt_condition: float = 1e9
     pom_depth_range: tuple[float, float] | None = None
-    contact_stiffness: float = math.inf
+    contact_model: str = "compliant"
+    contact_stiffness: float = 3.0e5
+    contact_rotational_stiffness: float = 30.0
+    closure_stiffness: float = math.inf
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.stop_probability < 1.0:
@@ -135,15 +162,34 @@ class QuasiStaticConfig:
         if not self.min_fingertip_distance > 0.0:
             raise ValueError(
                 f"min_fingertip_distance must be > 0 (m), got {self.min_fingertip_distance!r}")
+        if not self.min_contact_force >= 0.0:
+            raise ValueError(
+                f"min_contact_force must be >= 0 (N), got {self.min_contact_force!r}")
+        if not self.friction > 0.0:
+            raise ValueError(f"friction must be > 0 or math.inf, got {self.friction!r}")
+        if not self.max_kkt_condition > 1.0:
+            raise ValueError(
+                f"max_kkt_condition must be > 1, got {self.max_kkt_condition!r}")
         if self.pom_depth_range is not None:
             low, high = self.pom_depth_range
             if not 0.0 < low < high:
                 raise ValueError(
                     f"pom_depth_range must be (low, high) with 0 < low < high (m), "
                     f"got {self.pom_depth_range!r}")
-        if not self.contact_stiffness > 0.0:
+        if self.contact_model not in CONTACT_MODELS:
             raise ValueError(
-                f"contact_stiffness must be > 0 (N/m) or math.inf, got {self.contact_stiffness!r}")
+                f"unknown contact_model {self.contact_model!r}; expected one of "
+                f"{list(CONTACT_MODELS)!r}")
+        if not (0.0 < self.contact_stiffness < math.inf):
+            raise ValueError(
+                f"contact_stiffness must be finite and > 0 (N/m), got {self.contact_stiffness!r}")
+        if not (0.0 <= self.contact_rotational_stiffness < math.inf):
+            raise ValueError(
+                "contact_rotational_stiffness must be finite and >= 0 (N m/rad), "
+                f"got {self.contact_rotational_stiffness!r}")
+        if not self.closure_stiffness > 0.0:
+            raise ValueError(
+                f"closure_stiffness must be > 0 (N/m) or math.inf, got {self.closure_stiffness!r}")
 
     def depth_range(self) -> tuple[float, float]:
         """The POM depth range in use (m)."""
@@ -264,7 +310,8 @@ def sample_systems(
     kept = []
     count = 0
     candidates = 0
-    batch = max(64, int(1.5 * n))
+    # A first guess of 1 % acceptance; later batches use the measured rate.
+    batch = int(min(max(4096, 150 * n), 200_000))
     for _ in range(max_rounds):
         systems = _candidate_systems(model, config=config, n=batch, rng=rng)
         candidates += batch
@@ -272,8 +319,8 @@ def sample_systems(
         count += len(systems)
         if count >= n:
             return HandObjectSystems.concatenate(kept).select(slice(0, n)), candidates
-        rate = max(count / candidates, 0.01)
-        batch = int(min(max(64, 1.2 * (n - count) / rate), 200_000))
+        rate = max(count / candidates, 1e-4)
+        batch = int(min(max(4096, 1.2 * (n - count) / rate), 200_000))
     raise ValueError(
         f"only {count!r} of {n!r} sampled hand-object systems were plausible after "
         f"{candidates!r} candidates; expected a configuration that accepts some: {config!r}")
@@ -316,30 +363,44 @@ def _candidate_systems(model: HandModel, *, config: QuasiStaticConfig, n: int,
     k_eff = model.effective_tendon_stiffness
     excursion = np.einsum("fk,nk->nf", R, q.reshape(n, 6))
     goals = (excursion + tensions / k_eff) / model.tendon_motor_radius
-    centroid, _, inertia = _triangle_frame(p)
+    _, _, inertia = _triangle_frame(p)
     eigen = np.linalg.eigvalsh(inertia)[:, 0]
+    # The contact force on each fingertip from the object, and the pad normal.
+    forces = np.zeros((n, 3, 3))
+    for k, (i, j) in enumerate(PAIRS):
+        side = (p[:, i] - p[:, j]) / distances[:, k, None]
+        forces[:, i] -= internal[:, k, None] * side
+        forces[:, j] += internal[:, k, None] * side
+    normals = np.einsum("nfab,nfb->nfa", distal_rotations(model, q),
+                        pad_normals(model, points))
+    magnitude = np.linalg.norm(forces, axis=2)
+    cone = 1.0 / math.sqrt(1.0 + config.friction**2)
+    pressing = -np.einsum("nfa,nfa->nf", forces, normals) >= cone * magnitude
     t_low, t_high = config.tension_range
     keep = (
         solvable
         & np.all((tensions >= t_low) & (tensions <= t_high), axis=1)
-        & np.all(internal < 0.0, axis=1)
+        & np.all(pressing & (magnitude >= config.min_contact_force), axis=1)
         & np.all((goals >= model.motor_lower) & (goals <= model.motor_upper), axis=1)
         & np.all(p[:, :, 2] >= config.min_fingertip_depth, axis=1)
         & np.all(distances >= config.min_fingertip_distance, axis=1)
         & (eigen > (0.2 * config.min_fingertip_distance) ** 2)
     )
-    if math.isfinite(config.contact_stiffness):
+    if math.isfinite(config.closure_stiffness):
         # The sampled distances are the loaded ones; the closure rests at
         # d0 = d - lambda / k_c so that c(q) = lambda / k_c holds.
-        distances = distances - internal / config.contact_stiffness
-    return HandObjectSystems(
+        distances = distances - internal / config.closure_stiffness
+    systems = HandObjectSystems(
         joint_angles=q[keep], locked=locked[keep], contact_points=points[keep],
         distances=distances[keep], motor_goals=goals[keep], tensions=tensions[keep],
         internal_forces=internal[keep], pom_position=pom[keep])
+    _, matrix, _, _ = _kkt(model, systems, systems.joint_angles, systems.internal_forces,
+                           systems.motor_goals, config.closure_stiffness)
+    return systems.select(np.linalg.cond(matrix) < config.max_kkt_condition)
 
 
 def _kkt(model: HandModel, systems: HandObjectSystems, q: np.ndarray, internal: np.ndarray,
-         goals: np.ndarray, contact_stiffness: float):
+         goals: np.ndarray, closure_stiffness: float):
     """Residual ``(n, 9)`` and KKT matrix ``(n, 9, 9)`` of the equilibrium, stops held."""
     n = q.shape[0]
     p, J, H = fingertip_positions_and_jacobians(model, q, systems.contact_points)
@@ -348,7 +409,7 @@ def _kkt(model: HandModel, systems: HandObjectSystems, q: np.ndarray, internal: 
     k_eff = model.effective_tendon_stiffness
     flat = q.reshape(n, 6)
     tension = k_eff * (model.tendon_motor_radius * goals - flat @ R.T)
-    compliance = 0.0 if math.isinf(contact_stiffness) else 1.0 / contact_stiffness
+    compliance = 0.0 if math.isinf(closure_stiffness) else 1.0 / closure_stiffness
     K = model.spring_stiffness.reshape(6)
     residual = np.empty((n, 9))
     residual[:, :6] = (K * (flat - model.spring_nominal.reshape(6)) - tension @ R
@@ -371,7 +432,7 @@ def _kkt(model: HandModel, systems: HandObjectSystems, q: np.ndarray, internal: 
 
 
 def solve_equilibrium(model: HandModel, systems: HandObjectSystems, goals: np.ndarray, *,
-                      contact_stiffness: float = math.inf, iterations: int = 8,
+                      closure_stiffness: float = math.inf, iterations: int = 8,
                       tolerance: float = 1e-12):
     """Newton's method for the equilibrium at motor goals ``goals`` ``(n, 3)``.
 
@@ -384,14 +445,14 @@ def solve_equilibrium(model: HandModel, systems: HandObjectSystems, goals: np.nd
     q = systems.joint_angles.copy()
     internal = systems.internal_forces.copy()
     for _ in range(iterations):
-        residual, matrix, _, _ = _kkt(model, systems, q, internal, goals, contact_stiffness)
+        residual, matrix, _, _ = _kkt(model, systems, q, internal, goals, closure_stiffness)
         norm = np.linalg.norm(residual, axis=1)
         if np.all(norm < tolerance):
             break
         step = np.linalg.solve(matrix, -residual[:, :, None])[:, :, 0]
         q = q + step[:, :6].reshape(n, 3, 2)
         internal = internal + step[:, 6:]
-    residual, _, _, _ = _kkt(model, systems, q, internal, goals, contact_stiffness)
+    residual, _, _, _ = _kkt(model, systems, q, internal, goals, closure_stiffness)
     return q, internal, np.linalg.norm(residual, axis=1)
 
 
@@ -457,23 +518,8 @@ def fingertip_points(model: HandModel, systems: HandObjectSystems,
     return p
 
 
-def finite_difference_jacobians(model: HandModel, systems: HandObjectSystems, *,
-                                perturbation: float, contact_stiffness: float = math.inf,
-                                max_residual: float = 1e-9):
-    """The paper's central differences: ``(n, 6, 3)`` d pose_delta / d motor goal.
-
-    Each motor goal is moved by ``+/- perturbation`` (rad), the equilibrium
-    solved by Newton's method, and the POM ``poses_delta(minus, plus) / (2 h)``
-    taken as that motor's column.
-
-    Returns:
-        ``(jacobians, converged)``: ``converged`` ``(n,)`` is False where a
-        Newton solve did not reach ``max_residual``.
-
-    Raises:
-        ValueError: ``perturbation`` not a finite number > 0.
-    """
-    check_perturbation(perturbation)
+def _point_finite_difference(model, systems, *, perturbation, closure_stiffness,
+                             max_residual):
     n = len(systems)
     reference = fingertip_points(model, systems)
     jacobians = np.empty((n, 6, 3))
@@ -484,7 +530,7 @@ def finite_difference_jacobians(model: HandModel, systems: HandObjectSystems, *,
             goals = systems.motor_goals.copy()
             goals[:, motor] += sign * perturbation
             q, _, residual = solve_equilibrium(model, systems, goals,
-                                               contact_stiffness=contact_stiffness)
+                                               closure_stiffness=closure_stiffness)
             converged &= residual < max_residual
             poses.append(pom_poses(systems, reference, fingertip_points(model, systems, q)))
         jacobians[:, :, motor] = poses_delta(poses[0], poses[1], task_space="pose") / (
@@ -492,19 +538,11 @@ def finite_difference_jacobians(model: HandModel, systems: HandObjectSystems, *,
     return jacobians, converged
 
 
-def implicit_jacobians(model: HandModel, systems: HandObjectSystems, *,
-                       contact_stiffness: float = math.inf) -> np.ndarray:
-    """Exact ``(n, 6, 3)`` d pose_delta / d motor goal by the implicit-function theorem."""
+def _point_implicit(model, systems, *, closure_stiffness):
     n = len(systems)
     _, matrix, p, J = _kkt(model, systems, systems.joint_angles, systems.internal_forces,
-                           systems.motor_goals, contact_stiffness)
-    R = _tendon_matrix(model)
-    # d residual / d theta = -R^T k_eff r_m (columns per motor).
-    forcing = np.zeros((n, 9, 3))
-    forcing[:, :6, :] = -(R.T * (model.effective_tendon_stiffness * model.tendon_motor_radius))
-    held = systems.locked.reshape(n, 6)
-    forcing[:, :6, :] *= ~held[:, :, None]
-    derivative = np.linalg.solve(matrix, -forcing)[:, :6, :]          # dq / dtheta
+                           systems.motor_goals, closure_stiffness)
+    derivative = np.linalg.solve(matrix, -_motor_forcing(model, systems, 9))[:, :6, :]
     velocity = np.einsum("nfak,nfkm->nfam", J,
                          derivative.reshape(n, 3, 2, 3))               # dp_f / dtheta
     centroid, arms, inertia = _triangle_frame(p)
@@ -514,6 +552,237 @@ def implicit_jacobians(model: HandModel, systems: HandObjectSystems, *,
     offset = systems.pom_position - centroid
     position = mean_velocity + np.cross(omega, offset[:, :, None], axis=1)
     return np.concatenate([position, -omega], axis=1)
+
+
+def _motor_forcing(model: HandModel, systems: HandObjectSystems, size: int) -> np.ndarray:
+    """d gradient / d motor goal ``(n, size, 3)``: ``-R^T k_eff r_m`` on free joints."""
+    n = len(systems)
+    R = _tendon_matrix(model)
+    forcing = np.zeros((n, size, 3))
+    forcing[:, :6, :] = -(R.T * (model.effective_tendon_stiffness * model.tendon_motor_radius))
+    forcing[:, :6, :] *= ~systems.locked.reshape(n, 6)[:, :, None]
+    return forcing
+
+
+def contact_forces(p: np.ndarray, internal: np.ndarray) -> np.ndarray:
+    """Forces ``(n, 3, 3)`` of the object on each fingertip from the multipliers (N)."""
+    forces = np.zeros(p.shape)
+    for k, (i, j) in enumerate(PAIRS):
+        difference = p[:, i] - p[:, j]
+        side = difference / np.linalg.norm(difference, axis=1, keepdims=True)
+        forces[:, i] -= internal[:, k, None] * side
+        forces[:, j] += internal[:, k, None] * side
+    return forces
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` cross-product matrices of ``(..., 3)`` vectors."""
+    S = np.zeros((*v.shape[:-1], 3, 3))
+    S[..., 0, 1] = -v[..., 2]
+    S[..., 0, 2] = v[..., 1]
+    S[..., 1, 0] = v[..., 2]
+    S[..., 1, 2] = -v[..., 0]
+    S[..., 2, 0] = -v[..., 1]
+    S[..., 2, 1] = v[..., 0]
+    return S
+
+
+def _exp_rotation(omega: np.ndarray) -> np.ndarray:
+    """``(n, 3, 3)`` rotation matrices ``exp([omega])``."""
+    angle = np.linalg.norm(omega, axis=1)
+    small = angle < 1e-8
+    safe = np.where(small, 1.0, angle)
+    a = np.where(small, 1.0 - angle**2 / 6.0, np.sin(angle) / safe)
+    b = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(angle)) / safe**2)
+    K = _skew(omega)
+    return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
+
+
+def _axial(M: np.ndarray) -> np.ndarray:
+    """``vee((M - M^T) / 2)`` of ``(n, 3, 3)`` matrices."""
+    return 0.5 * np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0],
+                           M[:, 1, 0] - M[:, 0, 1]], axis=1)
+
+
+@dataclasses.dataclass
+class _CompliantReference:
+    points: np.ndarray        # (n, 3, 3) fingertip points at the sampled state
+    centroid: np.ndarray      # (n, 3)
+    arms: np.ndarray          # (n, 3, 3) points - centroid
+    rotations: np.ndarray     # (n, 3, 3, 3) distal orientations
+    forces: np.ndarray        # (n, 3, 3) preload: object on fingertips
+
+
+def _compliant_reference(model: HandModel, systems: HandObjectSystems) -> _CompliantReference:
+    p, _, _, rotations, _ = fingertip_positions_and_jacobians(
+        model, systems.joint_angles, systems.contact_points, second=False, frames=True)
+    centroid = p.mean(axis=1)
+    return _CompliantReference(points=p, centroid=centroid, arms=p - centroid[:, None],
+                               rotations=rotations,
+                               forces=contact_forces(p, systems.internal_forces))
+
+
+def _compliant_system(model, systems, reference, q, x, R_object, goals, k_c, k_r):
+    """Gradient ``(n, 12)`` and Hessian ``(n, 12, 12)`` of the compliant-contact energy.
+
+    Coordinates ``[q (6), x (3), omega (3)]``: joint angles, object
+    translation, and a left perturbation ``exp([omega]) R_object`` of its
+    orientation. The gradient is exact everywhere; the Hessian is exact at
+    the sampled state (where the contact springs carry their preload forces
+    and no moments) and first-order accurate near it.
+    """
+    n = q.shape[0]
+    p, J, H, rotations, axes = fingertip_positions_and_jacobians(
+        model, q, systems.contact_points, frames=True)
+    flat = q.reshape(n, 6)
+    R = _tendon_matrix(model)
+    k_eff = model.effective_tendon_stiffness
+    K = model.spring_stiffness.reshape(6)
+    tension = k_eff * (model.tendon_motor_radius * goals - flat @ R.T)
+    gradient = np.zeros((n, 12))
+    hessian = np.zeros((n, 12, 12))
+    gradient[:, :6] = K * (flat - model.spring_nominal.reshape(6)) - tension @ R
+    hessian[:, :6, :6] = np.diag(K) + (R.T * k_eff) @ R
+    arms = np.einsum("nab,nib->nia", R_object, reference.arms)          # R rho_i
+    attached = reference.centroid[:, None] + x[:, None] + arms
+    error = p - attached - reference.forces / k_c                        # (n, 3, 3)
+    arm_skew = _skew(arms)                                               # (n, 3, 3, 3)
+    for f in range(3):
+        rows = slice(2 * f, 2 * f + 2)
+        Jf = J[:, f]                                                     # (n, 3, 2)
+        gradient[:, rows] += k_c * np.einsum("nak,na->nk", Jf, error[:, f])
+        hessian[:, rows, rows] += k_c * (np.einsum("nak,nal->nkl", Jf, Jf)
+                                         + np.einsum("na,nakl->nkl", error[:, f], H[:, f]))
+        hessian[:, rows, 6:9] += -k_c * np.swapaxes(Jf, 1, 2)
+        hessian[:, 6:9, rows] += -k_c * Jf
+        coupling = k_c * np.einsum("nak,nab->nkb", Jf, arm_skew[:, f])    # J^T [R rho]x
+        hessian[:, rows, 9:12] += coupling
+        hessian[:, 9:12, rows] += np.swapaxes(coupling, 1, 2)
+        # Rotational spring k_r / 2 (3 - tr M), M = R_object R_i0 R_i(q)^T.
+        if k_r > 0.0:
+            M = R_object @ reference.rotations[:, f] @ np.swapaxes(rotations[:, f], 1, 2)
+            axial = _axial(M)
+            a = axes[:, f]                                               # (n, 2, 3)
+            gradient[:, 9:12] += k_r * axial
+            gradient[:, rows] += -k_r * np.einsum("nka,na->nk", a, axial)
+            hessian[:, 9:12, 9:12] += k_r * np.eye(3)
+            hessian[:, rows, rows] += k_r * np.einsum("nka,nla->nkl", a, a)
+            hessian[:, rows, 9:12] += -k_r * a
+            hessian[:, 9:12, rows] += -k_r * np.swapaxes(a, 1, 2)
+    gradient[:, 6:9] = -k_c * error.sum(axis=1)
+    gradient[:, 9:12] += -k_c * np.cross(arms, error).sum(axis=1)
+    hessian[:, 6:9, 6:9] = 3.0 * k_c * np.eye(3)
+    hessian[:, 6:9, 9:12] = -k_c * arm_skew.sum(axis=1)
+    hessian[:, 9:12, 6:9] = k_c * arm_skew.sum(axis=1)
+    hessian[:, 9:12, 9:12] += -k_c * np.einsum(
+        "niab,nibc->nac", _skew(error) + arm_skew, arm_skew)
+    # Held joints: their row and column become the identity (dq_j = 0).
+    rows, joints = np.nonzero(systems.locked.reshape(n, 6))
+    hessian[rows, joints, :] = 0.0
+    hessian[rows, :, joints] = 0.0
+    hessian[rows, joints, joints] = 1.0
+    gradient[rows, joints] = 0.0
+    return gradient, hessian
+
+
+def _compliant_pose(systems, reference, x, R_object) -> np.ndarray:
+    position = (reference.centroid + x
+                + np.einsum("nab,nb->na", R_object, systems.pom_position - reference.centroid))
+    return np.concatenate([position, _rotation_to_quaternion(R_object)], axis=1)
+
+
+def solve_compliant_equilibrium(model, systems, goals, *, config, reference=None,
+                                iterations: int = 12, tolerance: float = 1e-11):
+    """Newton's method for the compliant-contact equilibrium at motor goals ``(n, 3)``.
+
+    Returns:
+        ``(joint_angles (n, 3, 2), object_translation (n, 3), object_rotation
+        (n, 3, 3), gradient_norm (n,))``; the object's pose is relative to the
+        sampled one (translation of the contact centroid, rotation about it).
+    """
+    reference = _compliant_reference(model, systems) if reference is None else reference
+    n = len(systems)
+    k_c, k_r = config.contact_stiffness, config.contact_rotational_stiffness
+    q = systems.joint_angles.copy()
+    x = np.zeros((n, 3))
+    R_object = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    for _ in range(iterations):
+        gradient, hessian = _compliant_system(model, systems, reference, q, x, R_object,
+                                              goals, k_c, k_r)
+        if np.all(np.linalg.norm(gradient, axis=1) < tolerance):
+            break
+        step = np.linalg.solve(hessian, -gradient[:, :, None])[:, :, 0]
+        q = q + step[:, :6].reshape(n, 3, 2)
+        x = x + step[:, 6:9]
+        R_object = _exp_rotation(step[:, 9:12]) @ R_object
+    gradient, _ = _compliant_system(model, systems, reference, q, x, R_object, goals, k_c, k_r)
+    return q, x, R_object, np.linalg.norm(gradient, axis=1)
+
+
+def _compliant_finite_difference(model, systems, *, config, perturbation, max_residual):
+    n = len(systems)
+    reference = _compliant_reference(model, systems)
+    jacobians = np.empty((n, 6, 3))
+    converged = np.ones(n, dtype=bool)
+    for motor in range(3):
+        poses = []
+        for sign in (-1.0, 1.0):
+            goals = systems.motor_goals.copy()
+            goals[:, motor] += sign * perturbation
+            _, x, R_object, residual = solve_compliant_equilibrium(
+                model, systems, goals, config=config, reference=reference)
+            converged &= residual < max_residual
+            poses.append(_compliant_pose(systems, reference, x, R_object))
+        jacobians[:, :, motor] = poses_delta(poses[0], poses[1], task_space="pose") / (
+            2.0 * perturbation)
+    return jacobians, converged
+
+
+def _compliant_implicit(model, systems, *, config):
+    n = len(systems)
+    reference = _compliant_reference(model, systems)
+    _, hessian = _compliant_system(
+        model, systems, reference, systems.joint_angles, np.zeros((n, 3)),
+        np.broadcast_to(np.eye(3), (n, 3, 3)).copy(), systems.motor_goals,
+        config.contact_stiffness, config.contact_rotational_stiffness)
+    derivative = np.linalg.solve(hessian, -_motor_forcing(model, systems, 12))
+    translation, omega = derivative[:, 6:9], derivative[:, 9:12]
+    offset = systems.pom_position - reference.centroid
+    position = translation + np.cross(omega, offset[:, :, None], axis=1)
+    return np.concatenate([position, -omega], axis=1)
+
+
+def finite_difference_jacobians(model: HandModel, systems: HandObjectSystems, *,
+                                config: QuasiStaticConfig, perturbation: float,
+                                max_residual: float = 1e-9):
+    """The paper's central differences: ``(n, 6, 3)`` d pose_delta / d motor goal.
+
+    Each motor goal is moved by ``+/- perturbation`` (rad), the equilibrium
+    of ``config.contact_model`` solved by Newton's method (stops held), and
+    ``poses_delta(pose(-h), pose(+h)) / (2 h)`` taken as that motor's column.
+
+    Returns:
+        ``(jacobians, converged)``: ``converged`` ``(n,)`` is False where a
+        Newton solve did not reach ``max_residual``.
+
+    Raises:
+        ValueError: ``perturbation`` not a finite number > 0.
+    """
+    perturbation = check_perturbation(perturbation)
+    if config.contact_model == "point":
+        return _point_finite_difference(model, systems, perturbation=perturbation,
+                                        closure_stiffness=config.closure_stiffness,
+                                        max_residual=max_residual)
+    return _compliant_finite_difference(model, systems, config=config,
+                                        perturbation=perturbation, max_residual=max_residual)
+
+
+def implicit_jacobians(model: HandModel, systems: HandObjectSystems, *,
+                       config: QuasiStaticConfig) -> np.ndarray:
+    """Exact ``(n, 6, 3)`` d pose_delta / d motor goal by the implicit-function theorem."""
+    if config.contact_model == "point":
+        return _point_implicit(model, systems, closure_stiffness=config.closure_stiffness)
+    return _compliant_implicit(model, systems, config=config)
 
 
 def check_perturbation(perturbation) -> float:

@@ -12,7 +12,7 @@ report (``ijpf sim grasp``), and :mod:`ijpf_drake.sim.model_o_parameters` for
 every number of the model.
 """
 
-from ijpf_drake.sim.grasp import AcquireGrasp, FindMotorGoalPort, GraspReport
+from ijpf_drake.sim.grasp import AcquireGrasp, FindMotorGoalPort, FixMotorGoal, GraspReport
 from ijpf_drake.sim.model_o_parameters import FINGER_NAMES, MODEL_O
 from ijpf_drake.sim.objects import OBJECT_NAMES, ObjectSpec, get_object
 from ijpf_drake.sim.pom import CalcPomPoseInCamera, DetectTagPose, PoseToVector
@@ -29,6 +29,7 @@ from ijpf_drake.sim.scene import (
     HandSimulationConfig,
     ModelOScene,
     MotorServo,
+    ObjectSupportForce,
 )
 
 __all__ = [
@@ -43,6 +44,7 @@ __all__ = [
     "ExportModelOScenePorts",
     "FINGER_NAMES",
     "FindMotorGoalPort",
+    "FixMotorGoal",
     "GraspReport",
     "HandSimulationConfig",
     "MODEL_O",
@@ -51,6 +53,7 @@ __all__ = [
     "MOTOR_MAX_SPEED",
     "ModelOScene",
     "MotorServo",
+    "ObjectSupportForce",
     "OBJECT_NAMES",
     "ObjectSpec",
     "PoseToVector",

@@ -35,7 +35,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from ijpf_drake.sim.grasp import AcquireGrasp, FindMotorGoalPort
+from ijpf_drake.sim.grasp import AcquireGrasp, FindMotorGoalPort, FixMotorGoal
 from ijpf_drake.sim.model_files import TAG_BLACK_CELLS, TAG_TOTAL_CELLS
 from ijpf_drake.sim.objects import OBJECT_NAMES
 from ijpf_drake.sim.pom import CalcPomPoseInCamera, DetectTagPose, ProjectTagCorners
@@ -77,7 +77,7 @@ def _position_mm(scene, context) -> np.ndarray:
 
 def _run_step(simulator, scene, port, context, goals, duration):
     """Holds ``goals`` for ``duration``; returns (times, POM positions in mm)."""
-    _fix(port, scene, context, goals)
+    FixMotorGoal(port, context, scene, goals)
     start = context.get_time()
     times, positions = [0.0], [_position_mm(scene, context)]
     steps = int(round(duration / _SAMPLE_PERIOD))
@@ -86,13 +86,6 @@ def _run_step(simulator, scene, port, context, goals, duration):
         times.append(k * _SAMPLE_PERIOD)
         positions.append(_position_mm(scene, context))
     return np.array(times), np.array(positions)
-
-
-def _fix(port, scene, context, goals):
-    if port.get_system() is scene.servo:
-        port.FixValue(scene.servo.GetMyMutableContextFromRoot(context), goals)
-    else:
-        port.FixValue(context, goals)
 
 
 def _settling_time(times: np.ndarray, positions: np.ndarray) -> float:

@@ -51,7 +51,7 @@ class FingerGeometry:
             soft pad touches at the tip).
         distal_collision_inset: the rigid distal collision box is this much
             narrower on each side and set back from the inner face (assumed:
-            3 mm; the printed link's chamfered edges behind the pad).
+            5 mm; the printed link's chamfered edges behind the pad).
         proximal_mass, distal_mass: (assumed: printed link plus bearing, pins,
             pad; 25 g and 20 g).
     """
@@ -64,7 +64,7 @@ class FingerGeometry:
     pad_thickness: float = 0.004
     pad_length: float = 0.034
     pad_tip_overhang: float = 0.006
-    distal_collision_inset: float = 0.003
+    distal_collision_inset: float = 0.005
     proximal_mass: float = 0.025
     distal_mass: float = 0.020
 
@@ -94,8 +94,8 @@ class JointParameters:
     proximal_upper: float = math.radians(100.0)
     distal_lower: float = 0.0
     distal_upper: float = math.radians(100.0)
-    proximal_stiffness: float = 0.10
-    distal_stiffness: float = 0.16
+    proximal_stiffness: float = 0.40
+    distal_stiffness: float = 0.64
     proximal_spring_reference: float = -0.1
     distal_spring_reference: float = -0.1
     proximal_damping: float = 0.004
@@ -161,13 +161,16 @@ class ContactParameters:
             (assumed: 1.5 mm; a fine pad mesh spreads a contact over many
             quadrature points, which is what keeps SAP's regularised friction
             from creeping).
+        object_mesh_resolution: rigid-hydroelastic mesh resolution hint of
+            the curved objects (cylinder, pear spheres) (assumed: 3 mm).
         pad_friction: (assumed: 1.0, rubber on printed plastic).
         link_friction: bare printed finger links and palm (assumed: 0.4).
     """
 
-    pad_hydroelastic_modulus: float = 1.0e6
+    pad_hydroelastic_modulus: float = 3.0e5
     pad_hunt_crossley_dissipation: float = 5.0
     pad_mesh_resolution: float = 0.008
+    object_mesh_resolution: float = 0.003
     pad_friction: float = 1.0
     link_friction: float = 0.4
 
@@ -249,9 +252,9 @@ class ObjectParameters:
 
     The object frame ``O`` has its origin at the object's centre, ``-z`` is the
     face that looks at the palm camera (the tag face), ``x`` and ``y`` parallel
-    to the hand's ``x`` and ``y`` in the grasp. The POM frame (tag centre) has
-    the AprilTag convention of pupil-apriltags: ``x`` right and ``y`` down in
-    the tag image, ``z`` into the tag (here parallel to the object's ``+z``).
+    to the hand's ``x`` and ``y`` in the grasp. The POM frame (tag centre) is
+    the tag frame that pupil-apriltags reports: ``z`` into the tag (the
+    object's ``+z``), ``x`` and ``y`` along the object's ``-x`` and ``-y``.
 
     Args:
         name: the object's name.
@@ -268,10 +271,14 @@ class ObjectParameters:
         tag_face_z: the tag face height in the object frame (m, negative: the
             face towards the palm).
         grasp_height: the object centre's height above the palm face at the
-            start of the grasp (assumed per object: the fingertip pads reach
-            its sides).
+            start of the grasp (assumed per object: its far end, away from
+            the palm, at 124 mm, just beyond the straight fingertips, so
+            that the pads meet its side faces and not its far edge).
         grasp_y: the object centre's y in the hand frame at the start of the
-            grasp (assumed: between the thumb and the fingers).
+            grasp, kept by the grasp's centring (assumed per object: its face
+            towards the fingers at about y = 24 mm, so that the two fingers,
+            which converge at 45 degrees abduction, touch it before their
+            tips touch each other).
         friction: (assumed: printed plastic 0.6, wood 0.5).
     """
 
@@ -295,33 +302,33 @@ OBJECTS: tuple[ObjectParameters, ...] = (
     ObjectParameters(
         name="white_cuboid", shape="box", size=(0.050, 0.038, 0.075), mass=0.060,
         color=(0.92, 0.92, 0.90, 1.0), tag_id=0, tag_size=0.016,
-        tag_face_z=-0.0375, grasp_height=0.085),
+        tag_face_z=-0.0375, grasp_height=0.0865, grasp_y=0.005),
     ObjectParameters(
         name="yellow_cylinder", shape="cylinder", size=(0.025, 0.077), mass=0.070,
         color=(0.95, 0.80, 0.10, 1.0), tag_id=1, tag_size=0.016,
-        tag_face_z=-0.0385, grasp_height=0.085),
+        tag_face_z=-0.0385, grasp_height=0.0855, grasp_y=0.0),
     ObjectParameters(
         name="blue_oval", shape="ellipse_prism", size=(0.0225, 0.016, 0.040), mass=0.025,
         color=(0.15, 0.30, 0.85, 1.0), tag_id=2, tag_size=0.016,
-        tag_face_z=-0.020, grasp_height=0.090),
+        tag_face_z=-0.020, grasp_height=0.104, grasp_y=0.008),
     ObjectParameters(
         name="red_hexagon", shape="hexagon_prism", size=(0.021, 0.040), mass=0.030,
         color=(0.85, 0.12, 0.10, 1.0), tag_id=3, tag_size=0.016,
-        tag_face_z=-0.020, grasp_height=0.090),
+        tag_face_z=-0.020, grasp_height=0.104, grasp_y=0.006),
     ObjectParameters(
         name="yellow_pear", shape="pear", size=(0.060, 0.019), mass=0.040,
         color=(0.95, 0.85, 0.20, 1.0), tag_id=4, tag_size=0.012,
-        tag_face_z=-0.0195, grasp_height=0.090, tag_offset=(0.017, 0.0)),
+        tag_face_z=-0.0195, grasp_height=0.105, grasp_y=0.005, tag_offset=(0.017, 0.0)),
     ObjectParameters(
         name="green_cube", shape="box", size=(0.040, 0.040, 0.040), mass=0.035,
         color=(0.15, 0.70, 0.25, 1.0), tag_id=5, tag_size=0.016,
-        tag_face_z=-0.020, grasp_height=0.090),
+        tag_face_z=-0.020, grasp_height=0.104, grasp_y=0.004),
     ObjectParameters(
         name="blue_prism", shape="triangle_prism", size=(0.046, 0.040), mass=0.030,
-        color=(0.20, 0.40, 0.90, 1.0), tag_id=6, tag_size=0.012,
-        tag_face_z=-0.020, grasp_height=0.090),
+        color=(0.20, 0.40, 0.90, 1.0), tag_id=6, tag_size=0.014,
+        tag_face_z=-0.020, grasp_height=0.104, grasp_y=0.004),
     ObjectParameters(
         name="brush", shape="brush", size=(0.030, 0.024, 0.070, 0.045, 0.036, 0.016),
         mass=0.055, color=(0.45, 0.28, 0.12, 1.0), tag_id=7, tag_size=0.016,
-        tag_face_z=-0.035, grasp_height=0.080, friction=0.5),
+        tag_face_z=-0.035, grasp_height=0.089, grasp_y=0.007, friction=0.5),
 )

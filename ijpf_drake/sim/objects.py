@@ -10,8 +10,8 @@ Recommended use::
 Each object's SDF (``models/objects/<name>.sdf``) has one body named like the
 object, an AprilTag (tag36h11, :attr:`ObjectSpec.tag_id`, black square
 :attr:`ObjectSpec.tag_size_m`) on the face that looks at the palm camera, and
-a frame ``pom`` at the tag centre in the pupil-apriltags tag convention
-(``x`` right, ``y`` down in the tag image, ``z`` into the tag).
+a frame ``pom`` at the tag centre, oriented as the tag frame that
+pupil-apriltags reports (``z`` into the tag).
 """
 
 from __future__ import annotations

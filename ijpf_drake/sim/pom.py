@@ -2,10 +2,10 @@
 
 Both return the project's pose 7-vector ``[x, y, z, qw, qx, qy, qz]`` (m) of
 the POM frame (the tag centre) expressed in the palm camera's optical frame
-(``x`` right, ``y`` down, ``z`` forward). The POM frame is oriented like the
-tag frame that pupil-apriltags reports (``pose_R``, ``pose_t``: ``x`` right,
-``y`` down in the upright tag image, ``z`` into the tag), so a detection and
-the truth are directly comparable::
+(``x`` right, ``y`` down, ``z`` forward). The POM frame is the tag frame that
+pupil-apriltags reports (``pose_R``, ``pose_t``, ``z`` into the tag) for the
+shipped textures (checked by ``tests/sim``), so a detection and the truth are
+directly comparable::
 
     truth = CalcPomPoseInCamera(scene, root_context)
     image = scene.rgb_image_output.Eval(camera_context)
@@ -26,10 +26,11 @@ from pydrake.systems.sensors import ImageRgba8U
 
 from ijpf_drake.sim.scene import CameraIntrinsics, ModelOScene
 
-#: Drake's image coordinates put the top-left pixel's corner at (0, 0); the
-#: detector's put that pixel's centre there. The detector's principal point is
-#: the Drake one shifted by this much (pixels).
-DRAKE_TO_DETECTOR_PIXEL_OFFSET = -0.5
+#: The detector's principal point is Drake's shifted by this much (pixels).
+#: Measured: with 0 the rendered tags' lateral errors are a few micrometres,
+#: with -0.5 (if Drake put a pixel's corner, not its centre, at integer
+#: coordinates) they are 30-60 um; so the conventions agree.
+DRAKE_TO_DETECTOR_PIXEL_OFFSET = 0.0
 
 
 def PoseToVector(X: RigidTransform) -> np.ndarray:

@@ -42,12 +42,21 @@ fast (discrete state, updated every plant step) and feeds the plant's desired
 state (setpoint and its rate).
 
 Contact and time step (defaults of :class:`HandSimulationConfig`): SAP with
-hydroelastic contact (point contact where no hydroelastic pair exists, e.g.
-the bare finger links) at a 2 ms step. Point contact crept about 0.2 mm/s
-under gravity (SAP's regularised friction creeps in proportion to the step),
-hydroelastic contact spreads each contact over many quadrature points and
-crept one to two orders of magnitude less; the measured rates are in the
-README table (``ijpf sim grasp --object all``).
+hydroelastic contact (point contact only where no hydroelastic pair exists)
+at a 2 ms step. The trap is creep: SAP regularises friction, so a contact
+that carries a tangential force f slips at about sigma w f dt / N (sigma =
+1e-3 fixed inside SAP, w the contact's inverse effective mass, N the number
+of contact points sharing f). Measured on this model (white cuboid, 2 ms,
+before the grasp sequence below): box pads (a few hydroelastic points)
+crept 0.022 mm/s; ellipsoid pads at a 8 mm mesh hint (about 20 points a
+contact) 0.012 mm/s at about 2x real time; a 1.5 mm hint (hundreds of
+points) 0.0001 mm/s at 0.05x real time; a 1 ms step halved the creep at
+twice the cost; "lagged" and "similar" crept 5x more than "sap". So the
+pads are compliant-hydroelastic half-ellipsoids at an 8 mm hint (curved
+rigid objects at a 3 mm hint), the step is 2 ms, and the grasp sequence
+(:mod:`ijpf_drake.sim.grasp`) removes what made the creep large: the
+tangential forces that the pads lock in when they slide over a held object.
+Measured rates per object are in ``ijpf sim grasp --object all``.
 
 Ports. ``motor_goal_input`` (``hand.position`` when exported): motor goal
 angles in rad, ``[right, left, thumb]`` (the real hand's motor order without
@@ -57,9 +66,19 @@ update). ``motor_measured_output`` (``hand.position_measured``): the spool
 angles in rad. ``rgb_image_output`` (``camera.rgb_image``): the palm camera's
 ``ImageRgba8U`` (rendered when evaluated).
 
-The object starts at its grasp pose held by a weld constraint to the palm
-(active in the default context; :func:`ijpf_drake.sim.grasp.AcquireGrasp`
-closes the fingers, then deactivates it).
+The palm camera is an ``RgbdSensor`` (VTK renderer ``ijpf_vtk``) on the
+hand's ``camera_optical`` frame: the palm centre, 1 mm out of the palm face,
+axes the palm's (image x along the palm's x, image down towards the two
+fingers, the view along the fingers), C920 intrinsics
+(:data:`CAMERA_INTRINSICS`). Every object's tag is in view in its settled
+grasp (checked by ``tests/sim``).
+
+The object starts at its grasp pose, held by a weld constraint to the palm
+and weightless (:class:`ObjectSupportForce` at fraction 1), both active in
+the default context; :func:`ijpf_drake.sim.grasp.AcquireGrasp` closes the
+fingers, then releases both. The plant's applied-spatial-force input is
+taken by the support; feed extra forces through its ``extra_spatial_forces``
+input.
 """
 
 
@@ -67,6 +86,7 @@ import dataclasses
 import math
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     ClippingRange,
     ColorRenderCamera,
@@ -78,9 +98,11 @@ from pydrake.geometry import (
     SceneGraph,
 )
 from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import (
     AddMultibodyPlant,
+    ExternallyAppliedSpatialForce,
     MultibodyPlant,
     MultibodyPlantConfig,
 )
@@ -148,11 +170,22 @@ class HandSimulationConfig:
         hand_height: palm face height above the world origin (m).
         palm_down: the palm faces down (gravity along the fingers); False
             faces it up.
-        grasp_tension: tendon tension (N) at which the closing motors stop.
+        grasp_tensions: tendon tension (N) at which each closing motor stops,
+            [right, left, thumb]; the thumb's entry only applies to the touch
+            phase cap, its final goal is set by centring the object (see
+            :mod:`ijpf_drake.sim.grasp`).
+        contact_tension: tendon tension (N) that marks a finger's touch
+            while the object is still welded.
         close_speed: goal ramp speed while closing (rad/s).
         close_timeout: give up closing after this long (s).
-        support_hold_time: time with the closed fingers before the support
-            is released (s).
+        settling_friction: pad friction while the weightless object settles
+            into the closed fingers (see :mod:`ijpf_drake.sim.grasp`).
+        centring_time: longest closing with the thumb centring the object (s).
+        centring_tolerance: accepted offset of the object's centre from its
+            start ``y`` (m).
+        support_hold_time: time with the closed fingers before the
+            anti-gravity support is ramped down (s).
+        support_ramp_time: duration of that ramp (s).
         settle_time: time after the release for the grasp to settle (s).
     """
 
@@ -163,10 +196,15 @@ class HandSimulationConfig:
     camera_enabled: bool = True
     hand_height: float = 0.3
     palm_down: bool = True
-    grasp_tension: float = 30.0
+    grasp_tensions: list[float] = dataclasses.field(default_factory=lambda: [40.0, 40.0, 100.0])
+    contact_tension: float = 3.0
     close_speed: float = 2.0
     close_timeout: float = 4.0
-    support_hold_time: float = 0.2
+    settling_friction: float = 0.25
+    centring_time: float = 2.0
+    centring_tolerance: float = 0.0005
+    support_hold_time: float = 0.3
+    support_ramp_time: float = 0.5
     settle_time: float = 1.0
 
 
@@ -180,6 +218,9 @@ class ModelOScene:
         plant, scene_graph: the plant (finalized) and its scene graph.
         hand_instance, object_instance: model instances.
         servo: the :class:`MotorServo`.
+        support_force: the :class:`ObjectSupportForce` (its
+            ``extra_spatial_forces`` input reaches the plant's
+            applied-spatial-force input, which it occupies).
         camera: the palm ``RgbdSensor`` (None when disabled).
         motor_goal_input: the servo's goal input (3, rad).
         motor_measured_output: measured spool angles (3, rad).
@@ -201,6 +242,7 @@ class ModelOScene:
     hand_instance: ModelInstanceIndex
     object_instance: ModelInstanceIndex
     servo: LeafSystem
+    support_force: LeafSystem
     camera: RgbdSensor | None
     motor_goal_input: InputPort
     motor_measured_output: OutputPort
@@ -273,6 +315,75 @@ class MotorServo(LeafSystem):
         """Sets the profile's setpoint (rad) with zero rate, e.g. to the measured angles."""
         value = np.asarray(setpoint, dtype=float).reshape(self._num_motors)
         context.SetDiscreteState(np.concatenate([value, np.zeros(self._num_motors)]))
+
+
+class ObjectSupportForce(LeafSystem):
+    """The temporary anti-gravity support of the object during grasp acquisition.
+
+    .. pydrake_system::
+
+        name: ObjectSupportForce
+        input_ports:
+        - extra_spatial_forces (optional)
+        output_ports:
+        - spatial_forces
+
+    ``spatial_forces`` (for the plant's applied-spatial-force input) holds a
+    force ``-fraction m g`` at the object's centre of mass plus whatever
+    ``extra_spatial_forces`` carries when it is connected (so the plant's
+    force input stays usable). The discrete state is ``[fraction, rate]``;
+    every ``time_step`` the fraction decreases by ``rate time_step`` down to
+    0 (a ramp that hands the object's weight to the fingers gently). The
+    default state is ``[1, 0]``: supported.
+
+    Args:
+        plant: the finalized plant (for the gravity vector).
+        body: the supported body.
+        time_step: update period (s).
+    """
+
+    def __init__(self, *, plant: MultibodyPlant, body: RigidBody, time_step: float):
+        super().__init__()
+        self._body_index = body.index()
+        self._weight = body.default_mass() * np.asarray(plant.gravity_field().gravity_vector())
+        self._com = np.asarray(body.default_com())
+        self._time_step = time_step
+        self._extra = self.DeclareAbstractInputPort(
+            "extra_spatial_forces", AbstractValue.Make([ExternallyAppliedSpatialForce()]))
+        self._state = self.DeclareDiscreteState(np.array([1.0, 0.0]))
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        self.DeclareAbstractOutputPort(
+            "spatial_forces", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
+            self._calc, {self.discrete_state_ticket(self._state),
+                         self._extra.ticket()})
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        fraction, rate = context.get_discrete_state_vector().value()
+        discrete_state.set_value([max(0.0, fraction - rate * self._time_step), rate])
+
+    def _calc(self, context: Context, output) -> None:
+        fraction = context.get_discrete_state_vector().value()[0]
+        forces = []
+        if fraction > 0.0:
+            support = ExternallyAppliedSpatialForce()
+            support.body_index = self._body_index
+            support.p_BoBq_B = self._com
+            support.F_Bq_W = SpatialForce(np.zeros(3), -fraction * self._weight)
+            forces.append(support)
+        if self._extra.HasValue(context):
+            forces.extend(self._extra.Eval(context))
+        output.set_value(forces)
+
+    def SetSupport(self, context: Context, *, fraction: float, rate: float = 0.0) -> None:
+        """Sets the supported fraction of the weight and its ramp-down rate (1/s)."""
+        if not 0.0 <= fraction <= 1.0 or rate < 0.0:
+            raise ValueError(f"support fraction {fraction!r} must be in [0, 1] and rate "
+                             f"{rate!r} non-negative")
+        context.SetDiscreteState(np.array([fraction, rate]))
+
+    def GetSupportFraction(self, context: Context) -> float:
+        """The supported fraction of the weight now."""
+        return float(context.get_discrete_state_vector().value()[0])
 
 
 def ConfigureParser(parser: Parser) -> None:
@@ -393,6 +504,12 @@ def AddModelOScene(builder: DiagramBuilder, *, config: HandSimulationConfig,
     measured.set_name("hand_motor_measured")
     builder.Connect(plant.get_state_output_port(hand_instance), measured.get_input_port())
 
+    support_force = builder.AddSystem(
+        ObjectSupportForce(plant=plant, body=object_body, time_step=config.time_step))
+    support_force.set_name("object_support_force")
+    builder.Connect(support_force.get_output_port(),
+                    plant.get_applied_spatial_force_input_port())
+
     camera_frame = plant.GetFrameByName("camera_optical", hand_instance)
     camera = None
     if config.camera_enabled:
@@ -410,6 +527,7 @@ def AddModelOScene(builder: DiagramBuilder, *, config: HandSimulationConfig,
         hand_instance=hand_instance,
         object_instance=object_instance,
         servo=servo,
+        support_force=support_force,
         camera=camera,
         motor_goal_input=servo.get_input_port(),
         motor_measured_output=measured.get_output_port(),

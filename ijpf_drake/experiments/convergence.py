@@ -1,0 +1,793 @@
+"""The particle filter against the classic estimators, on the same grasps.
+
+``ijpf experiment convergence`` (``--help`` lists the options)::
+
+    ijpf experiment convergence --seeds 1 --out out/convergence        # the paper's pairs
+    ijpf experiment convergence --objects white_cuboid --paths letter_I --seeds 3 \\
+        --estimators particle_filter,rls --out out/convergence_cuboid
+
+or from Python::
+
+    from ijpf_drake.experiments import run_convergence
+    results = run_convergence(objects="white_cuboid", paths="letter_I", seeds=2,
+                              out="out/convergence")
+    print(results.tables)
+
+A *grasp* is an ``(object, path, seed)``: the seed fixes the settled grasp
+(the object and the simulation), the exploratory moves (the
+self-identification system draws them from its own generator, whatever the
+estimator) and the POM noise. For every grasp:
+
+1. **Truth.** :func:`true_inverse_jacobian` perturbs each motor goal by
+   ``+/- truth_step`` from the settled grasp (each from a copy of the
+   settled state), holds it for ``truth_settle_time`` (default: the control
+   period, the time a control step has to land), reads the
+   POM's true pose (``sim.pom_true_pose``) and takes central differences:
+   the Jacobian ``J`` (d, m) and the true inverse Jacobian ``pinv(J)``.
+2. **Recording.** One run whose particle filter is told never to converge
+   (``epsilon`` 1e-300) explores for ``record_moves`` moves; its
+   ``(u, chi_delta)`` sequence is the grasp's exploration data.
+3. **Replay.** Each estimator (``particle_filter`` with the scenario's filter
+   options and the seed the Diagram gives it; ``broyden``, ``rls``,
+   ``kalman`` from the prior, with ``estimator_options``) is fed the recorded
+   moves offline, one at a time: the relative error
+   ``||B_k - pinv(J)||_F / ||pinv(J)||_F`` and the motion error
+   ``||B_k J - I||_F / sqrt(m)`` (how far one control step misses: 0 for a
+   perfect model) after every move k, on identical data.
+4. **Closed loop.** For each estimator, a full run (scenario
+   ``estimator.name``): self-identify by that estimator's own convergence
+   rule, then write the path with its estimate. The exploration of these
+   runs is the recording's up to their convergence (checked:
+   ``exploration_matches_recording``).
+
+"Moves needed" is reported two ways, and a third on request: the moves
+each estimator took to converge by its own rule in the closed-loop run (and
+whether its controller then completed the path); from the replay, the moves
+after which the relative error stays at or below ``error_threshold`` (20 %
+by default); and with ``sweep_moves`` (``--sweep 1,3,5,10``), for each k the
+controller is run with the estimate each estimator had after k recorded
+moves, frozen: a prior file with that estimate as its mean and a negligible
+std (1e-6 relative), a particle filter of 100 particles that declares
+convergence after its first update (one exploratory move, the first of the
+seed's sequence), then the path. The fewest k from which every larger k of
+the sweep completes the path is "moves to a completing controller".
+
+What ``out`` receives: ``summary.json`` (one record per grasp and estimator:
+``object``, ``path``, ``seed``, ``estimator``, ``iterations``, ``converged``,
+``completed``, ``waypoints_reached``, ``waypoints_total``,
+``waypoint_error_mm_mean`` / ``_std``, ``step_error_mm_mean`` / ``_std``,
+``relative_error_final`` (closed loop), ``relative_error_curve`` and
+``motion_error_curve`` (replay, index k = after k moves), ``moves_to_threshold``,
+``replay_converged_at``, ``exploration_matches_recording``, ``error``);
+``grasps.json`` (per grasp: Jacobian, true inverse Jacobian, its condition
+number, the recorded exploration); ``curves.csv`` (the replay curves, long
+format); ``runs.csv``; ``tables.md``; ``figures/convergence.png`` (relative
+and motion error against moves, every grasp, every estimator) and one path
+PNG per closed-loop run; ``runs/<run>/`` (each run's own outputs); with a
+sweep, ``sweep.json`` (one record per grasp, estimator and k: the run's
+record plus ``moves``, ``relative_error``, ``motion_error`` of the frozen
+estimate) and ``sweep_priors/`` (the frozen estimates).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ijpf_drake.experiments import common
+from ijpf_drake.experiments.writing import RunJob, execute_run, write_figures
+
+#: The estimators compared, the paper's first.
+ESTIMATOR_NAMES = ("particle_filter", "broyden", "rls", "kalman")
+
+#: Display names.
+ESTIMATOR_LABELS = {"particle_filter": "particle filter (paper)", "broyden": "Broyden",
+                    "rls": "recursive least squares", "kalman": "Kalman filter"}
+
+
+@dataclasses.dataclass(frozen=True)
+class TrueJacobian:
+    """The simulation's Jacobian around the settled grasp, by central differences.
+
+    Attributes:
+        jacobian: (d, m), task-space change per motor radian (m/rad for position rows).
+        inverse_jacobian: ``pinv(jacobian)``, (m, d).
+        motor_goals: the settled grasp's goals (rad) the steps were taken from.
+        step: the +/- goal step per motor (rad).
+        settle_time: how long each step was held before the pose was read (s).
+    """
+
+    jacobian: np.ndarray
+    inverse_jacobian: np.ndarray
+    motor_goals: np.ndarray
+    step: float
+    settle_time: float
+
+    @property
+    def condition_number(self) -> float:
+        """2-norm condition number of the Jacobian."""
+        return float(np.linalg.cond(self.jacobian))
+
+
+def true_inverse_jacobian(scenario, *, step: float = 0.01,
+                          settle_time: float | None = None) -> TrueJacobian:
+    """Central differences of the POM's true pose around ``scenario``'s settled grasp.
+
+    Uses :func:`ijpf_drake.run.AcquireSettledGrasp` (the same settled state a
+    run starts from) and never changes it: each of the ``2 m`` steps starts
+    from a copy of the settled context, holds ``goals +/- step`` on
+    ``hand.position`` for ``settle_time`` and reads ``sim.pom_true_pose``;
+    column ``i`` is ``pose_delta(p(-), p(+)) / (2 step)`` in the scenario's
+    task space. A drift common to both steps cancels in the difference.
+
+    ``settle_time=None`` takes the scenario's control period
+    (``controller.period``): the time one control step has to land, i.e. the
+    Jacobian the controller is judged on. The simulated hand keeps creeping
+    for seconds after a step, so a longer hold gives a somewhat larger
+    Jacobian; the time used is recorded in the result.
+
+    Raises:
+        ValueError: ``step`` or ``settle_time`` not positive, or a step that
+            leaves the motor goal limits.
+    """
+    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+
+    from ijpf_drake.core.pose import pose_delta
+    from ijpf_drake.run import AcquireSettledGrasp
+
+    if not (math.isfinite(step) and step > 0):
+        raise ValueError(f"step must be a positive angle in radians, got {step!r}")
+    if settle_time is None:
+        settle_time = float(scenario.controller.period)
+    if not (math.isfinite(settle_time) and settle_time > 0):
+        raise ValueError(f"settle_time must be positive seconds, got {settle_time!r}")
+    station, grasp_simulator, report = AcquireSettledGrasp(scenario)
+    goals = np.asarray(report.motor_goals, dtype=float)
+    lower, upper = np.asarray(station.motor_lower), np.asarray(station.motor_upper)
+    if np.any(goals - step < lower) or np.any(goals + step > upper):
+        raise ValueError(f"goals {goals!r} +/- step {step!r} leave the motor limits "
+                         f"[{lower!r}, {upper!r}]")
+    goal_port = station.GetInputPort("hand.position")
+    pose_port = station.GetOutputPort("sim.pom_true_pose")
+    columns = []
+    for motor in range(goals.size):
+        poses = {}
+        for sign in (+1.0, -1.0):
+            context = grasp_simulator.get_context().Clone()
+            simulator = Simulator(station, context)
+            ApplySimulatorConfig(scenario.simulator_config, simulator)
+            context = simulator.get_mutable_context()
+            moved = goals.copy()
+            moved[motor] += sign * step
+            goal_port.FixValue(context, moved)
+            simulator.AdvanceTo(context.get_time() + settle_time)
+            poses[sign] = np.array(pose_port.Eval(context), dtype=float)
+        columns.append(pose_delta(poses[-1.0], poses[+1.0], task_space=scenario.task_space)
+                       / (2.0 * step))
+    jacobian = np.stack(columns, axis=1)
+    return TrueJacobian(jacobian=jacobian, inverse_jacobian=np.linalg.pinv(jacobian),
+                        motor_goals=goals, step=float(step), settle_time=float(settle_time))
+
+
+def motion_error(estimate, jacobian) -> float:
+    """``||estimate @ jacobian - I||_F / sqrt(m)``: 0 when a control step lands exactly."""
+    product = np.asarray(estimate, dtype=float) @ np.asarray(jacobian, dtype=float)
+    return float(np.linalg.norm(product - np.eye(product.shape[0])) / math.sqrt(product.shape[0]))
+
+
+def make_replay_estimator(name: str, scenario, prior, options: dict | None = None):
+    """The estimator ``name`` exactly as the Diagram builds it for ``scenario``.
+
+    ``particle_filter``: the scenario's filter options and the filter seed the
+    self-identification system derives from ``scenario.random_seed``, so a
+    replay of a run's moves reproduces the run's estimates. A baseline:
+    :func:`ijpf_drake.core.estimators.make_estimator` with ``options``.
+    """
+    from ijpf_drake.core.estimators import ESTIMATORS, make_estimator
+    from ijpf_drake.core.particle_filter import InverseJacobianParticleFilter
+
+    if name == "particle_filter":
+        filter_options = dataclasses.asdict(scenario.filter)
+        filter_options["dtype"] = {"float32": np.float32, "float64": np.float64}[
+            scenario.filter.dtype]
+        filter_seed, _ = np.random.SeedSequence(int(scenario.random_seed)).spawn(2)
+        return InverseJacobianParticleFilter(prior, rng=np.random.default_rng(filter_seed),
+                                             **filter_options)
+    if name in ESTIMATORS:
+        return make_estimator(name, prior, **dict(options or {}))
+    raise ValueError(f"unknown estimator {name!r}; expected one of {list(ESTIMATOR_NAMES)!r}")
+
+
+def replay(estimator, moves: np.ndarray, chi_deltas: np.ndarray, truth: TrueJacobian) -> dict:
+    """Feeds the moves one by one; the error curves (index k: after k moves) and more."""
+    from ijpf_drake.core import metrics
+
+    estimates = [estimator.estimate()]
+    converged_at = None
+    spreads = []
+    for k in range(len(moves)):
+        record = estimator.update(moves[k], chi_deltas[k])
+        spreads.append(float(record.spread))
+        estimates.append(estimator.estimate())
+        if converged_at is None and estimator.converged:
+            converged_at = k + 1
+    return {
+        "relative_error_curve": [metrics.relative_error(e, truth.inverse_jacobian)
+                                 for e in estimates],
+        "motion_error_curve": [motion_error(e, truth.jacobian) for e in estimates],
+        "spread_curve": spreads,
+        "replay_converged_at": converged_at,
+        "estimates": estimates,
+    }
+
+
+def moves_to_threshold(curve: Sequence[float], threshold: float) -> int | None:
+    """The fewest moves k after which ``curve[j] <= threshold`` for every j >= k (None: never)."""
+    curve = np.asarray(curve, dtype=float)
+    above = np.nonzero(~(curve <= threshold))[0]
+    if above.size == 0:
+        return 0
+    k = int(above[-1]) + 1
+    return k if k < len(curve) else None
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordJob:
+    """The truth and the exploration recording of one grasp (picklable)."""
+
+    object_name: str
+    path_name: str
+    seed: int
+    record_moves: int
+    truth_step: float
+    truth_settle_time: float | None
+    scenario_file: str | None = None
+    scenario_text: str = "{}"
+    run_dir: str | None = None
+
+
+def record_grasp(job: RecordJob) -> dict:
+    """Truth and recording of one grasp (module docstring, steps 1-2); errors are recorded."""
+    import traceback
+
+    result = {"object": job.object_name, "path": job.path_name, "seed": job.seed,
+              "error": None}
+    try:
+        scenario = common.build_scenario(
+            object_name=job.object_name, path_name=job.path_name, seed=job.seed,
+            scenario_file=job.scenario_file, scenario_text=job.scenario_text)
+        truth = true_inverse_jacobian(scenario, step=job.truth_step,
+                                      settle_time=job.truth_settle_time)
+    except Exception as error:
+        result.update(error=f"truth: {type(error).__name__}: {error}",
+                      traceback=traceback.format_exc(limit=8))
+        return result
+    result["truth"] = truth
+    recording = execute_run(RunJob(
+        object_name=job.object_name, path_name=job.path_name, seed=job.seed,
+        scenario_file=job.scenario_file, scenario_text=job.scenario_text,
+        overrides={"filter": {"epsilon": 1e-300},
+                   "exploration": {"max_iterations": int(job.record_moves)}},
+        run_dir=job.run_dir, tag="recording"))
+    if recording["record"]["error"]:
+        result["error"] = "recording: " + recording["record"]["error"]
+        return result
+    result["moves"], result["chi_deltas"] = recording["exploration"]
+    return result
+
+
+def _estimator_overrides(name: str, options: dict) -> dict:
+    if name == "particle_filter":
+        return {"estimator": {"name": name}}
+    return {"estimator": {"name": name, "options": {k: float(v) for k, v in options.items()}}}
+
+
+def _matches(run: dict, grasp: dict) -> bool | None:
+    moves, chi = run["exploration"]
+    if "moves" not in grasp or len(moves) == 0:
+        return None
+    n = min(len(moves), len(grasp["moves"]))
+    return bool(np.allclose(moves[:n], grasp["moves"][:n], rtol=0, atol=1e-12)
+                and np.allclose(chi[:n], grasp["chi_deltas"][:n], rtol=0, atol=1e-12))
+
+
+@dataclasses.dataclass
+class ConvergenceResults:
+    """What :func:`run_convergence` returns: ``records`` (``summary.json``), ``grasps``,
+    ``aggregate`` (per estimator), ``tables`` (Markdown), ``out``, ``sweep``
+    (``sweep.json``: one record per grasp, estimator and k)."""
+
+    records: list[dict]
+    grasps: list[dict]
+    aggregate: list[dict]
+    tables: str
+    out: Path | None
+    sweep: list[dict] = dataclasses.field(default_factory=list)
+
+
+def _aggregate(records: list[dict], estimators: Sequence[str], checkpoints: Sequence[int],
+               threshold: float) -> list[dict]:
+    rows = []
+    for name in estimators:
+        mine = [r for r in records if r["estimator"] == name]
+        ran = [r for r in mine if not r.get("error")]
+        converged = [r for r in ran if r.get("converged")]
+        steps = [r["step_error_mm_mean"] for r in ran if r.get("control_steps")]
+        curves = [r["relative_error_curve"] for r in mine if r.get("relative_error_curve")]
+        motion = [r["motion_error_curve"] for r in mine if r.get("motion_error_curve")]
+        row = {
+            "estimator": name, "grasps": len(mine), "runs_failed": len(mine) - len(ran),
+            "converged": len(converged), "completed": sum(bool(r.get("completed")) for r in ran),
+            "iterations": common.mean_std_or_nan([r["iterations"] for r in converged]),
+            "waypoint_error_mm": common.mean_std_or_nan(
+                [r["waypoint_error_mm_mean"] for r in ran]),
+            "step_error_mm": [common.mean_std_or_nan([s[axis] for s in steps])
+                              for axis in range(3)],
+            "relative_error_final": common.mean_std_or_nan(
+                [r.get("relative_error_final") for r in ran]),
+            "moves_to_threshold": common.mean_std_or_nan(
+                [r.get("moves_to_threshold") for r in mine]),
+            "reached_threshold": sum(r.get("moves_to_threshold") is not None for r in mine
+                                     if r.get("relative_error_curve")),
+            "threshold": threshold,
+            "relative_error_at": {k: common.mean_std_or_nan([c[k] for c in curves if len(c) > k])
+                                  for k in checkpoints},
+            "motion_error_at": {k: common.mean_std_or_nan([c[k] for c in motion if len(c) > k])
+                                for k in checkpoints},
+        }
+        rows.append(row)
+    return rows
+
+
+def format_tables(stats: list[dict], grasps: list[dict], *, command: str,
+                  checkpoints: Sequence[int], threshold: float,
+                  failures: Sequence[dict] = (), sweep: Sequence[dict] = ()) -> str:
+    """The Markdown of ``tables.md`` (``failures``: run records that raised; ``sweep``:
+    the sweep's statistics)."""
+    lines = ["# Convergence: particle filter against Broyden, RLS and Kalman (simulated)", "",
+             f"Command: `{command}`", "",
+             f"{len(grasps)} grasps: "
+             + ", ".join(f"{g['object']}/{g['path']}/seed {g['seed']}"
+                         + (f" (failed: {g['error']})" if g.get("error") else
+                            f" (cond(J) {g['condition_number']:.1f})")
+                         for g in grasps) + ".", "",
+             "## Closed loop: self-identify by the estimator's own rule, then write", "",
+             "Iterations: exploratory moves until the estimator declared convergence "
+             "(converged runs). Step error: per-step absolute error per axis, mean over runs "
+             "of each run's mean. Relative error: `||B - J+||_F / ||J+||_F` of the estimate "
+             "the controller used, against the plant's central-difference inverse Jacobian.",
+             ""]
+    rows = []
+    for row in stats:
+        step = " / ".join(f"{m:.3f}" if np.isfinite(m) else "n/a" for m, _ in row["step_error_mm"])
+        rows.append([ESTIMATOR_LABELS.get(row["estimator"], row["estimator"]),
+                     f"{row['converged']}/{row['grasps']}",
+                     common.format_pm(*row["iterations"], 2),
+                     f"{row['completed']}/{row['grasps']}",
+                     common.format_pm(*row["waypoint_error_mm"]), step,
+                     common.format_pm(*row["relative_error_final"])])
+    lines.append(common.markdown_table(
+        ["estimator", "converged", "iterations", "completed path", "waypoint error mm",
+         "step error mm (x / y / z)", "relative error"], rows))
+    lines += ["", "## Replay: the same recorded moves fed to every estimator", "",
+              f"Relative error after k moves (mean ± std over grasps; k = 0 is the prior "
+              f"mean); moves to ≤ {threshold:.0%}: the fewest moves after which the "
+              "relative error stays at or below it (grasps that reached it).", ""]
+    rows = []
+    for row in stats:
+        rows.append([ESTIMATOR_LABELS.get(row["estimator"], row["estimator"])]
+                    + [common.format_pm(*row["relative_error_at"][k]) for k in checkpoints]
+                    + [f"{common.format_pm(*row['moves_to_threshold'], 1)} "
+                       f"({row['reached_threshold']}/{row['grasps']})"])
+    lines.append(common.markdown_table(
+        ["estimator"] + [f"k = {k}" for k in checkpoints] + [f"moves to ≤ {threshold:.0%}"],
+        rows))
+    lines += ["", "Motion error `||B J - I||_F / sqrt(m)` after k moves (mean ± std):", ""]
+    rows = [[ESTIMATOR_LABELS.get(row["estimator"], row["estimator"])]
+            + [common.format_pm(*row["motion_error_at"][k]) for k in checkpoints]
+            for row in stats]
+    lines.append(common.markdown_table(["estimator"] + [f"k = {k}" for k in checkpoints], rows))
+    if sweep:
+        moves = sorted({k for row in sweep for k in row["by_moves"]})
+        lines += ["", "## Sweep: the controller with the estimate after k recorded moves", "",
+                  "Each cell: runs that completed the path / runs (waypoint error mm, mean "
+                  "over runs). Fewest moves: the smallest k from which every larger k of the "
+                  "sweep completed (mean over the grasps where one exists).", ""]
+        rows = []
+        for row in sweep:
+            cells = []
+            for k in moves:
+                cell = row["by_moves"].get(k)
+                cells.append("—" if cell is None else
+                             f"{cell['completed']}/{cell['runs']} "
+                             f"({common.format_pm(*cell['waypoint_error_mm'])})")
+            rows.append([ESTIMATOR_LABELS.get(row["estimator"], row["estimator"])] + cells
+                        + [f"{common.format_pm(*row['fewest_moves'], 1)} "
+                           f"({row['grasps_completing']}/{row['grasps']})"])
+        lines.append(common.markdown_table(
+            ["estimator"] + [f"k = {k}" for k in moves] + ["fewest moves"], rows))
+    if failures:
+        lines += ["", "## Runs that failed", ""]
+        lines.append(common.markdown_table(
+            ["object", "path", "seed", "estimator", "error"],
+            [[r["object"], r["path"], r["seed"], r["estimator"], r["error"]] for r in failures]))
+    return "\n".join(lines) + "\n"
+
+
+def _plot_curves(records: list[dict], estimators: Sequence[str], filename: Path,
+                 threshold: float) -> None:
+    plt = common.pyplot()
+    figure, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    colours = dict(zip(ESTIMATOR_NAMES, ("tab:green", "tab:blue", "tab:orange", "tab:purple")))
+    for index, name in enumerate(estimators):
+        colour = colours.get(name, f"C{index}")
+        for axis, key in zip(axes, ("relative_error_curve", "motion_error_curve")):
+            curves = [r[key] for r in records if r["estimator"] == name and r.get(key)]
+            if not curves:
+                continue
+            for curve in curves:
+                axis.plot(range(len(curve)), curve, color=colour, alpha=0.25, linewidth=0.8)
+            length = min(len(c) for c in curves)
+            median = np.median(np.array([c[:length] for c in curves]), axis=0)
+            axis.plot(range(length), median, color=colour, linewidth=2.0,
+                      label=ESTIMATOR_LABELS.get(name, name))
+    axes[0].axhline(threshold, color="grey", linestyle="--", linewidth=0.8)
+    axes[0].set_ylabel("relative error ||B - J+|| / ||J+||")
+    axes[1].set_ylabel("motion error ||B J - I|| / sqrt(m)")
+    for axis in axes:
+        axis.set_yscale("log")
+        axis.set_xlabel("exploratory moves k")
+        axis.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    figure.suptitle("replay of the recorded exploration: thin = one grasp, thick = median",
+                    fontsize=9)
+    figure.tight_layout()
+    figure.savefig(filename, dpi=130)
+    plt.close(figure)
+
+
+def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int | None = None,
+                    estimators: Sequence[str] | str = ESTIMATOR_NAMES,
+                    estimator_options: dict | None = None, record_moves: int = 20,
+                    truth_step: float = 0.01, truth_settle_time: float | None = None,
+                    error_threshold: float = 0.2, checkpoints: Sequence[int] = (1, 3, 5, 10, 20),
+                    sweep_moves: Sequence[int] = (),
+                    cross: bool = False, scenario_file=None, scenario_text: str = "{}",
+                    progress: bool = True, figures: bool = True,
+                    command: str = "(Python API)") -> ConvergenceResults:
+    """Runs the comparison (module docstring) and writes ``out``.
+
+    Args:
+        objects, paths, cross, seeds: the grasps, as for
+            :func:`ijpf_drake.experiments.writing.run_writing` (default: the
+            paper's pairs, seed 0).
+        out: output folder (None: write nothing).
+        workers: worker processes (None: one per core).
+        estimators: names of :data:`ESTIMATOR_NAMES` (list or comma-separated).
+        estimator_options: ``{name: {option: value}}`` for the baselines
+            (numbers only, as the scenario's ``estimator.options``).
+        record_moves: length of the recorded exploration (>= 1).
+        truth_step, truth_settle_time: the central differences of
+            :func:`true_inverse_jacobian` (settle time None: the control period).
+        error_threshold: the relative error of "moves to threshold", in (0, 1].
+        checkpoints: the k of the replay table (each <= ``record_moves``).
+        sweep_moves: the k of the sweep (module docstring; empty: no sweep),
+            each in 1..``record_moves``; costs one run per grasp, estimator
+            and k.
+        scenario_file, scenario_text: as for ``run_writing``.
+
+    Raises:
+        ValueError: an unknown estimator, object or path, or a bad number.
+    """
+    estimators = [e.strip() for e in (estimators.split(",") if isinstance(estimators, str)
+                                      else estimators) if e.strip()]
+    unknown = [e for e in estimators if e not in ESTIMATOR_NAMES]
+    if unknown or not estimators:
+        raise ValueError(f"unknown estimators {unknown or estimators!r}; expected names of "
+                         f"{list(ESTIMATOR_NAMES)!r}")
+    estimator_options = dict(estimator_options or {})
+    for name in estimator_options:
+        if name not in ESTIMATOR_NAMES or name == "particle_filter":
+            raise ValueError(f"estimator_options are for the baselines "
+                             f"{list(ESTIMATOR_NAMES[1:])!r}, got {name!r} (the particle "
+                             "filter's options are the scenario's filter: section)")
+    if isinstance(record_moves, bool) or not isinstance(record_moves, int) or record_moves < 1:
+        raise ValueError(f"record_moves must be an integer >= 1, got {record_moves!r}")
+    if not (0 < error_threshold <= 1):
+        raise ValueError(f"error_threshold must be in (0, 1], got {error_threshold!r}")
+    checkpoints = sorted({int(k) for k in checkpoints if 0 <= int(k) <= record_moves})
+    sweep_moves = sorted({int(k) for k in sweep_moves})
+    if any(not 1 <= k <= record_moves for k in sweep_moves):
+        raise ValueError(f"sweep_moves must lie in 1..record_moves={record_moves!r}, got "
+                         f"{sweep_moves!r}")
+    pairs = common.resolve_pairs(objects, paths, cross=cross)
+    seed_list = common.resolve_seeds(seeds)
+    out = None if out is None else Path(out)
+    file = None if scenario_file is None else str(scenario_file)
+    for name, path in pairs:
+        common.build_scenario(object_name=name, path_name=path, seed=seed_list[0],
+                              scenario_file=scenario_file, scenario_text=scenario_text)
+    grasp_keys = [(name, path, seed) for name, path in pairs for seed in seed_list]
+
+    def run_dir(name, path, seed, suffix):
+        return None if out is None else str(out / "runs" / common.run_name(name, path, seed,
+                                                                            suffix))
+
+    record_jobs = [RecordJob(object_name=n, path_name=p, seed=s, record_moves=record_moves,
+                             truth_step=truth_step, truth_settle_time=truth_settle_time,
+                             scenario_file=file, scenario_text=scenario_text,
+                             run_dir=run_dir(n, p, s, "recording"))
+                   for n, p, s in grasp_keys]
+    loop_jobs = [RunJob(object_name=n, path_name=p, seed=s, scenario_file=file,
+                       scenario_text=scenario_text,
+                       overrides=_estimator_overrides(e, estimator_options.get(e, {})),
+                       run_dir=run_dir(n, p, s, e), tag=e)
+                for n, p, s in grasp_keys for e in estimators]
+    # One pool for both kinds of job: _dispatch tells them apart.
+    outcomes = common.run_jobs(_dispatch, record_jobs + loop_jobs, workers=workers,
+                               progress=progress, description="convergence")
+    grasps, runs = outcomes[:len(record_jobs)], outcomes[len(record_jobs):]
+
+    records = []
+    replay_estimates: dict[tuple[int, str], list[np.ndarray]] = {}
+    for index, run in enumerate(runs):
+        grasp = grasps[index // len(estimators)]
+        record = dict(run["record"])
+        record["estimator"] = loop_jobs[index].tag
+        record["grasp_error"] = grasp["error"]
+        record["exploration_matches_recording"] = _matches(run, grasp)
+        if "truth" in grasp:
+            truth = grasp["truth"]
+            from ijpf_drake.core import metrics
+
+            if run["estimate"] is not None and not record["error"]:
+                record["relative_error_final"] = metrics.relative_error(
+                    run["estimate"], truth.inverse_jacobian)
+                record["motion_error_final"] = motion_error(run["estimate"], truth.jacobian)
+        if "moves" in grasp:
+            scenario = common.build_scenario(
+                object_name=record["object"], path_name=record["path"], seed=record["seed"],
+                scenario_file=scenario_file, scenario_text=scenario_text)
+            prior = _load_prior(scenario)
+            estimator = make_replay_estimator(record["estimator"], scenario, prior,
+                                              estimator_options.get(record["estimator"]))
+            curves = replay(estimator, grasp["moves"], grasp["chi_deltas"], grasp["truth"])
+            replay_estimates[(index // len(estimators), record["estimator"])] = \
+                curves["estimates"]
+            for key in ("relative_error_curve", "motion_error_curve", "spread_curve",
+                        "replay_converged_at"):
+                record[key] = curves[key]
+            record["moves_to_threshold"] = moves_to_threshold(curves["relative_error_curve"],
+                                                              error_threshold)
+            iterations = record.get("iterations")
+            if record.get("converged") and iterations is not None and \
+                    iterations < len(curves["estimates"]) and run["estimate"] is not None:
+                record["replay_matches_closed_loop"] = bool(np.allclose(
+                    curves["estimates"][iterations], run["estimate"], rtol=1e-9, atol=1e-9))
+        records.append(record)
+    grasp_records = []
+    for grasp in grasps:
+        entry = {key: grasp[key] for key in ("object", "path", "seed", "error")}
+        if "truth" in grasp:
+            truth = grasp["truth"]
+            entry.update(jacobian=truth.jacobian, inverse_jacobian=truth.inverse_jacobian,
+                         condition_number=truth.condition_number, motor_goals=truth.motor_goals,
+                         truth_step=truth.step, truth_settle_time=truth.settle_time)
+        if "moves" in grasp:
+            entry.update(moves=grasp["moves"], chi_deltas=grasp["chi_deltas"])
+        grasp_records.append(entry)
+    sweep_records, sweep_runs = _run_sweep(
+        sweep_moves=sweep_moves, grasp_keys=grasp_keys, grasps=grasps,
+        estimators=estimators, replay_estimates=replay_estimates, out=out, file=file,
+        scenario_text=scenario_text, workers=workers, progress=progress, run_dir=run_dir)
+    stats = _aggregate(records, estimators, checkpoints, error_threshold)
+    sweep_stats = _aggregate_sweep(sweep_records, estimators, sweep_moves)
+    tables = format_tables(stats, grasp_records, command=command, checkpoints=checkpoints,
+                           threshold=error_threshold,
+                           failures=[r for r in records + sweep_records if r.get("error")],
+                           sweep=sweep_stats)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        common.write_json(out / "summary.json", records)
+        common.write_json(out / "grasps.json", grasp_records)
+        common.write_json(out / "aggregate.json", {"estimators": stats, "sweep": sweep_stats})
+        if sweep_records:
+            common.write_json(out / "sweep.json", sweep_records)
+        common.write_csv(out / "curves.csv", ["object", "path", "seed", "estimator", "moves",
+                                              "relative_error", "motion_error"],
+                         ([r["object"], r["path"], r["seed"], r["estimator"], k, rel, mot]
+                          for r in records if r.get("relative_error_curve")
+                          for k, (rel, mot) in enumerate(zip(r["relative_error_curve"],
+                                                             r["motion_error_curve"]))))
+        common.write_csv(out / "runs.csv",
+                         ["object", "path", "seed", "estimator", "converged", "iterations",
+                          "completed", "waypoints_reached", "waypoints_total",
+                          "waypoint_error_mm_mean", "relative_error_final",
+                          "moves_to_threshold", "replay_converged_at", "error"],
+                         ([r["object"], r["path"], r["seed"], r["estimator"], r.get("converged"),
+                           r.get("iterations"), r.get("completed"), r.get("waypoints_reached"),
+                           r.get("waypoints_total"), r.get("waypoint_error_mm_mean"),
+                           r.get("relative_error_final"), r.get("moves_to_threshold"),
+                           r.get("replay_converged_at"), r.get("error") or ""]
+                          for r in records))
+        (out / "tables.md").write_text(tables)
+        if figures:
+            (out / "figures").mkdir(parents=True, exist_ok=True)
+            _plot_curves(records, estimators, out / "figures" / "convergence.png",
+                         error_threshold)
+            write_figures(runs + sweep_runs, out / "figures", combined=False)
+    return ConvergenceResults(records=records, grasps=grasp_records, aggregate=stats,
+                              tables=tables, out=out, sweep=sweep_records)
+
+
+def _freeze_prior(estimate: np.ndarray, path: Path, task_space: str, note: str) -> None:
+    """A prior file whose draws are all ``estimate`` to 1e-6 relative (the sweep)."""
+    from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
+
+    std = 1e-6 * np.abs(estimate) + 1e-9 * max(float(np.abs(estimate).max()), 1.0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    InverseJacobianPrior(mean=estimate, std=std, metadata=PriorMetadata(
+        hand="yale_model_o", task_space=task_space, units="rad/m", n_samples=0,
+        perturbation_rad=0.0, method=f"ijpf experiment convergence sweep: {note}")).save(path)
+
+
+def _run_sweep(*, sweep_moves, grasp_keys, grasps, estimators, replay_estimates, out, file,
+               scenario_text, workers, progress, run_dir) -> tuple[list[dict], list[dict]]:
+    """The sweep's runs (module docstring): records and raw runs."""
+    if not sweep_moves:
+        return [], []
+    import tempfile
+
+    from ijpf_drake.core import metrics
+
+    folder = Path(out) / "sweep_priors" if out is not None else Path(
+        tempfile.mkdtemp(prefix="ijpf_sweep_"))
+    jobs, keys = [], []
+    for grasp_index, (name, path, seed) in enumerate(grasp_keys):
+        grasp = grasps[grasp_index]
+        if "truth" not in grasp or "moves" not in grasp:
+            continue
+        scenario = common.build_scenario(object_name=name, path_name=path, seed=seed,
+                                         scenario_file=file, scenario_text=scenario_text)
+        for estimator in estimators:
+            estimates = replay_estimates.get((grasp_index, estimator))
+            if estimates is None:
+                continue
+            for k in sweep_moves:
+                if k >= len(estimates):
+                    continue
+                tag = f"{estimator}_k{k}"
+                prior_path = folder / (common.run_name(name, path, seed, tag) + ".npz")
+                _freeze_prior(estimates[k], prior_path, scenario.task_space,
+                              f"{estimator} after {k} moves, {name}/{path}/seed {seed}")
+                jobs.append(RunJob(
+                    object_name=name, path_name=path, seed=seed, scenario_file=file,
+                    scenario_text=scenario_text, run_dir=run_dir(name, path, seed, tag),
+                    tag=tag, late_overrides={
+                        "prior_file": str(prior_path),
+                        "estimator": {"name": "particle_filter"},
+                        "filter": {"n_particles": 100, "epsilon": 1e300, "patience": 1}}))
+                keys.append((grasp_index, estimator, k, estimates[k]))
+    runs = common.run_jobs(execute_run, jobs, workers=workers, progress=progress,
+                           description="convergence sweep")
+    records = []
+    for (grasp_index, estimator, k, estimate), run in zip(keys, runs):
+        truth = grasps[grasp_index]["truth"]
+        record = dict(run["record"])
+        record.update(estimator=estimator, moves=k,
+                      relative_error=metrics.relative_error(estimate,
+                                                            truth.inverse_jacobian),
+                      motion_error=motion_error(estimate, truth.jacobian))
+        records.append(record)
+    return records, runs
+
+
+def _aggregate_sweep(records: list[dict], estimators: Sequence[str],
+                     sweep_moves: Sequence[int]) -> list[dict]:
+    rows = []
+    for name in estimators:
+        mine = [r for r in records if r["estimator"] == name]
+        if not mine:
+            continue
+        cells = {}
+        for k in sweep_moves:
+            at_k = [r for r in mine if r["moves"] == k]
+            cells[k] = {"runs": len(at_k),
+                        "completed": sum(bool(r.get("completed")) for r in at_k),
+                        "waypoint_error_mm": common.mean_std_or_nan(
+                            [r.get("waypoint_error_mm_mean") for r in at_k])}
+        fewest = []
+        for grasp in {(r["object"], r["path"], r["seed"]) for r in mine}:
+            done = {r["moves"]: bool(r.get("completed")) for r in mine
+                    if (r["object"], r["path"], r["seed"]) == grasp}
+            ks = sorted(done)
+            good = [k for i, k in enumerate(ks) if all(done[j] for j in ks[i:])]
+            fewest.append(good[0] if good else None)
+        rows.append({"estimator": name, "by_moves": cells,
+                     "fewest_moves": common.mean_std_or_nan(fewest),
+                     "grasps_completing": sum(f is not None for f in fewest),
+                     "grasps": len(fewest)})
+    return rows
+
+
+def _dispatch(job):
+    """The worker function of the pool: a recording or a closed-loop run."""
+    return record_grasp(job) if isinstance(job, RecordJob) else execute_run(job)
+
+
+def _load_prior(scenario):
+    from ijpf_drake.core.pose import task_space_dimension
+    from ijpf_drake.core.prior import InverseJacobianPrior
+    from ijpf_drake.diagram import ResolvePath
+
+    return InverseJacobianPrior.load(ResolvePath(scenario.prior_file),
+                                     n_task=task_space_dimension(scenario.task_space))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``ijpf experiment convergence``."""
+    parser.add_argument("--objects", default=None,
+                        help="objects, comma-separated (default: the paper's pairs)")
+    parser.add_argument("--paths", default=None,
+                        help="paths, comma-separated (default: the paper's pairs)")
+    parser.add_argument("--cross", action="store_true", help="every object with every path")
+    parser.add_argument("--seeds", type=int, default=1, help="seeds 0..K-1 (default: 1)")
+    parser.add_argument("--estimators", default=",".join(ESTIMATOR_NAMES),
+                        help=f"comma-separated (default: {','.join(ESTIMATOR_NAMES)})")
+    parser.add_argument("--estimator-options", default="{}",
+                        help='JSON {name: {option: value}} for the baselines, e.g. '
+                             '\'{"rls": {"forgetting": 0.99}}\'')
+    parser.add_argument("--record-moves", type=int, default=20,
+                        help="length of the recorded exploration (default: 20)")
+    parser.add_argument("--truth-step", type=float, default=0.01,
+                        help="central-difference motor step, rad (default: 0.01)")
+    parser.add_argument("--truth-settle-time", type=float, default=None,
+                        help="hold time of each step, s (default: the scenario's control period)")
+    parser.add_argument("--error-threshold", type=float, default=0.2,
+                        help="relative error of 'moves to threshold' (default: 0.2)")
+    parser.add_argument("--sweep", default="",
+                        help="comma-separated k: also run the controller with each "
+                             "estimator's estimate after k recorded moves (default: none)")
+    parser.add_argument("--out", default="out/experiments/convergence",
+                        help="output folder (default: out/experiments/convergence)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="worker processes (default: one per core)")
+    parser.add_argument("--scenario_file", default=None,
+                        help="scenario file the runs start from (default: diagrams/simulation.yaml)")
+    parser.add_argument("--scenario_text", default="{}", help="YAML overrides for every run")
+    parser.add_argument("--no-figures", action="store_true", help="write no PNGs")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Entry point of ``ijpf experiment convergence``."""
+    try:
+        options = json.loads(args.estimator_options)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"--estimator-options must be JSON, got "
+                         f"{args.estimator_options!r}: {error}") from error
+    results = run_convergence(
+        objects=args.objects, paths=args.paths, seeds=args.seeds, out=args.out,
+        workers=args.workers, estimators=args.estimators, estimator_options=options,
+        record_moves=args.record_moves, truth_step=args.truth_step,
+        truth_settle_time=args.truth_settle_time, error_threshold=args.error_threshold,
+        sweep_moves=[int(k) for k in args.sweep.split(",") if k.strip()],
+        cross=args.cross, scenario_file=args.scenario_file, scenario_text=args.scenario_text,
+        progress=not args.no_progress, figures=not args.no_figures,
+        command=common.invoked_command())
+    print(results.tables)
+    print(f"wrote {results.out}/summary.json, tables.md and figures/", file=sys.stderr)
+    failed = [g for g in results.grasps if g["error"]] + [
+        r for r in results.records if r.get("error")]
+    for item in failed:
+        print(f"{item['object']}/{item['path']} seed {item['seed']}"
+              f"{' ' + item['estimator'] if 'estimator' in item else ''} failed: "
+              f"{item['error']}", file=sys.stderr)
+    return 0 if not failed else 1

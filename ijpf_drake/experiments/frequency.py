@@ -1,0 +1,490 @@
+"""The paper's Table III: particle-filter iterations per second, CPU and GPU.
+
+``ijpf experiment frequency`` (``--help`` lists the options)::
+
+    ijpf experiment frequency --out out/frequency                      # the paper's protocol
+    ijpf experiment frequency --implementations numba,numpy,torch-cuda --repeats 20
+
+or from Python::
+
+    from ijpf_drake.experiments import run_frequency
+    results = run_frequency(out="out/frequency")
+    print(results.tables)
+
+The protocol is the paper's (Section IV-E): the motor moves and POM changes
+are precomputed (a synthetic grasp of :mod:`ijpf_drake.core.synthetic`, the
+moves of :func:`~ijpf_drake.core.synthetic.make_move_sequence`), the clock
+starts before the initial particles are drawn and stops when ``iterations``
+updates are done (10,000), the frequency is iterations over that time, and
+the mean ± std is over ``repeats`` runs (20) of ``particles`` particles
+(10,000). Each repetition draws its particles with seed ``seed + r``.
+
+Implementations (``implementations``):
+
+``numba``
+    :class:`~ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`,
+    the project's CPU filter (fused numba kernels, float32 particles, all
+    cores), timed by :func:`ijpf_drake.experiments.bench_filter.time_fast`
+    (the function of ``ijpf bench filter``); the kernels are compiled before
+    the first timed run.
+``numpy``
+    the same filter on its plain NumPy backend (float64), single-threaded
+    apart from NumPy's own BLAS.
+``torch-cuda``
+    :class:`TorchParticleFilter`, the same algorithm with every array on the
+    GPU (PyTorch, float32 particles, float64 weights); the clock stops after
+    ``torch.cuda.synchronize()``. Each update reads its convergence statistic
+    back to the host, as a filter that must report convergence does. Where
+    PyTorch is not installed or sees no CUDA device, the table says "no GPU"
+    and why; no number is made up.
+``torch-cpu``
+    :class:`TorchParticleFilter` on the CPU (for checking the GPU code path
+    on a machine without one).
+
+The repetitions run one after the other, never in parallel: they are timings
+(the numba filter already uses every core). The CPU load average before and
+after is recorded next to the numbers, since other work on the machine slows
+them down.
+
+What ``out`` receives: ``summary.json`` (one record per implementation:
+``implementation``, ``device``, ``available``, ``reason``, ``hz_mean``,
+``hz_std``, ``hz``, the per-repetition list, ``seconds``, ``particles``,
+``iterations``, ``repeats``, ``threads``, ``load_average``), ``timings.csv``
+(one row per repetition), ``tables.md`` (Table III next to the paper's) and
+``figures/frequency.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ijpf_drake.core.particle_filter import (
+    DEFAULT_JITTER_BANDWIDTH,
+    DEFAULT_RELATIVE_EPSILON,
+    DEFAULT_SIGMA,
+    JITTERS,
+    LIKELIHOODS,
+    PAPER_EPSILON,
+)
+from ijpf_drake.core.prior import InverseJacobianPrior
+from ijpf_drake.experiments import common
+
+#: Implementations that :func:`run_frequency` knows (module docstring).
+IMPLEMENTATIONS = ("numba", "numpy", "torch-cuda", "torch-cpu")
+
+#: Table III of the paper: (row, mean Hz, std Hz or None).
+PAPER_TABLE3 = (
+    ("Inverse Jacobian CPU (i7-11700)", 74.92, 2.76),
+    ("Inverse Jacobian GPU (RTX 3060)", 932.64, 8.43),
+    ("VLR Particle Filter CPU [17], [18] (Threadripper 1950X)", 0.1666, None),
+)
+
+_LABELS = {"numba": "Inverse Jacobian CPU (numba, float32)",
+           "numpy": "Inverse Jacobian CPU (NumPy, float64)",
+           "torch-cuda": "Inverse Jacobian GPU (PyTorch CUDA, float32)",
+           "torch-cpu": "Inverse Jacobian CPU (PyTorch, float32)"}
+
+
+class TorchParticleFilter:
+    """Algorithm 1 in PyTorch, every array on one device (the GPU row of Table III).
+
+    The same algorithm as the NumPy backend of
+    :class:`~ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`:
+    predict ``rho_i @ chi_delta``, weigh (``likelihood`` ``"gaussian"`` or
+    ``"paper_norm"``) and normalise in log space, take the weighted mean and
+    per-entry std, resample stratified (sorted uniforms through the inverse
+    CDF), shrink towards the mean (``jitter="roughened"``) and jitter. The
+    random draws come from a ``torch.Generator`` seeded with ``seed``, so the
+    two agree in distribution, not bitwise.
+
+    Args:
+        prior: the :class:`~ijpf_drake.core.prior.InverseJacobianPrior`.
+        n_particles: N >= 1.
+        sigma, epsilon, patience, likelihood, jitter, min_jitter_relative,
+            jitter_bandwidth: as for the core filter.
+        device: a torch device name (``"cuda"``, ``"cpu"``).
+        seed: seeds the generator of every draw.
+
+    Raises:
+        ValueError: a bad option (the message shows it).
+        ImportError: PyTorch is not installed.
+    """
+
+    def __init__(self, prior: InverseJacobianPrior, *, n_particles: int = 10_000,
+                 sigma: float = DEFAULT_SIGMA, epsilon: float | None = None, patience: int = 3,
+                 likelihood: str = "gaussian", jitter: str = "roughened",
+                 min_jitter_relative: float = 1e-3,
+                 jitter_bandwidth: float = DEFAULT_JITTER_BANDWIDTH, device: str = "cuda",
+                 seed: int = 0):
+        import torch
+
+        if not isinstance(prior, InverseJacobianPrior):
+            raise ValueError(f"prior must be an InverseJacobianPrior, got {prior!r}")
+        if isinstance(n_particles, bool) or not isinstance(n_particles, (int, np.integer)) \
+                or n_particles < 1:
+            raise ValueError(f"n_particles must be an integer >= 1, got {n_particles!r}")
+        if likelihood not in LIKELIHOODS:
+            raise ValueError(f"unknown likelihood {likelihood!r}; expected one of "
+                             f"{list(LIKELIHOODS)!r}")
+        if jitter not in JITTERS:
+            raise ValueError(f"unknown jitter {jitter!r}; expected one of {list(JITTERS)!r}")
+        for name, value in (("sigma", sigma), ("min_jitter_relative", min_jitter_relative),
+                            ("jitter_bandwidth", jitter_bandwidth)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if jitter_bandwidth > 1:
+            raise ValueError(f"jitter_bandwidth must be in (0, 1], got {jitter_bandwidth!r}")
+        if epsilon is None:
+            epsilon = PAPER_EPSILON if jitter == "paper" else DEFAULT_RELATIVE_EPSILON
+        if not (math.isfinite(epsilon) and epsilon > 0):
+            raise ValueError(f"epsilon must be a positive number, got {epsilon!r}")
+        if isinstance(patience, bool) or not isinstance(patience, (int, np.integer)) \
+                or patience < 1:
+            raise ValueError(f"patience must be an integer >= 1, got {patience!r}")
+        self._torch = torch
+        self._device = torch.device(device)
+        self._generator = torch.Generator(device=self._device)
+        self._generator.manual_seed(int(seed))
+        self._n = int(n_particles)
+        self._m, self._d = prior.shape
+        self._likelihood = likelihood
+        self._jitter = jitter
+        self._epsilon = float(epsilon)
+        self._patience = int(patience)
+        self._log_scale = -1.0 / (2.0 * float(sigma) ** 2)
+        self._shrink = math.sqrt(1.0 - jitter_bandwidth ** 2) if jitter == "roughened" else 1.0
+        self._jitter_factor = jitter_bandwidth if jitter == "roughened" else 1.0
+        md = self._m * self._d
+        mean = torch.as_tensor(np.array(prior.mean, dtype=np.float32).reshape(md),
+                               dtype=torch.float32, device=self._device)
+        std = torch.as_tensor(np.array(prior.std, dtype=np.float32).reshape(md),
+                              dtype=torch.float32, device=self._device)
+        self._floor = (min_jitter_relative * std).to(torch.float64)
+        # The initial particles: independent normals per entry (the prior's draw).
+        self._cloud = mean + std * torch.randn((self._n, md), generator=self._generator,
+                                               device=self._device, dtype=torch.float32)
+        self._estimate = self._cloud.to(torch.float64).mean(dim=0)
+        self._strata = torch.arange(self._n, device=self._device, dtype=torch.float64)
+        self._iterations = 0
+        self._below = 0
+
+    @property
+    def iterations(self) -> int:
+        """Updates done."""
+        return self._iterations
+
+    @property
+    def converged(self) -> bool:
+        """The spread was below ``epsilon`` for ``patience`` consecutive updates."""
+        return self._below >= self._patience
+
+    @property
+    def device(self) -> str:
+        """The device the particles live on."""
+        return str(self._device)
+
+    def estimate(self) -> np.ndarray:
+        """The weighted mean of the last weighed cloud, ``(m, d)`` float64 (on the host)."""
+        return self._estimate.reshape(self._m, self._d).cpu().numpy().astype(np.float64)
+
+    def update(self, u, chi_delta) -> float:
+        """One iteration with move ``u`` (m,) and POM delta ``chi_delta`` (d,); returns the spread.
+
+        ``u`` and ``chi_delta`` may be tensors on the filter's device (no copy)
+        or anything ``torch.as_tensor`` takes.
+        """
+        torch = self._torch
+        u = torch.as_tensor(u, dtype=torch.float32, device=self._device)
+        chi = torch.as_tensor(chi_delta, dtype=torch.float32, device=self._device)
+        if u.shape != (self._m,) or chi.shape != (self._d,):
+            raise ValueError(f"u must have shape ({self._m},) and chi_delta ({self._d},), got "
+                             f"{tuple(u.shape)!r} and {tuple(chi.shape)!r}")
+        cloud = self._cloud
+        residuals = u - (cloud.view(self._n * self._m, self._d) @ chi).view(self._n, self._m)
+        residuals = residuals.to(torch.float64)
+        squared = (residuals * residuals).sum(dim=1)
+        scores = squared if self._likelihood == "gaussian" else squared.sqrt()
+        weights = torch.softmax(self._log_scale * scores, dim=0)  # log-sum-exp normalised
+        flat = cloud.to(torch.float64)
+        mean = weights @ flat
+        centred = flat - mean
+        std = (weights @ (centred * centred)).clamp_min(0.0).sqrt()
+        residual_mean = weights @ residuals
+        spread_residuals = residuals - residual_mean
+        prediction_std = (weights @ (spread_residuals * spread_residuals).sum(dim=1)).sqrt()
+        # Stratified resampling: one uniform per stratum through the inverse CDF.
+        positions = (self._strata + torch.rand(self._n, generator=self._generator,
+                                               device=self._device, dtype=torch.float64)) / self._n
+        cdf = torch.cumsum(weights, dim=0)
+        ancestors = torch.searchsorted(cdf, positions).clamp_(max=self._n - 1)
+        moved = flat[ancestors]
+        if self._shrink != 1.0:
+            moved = self._shrink * moved + (1.0 - self._shrink) * mean
+        if self._jitter == "paper":
+            jitter_std = std
+        else:
+            jitter_std = torch.maximum(self._jitter_factor * std, self._floor)
+        noise = torch.randn((self._n, self._m * self._d), generator=self._generator,
+                            device=self._device, dtype=torch.float32)
+        self._cloud = (moved + jitter_std * noise).to(torch.float32)
+        self._estimate = mean
+        if self._jitter == "paper":
+            spread = float(torch.linalg.vector_norm(std))
+        else:
+            move = float(torch.linalg.vector_norm(u))
+            spread = float(prediction_std) / move if move > 0 else math.inf
+        self._below = self._below + 1 if spread < self._epsilon else 0
+        self._iterations += 1
+        return spread
+
+
+def _torch_status(device: str) -> tuple[bool, str]:
+    """Whether ``device`` ("cuda" or "cpu") can run the torch filter, and why not."""
+    try:
+        import torch
+    except ImportError:
+        return False, "no GPU: PyTorch is not installed (pip install -e '.[gpu]')"
+    if device == "cuda" and not torch.cuda.is_available():
+        return False, f"no GPU: PyTorch {torch.__version__} sees no CUDA device"
+    return True, ""
+
+
+def time_torch(problem, moves, *, n_particles: int, device: str, seed: int) -> float:
+    """Seconds from before the initial particles are drawn to the last update (synchronised).
+
+    The precomputed moves are copied to the device before the clock starts.
+    """
+    import torch
+
+    u_moves = torch.as_tensor(moves[0], dtype=torch.float32, device=device)
+    chi_moves = torch.as_tensor(moves[1], dtype=torch.float32, device=device)
+    if device == "cuda":
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    pf = TorchParticleFilter(problem.prior, n_particles=n_particles, device=device, seed=seed)
+    for k in range(u_moves.shape[0]):
+        pf.update(u_moves[k], chi_moves[k])
+    if device == "cuda":
+        torch.cuda.synchronize()
+    return time.perf_counter() - start
+
+
+def _time_one(implementation: str, problem, moves, *, n_particles: int, seed: int) -> float:
+    from ijpf_drake.experiments.bench_filter import time_fast
+
+    if implementation == "numba":
+        return time_fast(problem, moves, n_particles=n_particles, dtype=np.float32,
+                         backend="numba", seed=seed)
+    if implementation == "numpy":
+        return time_fast(problem, moves, n_particles=n_particles, dtype=np.float64,
+                         backend="numpy", seed=seed)
+    return time_torch(problem, moves, n_particles=n_particles,
+                      device="cuda" if implementation == "torch-cuda" else "cpu", seed=seed)
+
+
+def _device_name(implementation: str) -> str:
+    if implementation == "torch-cuda":
+        import torch
+
+        return torch.cuda.get_device_name(0)
+    name = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                name = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{name}, {os.cpu_count()} logical cores"
+
+
+def _threads(implementation: str) -> int | None:
+    if implementation == "numba":
+        import numba
+
+        return int(numba.get_num_threads())
+    if implementation.startswith("torch"):
+        import torch
+
+        return int(torch.get_num_threads()) if implementation == "torch-cpu" else None
+    return 1
+
+
+@dataclasses.dataclass
+class FrequencyResults:
+    """What :func:`run_frequency` returns: ``records`` (``summary.json``), ``tables``, ``out``."""
+
+    records: list[dict]
+    tables: str
+    out: Path | None
+
+
+def format_tables(records: list[dict], *, command: str) -> str:
+    """The Markdown of ``tables.md``: Table III, ours next to the paper's."""
+    first = next((r for r in records if r["available"]), records[0])
+    lines = ["# Table III: particle-filter frequency", "",
+             f"Command: `{command}`", "",
+             f"Protocol: {first['particles']:,} particles, clock from before the initial "
+             f"particles are drawn to {first['iterations']:,} iterations, {first['repeats']} "
+             "repetitions, mean ± std of iterations / second; precomputed synthetic moves "
+             "(task space position, 3 motors). Load average (1 min) before / after each "
+             "implementation in the last column: other work on the machine lowers the numbers.",
+             ""]
+    rows = []
+    for record in records:
+        if record["available"]:
+            hz = common.format_pm(record["hz_mean"], record["hz_std"], 2)
+            load = " / ".join(f"{v:.2f}" for v in record["load_average"])
+        else:
+            hz, load = record["reason"], "—"
+        threads = "—" if record["threads"] is None else record["threads"]
+        rows.append([_LABELS[record["implementation"]] + " (ours)", record["device"] or "—",
+                     threads, hz, load])
+    for label, mean, std in PAPER_TABLE3:
+        rows.append([label + " (paper)", "—", "—",
+                     f"{mean:.2f} ± {std:.2f}" if std is not None else f"~{mean}", "—"])
+    lines.append(common.markdown_table(["filter", "device", "threads", "frequency (Hz)",
+                                        "load before / after"], rows))
+    return "\n".join(lines) + "\n"
+
+
+def run_frequency(*, particles: int = 10_000, iterations: int = 10_000, repeats: int = 20,
+                  implementations=("numba", "torch-cuda"), seed: int = 0, out=None,
+                  progress: bool = True, figures: bool = True,
+                  command: str = "(Python API)") -> FrequencyResults:
+    """Times the implementations by the paper's protocol (module docstring), writes ``out``.
+
+    Args:
+        particles: N (the paper: 10,000).
+        iterations: updates per timed run (the paper: 10,000).
+        repeats: timed runs per implementation (the paper: 20).
+        implementations: names of :data:`IMPLEMENTATIONS` (list or comma-separated).
+        seed: seeds the synthetic grasp, its moves and (``seed + r``) the particles.
+        out: output folder (None: write nothing).
+
+    Raises:
+        ValueError: a count < 1 or an unknown implementation.
+    """
+    from tqdm import tqdm
+
+    from ijpf_drake.core.synthetic import make_move_sequence, make_problem
+
+    if isinstance(implementations, str):
+        implementations = [name.strip() for name in implementations.split(",") if name.strip()]
+    unknown = [name for name in implementations if name not in IMPLEMENTATIONS]
+    if unknown or not implementations:
+        raise ValueError(f"unknown implementations {unknown or implementations!r}; expected "
+                         f"names of {list(IMPLEMENTATIONS)!r}")
+    for name, value in (("particles", particles), ("iterations", iterations),
+                        ("repeats", repeats)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    rng = np.random.default_rng(seed)
+    problem = make_problem(task_space="position", rng=rng)
+    moves = make_move_sequence(problem, iterations, rng)
+    warm_moves = (moves[0][:3], moves[1][:3])
+    records = []
+    available = {name: (_torch_status("cuda" if name == "torch-cuda" else "cpu")
+                        if name.startswith("torch") else (True, ""))
+                 for name in implementations}
+    total = sum(repeats for name in implementations if available[name][0])
+    with tqdm(total=total, desc="frequency", unit="run", disable=not progress,
+              file=sys.stderr) as bar:
+        for name in implementations:
+            ok, reason = available[name]
+            record = {"implementation": name, "label": _LABELS[name], "available": ok,
+                      "reason": reason, "particles": int(particles),
+                      "iterations": int(iterations), "repeats": int(repeats), "seed": seed,
+                      "device": None, "threads": None, "hz": [], "seconds": [],
+                      "hz_mean": None, "hz_std": None, "load_average": None}
+            if ok:
+                # Compile the numba kernels / initialise CUDA outside every timed run.
+                _time_one(name, problem, warm_moves, n_particles=min(particles, 1000),
+                          seed=seed)
+                load_before = os.getloadavg()[0]
+                seconds = []
+                for r in range(repeats):
+                    seconds.append(_time_one(name, problem, moves, n_particles=particles,
+                                             seed=seed + r))
+                    bar.update(1)
+                hz = [iterations / s for s in seconds]
+                record.update(device=_device_name(name), threads=_threads(name),
+                              seconds=seconds, hz=hz, hz_mean=float(np.mean(hz)),
+                              hz_std=float(np.std(hz)),
+                              load_average=[load_before, os.getloadavg()[0]])
+            records.append(record)
+    tables = format_tables(records, command=command)
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        common.write_json(out / "summary.json", records)
+        common.write_csv(out / "timings.csv", ["implementation", "repeat", "seconds", "hz"],
+                         ([r["implementation"], k, s, h] for r in records
+                          for k, (s, h) in enumerate(zip(r["seconds"], r["hz"]))))
+        (out / "tables.md").write_text(tables)
+        if figures:
+            _plot(records, out / "figures" / "frequency.png")
+    return FrequencyResults(records=records, tables=tables, out=out)
+
+
+def _plot(records: list[dict], filename: Path) -> None:
+    plt = common.pyplot()
+    filename.parent.mkdir(parents=True, exist_ok=True)
+    labels = [f"{_LABELS[r['implementation']]}\n(ours)" for r in records if r["available"]]
+    labels += [f"{label}\n(paper)" for label, _, _ in PAPER_TABLE3]
+    means = [r["hz_mean"] for r in records if r["available"]] + [m for _, m, _ in PAPER_TABLE3]
+    stds = [r["hz_std"] for r in records if r["available"]] + [s or 0.0 for _, _, s in
+                                                              PAPER_TABLE3]
+    colours = ["tab:green"] * (len(labels) - len(PAPER_TABLE3)) + ["tab:grey"] * len(
+        PAPER_TABLE3)
+    figure, axis = plt.subplots(figsize=(8, 0.6 * len(labels) + 1.5))
+    axis.barh(range(len(labels)), means, xerr=stds, color=colours)
+    axis.set_yticks(range(len(labels)), labels, fontsize=7)
+    axis.set_xscale("log")
+    particles = records[0]["particles"]
+    axis.set_xlabel(f"filter iterations per second (Hz); ours: {particles:,} particles, "
+                    "paper: 10,000")
+    missing = [r["reason"] for r in records if not r["available"]]
+    axis.set_title("Table III" + (f" ({'; '.join(missing)})" if missing else ""), fontsize=8)
+    axis.invert_yaxis()
+    figure.tight_layout()
+    figure.savefig(filename, dpi=130)
+    plt.close(figure)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``ijpf experiment frequency``."""
+    parser.add_argument("--particles", type=int, default=10_000,
+                        help="particles N (default: 10000, the paper's)")
+    parser.add_argument("--iterations", type=int, default=10_000,
+                        help="updates per timed run (default: 10000, the paper's)")
+    parser.add_argument("--repeats", type=int, default=20,
+                        help="timed runs per implementation (default: 20, the paper's)")
+    parser.add_argument("--implementations", default="numba,torch-cuda",
+                        help=f"comma-separated of {','.join(IMPLEMENTATIONS)} "
+                             "(default: numba,torch-cuda)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    parser.add_argument("--out", default="out/experiments/frequency",
+                        help="output folder (default: out/experiments/frequency)")
+    parser.add_argument("--no-figures", action="store_true", help="write no PNGs")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Entry point of ``ijpf experiment frequency``."""
+    results = run_frequency(particles=args.particles, iterations=args.iterations,
+                            repeats=args.repeats, implementations=args.implementations,
+                            seed=args.seed, out=args.out, progress=not args.no_progress,
+                            figures=not args.no_figures, command=common.invoked_command())
+    print(results.tables)
+    print(f"wrote {results.out}/summary.json and tables.md", file=sys.stderr)
+    return 0

@@ -1,0 +1,530 @@
+"""The writing experiments of the paper (Section IV-B to IV-D) in simulation.
+
+``ijpf experiment writing`` (``--help`` lists the options)::
+
+    ijpf experiment writing --seeds 3 --out out/writing          # the paper's 8 pairs
+    ijpf experiment writing --objects white_cuboid --paths letter_I --seeds 1 --out out/I
+    ijpf experiment writing --paths text:ICRA --objects white_cuboid --out out/icra_word
+
+or from Python::
+
+    from ijpf_drake.experiments import run_writing
+    results = run_writing(seeds=3, out="out/writing")
+    print(results.tables)                      # the Markdown of tables.md
+    results.records[0]["waypoint_error_mm_mean"]
+
+For every ``(object, path)`` pair (:func:`ijpf_drake.experiments.common.resolve_pairs`;
+by default the paper's: I yellow_cylinder, C blue_oval, R red_hexagon,
+A white_cuboid, both hearts blue_prism, star yellow_pear with its off-centre
+POM, brushing pattern brush) and every seed, one run of
+:func:`ijpf_drake.run.run`: acquire the grasp, self-identify the inverse
+Jacobian, write the path. Runs are independent and spread over the local
+cores (``workers``); the results do not depend on the number of workers.
+
+What ``out`` receives:
+
+- ``summary.json``: a list of records, one per run: ``object``, ``path``,
+  ``label``, ``seed``, ``converged``, ``iterations``, ``completed``,
+  ``waypoints_reached``, ``waypoints_total``, ``waypoint_error_mm_mean`` /
+  ``_std``, ``step_error_mm_mean`` / ``_std`` (x, y, z), ``control_steps``,
+  ``saturated_steps``, ``sim_seconds``, ``wall_seconds``, ``run_dir`` and
+  ``error`` (None, or why the run failed: a failed run is recorded, not
+  dropped);
+- ``aggregate.json``: the statistics of the tables below;
+- ``runs.csv`` (the records), ``steps.csv`` (every control step's absolute
+  error per axis, mm), ``waypoints.csv`` (every reached waypoint's L2
+  error, mm);
+- ``tables.md``: Table II (per-step absolute error per axis, mean ± std over
+  every control step of every seed of a pair, next to the paper's), the
+  waypoint L2 error over all waypoints of the "ICRA" letters (paper 0.453 ±
+  0.242 mm) and of every pair, and the iterations to converge (paper 5.43 ±
+  2.77);
+- ``figures/<run>.png``: goal path (red) and POM path (green), one per run;
+  ``figures/writing.png``: every pair, all seeds overlaid; ``figures/fig4_icra.png``
+  and ``figures/fig5_shapes.png``: the layout of the paper's Fig. 4 (I, C, R, A)
+  and Fig. 5 (hearts, star, brush), where those pairs were run;
+- ``runs/<run>/``: each run's own outputs (:func:`ijpf_drake.run.write_outputs`:
+  ``summary.json``, ``steps.csv``, ``waypoints.csv``, ``filter.csv``,
+  ``log.npz``, ``estimate.json``, ``path.png``).
+
+The per-step error is the one of :mod:`ijpf_drake.run`: ``|target - POM|``
+per axis, with the POM measured at the next control step (once the commanded
+move has settled); the waypoint error is the L2 residual when a waypoint is
+declared reached. Statistics are pooled over the steps (waypoints) of all
+seeds; the iterations statistics count converged runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ijpf_drake.experiments import common
+
+#: How many points of a POM path a run hands back for the figures (at most).
+_MAX_PATH_POINTS = 4000
+
+
+@dataclasses.dataclass(frozen=True)
+class RunJob:
+    """One run: what :func:`execute_run` needs, picklable for the worker processes.
+
+    Attributes:
+        object_name, path_name, seed: what the run writes with, and its seed.
+        scenario_file: the scenario file (None: the repository's simulation one).
+        scenario_text: the user's YAML overrides.
+        overrides: the experiment's own overrides (a dict in the YAML schema),
+            under the user's ``scenario_text``.
+        late_overrides: overrides on top of the user's (what must hold).
+        run_dir: where the run's own outputs go (None: nowhere).
+        tag: free text the experiment uses to tell runs apart (e.g. the estimator).
+    """
+
+    object_name: str
+    path_name: str
+    seed: int
+    scenario_file: str | None = None
+    scenario_text: str = "{}"
+    overrides: dict | None = None
+    late_overrides: dict | None = None
+    run_dir: str | None = None
+    tag: str = ""
+
+
+def _actual_path(handles, context) -> np.ndarray:
+    """The POM positions (m) logged while the controller was in control, (n, 3)."""
+    from ijpf_drake.systems.particle_filter import Phase
+
+    pose_log = handles.loggers["pom.pose"].FindLog(context)
+    phase_log = handles.loggers["controller.phase"].FindLog(context)
+    count = min(pose_log.num_samples(), phase_log.num_samples())
+    controlling = phase_log.data()[0, :count] >= Phase.CONTROL
+    actual = pose_log.data()[:3, :count][:, controlling].T
+    if len(actual) > _MAX_PATH_POINTS:
+        actual = actual[np.linspace(0, len(actual) - 1, _MAX_PATH_POINTS).astype(int)]
+    return actual
+
+
+def execute_run(job: RunJob) -> dict:
+    """Runs one job; returns its record and raw data (never raises for a failed run).
+
+    Returns a dict with ``record`` (the JSON record of the module docstring),
+    ``step_errors_mm`` (n, 3), ``waypoint_errors_mm`` (k,), ``goal_mm`` (the
+    absolute waypoints, (w, 3)), ``actual_mm`` (the POM path during control),
+    ``plane``, ``exploration`` (the ``(u, chi_delta)`` of every
+    self-identification update, arrays (i, m) and (i, d)) and ``estimate``
+    (the identified inverse Jacobian, (m, d), or None). A run that raised has
+    ``record["error"]`` set and empty arrays.
+    """
+    import traceback
+
+    from ijpf_drake.core import metrics
+    from ijpf_drake.run import run
+
+    record = {"object": job.object_name, "path": job.path_name,
+              "label": common.pair_label(job.object_name, job.path_name), "seed": job.seed,
+              "tag": job.tag, "run_dir": job.run_dir, "error": None}
+    empty = {"step_errors_mm": np.zeros((0, 3)), "waypoint_errors_mm": np.zeros(0),
+             "goal_mm": np.zeros((0, 3)), "actual_mm": np.zeros((0, 3)), "plane": "xy",
+             "exploration": (np.zeros((0, 0)), np.zeros((0, 0))), "estimate": None}
+    try:
+        scenario = common.build_scenario(
+            object_name=job.object_name, path_name=job.path_name, seed=job.seed,
+            scenario_file=job.scenario_file, scenario_text=job.scenario_text,
+            overrides=job.overrides, late_overrides=job.late_overrides)
+        result = run(scenario=scenario, out_dir=job.run_dir, progress=False)
+    except Exception as error:  # a failed run is a result, recorded with its reason
+        record.update(converged=False, completed=False, iterations=None,
+                      waypoints_reached=0, waypoints_total=None,
+                      waypoint_error_mm_mean=float("nan"), waypoint_error_mm_std=float("nan"),
+                      step_error_mm_mean=[float("nan")] * 3,
+                      step_error_mm_std=[float("nan")] * 3,
+                      error=f"{type(error).__name__}: {error}",
+                      traceback=traceback.format_exc(limit=8))
+        return {"record": record, **empty}
+    handles, context = result.handles, result.simulator.get_context()
+    summary = result.summary
+    for key in ("converged", "iterations", "completed", "waypoints_reached", "waypoints_total",
+                "waypoint_error_mm_mean", "waypoint_error_mm_std", "step_error_mm_mean",
+                "step_error_mm_std", "control_steps", "saturated_steps", "clipped_goals",
+                "identification_seconds", "sim_seconds", "wall_seconds"):
+        record[key] = summary.get(key)
+    record["random_seed"] = scenario.random_seed
+    record["estimator"] = scenario.estimator.name
+    control = handles.controller.get_state(handles.controller.GetMyContextFromRoot(context))
+    identification = handles.self_identification.get_state(
+        handles.self_identification.GetMyContextFromRoot(context))
+    steps = control.steps
+    if len(steps) >= 2:
+        step_errors = metrics.step_errors([s.target for s in steps[:-1]],
+                                          [s.position for s in steps[1:]])
+    else:
+        step_errors = np.zeros((0, 3))
+    residuals = np.array([w.error for w in control.waypoints]).reshape(-1, 3)
+    waypoint_errors = metrics.waypoint_errors(residuals) if len(residuals) else np.zeros(0)
+    goal = (control.anchor[:3] + handles.waypoints if control.anchor is not None
+            else np.zeros((0, 3)))
+    history = identification.history
+    exploration = (np.array([entry["move"] for entry in history]).reshape(len(history), -1),
+                   np.array([entry["chi_delta"] for entry in history]).reshape(len(history), -1))
+    return {"record": record, "step_errors_mm": 1e3 * step_errors,
+            "waypoint_errors_mm": 1e3 * waypoint_errors, "goal_mm": 1e3 * goal,
+            "actual_mm": 1e3 * _actual_path(handles, context), "plane": scenario.path.plane,
+            "exploration": exploration, "estimate": np.asarray(identification.estimate)}
+
+
+@dataclasses.dataclass
+class WritingResults:
+    """What :func:`run_writing` returns.
+
+    Attributes:
+        records: one record per run (``summary.json``), in pair-then-seed order.
+        aggregate: the statistics of the tables (``aggregate.json``).
+        tables: the Markdown of ``tables.md``.
+        out: the output folder (None if nothing was written).
+        runs: the raw data of every run (:func:`execute_run`), same order.
+    """
+
+    records: list[dict]
+    aggregate: dict
+    tables: str
+    out: Path | None
+    runs: list[dict]
+
+
+def _pair_statistics(runs: list[dict]) -> dict:
+    records = [run["record"] for run in runs]
+    step = np.concatenate([run["step_errors_mm"] for run in runs]).reshape(-1, 3)
+    waypoints = np.concatenate([run["waypoint_errors_mm"] for run in runs])
+    iterations = [r["iterations"] for r in records if r.get("converged")]
+    return {
+        "object": records[0]["object"], "path": records[0]["path"], "label": records[0]["label"],
+        "runs": len(records),
+        "completed": sum(bool(r.get("completed")) for r in records),
+        "converged": sum(bool(r.get("converged")) for r in records),
+        "failed": sum(r.get("error") is not None for r in records),
+        "control_steps": int(len(step)),
+        "step_error_mm_mean": step.mean(axis=0).tolist() if len(step) else [float("nan")] * 3,
+        "step_error_mm_std": step.std(axis=0).tolist() if len(step) else [float("nan")] * 3,
+        "waypoints": int(len(waypoints)),
+        "waypoints_total": int(sum(r.get("waypoints_total") or 0 for r in records)),
+        "waypoint_error_mm_mean": common.mean_std_or_nan(waypoints)[0],
+        "waypoint_error_mm_std": common.mean_std_or_nan(waypoints)[1],
+        "iterations_mean": common.mean_std_or_nan(iterations)[0],
+        "iterations_std": common.mean_std_or_nan(iterations)[1],
+    }
+
+
+def aggregate(runs: list[dict]) -> dict:
+    """The statistics of the tables from the runs of :func:`execute_run`."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for run in runs:
+        groups.setdefault((run["record"]["object"], run["record"]["path"]), []).append(run)
+    pairs = [_pair_statistics(group) for group in groups.values()]
+    icra = [run for run in runs if run["record"]["path"] in common.ICRA_PATHS]
+    icra_waypoints = (np.concatenate([run["waypoint_errors_mm"] for run in icra])
+                      if icra else np.zeros(0))
+    all_waypoints = np.concatenate([run["waypoint_errors_mm"] for run in runs])
+    records = [run["record"] for run in runs]
+    iterations = [r["iterations"] for r in records if r.get("converged")]
+    return {
+        "pairs": pairs,
+        "icra": {
+            "paths": sorted({run["record"]["path"] for run in icra}),
+            "runs": len(icra),
+            "waypoints": int(len(icra_waypoints)),
+            "waypoints_total": int(sum(run["record"].get("waypoints_total") or 0
+                                       for run in icra)),
+            "waypoint_error_mm_mean": common.mean_std_or_nan(icra_waypoints)[0],
+            "waypoint_error_mm_std": common.mean_std_or_nan(icra_waypoints)[1],
+            "paper": list(common.PAPER_ICRA_WAYPOINT_MM),
+        },
+        "all_waypoints": {
+            "waypoints": int(len(all_waypoints)),
+            "waypoints_total": int(sum(r.get("waypoints_total") or 0 for r in records)),
+            "waypoint_error_mm_mean": common.mean_std_or_nan(all_waypoints)[0],
+            "waypoint_error_mm_std": common.mean_std_or_nan(all_waypoints)[1],
+        },
+        "iterations": {
+            "runs": len(records),
+            "converged": len(iterations),
+            "mean": common.mean_std_or_nan(iterations)[0],
+            "std": common.mean_std_or_nan(iterations)[1],
+            "min": int(min(iterations)) if iterations else None,
+            "max": int(max(iterations)) if iterations else None,
+            "paper": list(common.PAPER_ITERATIONS),
+            "paper_vlr": list(common.PAPER_VLR_ITERATIONS),
+        },
+        "completed": sum(bool(r.get("completed")) for r in records),
+        "runs": len(records),
+    }
+
+
+def format_tables(stats: dict, *, command: str, seeds: Sequence[int],
+                  failures: Sequence[dict] = ()) -> str:
+    """The Markdown of ``tables.md`` (``failures``: the records of runs that raised)."""
+    lines = [
+        "# Writing experiments (simulated Model O)",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Seeds: {', '.join(str(s) for s in seeds)}; {stats['completed']} of {stats['runs']} "
+        "runs wrote their whole path (every waypoint within the 1 mm tolerance).",
+        "",
+        "## Table II: per-step absolute position error (mm, mean ± std)",
+        "",
+        "Ours: every control step of every seed of the pair, `|target - POM|` per axis with "
+        "the POM measured at the next step. Paper: Table II (one run on the real hand).",
+        "",
+    ]
+    rows = []
+    for pair in stats["pairs"]:
+        paper = common.paper_pair(pair["object"], pair["path"])
+        cells = [pair["label"], pair["object"], f"{pair['completed']}/{pair['runs']}",
+                 pair["control_steps"]]
+        for axis in range(3):
+            cells.append(common.format_pm(pair["step_error_mm_mean"][axis],
+                                          pair["step_error_mm_std"][axis]))
+            cells.append(common.format_pm(*paper.table2_mm[axis]) if paper else "—")
+        rows.append(cells)
+    lines.append(common.markdown_table(
+        ["Experiment", "object", "completed", "steps", "X ours", "X paper", "Y ours", "Y paper",
+         "Z ours", "Z paper"], rows))
+    icra = stats["icra"]
+    lines += ["", "## Waypoint L2 error (mm, mean ± std; Section IV-D)", "",
+              "Over the waypoints reached (a waypoint counts as reached within 1 mm, so "
+              "read the error with the reached / total column).", ""]
+    rows = []
+    if icra["runs"]:
+        rows.append([f"\"ICRA\" letters ({', '.join(icra['paths'])})", icra["runs"],
+                     f"{icra['waypoints']}/{icra['waypoints_total']}",
+                     common.format_pm(icra["waypoint_error_mm_mean"],
+                                      icra["waypoint_error_mm_std"]),
+                     common.format_pm(*common.PAPER_ICRA_WAYPOINT_MM)])
+    for pair in stats["pairs"]:
+        rows.append([pair["label"], pair["runs"], f"{pair['waypoints']}/{pair['waypoints_total']}",
+                     common.format_pm(pair["waypoint_error_mm_mean"],
+                                      pair["waypoint_error_mm_std"]), "—"])
+    every = stats["all_waypoints"]
+    rows.append(["all runs", stats["runs"], f"{every['waypoints']}/{every['waypoints_total']}",
+                 common.format_pm(every["waypoint_error_mm_mean"],
+                                  every["waypoint_error_mm_std"]), "—"])
+    lines.append(common.markdown_table(
+        ["waypoints of", "runs", "reached / total", "ours", "paper"], rows))
+    iterations = stats["iterations"]
+    lines += ["", "## Iterations to converge (Section IV-A)", ""]
+    rows = [["inverse-Jacobian particle filter (ours, simulated)",
+             f"{iterations['converged']}/{iterations['runs']}",
+             common.format_pm(iterations["mean"], iterations["std"], 2),
+             "—" if iterations["min"] is None else f"{iterations['min']}–{iterations['max']}"],
+            ["inverse-Jacobian particle filter (paper)", "—",
+             common.format_pm(*common.PAPER_ITERATIONS, 2), "—"],
+            ["VLR particle filter [18] (paper)", "—",
+             common.format_pm(*common.PAPER_VLR_ITERATIONS, 1), "—"]]
+    for pair in stats["pairs"]:
+        rows.append([f"  {pair['label']}", f"{pair['converged']}/{pair['runs']}",
+                     common.format_pm(pair["iterations_mean"], pair["iterations_std"], 2), ""])
+    lines.append(common.markdown_table(["filter", "converged", "iterations", "range"], rows))
+    if failures:
+        lines += ["", "## Runs that failed", ""]
+        lines.append(common.markdown_table(
+            ["object", "path", "seed", "error"],
+            [[r["object"], r["path"], r["seed"], r["error"]] for r in failures]))
+    return "\n".join(lines) + "\n"
+
+
+def _figure_grid(plt, panels: list[tuple[str, list[dict]]], filename: Path, *,
+                 columns: int) -> None:
+    rows = max(1, (len(panels) + columns - 1) // columns)
+    columns = min(columns, len(panels))
+    figure, axes = plt.subplots(rows, columns, figsize=(3.4 * columns, 3.4 * rows),
+                                squeeze=False)
+    for axis in axes.flat[len(panels):]:
+        axis.set_visible(False)
+    for axis, (title, runs) in zip(axes.flat, panels):
+        goal = next((run["goal_mm"] for run in runs if len(run["goal_mm"])), np.zeros((0, 3)))
+        common.draw_path(axis, goal, [run["actual_mm"] - (run["goal_mm"][0] - goal[0])
+                                      if len(run["goal_mm"]) and len(goal) else run["actual_mm"]
+                                      for run in runs], plane=runs[0]["plane"], title=title)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    if handles:
+        figure.legend(handles, labels, loc="lower right", fontsize=8)
+    figure.tight_layout()
+    figure.savefig(filename, dpi=130)
+    plt.close(figure)
+
+
+def write_figures(runs: list[dict], figures: Path, *, combined: bool = True) -> list[Path]:
+    """One PNG per run plus (``combined``) the combined figures (module docstring).
+
+    Returns the paths written.
+    """
+    plt = common.pyplot()
+    figures.mkdir(parents=True, exist_ok=True)
+    written = []
+    for run in runs:
+        record = run["record"]
+        name = common.run_name(record["object"], record["path"], record["seed"], record["tag"])
+        figure, axis = plt.subplots(figsize=(4.5, 4.5))
+        state = ("failed: " + record["error"][:60]) if record["error"] else (
+            "completed" if record["completed"] else
+            f"{record['waypoints_reached']}/{record['waypoints_total']} waypoints")
+        common.draw_path(axis, run["goal_mm"], [run["actual_mm"]], plane=run["plane"],
+                         title=f"{record['label']}, seed {record['seed']}: {state}")
+        if axis.get_legend_handles_labels()[0]:
+            axis.legend(loc="best", fontsize=8)
+        figure.tight_layout()
+        figure.savefig(figures / f"{name}.png", dpi=120)
+        plt.close(figure)
+        written.append(figures / f"{name}.png")
+    if not combined:
+        return written
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for run in runs:
+        groups.setdefault((run["record"]["object"], run["record"]["path"]), []).append(run)
+    panels = [(f"{group[0]['record']['label']} ({key[0]})", group)
+              for key, group in groups.items()]
+    if panels:
+        _figure_grid(plt, panels, figures / "writing.png", columns=4)
+        written.append(figures / "writing.png")
+    for filename, labels in (("fig4_icra.png", ("I", "C", "R", "A")),
+                             ("fig5_shapes.png", ("Small Heart", "Big Heart", "Star", "Brush"))):
+        chosen = [(f"{label}: {pair.object_name}", groups[(pair.object_name, pair.path_name)])
+                  for label in labels for pair in common.PAPER_PAIRS
+                  if pair.label == label and (pair.object_name, pair.path_name) in groups]
+        if chosen:
+            _figure_grid(plt, chosen, figures / filename, columns=4)
+            written.append(figures / filename)
+    return written
+
+
+def _record_row(record: dict) -> list:
+    step_mean = record.get("step_error_mm_mean") or [float("nan")] * 3
+    step_std = record.get("step_error_mm_std") or [float("nan")] * 3
+    return [record["object"], record["path"], record["label"], record["seed"],
+            record.get("converged"), record.get("iterations"), record.get("completed"),
+            record.get("waypoints_reached"), record.get("waypoints_total"),
+            record.get("waypoint_error_mm_mean"), record.get("waypoint_error_mm_std"),
+            *step_mean, *step_std, record.get("control_steps"), record.get("sim_seconds"),
+            record.get("wall_seconds"), record.get("error") or ""]
+
+
+RUNS_CSV_HEADER = ["object", "path", "label", "seed", "converged", "iterations", "completed",
+                   "waypoints_reached", "waypoints_total", "waypoint_error_mm_mean",
+                   "waypoint_error_mm_std", "step_error_mm_mean_x", "step_error_mm_mean_y",
+                   "step_error_mm_mean_z", "step_error_mm_std_x", "step_error_mm_std_y",
+                   "step_error_mm_std_z", "control_steps", "sim_seconds", "wall_seconds", "error"]
+
+
+def write_raw(runs: list[dict], out: Path) -> None:
+    """``summary.json``, ``runs.csv``, ``steps.csv`` and ``waypoints.csv`` of the runs."""
+    records = [run["record"] for run in runs]
+    common.write_json(out / "summary.json", records)
+    common.write_csv(out / "runs.csv", RUNS_CSV_HEADER, (_record_row(r) for r in records))
+    common.write_csv(
+        out / "steps.csv", ["object", "path", "seed", "step", "error_x_mm", "error_y_mm",
+                            "error_z_mm"],
+        ([run["record"]["object"], run["record"]["path"], run["record"]["seed"], k, *error]
+         for run in runs for k, error in enumerate(run["step_errors_mm"].tolist())))
+    common.write_csv(
+        out / "waypoints.csv", ["object", "path", "seed", "waypoint", "error_mm"],
+        ([run["record"]["object"], run["record"]["path"], run["record"]["seed"], k, error]
+         for run in runs for k, error in enumerate(run["waypoint_errors_mm"].tolist())))
+
+
+def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | None = None,
+                cross: bool = False, scenario_file=None, scenario_text: str = "{}",
+                progress: bool = True, figures: bool = True,
+                command: str = "(Python API)") -> WritingResults:
+    """Runs the writing experiments (module docstring) and writes ``out``.
+
+    Args:
+        objects, paths: names or comma-separated strings; see
+            :func:`ijpf_drake.experiments.common.resolve_pairs` (default: the
+            paper's pairs); ``cross=True`` runs every combination.
+        seeds: a count K (seeds 0..K-1) or a list of seeds.
+        out: output folder (None: write nothing, return the results).
+        workers: worker processes (None: one per core, at most one per run).
+        scenario_file: the scenario file the runs start from (default
+            ``diagrams/simulation.yaml``).
+        scenario_text: YAML overrides for every run, e.g.
+            ``"{filter: {n_particles: 2000}, duration: 30}"``.
+        progress: show a progress bar.
+        figures: write the PNGs.
+        command: the command line shown in ``tables.md``.
+
+    Raises:
+        ValueError: unknown objects or paths, bad seeds or workers, or
+            overrides that do not match the scenario schema (checked before
+            any run starts).
+    """
+    pairs = common.resolve_pairs(objects, paths, cross=cross)
+    seed_list = common.resolve_seeds(seeds)
+    out = None if out is None else Path(out)
+    for name, path in pairs:  # fail on a bad scenario before spending time on runs
+        common.build_scenario(object_name=name, path_name=path, seed=seed_list[0],
+                              scenario_file=scenario_file, scenario_text=scenario_text)
+    jobs = [RunJob(object_name=name, path_name=path, seed=seed,
+                   scenario_file=None if scenario_file is None else str(scenario_file),
+                   scenario_text=scenario_text,
+                   run_dir=None if out is None else str(
+                       out / "runs" / common.run_name(name, path, seed)))
+            for name, path in pairs for seed in seed_list]
+    runs = common.run_jobs(execute_run, jobs, workers=workers, progress=progress,
+                           description="writing")
+    stats = aggregate(runs)
+    tables = format_tables(stats, command=command, seeds=seed_list,
+                           failures=[run["record"] for run in runs if run["record"]["error"]])
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        write_raw(runs, out)
+        common.write_json(out / "aggregate.json", stats)
+        (out / "tables.md").write_text(tables)
+        if figures:
+            write_figures(runs, out / "figures")
+    return WritingResults(records=[run["record"] for run in runs], aggregate=stats,
+                          tables=tables, out=out, runs=runs)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``ijpf experiment writing``."""
+    parser.add_argument("--objects", default=None,
+                        help="objects, comma-separated (default: the paper's pairs)")
+    parser.add_argument("--paths", default=None,
+                        help="paths, comma-separated, e.g. letter_I,heart_small,text:ICRA "
+                             "(default: the paper's pairs)")
+    parser.add_argument("--cross", action="store_true",
+                        help="every object with every path (default: paired in order)")
+    parser.add_argument("--seeds", type=int, default=3, help="seeds 0..K-1 (default: 3)")
+    parser.add_argument("--out", default="out/experiments/writing",
+                        help="output folder (default: out/experiments/writing)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="worker processes (default: one per core)")
+    parser.add_argument("--scenario_file", default=None,
+                        help="scenario file the runs start from (default: diagrams/simulation.yaml)")
+    parser.add_argument("--scenario_text", default="{}",
+                        help="YAML overrides for every run, e.g. '{filter: {n_particles: 2000}}'")
+    parser.add_argument("--no-figures", action="store_true", help="write no PNGs")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Entry point of ``ijpf experiment writing``."""
+    results = run_writing(objects=args.objects, paths=args.paths, seeds=args.seeds,
+                          out=args.out, workers=args.workers, cross=args.cross,
+                          scenario_file=args.scenario_file, scenario_text=args.scenario_text,
+                          progress=not args.no_progress, figures=not args.no_figures,
+                          command=common.invoked_command())
+    print(results.tables)
+    print(f"wrote {results.out}/summary.json, tables.md and figures/", file=sys.stderr)
+    failed = [r for r in results.records if r["error"]]
+    for record in failed:
+        print(f"run {record['object']}/{record['path']} seed {record['seed']} failed: "
+              f"{record['error']}", file=sys.stderr)
+    return 0 if not failed else 1
+

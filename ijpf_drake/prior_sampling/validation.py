@@ -1,0 +1,154 @@
+"""Validate a prior against inverse Jacobians measured in the contact simulation.
+
+Recommended use::
+
+    from ijpf_drake.prior_sampling.validation import measure_grasps, score_prior
+
+    measurements = measure_grasps(random_grasps(200, seed=0), config=DynamicSamplerConfig())
+    report = score_prior(prior, measurements)   # {"grasps", "coverage_2std", ...}
+
+Scores (:func:`score_prior`), over the measured grasps that closed and held:
+
+* ``coverage_2std``: the fraction of the ``3 x d`` entries of the measured
+  ``J+ = pinv(J)`` that lie within the prior's ``mean +/- 2 std``, averaged
+  over the grasps;
+* ``mean_relative_error``: ``|J+ - mean|_F / |J+|_F``, averaged over the grasps
+  (how far the prior mean is from each grasp's truth);
+* ``median_relative_error``, and ``coverage_per_entry`` (the ``3 x d``
+  fraction of grasps covered, entry by entry).
+
+:func:`measure_grasps` runs :func:`ijpf_drake.prior_sampling.dynamic.measure_dynamic_jacobian`
+on a ``concurrent.futures`` executor (default: a ``ProcessPoolExecutor`` over
+the local cores), with a progress bar, and returns the measurements in the
+order of the grasps.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import os
+
+import numpy as np
+
+from ijpf_drake.core.prior import InverseJacobianPrior
+from ijpf_drake.prior_sampling.dynamic import (
+    DynamicGrasp,
+    DynamicMeasurement,
+    DynamicSamplerConfig,
+    measure_dynamic_jacobian,
+)
+
+
+def measure_grasps(grasps: list[DynamicGrasp], *, config: DynamicSamplerConfig,
+                   executor=None, workers: int | None = None,
+                   progress: bool = True) -> list[DynamicMeasurement]:
+    """Measures every grasp (see the module doc); the result is in the grasps' order."""
+    grasps = list(grasps)
+    if not grasps:
+        raise ValueError("grasps must hold at least one DynamicGrasp, got an empty list")
+    owned = None
+    if executor is None:
+        count = (os.cpu_count() or 1) if workers is None else workers
+        if count < 1:
+            raise ValueError(f"workers must be >= 1, got {workers!r}")
+        owned = concurrent.futures.ProcessPoolExecutor(max_workers=min(count, len(grasps)))
+        executor = owned
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(grasps), unit="grasp", desc="validate")
+    results: list[DynamicMeasurement | None] = [None] * len(grasps)
+    try:
+        futures = {executor.submit(measure_dynamic_jacobian, grasp, config=config): index
+                   for index, grasp in enumerate(grasps)}
+        for future in concurrent.futures.as_completed(futures):
+            results[futures[future]] = future.result()
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+        if owned is not None:
+            owned.shutdown(wait=True, cancel_futures=True)
+    return results
+
+
+def score_prior(prior: InverseJacobianPrior, measurements: list[DynamicMeasurement]) -> dict:
+    """Coverage and error of ``prior`` on the measured grasps (see the module doc).
+
+    Raises:
+        ValueError: no measurement closed and held its object.
+    """
+    usable = [m for m in measurements if m.closed and m.held
+              and np.isfinite(m.jacobian).all()]
+    if not usable:
+        raise ValueError(
+            f"none of the {len(measurements)!r} measured grasps closed and held its object")
+    truths = np.stack([m.inverse(prior.task_space) for m in usable])
+    prior.check_shape(n_motors=truths.shape[1], n_task=truths.shape[2])
+    inside = np.abs(truths - prior.mean) <= 2.0 * prior.std
+    errors = (np.linalg.norm(truths - prior.mean, axis=(1, 2))
+              / np.linalg.norm(truths, axis=(1, 2)))
+    per_object = {}
+    for measurement, covered, error in zip(usable, inside, errors):
+        entry = per_object.setdefault(measurement.grasp.object_name,
+                                      {"grasps": 0, "coverage_2std": 0.0,
+                                       "mean_relative_error": 0.0})
+        entry["grasps"] += 1
+        entry["coverage_2std"] += float(covered.mean())
+        entry["mean_relative_error"] += float(error)
+    for entry in per_object.values():
+        entry["coverage_2std"] /= entry["grasps"]
+        entry["mean_relative_error"] /= entry["grasps"]
+    return {
+        "task_space": prior.task_space,
+        "grasps": len(usable),
+        "grasps_measured": len(measurements),
+        "coverage_2std": float(inside.mean()),
+        "coverage_per_entry": inside.mean(axis=0).tolist(),
+        "mean_relative_error": float(errors.mean()),
+        "median_relative_error": float(np.median(errors)),
+        "per_object": per_object,
+    }
+
+
+def save_measurements(path, measurements: list[DynamicMeasurement]) -> None:
+    """Stores the measured Jacobians and their grasps as ``.npz`` (for re-scoring)."""
+    grasps = [m.grasp for m in measurements]
+    np.savez(
+        path,
+        jacobians=np.stack([m.jacobian for m in measurements]),
+        pom_poses=np.stack([m.pom_pose for m in measurements]),
+        motor_goals=np.stack([m.motor_goals for m in measurements]),
+        joint_angles=np.stack([m.joint_angles for m in measurements]),
+        tendon_tensions=np.stack([m.tendon_tensions for m in measurements]),
+        drift=np.stack([m.drift for m in measurements]),
+        closed=np.array([m.closed for m in measurements]),
+        held=np.array([m.held for m in measurements]),
+        object_names=np.array([g.object_name for g in grasps]),
+        tension_scales=np.array([g.tension_scale for g in grasps]),
+        close_speeds=np.array([g.close_speed for g in grasps]),
+        explorations=np.array([repr(g.exploration) for g in grasps]),
+    )
+
+
+def load_measurements(path) -> list[DynamicMeasurement]:
+    """Reads :func:`save_measurements` output."""
+    import ast
+
+    with np.load(path) as data:
+        count = data["jacobians"].shape[0]
+        return [
+            DynamicMeasurement(
+                grasp=DynamicGrasp(
+                    object_name=str(data["object_names"][i]),
+                    tension_scale=float(data["tension_scales"][i]),
+                    close_speed=float(data["close_speeds"][i]),
+                    exploration=ast.literal_eval(str(data["explorations"][i]))),
+                jacobian=data["jacobians"][i], pom_pose=data["pom_poses"][i],
+                motor_goals=data["motor_goals"][i], tendon_tensions=data["tendon_tensions"][i],
+                joint_angles=data["joint_angles"][i], drift=data["drift"][i],
+                closed=bool(data["closed"][i]), held=bool(data["held"][i]))
+            for i in range(count)
+        ]

@@ -1,0 +1,59 @@
+"""Smoke tests of ``ijpf bench filter`` (tiny runs; timings are never asserted)."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+
+from ijpf_drake import cli
+
+REQUIRED_KEYS = {
+    "particles", "dims", "dtype", "backend", "threads", "iterations", "repeats",
+    "hz_median", "hz_min", "hz_max", "hz_iqr", "reference_iterations",
+    "reference_hz_median", "reference_hz_min", "reference_hz_max", "speedup",
+}
+
+
+def _run(capsys, argv):
+    assert cli.main(["bench", "filter", *argv]) == 0
+    return capsys.readouterr().out
+
+
+def test_tiny_json_run_has_sane_records(capsys):
+    out = _run(capsys, ["--particles", "1000", "--dims", "3", "--iterations", "50",
+                        "--repeats", "2", "--reference-iterations", "20", "--json"])
+    records = json.loads(out)
+    assert isinstance(records, list) and len(records) == 1
+    record = records[0]
+    assert REQUIRED_KEYS <= record.keys()
+    assert record["particles"] == 1000 and record["dims"] == 3
+    assert record["dtype"] == "float32" and record["backend"] == "numba"
+    assert record["iterations"] == 50 and record["reference_iterations"] == 20
+    for key in ("hz_median", "hz_min", "hz_max", "reference_hz_median", "speedup"):
+        assert math.isfinite(record[key]) and record[key] > 0, key
+    assert record["hz_min"] <= record["hz_median"] <= record["hz_max"]
+    assert record["hz_iqr"] >= 0 and record["threads"] >= 1
+
+
+def test_table_and_float64(capsys):
+    out = _run(capsys, ["--particles", "600", "--dims", "6", "--iterations", "10",
+                        "--repeats", "1", "--reference-iterations", "5", "--dtype", "float64",
+                        "--no-progress"])
+    assert "dtype=float64" in out and "speed-up" in out
+    assert re.search(r"600\s+6 \|\s+10 .*\|\s+5 ", out), out
+
+
+def test_study_runs_and_reports_every_variant(capsys):
+    out = _run(capsys, ["--study", "--study-seeds", "1", "--study-particles", "300",
+                        "--study-updates", "3", "--json", "--no-progress"])
+    records = json.loads(out)
+    variants = {(r["task_space"], r["jitter"], r["likelihood"]) for r in records}
+    assert len(variants) == 2 * 3 * 2
+    for r in records:
+        assert 0.0 <= r["failure_rate"] <= 1.0 and r["runs"] == 4
+
+
+def test_bad_option_is_refused(capsys):
+    assert cli.main(["bench", "filter", "--iterations", "0", "--no-progress"]) == 2
+    assert "--iterations must be >= 1, got 0" in capsys.readouterr().err

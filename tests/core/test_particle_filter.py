@@ -1,0 +1,425 @@
+"""Tests of the inverse-Jacobian particle filter, its kernels and generator."""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import pytest
+from scipy import stats
+
+from ijpf_drake.core import _filter_kernels as kernels
+from ijpf_drake.core import resampling
+from ijpf_drake.core.particle_filter import (
+    FilterUpdate,
+    InverseJacobianParticleFilter,
+)
+from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
+from ijpf_drake.core.reference_filter import ReferenceParticleFilter
+from ijpf_drake.core.synthetic import make_problem
+
+
+def _problem(task_space="position", condition_number=5.0, seed=0):
+    return make_problem(task_space=task_space, condition_number=condition_number,
+                        rng=np.random.default_rng([11, seed]))
+
+
+def _error(problem, estimate):
+    if problem.task_space == "position":
+        return problem.relative_error(estimate)
+    return problem.relative_motion_error(estimate)
+
+
+def _run(problem, *, seed, updates=20, **options):
+    rng = np.random.default_rng([12, seed])
+    pf = InverseJacobianParticleFilter(problem.prior, rng=np.random.default_rng([13, seed]),
+                                       **options)
+    converged_at = None
+    for k in range(updates):
+        u, chi = problem.explore(rng)
+        record = pf.update(u, chi)
+        if record.converged and converged_at is None:
+            converged_at = k + 1
+    return pf, converged_at
+
+
+# --------------------------------------------------------------- the generator
+
+
+@pytest.fixture(scope="module")
+def normals():
+    out = np.empty((200_000, 9), np.float32)
+    kernels.fill_normals(12345, out)
+    return out.astype(np.float64)
+
+
+def test_generator_moments(normals):
+    z = normals.ravel()
+    n = z.size
+    assert abs(z.mean()) < 5 / math.sqrt(n)
+    assert abs(z.var() - 1.0) < 5 * math.sqrt(2.0 / n)
+    assert abs(stats.skew(z)) < 5 * math.sqrt(6.0 / n)
+    assert abs(stats.kurtosis(z)) < 5 * math.sqrt(24.0 / n)
+    # Every column (entry) on its own too, and no correlation between them.
+    np.testing.assert_allclose(normals.mean(axis=0), 0.0, atol=5 / math.sqrt(len(normals)))
+    np.testing.assert_allclose(normals.std(axis=0), 1.0, atol=5 * math.sqrt(0.5 / len(normals)))
+    correlation = np.corrcoef(normals.T) - np.eye(9)
+    assert np.abs(correlation).max() < 5 / math.sqrt(len(normals))
+
+
+def test_generator_kolmogorov_smirnov(normals):
+    for column in (0, 1, 8):
+        assert stats.kstest(normals[:, column], "norm").pvalue > 1e-3
+    assert stats.kstest(normals.ravel()[::3], "norm").pvalue > 1e-3
+
+
+@pytest.mark.parametrize("threshold", [2.0, 3.0, 4.0])
+def test_generator_tails(normals, threshold):
+    z = normals.ravel()
+    expected = 2 * stats.norm.sf(threshold)
+    observed = np.mean(np.abs(z) > threshold)
+    se = math.sqrt(expected * (1 - expected) / z.size)
+    assert abs(observed - expected) < 5 * se + 1e-7
+    assert np.isfinite(z).all() and np.abs(z).max() < 5.9
+
+
+def test_generator_streams_differ_by_seed_and_are_reproducible():
+    a = np.empty((1000, 6), np.float32)
+    b = np.empty((1000, 6), np.float32)
+    kernels.fill_normals(1, a)
+    kernels.fill_normals(1, b)
+    np.testing.assert_array_equal(a, b)
+    kernels.fill_normals(2, b)
+    assert abs(np.corrcoef(a.ravel(), b.ravel())[0, 1]) < 0.1
+
+
+def test_stratified_uniforms_lie_in_their_strata_and_are_uniform():
+    n = 100_000
+    u = kernels.stratified_uniforms(77, n)
+    fraction = u * n - np.arange(n)
+    assert np.all((fraction >= 0) & (fraction < 1))
+    assert stats.kstest(fraction, "uniform").pvalue > 1e-3
+
+
+def test_fast_exponential_is_accurate():
+    x = np.concatenate([-np.geomspace(1e-12, 300, 5000), [0.0, -299.9]])
+    out = np.array([kernels.exp_nonpositive(v) for v in x[::50]])
+    np.testing.assert_allclose(out, np.exp(x[::50]), rtol=1e-12)
+    assert kernels.exp_nonpositive(-300.5) == 0.0
+
+
+# --------------------------------------------------- kernels against references
+
+
+def _numba_filter(problem, n, seed, **options):
+    return InverseJacobianParticleFilter(problem.prior, n_particles=n, dtype=np.float64,
+                                         rng=np.random.default_rng(seed), **options)
+
+
+@pytest.mark.parametrize("task_space", ["position", "pose"])
+@pytest.mark.parametrize("likelihood", ["gaussian", "paper_norm"])
+def test_weights_and_moments_match_the_loop_reference(task_space, likelihood):
+    problem = _problem(task_space)
+    n = 1500  # three chunks, the last one partial
+    pf = _numba_filter(problem, n, 0, likelihood=likelihood)
+    reference = ReferenceParticleFilter(problem.prior, n_particles=n, likelihood=likelihood,
+                                        rng=np.random.default_rng(1), loops=True)
+    reference.particles = np.array(pf.particles)
+    u, chi = problem.explore(np.random.default_rng(2))
+    record = pf.update(u, chi)
+    reference.update(u, chi)
+    np.testing.assert_allclose(pf.estimate(), reference.estimate(), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(pf.spread_std(), reference.std, rtol=1e-6, atol=1e-12)
+    assert record.effective_sample_size == pytest.approx(reference.effective_sample_size,
+                                                         rel=1e-9)
+
+
+def test_kernel_ancestors_are_the_inverse_cdf_of_its_uniforms():
+    rng = np.random.default_rng(3)
+    n, md = 2000, 9
+    cloud = rng.normal(size=(md, n))
+    u = rng.normal(size=3)
+    chi = rng.normal(size=3)
+    n_chunks = (n + kernels.CHUNK - 1) // kernels.CHUNK
+    buffers = dict(loglik=np.empty(n), wloc=np.empty(n), cdfloc=np.empty(n),
+                   chunk_max=np.empty(n_chunks), chunk_sums=np.empty((n_chunks, 9)),
+                   chunk_moments=np.empty((n_chunks, 3, md)))
+    kernels.weigh(cloud, u, chi, -0.5, True, buffers["loglik"], buffers["wloc"],
+                  buffers["cdfloc"], buffers["chunk_max"], buffers["chunk_sums"],
+                  buffers["chunk_moments"])
+    factor, offset = np.empty(n_chunks), np.empty(n_chunks)
+    mean, std = np.empty(md), np.empty(md)
+    total, *_ = kernels.combine(buffers["chunk_max"], buffers["chunk_sums"],
+                                buffers["chunk_moments"], factor, offset, mean, std)
+    ancestors = np.empty(n, np.int64)
+    out = np.empty_like(cloud)
+    kernels.resample_move(cloud, out, buffers["cdfloc"], factor, offset, total, 0, 0.0,
+                          ancestors, 41, 42, 1.0, mean, std)
+    weights = np.exp(buffers["loglik"] - buffers["loglik"].max())
+    expected = resampling.inverse_cdf(kernels.stratified_uniforms(41, n), weights)
+    np.testing.assert_array_equal(ancestors, expected)
+    # The move is ancestor + std * the generator's normals (to the last bit
+    # of a float32 normal: the two loops are compiled, and vectorised,
+    # differently).
+    z = np.empty((n, md), np.float32)
+    kernels.fill_normals(42, z)
+    noise = (out - cloud[:, ancestors]) / std[:, None]
+    np.testing.assert_allclose(noise, z.T.astype(float), rtol=3e-7, atol=3e-7)
+
+
+@pytest.mark.parametrize("jitter", ["roughened", "floor", "paper"])
+def test_the_move_has_the_reference_mean_and_spread(jitter):
+    # One update of the fast filter from a known cloud against the loop
+    # reference's weighted moments: the moved cloud's mean is the weighted
+    # mean, and its std is sqrt(2) (paper, floor) or 1 (roughened) times the
+    # weighted std, within sampling error.
+    problem = _problem("position")
+    n = 20_000
+    pf = _numba_filter(problem, n, 5, jitter=jitter, sigma=2e-2)
+    reference = ReferenceParticleFilter(problem.prior, n_particles=n, jitter=jitter,
+                                        sigma=2e-2, rng=np.random.default_rng(6))
+    reference.particles = np.array(pf.particles)
+    u, chi = problem.explore(np.random.default_rng(7))
+    record = pf.update(u, chi)
+    reference.update(u, chi)
+    ess = record.effective_sample_size
+    assert ess > 1000
+    moved = np.asarray(pf.particles)
+    expected_std = reference.std * (1.0 if jitter == "roughened" else math.sqrt(2.0))
+    tolerance = 6 * reference.std / math.sqrt(ess)
+    np.testing.assert_array_less(np.abs(moved.mean(axis=0) - reference.mean), tolerance)
+    np.testing.assert_allclose(moved.std(axis=0), expected_std, rtol=0.1)
+    # The reference's own moved cloud agrees with the fast one the same way.
+    np.testing.assert_allclose(reference.particles.std(axis=0), expected_std, rtol=0.1)
+
+
+def test_numba_and_numpy_backends_agree_in_distribution():
+    problem = _problem("position", 5.0, seed=3)
+    errors = {"numba": [], "numpy": []}
+    for backend in errors:
+        for seed in range(12):
+            pf, _ = _run(problem, seed=seed, updates=8, n_particles=2000, backend=backend)
+            errors[backend].append(problem.relative_error(pf.estimate()))
+    assert stats.ks_2samp(errors["numba"], errors["numpy"]).pvalue > 1e-3
+    assert np.median(errors["numba"]) == pytest.approx(np.median(errors["numpy"]), rel=0.5)
+
+
+@pytest.mark.parametrize("scheme", sorted(resampling.SCHEMES))
+def test_every_scheme_runs_on_both_backends(scheme):
+    problem = _problem("position")
+    for backend in ("numba", "numpy"):
+        pf, _ = _run(problem, seed=1, updates=10, n_particles=3000, resampling=scheme,
+                     backend=backend)
+        assert problem.relative_error(pf.estimate()) < 0.3
+        assert np.isfinite(pf.particles).all()
+
+
+# -------------------------------------------------------------- determinism
+
+
+def test_same_seed_gives_identical_results():
+    problem = _problem("pose")
+    for backend in ("numba", "numpy"):
+        a, _ = _run(problem, seed=4, updates=5, n_particles=1000, backend=backend)
+        b, _ = _run(problem, seed=4, updates=5, n_particles=1000, backend=backend)
+        np.testing.assert_array_equal(a.particles, b.particles)
+        np.testing.assert_array_equal(a.estimate(), b.estimate())
+        c, _ = _run(problem, seed=5, updates=5, n_particles=1000, backend=backend)
+        assert not np.array_equal(a.particles, c.particles)
+
+
+@pytest.mark.parametrize("scheme", ["stratified", "systematic", "residual"])
+def test_numba_result_does_not_depend_on_the_thread_count(scheme):
+    problem = _problem("pose")
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one, _ = _run(problem, seed=6, updates=6, n_particles=5000, resampling=scheme)
+        numba.set_num_threads(max(2, threads) if numba.config.NUMBA_NUM_THREADS > 1 else 1)
+        many, _ = _run(problem, seed=6, updates=6, n_particles=5000, resampling=scheme)
+    finally:
+        numba.set_num_threads(threads)
+    np.testing.assert_array_equal(one.particles, many.particles)
+    np.testing.assert_array_equal(one.estimate(), many.estimate())
+
+
+def test_reset_restarts_reproducibly():
+    problem = _problem("position")
+    pf, _ = _run(problem, seed=7, updates=4, n_particles=1000)
+    pf.reset(np.random.default_rng(99))
+    first = np.array(pf.particles)
+    assert pf.iterations == 0 and not pf.converged and pf.last_update is None
+    pf.reset(np.random.default_rng(99))
+    np.testing.assert_array_equal(first, pf.particles)
+    np.testing.assert_allclose(pf.estimate(), first.mean(axis=0), rtol=1e-6)
+
+
+# ------------------------------------------------------------- convergence
+
+
+@pytest.mark.parametrize("condition_number", [1.0, 5.0])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_position_estimate_within_10_percent_and_converged_in_20(condition_number, seed):
+    problem = _problem("position", condition_number, seed)
+    assert problem.relative_error(problem.prior.mean) > 0.15
+    pf, converged_at = _run(problem, seed=seed)
+    assert problem.relative_error(pf.estimate()) < 0.10
+    assert converged_at is not None and converged_at <= 20
+
+
+@pytest.mark.parametrize(("condition_number", "median_below"), [(20.0, 0.10), (50.0, 0.25)])
+def test_position_ill_conditioned_mostly_within_target(condition_number, median_below):
+    # Documented limitation (see ijpf bench filter --study): from condition
+    # number 20 on, some runs stay above 10 % after 20 updates (about 1 in 3
+    # at 20, 1 in 2 at 50); the median does not, and nothing diverges.
+    errors = []
+    for seed in range(6):
+        problem = _problem("position", condition_number, seed)
+        pf, _ = _run(problem, seed=seed)
+        errors.append(problem.relative_error(pf.estimate()))
+        assert np.isfinite(pf.particles).all()
+    assert np.median(errors) < median_below
+    assert max(errors) < 1.0
+
+
+@pytest.mark.parametrize("condition_number", [1.0, 5.0])
+def test_pose_identifiable_error_is_about_10_percent(condition_number):
+    # Pose (3 x 6, 18 entries): the identifiable motion error ends at a
+    # median of about 8-14 %; the 10 % target is not reached for every seed
+    # (documented limitation, see the failure study).
+    errors = []
+    for seed in range(4):
+        problem = _problem("pose", condition_number, seed)
+        pf, converged_at = _run(problem, seed=seed)
+        errors.append(_error(problem, pf.estimate()))
+        assert converged_at is not None
+    assert np.median(errors) < 0.2
+
+
+def test_float32_and_float64_both_converge():
+    problem = _problem("position", 5.0, seed=8)
+    for dtype in (np.float32, np.float64):
+        pf, _ = _run(problem, seed=8, dtype=dtype)
+        assert pf.particles.dtype == dtype
+        assert pf.estimate().dtype == np.float64
+        assert problem.relative_error(pf.estimate()) < 0.10
+
+
+def test_update_record():
+    problem = _problem("position")
+    pf = InverseJacobianParticleFilter(problem.prior, n_particles=2000,
+                                       rng=np.random.default_rng(0))
+    u, chi = problem.explore(np.random.default_rng(1))
+    record = pf.update(u, chi)
+    assert isinstance(record, FilterUpdate)
+    assert record.iteration == 1 == pf.iterations
+    assert 1.0 <= record.effective_sample_size <= 2000
+    assert record.spread > 0 and record.prediction_error > 0 and record.mean_particle_error > 0
+    assert record.converged is pf.converged
+    with pytest.raises(AttributeError):
+        record.iteration = 5
+
+
+def test_paper_mode_keeps_the_printed_epsilon():
+    problem = _problem("position")
+    pf = InverseJacobianParticleFilter(problem.prior, jitter="paper", n_particles=100,
+                                       rng=np.random.default_rng(0))
+    assert pf.epsilon == 9e-15
+    record = pf.update(*problem.explore(np.random.default_rng(1)))
+    assert record.spread == pytest.approx(np.linalg.norm(pf.spread_std()))
+
+
+# ------------------------------------------------------------ robustness
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+@pytest.mark.parametrize("likelihood", ["gaussian", "paper_norm"])
+def test_degenerate_weights_never_give_nan(backend, likelihood):
+    problem = _problem("position")
+    pf = InverseJacobianParticleFilter(problem.prior, n_particles=1000, backend=backend,
+                                       likelihood=likelihood, sigma=1e-9,
+                                       rng=np.random.default_rng(0))
+    # Every particle is absurdly far off: all log weights around -1e20.
+    record = pf.update(np.array([50.0, -50.0, 50.0]), np.array([1e-6, 0.0, 0.0]))
+    assert record.effective_sample_size >= 1.0
+    assert np.isfinite(pf.particles).all() and np.isfinite(pf.estimate()).all()
+    for _ in range(3):
+        record = pf.update(*problem.explore(np.random.default_rng(1)))
+        assert np.isfinite(pf.particles).all()
+        assert math.isfinite(record.spread) and math.isfinite(record.effective_sample_size)
+
+
+def test_particles_are_read_only_and_have_shape_n_m_d():
+    problem = _problem("pose")
+    for backend in ("numba", "numpy"):
+        pf = InverseJacobianParticleFilter(problem.prior, n_particles=100, backend=backend,
+                                           rng=np.random.default_rng(0))
+        assert pf.particles.shape == (100, 3, 6)
+        with pytest.raises(ValueError):
+            pf.particles[0, 0, 0] = 1.0
+        np.testing.assert_allclose(pf.weights, 1.0 / 100)
+
+
+def _prior(m=3, d=3):
+    metadata = PriorMetadata(hand="test", task_space="position" if d == 3 else "pose",
+                             units="rad/m", n_samples=0, perturbation_rad=0.0, method="test")
+    return InverseJacobianPrior(mean=np.ones((m, d)), std=np.full((m, d), 0.1),
+                                metadata=metadata)
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"n_particles": 0}, "n_particles must be an integer >= 1, got 0"),
+        ({"n_particles": 2.5}, "n_particles"),
+        ({"sigma": 0.0}, "sigma must be finite and > 0, got 0.0"),
+        ({"sigma": -1.0}, "sigma"),
+        ({"sigma": float("nan")}, "sigma"),
+        ({"epsilon": 0.0}, "epsilon"),
+        ({"patience": 0}, "patience"),
+        ({"resampling": "bogus"}, "unknown resampling scheme 'bogus'"),
+        ({"likelihood": "laplace"}, "unknown likelihood 'laplace'"),
+        ({"jitter": "none"}, "unknown jitter 'none'"),
+        ({"backend": "cuda"}, "unknown backend 'cuda'"),
+        ({"dtype": np.int32}, "dtype must be np.float32 or np.float64"),
+        ({"min_jitter_relative": 0.0}, "min_jitter_relative"),
+        ({"jitter_bandwidth": 1.5}, "jitter_bandwidth must be in"),
+        ({"rng": np.random.RandomState(0)}, "numpy.random.Generator"),
+    ],
+)
+def test_bad_options_raise(options, message):
+    arguments = {"rng": np.random.default_rng(0), **options}
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        InverseJacobianParticleFilter(_prior(), **arguments)
+
+
+def test_prior_must_be_a_prior():
+    with pytest.raises(ValueError, match="prior must be an InverseJacobianPrior"):
+        InverseJacobianParticleFilter(np.ones((3, 3)), rng=np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+@pytest.mark.parametrize(
+    ("u", "chi", "message"),
+    [
+        (np.zeros(2), np.zeros(3), r"u must have shape \(3,\)"),
+        (np.zeros(3), np.zeros(6), r"chi_delta must have shape \(3,\).*'position'"),
+        (np.zeros((3, 1)), np.zeros(3), "u must have shape"),
+        (np.array([0.0, np.nan, 0.0]), np.zeros(3), "must be finite"),
+        (np.zeros(3), np.array([np.inf, 0.0, 0.0]), "must be finite"),
+    ],
+)
+def test_bad_inputs_raise(backend, u, chi, message):
+    pf = InverseJacobianParticleFilter(_prior(), n_particles=10, backend=backend,
+                                       rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match=message):
+        pf.update(u, chi)
+    assert pf.iterations == 0
+
+
+def test_a_pose_prior_rejects_position_moves():
+    pf = InverseJacobianParticleFilter(_prior(3, 6), n_particles=10,
+                                       rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"chi_delta must have shape \(6,\)"):
+        pf.update(np.zeros(3), np.zeros(3))

@@ -1,0 +1,80 @@
+"""Pairs, seeds, scenario layering and table helpers of the experiments (no simulation)."""
+
+import pytest
+
+from ijpf_drake.experiments import common
+
+
+def test_default_pairs_are_the_papers_eight():
+    pairs = common.resolve_pairs()
+    assert pairs == [(p.object_name, p.path_name) for p in common.PAPER_PAIRS]
+    assert ("yellow_cylinder", "letter_I") in pairs and ("yellow_pear", "star") in pairs
+    assert len(pairs) == 8
+
+
+@pytest.mark.parametrize("objects, paths, cross, expected", [
+    (None, "letter_C", False, [("blue_oval", "letter_C")]),
+    (None, "square", False, [("white_cuboid", "square")]),
+    ("blue_prism", None, False, [("blue_prism", "heart_small"), ("blue_prism", "heart_big")]),
+    ("white_cuboid,blue_oval", "letter_I,square", False,
+     [("white_cuboid", "letter_I"), ("blue_oval", "square")]),
+    ("white_cuboid", "letter_I,text:ICRA", False,
+     [("white_cuboid", "letter_I"), ("white_cuboid", "text:ICRA")]),
+    (["white_cuboid", "blue_oval"], ["letter_I", "square"], True,
+     [("white_cuboid", "letter_I"), ("white_cuboid", "square"), ("blue_oval", "letter_I"),
+      ("blue_oval", "square")]),
+])
+def test_resolve_pairs(objects, paths, cross, expected):
+    assert common.resolve_pairs(objects, paths, cross=cross) == expected
+
+
+@pytest.mark.parametrize("objects, paths, message", [
+    ("teapot", "letter_I", "teapot"),
+    ("white_cuboid", "spiral", "spiral"),
+    ("white_cuboid,blue_oval,brush", "letter_I,square", "differ in length"),
+])
+def test_resolve_pairs_rejects_bad_names(objects, paths, message):
+    with pytest.raises(ValueError, match=message):
+        common.resolve_pairs(objects, paths)
+
+
+def test_resolve_seeds():
+    assert common.resolve_seeds(3) == [0, 1, 2]
+    assert common.resolve_seeds([4, 7]) == [4, 7]
+    for bad in (0, -1, [], [-2], True, [1.5]):
+        with pytest.raises(ValueError):
+            common.resolve_seeds(bad)
+
+
+def test_build_scenario_layers_seed_object_path_then_overrides():
+    scenario = common.build_scenario(object_name="blue_prism", path_name="heart_small", seed=5)
+    # The paper's heart_small scenario supplies the spacing; the seed is ours.
+    assert scenario.random_seed == 5
+    assert scenario.simulation.object_name == "blue_prism"
+    assert scenario.path.name == "heart_small" and scenario.path.spacing == 0.001
+    scenario = common.build_scenario(
+        object_name="white_cuboid", path_name="text:ICRA", seed=1,
+        overrides={"estimator": {"name": "rls"}},
+        scenario_text="{filter: {n_particles: 123}, estimator: {name: kalman}}")
+    assert scenario.path.name == "text:ICRA"
+    assert scenario.filter.n_particles == 123
+    assert scenario.estimator.name == "kalman"  # the user's text comes last
+    with pytest.raises(ValueError, match="schema"):
+        common.build_scenario(object_name="white_cuboid", path_name="letter_I", seed=0,
+                              scenario_text="{filter: {particles: 3}}")
+
+
+def test_table_helpers():
+    assert common.format_pm(0.4531, 0.2419) == "0.453 ± 0.242"
+    assert common.format_pm(float("nan"), 0.1) == "n/a"
+    table = common.markdown_table(["a", "b"], [[1, 2], [3, 4]])
+    assert table.splitlines() == ["| a | b |", "| --- | --- |", "| 1 | 2 |", "| 3 | 4 |"]
+    assert common.mean_std_or_nan([1.0, 3.0, None, float("nan")]) == (2.0, 1.0)
+    assert common.run_name("white_cuboid", "text:ICRA", 2, "rls") == \
+        "white_cuboid__text_ICRA__s2__rls"
+
+
+def test_run_jobs_keeps_order_and_checks_workers():
+    assert common.run_jobs(abs, [-3, 2, -1], workers=1, progress=False) == [3, 2, 1]
+    with pytest.raises(ValueError, match="workers"):
+        common.run_jobs(abs, [1], workers=0, progress=False)

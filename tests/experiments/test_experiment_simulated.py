@@ -1,0 +1,110 @@
+"""Reduced writing and convergence experiments on the simulated Model O.
+
+One object (the white cuboid), a short letter I, one seed, 2,000 particles,
+in this process (``workers=1``: the settled grasp is acquired once and
+cached). Where the default prior (``models/priors/model_o_position.npz``) is
+not there, the test makes one around the plant's own central-difference
+inverse Jacobian of this grasp (mean 20 % off, std covering it).
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
+from ijpf_drake.diagram import ResolvePath
+from ijpf_drake.experiments import common, run_convergence, run_writing
+from ijpf_drake.experiments.convergence import true_inverse_jacobian
+from ijpf_drake.scenario import Scenario
+
+OBJECT, PATH, SEED = "white_cuboid", "letter_I", 0
+REDUCED = ("{filter: {n_particles: 2000}, exploration: {max_iterations: 12}, "
+           "path: {size: 0.003}, duration: 12.0}")
+
+
+@pytest.fixture(scope="module")
+def scenario_text(tmp_path_factory) -> str:
+    try:
+        ResolvePath(Scenario().prior_file)
+        return REDUCED
+    except FileNotFoundError:
+        pass
+    scenario = common.build_scenario(object_name=OBJECT, path_name=PATH, seed=SEED)
+    truth = true_inverse_jacobian(scenario).inverse_jacobian
+    signs = np.where(np.random.default_rng(0).random(truth.shape) < 0.5, -1.0, 1.0)
+    mean = truth * (1.0 + 0.2 * signs)
+    std = 0.3 * np.abs(truth) + 0.05 * np.abs(truth).max()
+    path = tmp_path_factory.mktemp("prior") / "prior.npz"
+    InverseJacobianPrior(mean=mean, std=std, metadata=PriorMetadata(
+        hand="yale_model_o", task_space="position", units="rad/m", n_samples=0,
+        perturbation_rad=0.01, method="test: the grasp's central differences, 20 % off")
+    ).save(path)
+    return REDUCED[:-1] + f", prior_file: {path}}}"
+
+
+def _finite(values) -> bool:
+    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
+
+
+def test_reduced_writing_follows_the_path(tmp_path, scenario_text):
+    results = run_writing(objects=OBJECT, paths=PATH, seeds=1, out=tmp_path, workers=1,
+                          scenario_text=scenario_text, progress=False)
+    (record,) = json.loads((tmp_path / "summary.json").read_text())
+    assert record["error"] is None, record.get("traceback")
+    assert (record["object"], record["path"], record["seed"]) == (OBJECT, PATH, SEED)
+    assert record["converged"] and 1 <= record["iterations"] <= 40
+    assert record["waypoints_total"] >= 4
+    assert record["completed"] and record["waypoints_reached"] == record["waypoints_total"]
+    assert _finite(record["step_error_mm_mean"]) and _finite(record["step_error_mm_std"])
+    assert all(0.0 <= value < 1.0 for value in record["step_error_mm_mean"])
+    assert 0.0 < record["waypoint_error_mm_mean"] < 1.0  # reached means within 1 mm
+    run = results.runs[0]
+    # The POM path during control stays near the goal path (mm).
+    goal, actual = run["goal_mm"], run["actual_mm"]
+    distance = np.min(np.linalg.norm(actual[:, None, :] - goal[None, :, :], axis=2), axis=1)
+    assert len(actual) > 10 and float(np.max(distance)) < 2.0
+    stats = results.aggregate
+    assert stats["pairs"][0]["control_steps"] == len(run["step_errors_mm"]) > 0
+    assert stats["icra"]["waypoints"] == record["waypoints_reached"]
+    assert stats["icra"]["waypoints_total"] == record["waypoints_total"]
+    tables = (tmp_path / "tables.md").read_text()
+    assert "Table II" in tables and "0.773 ± 0.406" in tables and "5.43 ± 2.77" in tables
+    for name in ("runs.csv", "steps.csv", "waypoints.csv", "aggregate.json",
+                 "figures/writing.png", "figures/fig4_icra.png",
+                 f"figures/{common.run_name(OBJECT, PATH, SEED)}.png",
+                 f"runs/{common.run_name(OBJECT, PATH, SEED)}/summary.json"):
+        assert (tmp_path / name).stat().st_size > 0, name
+
+
+def test_reduced_convergence_compares_on_identical_data(tmp_path, scenario_text):
+    results = run_convergence(objects=OBJECT, paths=PATH, seeds=1, out=tmp_path, workers=1,
+                              estimators="particle_filter,broyden", record_moves=5,
+                              checkpoints=(1, 3, 5), scenario_text=scenario_text,
+                              progress=False)
+    (grasp,) = json.loads((tmp_path / "grasps.json").read_text())
+    assert grasp["error"] is None
+    jacobian = np.array(grasp["jacobian"])
+    assert jacobian.shape == (3, 3) and np.all(np.isfinite(jacobian))
+    assert 1.0 <= grasp["condition_number"] < 1e4
+    assert np.array(grasp["moves"]).shape == (5, 3)
+    records = json.loads((tmp_path / "summary.json").read_text())
+    assert [r["estimator"] for r in records] == ["particle_filter", "broyden"]
+    for record in records:
+        assert record["error"] is None, record.get("traceback")
+        curve = record["relative_error_curve"]
+        assert len(curve) == 6 and _finite(curve) and _finite(record["motion_error_curve"])
+        # Every closed-loop run explored exactly as the recording did, up to its convergence.
+        assert record["exploration_matches_recording"] is True
+    particle_filter = records[0]
+    assert particle_filter["converged"]
+    # The offline replay reproduces the closed-loop filter: same data, same seed.
+    if particle_filter["iterations"] <= 5:
+        assert particle_filter["replay_matches_closed_loop"] is True
+    assert particle_filter["relative_error_final"] < 1.0
+    tables = (tmp_path / "tables.md").read_text()
+    assert "particle filter (paper)" in tables and "Broyden" in tables
+    for name in ("curves.csv", "runs.csv", "aggregate.json", "figures/convergence.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert len(results.records) == 2

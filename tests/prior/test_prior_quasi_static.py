@@ -1,0 +1,113 @@
+"""The quasi-static equilibrium and its two derivatives."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from ijpf_drake.prior_sampling.hand_model import LoadModelOHandModel
+from ijpf_drake.prior_sampling.quasi_static import (
+    QuasiStaticConfig,
+    finite_difference_jacobians,
+    implicit_jacobians,
+    sample_systems,
+    solve_compliant_equilibrium,
+    solve_equilibrium,
+)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return LoadModelOHandModel()
+
+
+@pytest.mark.parametrize("config", [
+    QuasiStaticConfig(),
+    QuasiStaticConfig(stop_probability=0.3),
+    QuasiStaticConfig(contact_model="point"),
+    QuasiStaticConfig(contact_model="point", closure_stiffness=5e3),
+], ids=["compliant", "compliant-stops", "point", "point-compliant-closure"])
+def test_finite_differences_agree_with_the_implicit_derivative(model, config):
+    systems, _ = sample_systems(model, config=config, n=300, rng=np.random.default_rng(5))
+    implicit = implicit_jacobians(model, systems, config=config)
+    differences, converged = finite_difference_jacobians(model, systems, config=config,
+                                                         perturbation=0.00025)
+    assert converged.mean() > 0.97
+    scale = np.abs(implicit).max(axis=(1, 2))
+    error = np.abs(differences - implicit).max(axis=(1, 2)) / scale
+    # O(h^2) truncation: agree to 1e-5 for all but a few ill-conditioned systems.
+    assert np.mean(error[converged] < 1e-5) > 0.97
+    assert np.median(error[converged]) < 1e-7
+
+
+def test_sampled_systems_are_equilibria(model):
+    config = QuasiStaticConfig()
+    systems, candidates = sample_systems(model, config=config, n=200,
+                                         rng=np.random.default_rng(6))
+    assert len(systems) == 200 and candidates >= 200
+    q, x, rotation, residual = solve_compliant_equilibrium(
+        model, systems, systems.motor_goals, config=config)
+    # Newton does not move a system that already is in equilibrium.
+    np.testing.assert_allclose(q, systems.joint_angles, atol=1e-10)
+    np.testing.assert_allclose(x, 0.0, atol=1e-10)
+    np.testing.assert_allclose(rotation, np.broadcast_to(np.eye(3), rotation.shape), atol=1e-10)
+    assert residual.max() < 1e-9
+    point = dataclasses.replace(config, contact_model="point")
+    q, _, residual = solve_equilibrium(model, systems, systems.motor_goals)
+    np.testing.assert_allclose(q, systems.joint_angles, atol=1e-10)
+    assert point.contact_model == "point"
+    # Plausible grasps: tendons taut within range, goals within the servo's limits.
+    assert np.all((systems.tensions >= config.tension_range[0])
+                  & (systems.tensions <= config.tension_range[1]))
+    assert np.all((systems.motor_goals >= model.motor_lower)
+                  & (systems.motor_goals <= model.motor_upper))
+    low, high = config.depth_range()
+    assert np.all((systems.pom_position[:, 2] >= low) & (systems.pom_position[:, 2] <= high))
+
+
+def test_stiff_compliant_contacts_reduce_to_the_point_model(model):
+    stiff = QuasiStaticConfig(contact_stiffness=1e9, contact_rotational_stiffness=0.0)
+    point = QuasiStaticConfig(contact_model="point")
+    systems, _ = sample_systems(model, config=point, n=200, rng=np.random.default_rng(7))
+    a = implicit_jacobians(model, systems, config=stiff)
+    b = implicit_jacobians(model, systems, config=point)
+    error = np.abs(a - b).max(axis=(1, 2)) / np.abs(b).max(axis=(1, 2))
+    assert np.median(error) < 1e-3
+
+
+def test_motor_moves_close_the_finger(model):
+    config = QuasiStaticConfig()
+    systems, _ = sample_systems(model, config=config, n=200, rng=np.random.default_rng(8))
+    goals = systems.motor_goals + np.array([0.01, 0.0, 0.0])
+    q, _, _, _ = solve_compliant_equilibrium(model, systems, goals, config=config)
+    radii = model.tendon_joint_radii[0]
+    excursion = (q[:, 0] - systems.joint_angles[:, 0]) @ radii
+    # Pulling the right tendon wraps more of it on the right finger's pulleys.
+    assert np.all(excursion > 0)
+    assert np.all(excursion < model.tendon_motor_radius[0] * 0.01 + 1e-12)
+
+
+@pytest.mark.parametrize("field, value", [
+    ("stop_probability", 1.0),
+    ("tension_range", (5.0, 1.0)),
+    ("contact_model", "welded"),
+    ("contact_stiffness", math.inf),
+    ("contact_rotational_stiffness", -1.0),
+    ("friction", 0.0),
+    ("pom_depth_range", (0.05, 0.01)),
+    ("pad_coordinate_range", (-2.0, 0.0)),
+])
+def test_bad_quasi_static_configuration_is_rejected(field, value):
+    with pytest.raises(ValueError, match=field):
+        QuasiStaticConfig(**{field: value})
+
+
+def test_bad_perturbation_is_rejected(model):
+    config = QuasiStaticConfig()
+    systems, _ = sample_systems(model, config=config, n=4, rng=np.random.default_rng(9))
+    for bad in (0.0, -0.00025, math.nan):
+        with pytest.raises(ValueError, match="perturbation"):
+            finite_difference_jacobians(model, systems, config=config, perturbation=bad)
