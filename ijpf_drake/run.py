@@ -91,8 +91,32 @@ def AcquireSettledGrasp(scenario: Scenario):
                           yaml_dump_typed(Scenario(simulation=scenario.simulation)))
 
 
-def _phase_name(value: float) -> str:
-    return Phase(int(round(value))).name.lower()
+def CopyStationState(source, source_context, target, target_root_context) -> None:
+    """Copies the grasp from one simulated station into another built from the same
+    configuration: every subsystem's discrete state (plant positions and velocities,
+    servo setpoints, the support force's ramp) and the plant's constraint switches.
+
+    Abstract states and the SceneGraph are left alone: they hold geometry ids, which
+    are unique to each instance. ``source_context`` is the root context of ``source``;
+    ``target_root_context`` the root context of the Diagram that contains ``target``.
+    """
+    source_systems, target_systems = source.GetSystems(), target.GetSystems()
+    if [s.get_name() for s in source_systems] != [s.get_name() for s in target_systems]:
+        raise ValueError("the two stations were not built from the same configuration")
+    for source_system, target_system in zip(source_systems, target_systems):
+        from_context = source_system.GetMyContextFromRoot(source_context)
+        to_context = target_system.GetMyMutableContextFromRoot(target_root_context)
+        for group in range(from_context.num_discrete_state_groups()):
+            to_context.SetDiscreteState(group, from_context.get_discrete_state(group).value())
+    source_plant, target_plant = source.scene.plant, target.scene.plant
+    source_plant_context = source_plant.GetMyContextFromRoot(source_context)
+    target_plant_context = target_plant.GetMyMutableContextFromRoot(target_root_context)
+    # Constraint ids are unique to each plant too; both list them in build order.
+    for source_id, target_id in zip(source_plant.GetConstraintIds(),
+                                    target_plant.GetConstraintIds(), strict=True):
+        target_plant.SetConstraintActiveStatus(
+            target_plant_context, target_id,
+            source_plant.GetConstraintActiveStatus(source_plant_context, source_id))
 
 
 def run(*, scenario: Scenario, out_dir=None, meshcat=None, progress: bool = True) -> RunResult:
@@ -112,8 +136,8 @@ def run(*, scenario: Scenario, out_dir=None, meshcat=None, progress: bool = True
     context = simulator.get_mutable_context()
     if grasp is not None:
         context.SetTime(grasp_simulator.get_context().get_time())
-        handles.station.GetMyMutableContextFromRoot(context).SetStateAndParametersFrom(
-            grasp_simulator.get_context())
+        CopyStationState(grasp_simulator.get_system(), grasp_simulator.get_context(),
+                         handles.station, context)
     start_time = context.get_time()
     try:
         _advance(handles, simulator, scenario, progress)

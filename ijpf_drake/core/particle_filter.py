@@ -99,7 +99,10 @@ the plain vectorised path (``numpy.random.Generator`` normals and
 :mod:`ijpf_drake.core.resampling`); the two agree in distribution, not
 bitwise. ``dtype`` (``np.float32`` by default, or ``np.float64``) is the
 storage precision of the particles; sums, the estimate and the spread are
-float64 either way.
+float64 either way. The numba backend uses numba's thread pool (set its size
+with ``numba.set_num_threads``); on a machine other jobs keep busy, one
+thread is far faster than two (each parallel region waits for its slowest
+thread), see ``ijpf bench filter --threads``.
 
 Failure rates: ``ijpf bench filter --study`` runs every (jitter, likelihood)
 pair on the same synthetic problems (N = 10,000, 20 updates, condition

@@ -28,6 +28,13 @@ a few minutes.
 ``reference_iterations``, ``reference_hz_median``, ``reference_hz_min``,
 ``reference_hz_max``, ``reference_resampler`` and ``speedup``.
 
+Threads: the numba kernels use numba's thread pool (OpenMP here), two
+parallel regions per update. On a machine that other jobs keep busy, a
+region waits for its slowest thread, which may be descheduled for a whole
+time slice: with a load of 9 on 2 cores the 2-thread filter fell to about
+70 Hz while ``--threads 1`` still ran at about 1,000 Hz. Time on a quiet
+machine, or pass ``--threads 1`` on a busy one.
+
 ``--study`` instead runs the failure-rate study of the jitter modes and
 likelihoods on the synthetic problems (see :func:`failure_study`) and prints
 its table (or JSON records with ``--json``).
@@ -73,6 +80,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="particle storage of the fast filter (default: float32)")
     parser.add_argument("--backend", choices=["numba", "numpy"], default="numba",
                         help="backend of the fast filter (default: numba)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="numba threads (default: numba's, one per core); 1 is much "
+                             "faster on a machine that other jobs keep busy")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     parser.add_argument("--json", action="store_true", help="print JSON records instead of a table")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -358,6 +368,15 @@ def run_cli(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.threads is not None:
+        import numba
+
+        if not 1 <= args.threads <= numba.config.NUMBA_NUM_THREADS:
+            raise ValueError(
+                f"--threads must be from 1 to {numba.config.NUMBA_NUM_THREADS}, "
+                f"got {args.threads!r}"
+            )
+        numba.set_num_threads(args.threads)
     if args.study:
         for name, value in (("--study-seeds", args.study_seeds),
                             ("--study-particles", args.study_particles),

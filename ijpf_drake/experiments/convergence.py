@@ -25,7 +25,7 @@ estimator) and the POM noise. For every grasp:
    POM's true pose (``sim.pom_true_pose``) and takes central differences:
    the Jacobian ``J`` (d, m) and the true inverse Jacobian ``pinv(J)``.
 2. **Recording.** One run whose particle filter is told never to converge
-   (``epsilon`` 1e-300) explores for ``record_moves`` moves; its
+   (``epsilon`` 1e-300, ``patience`` 1e9) explores for ``record_moves`` moves; its
    ``(u, chi_delta)`` sequence is the grasp's exploration data.
 3. **Replay.** Each estimator (``particle_filter`` with the scenario's filter
    options and the seed the Diagram gives it; ``broyden``, ``rls``,
@@ -273,8 +273,10 @@ def record_grasp(job: RecordJob) -> dict:
     recording = execute_run(RunJob(
         object_name=job.object_name, path_name=job.path_name, seed=job.seed,
         scenario_file=job.scenario_file, scenario_text=job.scenario_text,
-        overrides={"filter": {"epsilon": 1e-300},
-                   "exploration": {"max_iterations": int(job.record_moves)}},
+        # Never converge: an exactly zero spread (a cloud collapsed onto one
+        # particle) is below any epsilon, so patience is what rules it out.
+        late_overrides={"filter": {"epsilon": 1e-300, "patience": 1_000_000_000},
+                        "exploration": {"max_iterations": int(job.record_moves)}},
         run_dir=job.run_dir, tag="recording"))
     if recording["record"]["error"]:
         result["error"] = "recording: " + recording["record"]["error"]

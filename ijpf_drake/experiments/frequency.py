@@ -343,17 +343,20 @@ def format_tables(records: list[dict], *, command: str) -> str:
     for record in records:
         if record["available"]:
             hz = common.format_pm(record["hz_mean"], record["hz_std"], 2)
+            spread = (f"{np.median(record['hz']):.1f} [{min(record['hz']):.1f}, "
+                      f"{max(record['hz']):.1f}]")
             load = " / ".join(f"{v:.2f}" for v in record["load_average"])
         else:
-            hz, load = record["reason"], "—"
+            hz, spread, load = record["reason"], "—", "—"
         threads = "—" if record["threads"] is None else record["threads"]
         rows.append([_LABELS[record["implementation"]] + " (ours)", record["device"] or "—",
-                     threads, hz, load])
+                     threads, hz, spread, load])
     for label, mean, std in PAPER_TABLE3:
         rows.append([label + " (paper)", "—", "—",
-                     f"{mean:.2f} ± {std:.2f}" if std is not None else f"~{mean}", "—"])
+                     f"{mean:.2f} ± {std:.2f}" if std is not None else f"~{mean}", "—", "—"])
     lines.append(common.markdown_table(["filter", "device", "threads", "frequency (Hz)",
-                                        "load before / after"], rows))
+                                        "median [min, max] (Hz)", "load before / after"],
+                                       rows))
     return "\n".join(lines) + "\n"
 
 

@@ -21,7 +21,8 @@ worker processes need no Drake):
   ``RevoluteJoint`` and ``Frame`` report for the hand in its default context;
 * joint limits (``position_lower_limits`` / ``position_upper_limits``);
 * the ``RevoluteSpring`` force elements: stiffness and nominal angle per joint;
-* the servos' position gains (``JointActuator.get_controller_gains().p``);
+* the servos' position gains (``JointActuator.get_controller_gains().p``)
+  and effort limits;
 * the fingertip pads: the ``pad`` collision geometry of each distal body
   (an ``Ellipsoid``; its pose in the body, its three radii and its friction);
 * the tendons: the ``drake:tendon_constraint`` coefficients of the loaded SDF
@@ -74,6 +75,8 @@ class HandModel:
             the tendon length ``r_m theta_m - r_1 q_1 - r_2 q_2``.
         tendon_stiffness: ``(F,)`` (N/m).
         servo_position_gain: ``(F,)`` the motors' PD position gains (N m/rad).
+        max_tension: ``(F,)`` the largest tendon tension the servo holds: its
+            effort limit (stall torque) over the spool radius (N).
         pad_rotation, pad_center, pad_radii: ``(F, 3, 3)``, ``(F, 3)``, ``(F, 3)``:
             each fingertip pad ellipsoid in its distal body.
         pad_normal_axis, pad_long_axis: ``(F,)`` ints: which ellipsoid axis is
@@ -101,6 +104,7 @@ class HandModel:
     tendon_joint_radii: np.ndarray
     tendon_stiffness: np.ndarray
     servo_position_gain: np.ndarray
+    max_tension: np.ndarray
     pad_rotation: np.ndarray
     pad_center: np.ndarray
     pad_radii: np.ndarray
@@ -201,10 +205,12 @@ def ExtractHandModel(plant, scene_graph, hand_instance, *, sdf_path) -> HandMode
             springs[element.joint().name()] = element
     tendons = _read_tendons(sdf_path)
     gains = {}
+    efforts = {}
     for index in plant.GetJointActuatorIndices(hand_instance):
         actuator = plant.get_joint_actuator(index)
         if actuator.has_controller():
             gains[actuator.joint().name()] = actuator.get_controller_gains().p
+            efforts[actuator.joint().name()] = actuator.effort_limit()
     inspector = scene_graph.model_inspector()
 
     n = len(FINGER_NAMES)
@@ -222,6 +228,7 @@ def ExtractHandModel(plant, scene_graph, hand_instance, *, sdf_path) -> HandMode
         "tendon_joint_radii": np.zeros((n, 2)),
         "tendon_stiffness": np.zeros(n),
         "servo_position_gain": np.zeros(n),
+        "max_tension": np.zeros(n),
         "pad_rotation": np.zeros((n, 3, 3)),
         "pad_center": np.zeros((n, 3)),
         "pad_radii": np.zeros((n, 3)),
@@ -273,6 +280,7 @@ def ExtractHandModel(plant, scene_graph, hand_instance, *, sdf_path) -> HandMode
         fields["tendon_joint_radii"][f] = radii
         fields["tendon_stiffness"][f] = stiffness
         fields["servo_position_gain"][f] = gains[motor_name]
+        fields["max_tension"][f] = efforts[motor_name] / r_m
 
         distal_body = joints[1].child_body()
         pads = [

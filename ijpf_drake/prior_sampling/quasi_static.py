@@ -13,25 +13,46 @@ Recommended use::
     J_fd = finite_difference_jacobians(model, systems, perturbation=0.00025)
 
 The model (paper Sec. III-C, with the statics of the published energy-based
-Model O simulator, all numbers read from the plant by
+Model O simulator; every hand number is read from the plant by
 :mod:`ijpf_drake.prior_sampling.hand_model`):
 
-* Each finger ``f`` has joint angles ``q_f = (q_1, q_2)``, torsion springs
+* Each finger ``f`` has joint angles ``q_f = (q_1, q_2)``, joint springs
   ``1/2 k_j (q_j - q_j0)^2`` and a tendon of tension
   ``t_f = k_eff (r_m theta_f - r_1 q_1 - r_2 q_2)`` (taut), where ``theta_f``
   is the motor goal and ``k_eff`` is the tendon in series with the servo's
   position gain (:attr:`HandModel.effective_tendon_stiffness`).
-* The object is held rigidly between three fingertip contact points, material
-  points on the pads' grasp side (sticking contact): the three
-  fingertip-to-fingertip distances ``d_k`` stay at their sampled values,
-  closure constraints ``c_k(q) = d_k(q) - d_k0 = 0`` with Lagrange
-  multipliers ``lambda_k`` (the internal forces along the three sides of the
-  contact triangle, N; negative = compression). A finite
-  ``closure_stiffness`` makes them compliant: ``c_k = lambda_k / k_c``.
-* A joint may rest on its lower stop: it is then held (an equality
-  ``dq_j = 0``) and the stop's reaction ``tau_j >= 0`` enters the balance.
-* Equilibrium (stationarity of the Lagrangian):
-  ``K (q - q0) - R^T t(q, theta) + C(q)^T lambda - tau_stop = 0``, ``c(q) = 0``.
+* The object touches each fingertip pad at a material point of the pad.
+  When the system is sampled, the object is held rigidly between these three
+  points: the fingertip-to-fingertip distances are those of the sample, and
+  the contact forces are internal forces along the three sides of the
+  contact triangle (multipliers ``lambda_k`` of the closures
+  ``d_k(q) - d_k0 = 0``, N).
+* A joint may rest on its lower stop (``stop_probability``): it is then held
+  (``dq_j = 0``) and the stop's reaction ``tau_j >= 0`` enters the balance.
+* How the equilibrium responds to a motor move depends on the contact model:
+
+  - ``"point"`` (the paper's: distances held constant): the object is the
+    contact triangle, free to turn about the three points; equilibrium is
+    ``K (q - q0) - R^T t(q, theta) + C(q)^T lambda - tau_stop = 0``,
+    ``c(q) = lambda / k_closure`` (``closure_stiffness``, infinite by default).
+  - ``"compliant"`` (default): the object is a rigid body (6 coordinates)
+    joined to each distal link at the contact by a translational spring
+    ``contact_stiffness`` (preloaded with the sampled contact force) and a
+    rotational spring ``contact_rotational_stiffness``
+    (``k_r / 2 (3 - tr(R_rel))``): the hydroelastic patch of a loaded pad both
+    yields and resists the object turning on it. Energy minimisation over
+    ``(q, object pose)``. With ``k_r = 0`` and ``k_c -> inf`` it is the point
+    model (a test checks this).
+
+  Why compliant by default: in the full contact simulation the fingertip
+  patches resist turning, so the object moves 10 to 20 times less per
+  motor radian than the point model predicts; the defaults
+  (``k_c = 3e5 N/m``, ``k_r = 30 N m/rad``, i.e. ``k_r ~ k_c a^2`` for a
+  patch of radius ``a ~ 1 cm``) were chosen from a grid over ``k_c`` and
+  ``k_r`` as the stiffness where the priors covered the measured inverse
+  Jacobians of 24 calibration grasps (``random_grasps(24, seed=1000)``,
+  disjoint from the validation seed) within 2 std for at least 90 % of the
+  entries in both task spaces.
 
 Sampling (:func:`sample_systems`): every joint angle uniform in its range
 (with probability ``stop_probability`` exactly on its lower stop, with a
@@ -54,12 +75,14 @@ vector, rad/rad):
 
 * :func:`finite_difference_jacobians` -- the paper's procedure: move each
   motor by ``+/- perturbation``, solve the new equilibrium by Newton's method
-  (active stops kept), fit the rigid motion of the contact triangle (Kabsch),
-  and divide the :func:`~ijpf_drake.core.pose.poses_delta` by ``2 h``.
+  (held stops kept), take the object's pose (point model: the least-squares
+  rigid motion of the contact triangle, Kabsch), and divide the
+  :func:`~ijpf_drake.core.pose.poses_delta` by ``2 h``.
 * :func:`implicit_jacobians` -- exact: the implicit-function theorem on the
-  equilibrium (the KKT matrix ``[[H, C^T], [C, -I/k_c]]``), then the
-  least-squares rigid velocity of the triangle. Agrees with the finite
-  differences to O(h^2).
+  equilibrium (point model: the KKT matrix ``[[H, C^T], [C, -I/k_c]]`` and
+  the least-squares rigid velocity of the triangle; compliant model: the
+  12 x 12 Hessian of the energy). Agrees with the finite differences to
+  O(h^2) (tests).
 """
 
 from __future__ import annotations
@@ -103,7 +126,9 @@ class QuasiStaticConfig:
         max_stop_torque: largest sampled stop reaction (N m).
         pad_coordinate_range: contact position along each pad, as a fraction of
             its half-length from the middle (within ``[-1, 1]``).
-        tension_range: accepted tendon tensions (N).
+        tension_range: accepted tendon tensions (N); above, also at most
+            what the servo holds (``HandModel.max_tension``, from the plant's
+            effort limit).
         min_fingertip_distance: smallest accepted fingertip-to-fingertip
             distance (m): an object fits between them.
         min_fingertip_depth: fingertips at least this far in front of the camera (m).
@@ -131,7 +156,7 @@ class QuasiStaticConfig:
     stop_probability: float = 0.0
     max_stop_torque: float = 0.1
     pad_coordinate_range: tuple[float, float] = (-0.8, 0.8)
-    tension_range: tuple[float, float] = (2.0, 80.0)
+    tension_range: tuple[float, float] = (2.0, math.inf)
     min_fingertip_distance: float = 0.015
     min_fingertip_depth: float = 0.01
     min_contact_force: float = 0.5
@@ -377,6 +402,7 @@ def _candidate_systems(model: HandModel, *, config: QuasiStaticConfig, n: int,
     cone = 1.0 / math.sqrt(1.0 + config.friction**2)
     pressing = -np.einsum("nfa,nfa->nf", forces, normals) >= cone * magnitude
     t_low, t_high = config.tension_range
+    t_high = np.minimum(t_high, model.max_tension)
     keep = (
         solvable
         & np.all((tensions >= t_low) & (tensions <= t_high), axis=1)
@@ -692,7 +718,7 @@ def _compliant_pose(systems, reference, x, R_object) -> np.ndarray:
 
 
 def solve_compliant_equilibrium(model, systems, goals, *, config, reference=None,
-                                iterations: int = 12, tolerance: float = 1e-11):
+                                iterations: int = 12, tolerance: float = 1e-10):
     """Newton's method for the compliant-contact equilibrium at motor goals ``(n, 3)``.
 
     Returns:

@@ -20,8 +20,11 @@ For one object (or ``--object all``) this builds the scene, acquires the grasp
   ``step_response_mm`` the POM displacement of each ``+step``;
   ``settling_time_s`` the longest time, over the six steps, after which the
   POM stays within 5 % of that step's displacement (at least 1 um) of its
-  final value; ``return_error_mm`` the largest POM offset after a
-  ``+step``/return cycle.
+  final value (``step_time`` when it creeps on to the end);
+  ``rise_time_s`` the longest time to come within 10 % of the displacement
+  reached at the end of the step (the fast part of the response, before
+  the slow creep of SAP's regularised friction); ``return_error_mm`` the
+  largest POM offset after a ``+step``/return cycle.
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ class GraspQuality:
     step_response_mm: list
     return_error_mm: float
     settling_time_s: float
+    rise_time_s: float
     tag_detected: bool
     tag_in_view: bool
     tag_error_mm: float | None
@@ -94,6 +98,13 @@ def _settling_time(times: np.ndarray, positions: np.ndarray) -> float:
     band = max(0.05 * size, 1e-3)
     outside = np.nonzero(np.linalg.norm(positions - final, axis=1) > band)[0]
     return 0.0 if outside.size == 0 else float(times[min(outside[-1] + 1, len(times) - 1)])
+
+
+def _rise_time(times: np.ndarray, positions: np.ndarray) -> float:
+    final = positions[-1] - positions[0]
+    reached = np.nonzero(
+        np.linalg.norm(positions - positions[0] - final, axis=1) <= 0.1 * np.linalg.norm(final))[0]
+    return float(times[reached[0]])
 
 
 def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None = None,
@@ -144,7 +155,7 @@ def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None
     num_motors = goals.size
     jacobian = np.zeros((3, num_motors))
     step_response = []
-    settling, returns = 0.0, 0.0
+    settling, rise, returns = 0.0, 0.0, 0.0
     for motor in range(num_motors):
         delta = np.zeros(num_motors)
         delta[motor] = step
@@ -155,6 +166,7 @@ def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None
                                          goals + sign * delta, step_time)
             ends[sign] = positions[-1]
             settling = max(settling, _settling_time(times, positions))
+            rise = max(rise, _rise_time(times, positions))
             if sign > 0:
                 step_response.append(float(np.linalg.norm(positions[-1] - base)))
             times, positions = _run_step(simulator, scene, port, context, goals, step_time)
@@ -172,6 +184,7 @@ def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None
         step_response_mm=step_response,
         return_error_mm=returns,
         settling_time_s=settling,
+        rise_time_s=rise,
         tag_detected=seen is not None,
         tag_in_view=in_view,
         tag_error_mm=tag_error,
@@ -185,14 +198,14 @@ def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None
 def FormatTable(results: list[GraspQuality]) -> str:
     """A Markdown table of the results."""
     header = ("| object | holds | drift mm/s | cond | step mm (min-max) | return mm | "
-              "settle s | tag err mm | RT rate |")
-    lines = [header, "|" + " --- |" * 9]
+              "settle s | rise s | tag err mm | RT rate |")
+    lines = [header, "|" + " --- |" * 10]
     for r in results:
         tag = "not found" if r.tag_error_mm is None else f"{r.tag_error_mm:.3f}"
         lines.append(
             f"| {r.object} | {r.holds} | {r.drift_mm_per_s:.4f} | {r.condition_number:.1f} | "
             f"{min(r.step_response_mm):.3f}-{max(r.step_response_mm):.3f} | "
-            f"{r.return_error_mm:.4f} | {r.settling_time_s:.3f} | {tag} | "
+            f"{r.return_error_mm:.4f} | {r.settling_time_s:.3f} | {r.rise_time_s:.3f} | {tag} | "
             f"{r.realtime_rate:.2f} |")
     return "\n".join(lines)
 

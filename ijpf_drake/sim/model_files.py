@@ -124,6 +124,34 @@ def _finger_yaw(direction) -> float:
     return math.atan2(direction[0], -direction[1])
 
 
+def _swivel_joint(hand: HandParameters, name: str) -> str:
+    """The finger base's swivel: fixed for the thumb; for the two swivelling
+    fingers a revolute joint about the palm normal held at the abduction angle
+    (its zero) by the abduction servo, modelled as a stiff bilateral
+    ``drake:tendon_constraint`` on the joint angle (an implicit spring)."""
+    if name == "thumb":
+        return (f'<joint name="{name}_swivel" type="fixed"><parent>palm</parent>'
+                f"<child>{name}_base</child></joint>")
+    limit = hand.abduction_play
+    return (
+        f'<joint name="{name}_swivel" type="revolute"><parent>palm</parent>'
+        f"<child>{name}_base</child><axis><xyz>0 0 1</xyz>"
+        f"<limit><lower>{_f(-limit)}</lower><upper>{_f(limit)}</upper><effort>0</effort>"
+        f"</limit><dynamics><damping>{_f(hand.abduction_damping)}</damping></dynamics>"
+        "</axis></joint>\n"
+        "<drake:tendon_constraint>"
+        f'<drake:tendon_constraint_joint name="{name}_swivel" a="1"/>'
+        "<drake:tendon_constraint_offset>0</drake:tendon_constraint_offset>"
+        "<drake:tendon_constraint_lower_limit>0</drake:tendon_constraint_lower_limit>"
+        "<drake:tendon_constraint_upper_limit>0</drake:tendon_constraint_upper_limit>"
+        f"<drake:tendon_constraint_stiffness>{_f(hand.abduction_stiffness)}"
+        "</drake:tendon_constraint_stiffness>"
+        f"<drake:tendon_constraint_damping>{_f(hand.abduction_damping)}"
+        "</drake:tendon_constraint_damping>"
+        "</drake:tendon_constraint>"
+    )
+
+
 def GenerateHandSdf(hand: HandParameters = MODEL_O) -> str:
     """Returns the Model O SDF text (see the module docstring)."""
     finger = hand.finger
@@ -177,8 +205,7 @@ def GenerateHandSdf(hand: HandParameters = MODEL_O) -> str:
             f'<visual name="visual">{_pose((0, 0, -finger.pivot_height / 2))}'
             f"{_cylinder(0.011, finger.pivot_height)}{_material((0.3, 0.3, 0.3, 1.0))}</visual>",
             "</link>",
-            f'<joint name="{name}_swivel" type="fixed"><parent>palm</parent>'
-            f"<child>{name}_base</child></joint>",
+            _swivel_joint(hand, name),
             f'<link name="{name}_proximal">{_pose((0, 0, 0), relative_to=f"{name}_base")}',
             _inertial(finger.proximal_mass,
                       _box_inertia(finger.proximal_mass, proximal_size), proximal_centre),

@@ -20,7 +20,9 @@ parallel to ``z`` by ``phi`` in opposite directions so that both curl inwards
 (toe-in), the right finger's closing direction becoming
 ``(-sin phi, -cos phi, 0)`` and the left's ``(+sin phi, -cos phi, 0)``. At
 90 degrees the two fingers would face each other. The abduction motor is held,
-so the swivel is a fixed joint at :attr:`HandParameters.abduction_rad`.
+so each swivel is a revolute joint held at :attr:`HandParameters.abduction_rad`
+by a stiff implicit spring (the servo and its gear train,
+:attr:`HandParameters.abduction_stiffness`); the thumb does not swivel.
 """
 
 from __future__ import annotations
@@ -212,6 +214,15 @@ class HandParameters:
         thumb_base: (MODEL_O.md: opposite, about 70 mm from the fingers).
         abduction_rad: the held abduction angle (the paper: 45 degrees; see
             the module docstring for its meaning).
+        abduction_stiffness: how stiffly the held abduction servo (through
+            its gears) holds each swivelling finger base at the abduction
+            angle (assumed: 2 N m/rad). This compliance matters: at 45
+            degrees each finger closes along the other finger's out-of-plane
+            direction, which a fixed swivel would make rigid, so that a
+            single finger's move would be blocked by the other finger.
+        abduction_damping: swivel damping (assumed: 0.01 N m s/rad).
+        abduction_play: swivel range about the abduction angle (assumed:
+            +/-0.2 rad, never reached in a grasp).
         spool_offset: where the motor spools sit, behind the palm (assumed).
     """
 
@@ -221,6 +232,9 @@ class HandParameters:
     left_base: tuple[float, float] = (-0.026, 0.035)
     thumb_base: tuple[float, float] = (0.0, -0.035)
     abduction_rad: float = math.radians(45.0)
+    abduction_stiffness: float = 2.0
+    abduction_damping: float = 0.01
+    abduction_play: float = 0.2
     spool_offset: float = -0.030
     finger: FingerGeometry = FingerGeometry()
     joints: JointParameters = JointParameters()

@@ -171,9 +171,9 @@ class HandSimulationConfig:
         palm_down: the palm faces down (gravity along the fingers); False
             faces it up.
         grasp_tensions: tendon tension (N) at which each closing motor stops,
-            [right, left, thumb]; the thumb's entry only applies to the touch
-            phase cap, its final goal is set by centring the object (see
-            :mod:`ijpf_drake.sim.grasp`).
+            [right, left, thumb]; the thumb's entry is not used (its goal is
+            set by centring the object, see :mod:`ijpf_drake.sim.grasp`) and
+            kept so that the list has one entry per motor.
         contact_tension: tendon tension (N) that marks a finger's touch
             while the object is still welded.
         close_speed: goal ramp speed while closing (rad/s).

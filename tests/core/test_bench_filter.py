@@ -6,6 +6,8 @@ import json
 import math
 import re
 
+import numba
+
 from ijpf_drake import cli
 
 REQUIRED_KEYS = {
@@ -36,11 +38,15 @@ def test_tiny_json_run_has_sane_records(capsys):
     assert record["hz_iqr"] >= 0 and record["threads"] >= 1
 
 
-def test_table_and_float64(capsys):
-    out = _run(capsys, ["--particles", "600", "--dims", "6", "--iterations", "10",
-                        "--repeats", "1", "--reference-iterations", "5", "--dtype", "float64",
-                        "--no-progress"])
-    assert "dtype=float64" in out and "speed-up" in out
+def test_table_float64_and_one_thread(capsys):
+    threads = numba.get_num_threads()
+    try:
+        out = _run(capsys, ["--particles", "600", "--dims", "6", "--iterations", "10",
+                            "--repeats", "1", "--reference-iterations", "5", "--dtype",
+                            "float64", "--threads", "1", "--no-progress"])
+    finally:
+        numba.set_num_threads(threads)
+    assert "dtype=float64, 1 threads" in out and "speed-up" in out
     assert re.search(r"600\s+6 \|\s+10 .*\|\s+5 ", out), out
 
 
@@ -54,6 +60,8 @@ def test_study_runs_and_reports_every_variant(capsys):
         assert 0.0 <= r["failure_rate"] <= 1.0 and r["runs"] == 4
 
 
-def test_bad_option_is_refused(capsys):
+def test_bad_options_are_refused(capsys):
     assert cli.main(["bench", "filter", "--iterations", "0", "--no-progress"]) == 2
     assert "--iterations must be >= 1, got 0" in capsys.readouterr().err
+    assert cli.main(["bench", "filter", "--threads", "0", "--no-progress"]) == 2
+    assert "--threads must be from 1 to" in capsys.readouterr().err

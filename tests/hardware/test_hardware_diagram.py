@@ -99,7 +99,8 @@ def test_hardware_diagram_runs_against_the_emulator_with_the_station_ports(rende
             sizes = StationPortSizes(handles.station)
             assert sizes["inputs"] == STATION_PORTS["inputs"]
             assert sizes["outputs"] == STATION_PORTS["outputs"]
-            sim_scenario = LoadScenario(filename="diagrams/simulation.yaml")
+            sim_scenario = LoadScenario(filename="diagrams/simulation.yaml",
+                                        scenario_name="write_I_cuboid_truth")
             sim_sizes = StationPortSizes(MakeHandStation(sim_scenario))
             for key in ("inputs", "outputs"):
                 common = {name: size for name, size in sim_sizes[key].items()

@@ -61,7 +61,7 @@ def test_sampled_systems_are_equilibria(model):
     assert point.contact_model == "point"
     # Plausible grasps: tendons taut within range, goals within the servo's limits.
     assert np.all((systems.tensions >= config.tension_range[0])
-                  & (systems.tensions <= config.tension_range[1]))
+                  & (systems.tensions <= model.max_tension))
     assert np.all((systems.motor_goals >= model.motor_lower)
                   & (systems.motor_goals <= model.motor_upper))
     low, high = config.depth_range()
