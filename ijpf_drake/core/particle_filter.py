@@ -532,7 +532,12 @@ class InverseJacobianParticleFilter:
         else:
             move = float(np.linalg.norm(u))
             spread = prediction_std / move if move > 0.0 else math.inf
-        self._below = self._below + 1 if spread < self._epsilon else 0
+        # An update counts towards convergence only if it could show agreement:
+        # outside the paper's mode, a cloud whose weight sits on one particle
+        # (ESS < 2) has a weighted spread of zero by construction, and a POM that
+        # did not move (chi_delta = 0) makes every particle predict the same zero.
+        informative = self._jitter == "paper" or (ess >= 2.0 and np.any(chi != 0.0))
+        self._below = self._below + 1 if (spread < self._epsilon and informative) else 0
         self._iterations += 1
         record = FilterUpdate(
             iteration=self._iterations,

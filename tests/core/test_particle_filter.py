@@ -423,3 +423,24 @@ def test_a_pose_prior_rejects_position_moves():
                                        rng=np.random.default_rng(0))
     with pytest.raises(ValueError, match=r"chi_delta must have shape \(6,\)"):
         pf.update(np.zeros(3), np.zeros(3))
+
+
+def test_uninformative_updates_never_count_towards_convergence():
+    """A POM that did not move, or a cloud collapsed onto one particle, says nothing
+    about agreement: the default (roughened) filter must not converge on them."""
+    from ijpf_drake.core.synthetic import make_problem
+
+    problem = make_problem(task_space="position", rng=np.random.default_rng(7))
+    still = InverseJacobianParticleFilter(problem.prior, n_particles=1000,
+                                          rng=np.random.default_rng(7))
+    for _ in range(6):
+        still.update(np.full(3, 0.02), np.zeros(3))
+    assert not still.converged
+    # A likelihood so sharp that every update leaves one particle with the weight.
+    collapsed = InverseJacobianParticleFilter(problem.prior, n_particles=1000, sigma=1e-9,
+                                              rng=np.random.default_rng(8))
+    rng = np.random.default_rng(9)
+    for _ in range(6):
+        record = collapsed.update(*problem.explore(rng))
+        assert record.effective_sample_size < 2.0
+    assert not collapsed.converged

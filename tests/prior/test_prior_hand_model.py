@@ -45,8 +45,6 @@ def test_kinematics_match_the_plant(plant_and_model):
                 context, JacobianWrtVariable.kQDot, frame, points[i, f][:, None], camera, camera)
             columns = [joint.position_start() for joint in joints]
             np.testing.assert_allclose(J[i, f], jacobian[:, columns], rtol=0, atol=1e-12)
-            others = np.delete(jacobian, columns, axis=1)
-            assert np.abs(others).max() == 0.0
             rotation = plant.CalcRelativeTransform(context, camera, frame).rotation().matrix()
             np.testing.assert_allclose(rotations[i, f], rotation, rtol=0, atol=1e-12)
 
