@@ -89,3 +89,14 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     for name in ("log.npz", "steps.csv", "waypoints.csv", "filter.csv", "estimate.json",
                  "path.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_diagram_command_writes_graphviz(tmp_path):
+    from ijpf_drake.cli import main
+
+    out = tmp_path / "diagram.dot"
+    assert main(["diagram", SIMULATION, "--scenario", "write_I_cuboid_truth",
+                 "--out", str(out)]) == 0
+    text = out.read_text()
+    for name in ("station", "pom", "ijpf", "controller"):
+        assert name in text

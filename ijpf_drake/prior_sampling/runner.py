@@ -205,18 +205,6 @@ def compute_chunk(model: HandModel, config: PriorSamplingConfig, index: int,
     }
 
 
-class _InProcessExecutor(concurrent.futures.Executor):
-    """Runs each submitted call at once, in this process."""
-
-    def submit(self, fn, /, *args, **kwargs):
-        future = concurrent.futures.Future()
-        try:
-            future.set_result(fn(*args, **kwargs))
-        except BaseException as error:  # noqa: B036 - handed to the future's caller
-            future.set_exception(error)
-        return future
-
-
 def _chunk_path(workdir: pathlib.Path, index: int) -> pathlib.Path:
     return workdir / f"chunk_{index:05d}.npz"
 
@@ -301,30 +289,34 @@ def sample_jacobians(config: PriorSamplingConfig, *, workdir=None, executor=None
         if pending:
             if model is None:
                 model = LoadModelOHandModel()
-            if executor is None:
-                count = (os.cpu_count() or 1) if workers is None else workers
-                if count == 1 or len(pending) == 1:
-                    owned = _InProcessExecutor()
-                else:
+
+            def finish(index: int, result: dict) -> None:
+                _write_chunk(_chunk_path(workdir, index), result)
+                results[index] = result["jacobians"]
+                if bar is not None:
+                    bar.update(sizes[index])
+                if on_chunk is not None:
+                    on_chunk(index)
+
+            count = (os.cpu_count() or 1) if workers is None else workers
+            if executor is None and (count == 1 or len(pending) == 1):
+                # In this process, in order: each chunk is on disk before the next starts.
+                for index in pending:
+                    finish(index, compute_chunk(model, config, index, sizes[index]))
+            else:
+                if executor is None:
                     owned = concurrent.futures.ProcessPoolExecutor(
                         max_workers=min(count, len(pending)))
-                executor = owned
-            futures = {executor.submit(compute_chunk, model, config, index, sizes[index]): index
-                       for index in pending}
-            try:
-                for future in concurrent.futures.as_completed(futures):
-                    index = futures[future]
-                    result = future.result()
-                    _write_chunk(_chunk_path(workdir, index), result)
-                    results[index] = result["jacobians"]
-                    if bar is not None:
-                        bar.update(sizes[index])
-                    if on_chunk is not None:
-                        on_chunk(index)
-            except BaseException:
-                for future in futures:
-                    future.cancel()
-                raise
+                    executor = owned
+                futures = {executor.submit(compute_chunk, model, config, index, sizes[index]):
+                           index for index in pending}
+                try:
+                    for future in concurrent.futures.as_completed(futures):
+                        finish(futures[future], future.result())
+                except BaseException:
+                    for future in futures:
+                        future.cancel()
+                    raise
     finally:
         if bar is not None:
             bar.close()
