@@ -173,16 +173,17 @@ def ApplyControllerConfig(scenario: Scenario, builder: DiagramBuilder, station: 
         period=config.period, max_steps_per_waypoint=config.max_steps_per_waypoint))
 
 
-def _Wire(builder, station, pom, self_id, controller):
+def ConnectIdentificationAndControl(builder, *, pom, self_id, controller, measured_port,
+                                    goal_port) -> None:
+    """Wires the POM estimator, the self-identification and the controller to a hand
+    whose measured motor angles are ``measured_port`` and motor goals ``goal_port``."""
     for system in (self_id, controller):
         builder.Connect(pom.GetOutputPort("pom.pose"), system.GetInputPort("pom.pose"))
         builder.Connect(pom.GetOutputPort("pom.valid"), system.GetInputPort("pom.valid"))
-    builder.Connect(station.GetOutputPort("hand.position_measured"),
-                    self_id.GetInputPort("hand.position_measured"))
+    builder.Connect(measured_port, self_id.GetInputPort("hand.position_measured"))
     for name in ("ijpf.inverse_jacobian", "ijpf.converged", "ijpf.motor_goals"):
         builder.Connect(self_id.GetOutputPort(name), controller.GetInputPort(name))
-    builder.Connect(controller.GetOutputPort("controller.motor_goals"),
-                    station.GetInputPort("hand.position"))
+    builder.Connect(controller.GetOutputPort("controller.motor_goals"), goal_port)
 
 
 def ApplyLoggingConfig(builder, systems: dict, period: float) -> dict[str, VectorLogSink]:
@@ -209,7 +210,10 @@ def BuildHandDiagram(scenario: Scenario, *, meshcat=None, hardware: bool = False
     self_id = ApplySelfIdentificationConfig(scenario, builder, station, prior, initial_goals)
     waypoints = ApplyPathConfig(scenario)
     controller = ApplyControllerConfig(scenario, builder, station, waypoints)
-    _Wire(builder, station, pom, self_id, controller)
+    ConnectIdentificationAndControl(
+        builder, pom=pom, self_id=self_id, controller=controller,
+        measured_port=station.GetOutputPort("hand.position_measured"),
+        goal_port=station.GetInputPort("hand.position"))
     loggers = ApplyLoggingConfig(
         builder, dict(station=station, pom=pom, ijpf=self_id, controller=controller),
         log_period)

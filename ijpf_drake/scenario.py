@@ -62,7 +62,7 @@ class EstimatorConfig:
     """
 
     name: str = "particle_filter"
-    options: dict[str, float] = dataclasses.field(default_factory=dict)
+    options: dict[str, int | float] = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass

@@ -11,6 +11,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from ijpf_drake.core.paths import make_path
 from ijpf_drake.core.synthetic import make_problem
+from ijpf_drake.diagram import ConnectIdentificationAndControl
 from ijpf_drake.systems.controller import InverseJacobianController
 from ijpf_drake.systems.particle_filter import Phase, SelfIdentificationSystem
 from ijpf_drake.systems.pom_estimator import GroundTruthPomEstimator
@@ -39,15 +40,10 @@ def build(*, seed=0, hidden_intervals=(), amplitude=0.02, lower=LOWER, upper=UPP
     controller = builder.AddNamedSystem("controller", InverseJacobianController(
         waypoints=waypoints, motor_lower=lower, motor_upper=upper, period=0.15))
     builder.Connect(hand.GetOutputPort("pom.true_pose"), pom.GetInputPort("pom.true_pose"))
-    for system in (self_id, controller):
-        builder.Connect(pom.GetOutputPort("pom.pose"), system.GetInputPort("pom.pose"))
-        builder.Connect(pom.GetOutputPort("pom.valid"), system.GetInputPort("pom.valid"))
-    builder.Connect(hand.GetOutputPort("hand.position_measured"),
-                    self_id.GetInputPort("hand.position_measured"))
-    for name in ("ijpf.inverse_jacobian", "ijpf.converged", "ijpf.motor_goals"):
-        builder.Connect(self_id.GetOutputPort(name), controller.GetInputPort(name))
-    builder.Connect(controller.GetOutputPort("controller.motor_goals"),
-                    hand.GetInputPort("hand.position"))
+    ConnectIdentificationAndControl(
+        builder, pom=pom, self_id=self_id, controller=controller,
+        measured_port=hand.GetOutputPort("hand.position_measured"),
+        goal_port=hand.GetInputPort("hand.position"))
     goals_log = LogVectorOutput(controller.GetOutputPort("controller.motor_goals"), builder, 0.01)
     phase_log = LogVectorOutput(self_id.GetOutputPort("ijpf.phase"), builder, 0.01)
     control_log = LogVectorOutput(controller.GetOutputPort("controller.phase"), builder, 0.01)
