@@ -105,7 +105,9 @@ def test_reduced_convergence_compares_on_identical_data(tmp_path, scenario_text)
         # Every closed-loop run explored exactly as the recording did, up to its convergence.
         assert record["exploration_matches_recording"] is True
     particle_filter = records[0]
-    assert particle_filter["converged"]
+    # Not asserted: that the filter converges. On today's simulated hand it cannot
+    # honestly (the POM moves as little as the tag noise; see README "Known limits"),
+    # and it only appeared to while a collapsed cloud counted as converged.
     # The offline replay reproduces the closed-loop filter: same data, same seed.
     if particle_filter["iterations"] <= 5:
         assert particle_filter["replay_matches_closed_loop"] is True
