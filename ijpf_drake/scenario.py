@@ -186,12 +186,20 @@ def LoadScenario(*, filename: "str | os.PathLike | None" = None,
             raise ValueError(
                 f"scenario {scenario_name!r} in {str(path)!r} does not match the schema: "
                 f"{error}") from error
+    return ApplyScenarioOverrides(result, scenario_text)
+
+
+def ApplyScenarioOverrides(scenario: Scenario, scenario_text: str) -> Scenario:
+    """``scenario`` with the YAML (or JSON) mapping ``scenario_text`` merged on top.
+
+    Raises:
+        ValueError: the overrides do not match the schema (the message shows them).
+    """
     try:
-        result = yaml_load_typed(schema=Scenario, data=scenario_text, defaults=result)
+        return yaml_load_typed(schema=Scenario, data=scenario_text, defaults=scenario)
     except Exception as error:
         raise ValueError(f"scenario overrides {scenario_text!r} do not match the schema: "
                          f"{error}") from error
-    return result
 
 
 def scenario_names(filename: "str | os.PathLike") -> list[str]:

@@ -235,9 +235,7 @@ def build_scenario(*, object_name: str, path_name: str, seed: int, scenario_file
     (what the experiment must set whatever the user asked, e.g. the prior of a
     frozen estimate).
     """
-    from pydrake.common.yaml import yaml_load_typed
-
-    from ijpf_drake.scenario import LoadScenario, Scenario
+    from ijpf_drake.scenario import ApplyScenarioOverrides, LoadScenario
 
     scenario_file = SIMULATION_SCENARIOS if scenario_file is None else Path(scenario_file)
     base = base_scenario_name(path_name, scenario_file)
@@ -249,11 +247,7 @@ def build_scenario(*, object_name: str, path_name: str, seed: int, scenario_file
     for text in (json.dumps(overrides) if overrides else None, scenario_text,
                  json.dumps(late_overrides) if late_overrides else None):
         if text and text.strip() not in ("", "{}"):
-            try:
-                scenario = yaml_load_typed(schema=Scenario, data=text, defaults=scenario)
-            except Exception as error:
-                raise ValueError(f"scenario overrides {text!r} do not match the schema: "
-                                 f"{error}") from error
+            scenario = ApplyScenarioOverrides(scenario, text)
     return scenario
 
 
