@@ -200,7 +200,6 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
     converged = identification.phase == Phase.CONVERGED
     converged_time = (identification.phase_start_time if converged else None)
     step_error = _step_errors(control.steps)
-    # The last step's settled position closes the final waypoint.
     residuals = np.array([result.error for result in control.waypoints]).reshape(-1, 3)
     waypoint_error = metrics.waypoint_errors(residuals) if len(residuals) else np.zeros(0)
     step_mean, step_std = metrics.mean_std(step_error)

@@ -548,10 +548,14 @@ def fingertip_points(model: HandModel, systems: HandObjectSystems,
     return p
 
 
-def _point_finite_difference(model, systems, *, perturbation, closure_stiffness,
-                             max_residual):
+def _central_difference_jacobians(systems, *, perturbation, max_residual, solve_pose):
+    """(n, 6, 3) pose Jacobians by central differences of +/- ``perturbation`` per motor.
+
+    ``solve_pose(goals) -> (poses (n, 7), residual (n,))`` solves the equilibrium
+    for the perturbed goals; a system converged if every solve's residual was
+    below ``max_residual``.
+    """
     n = len(systems)
-    reference = fingertip_points(model, systems)
     jacobians = np.empty((n, 6, 3))
     converged = np.ones(n, dtype=bool)
     for motor in range(3):
@@ -559,13 +563,25 @@ def _point_finite_difference(model, systems, *, perturbation, closure_stiffness,
         for sign in (-1.0, 1.0):
             goals = systems.motor_goals.copy()
             goals[:, motor] += sign * perturbation
-            q, _, residual = solve_equilibrium(model, systems, goals,
-                                               closure_stiffness=closure_stiffness)
+            pose, residual = solve_pose(goals)
             converged &= residual < max_residual
-            poses.append(pom_poses(systems, reference, fingertip_points(model, systems, q)))
+            poses.append(pose)
         jacobians[:, :, motor] = poses_delta(poses[0], poses[1], task_space="pose") / (
             2.0 * perturbation)
     return jacobians, converged
+
+
+def _point_finite_difference(model, systems, *, perturbation, closure_stiffness,
+                             max_residual):
+    reference = fingertip_points(model, systems)
+
+    def solve_pose(goals):
+        q, _, residual = solve_equilibrium(model, systems, goals,
+                                           closure_stiffness=closure_stiffness)
+        return pom_poses(systems, reference, fingertip_points(model, systems, q)), residual
+
+    return _central_difference_jacobians(systems, perturbation=perturbation,
+                                         max_residual=max_residual, solve_pose=solve_pose)
 
 
 def _point_implicit(model, systems, *, closure_stiffness):
@@ -750,22 +766,15 @@ def solve_compliant_equilibrium(model, systems, goals, *, config, reference=None
 
 
 def _compliant_finite_difference(model, systems, *, config, perturbation, max_residual):
-    n = len(systems)
     reference = _compliant_reference(model, systems)
-    jacobians = np.empty((n, 6, 3))
-    converged = np.ones(n, dtype=bool)
-    for motor in range(3):
-        poses = []
-        for sign in (-1.0, 1.0):
-            goals = systems.motor_goals.copy()
-            goals[:, motor] += sign * perturbation
-            _, x, R_object, residual = solve_compliant_equilibrium(
-                model, systems, goals, config=config, reference=reference)
-            converged &= residual < max_residual
-            poses.append(_compliant_pose(systems, reference, x, R_object))
-        jacobians[:, :, motor] = poses_delta(poses[0], poses[1], task_space="pose") / (
-            2.0 * perturbation)
-    return jacobians, converged
+
+    def solve_pose(goals):
+        _, x, R_object, residual = solve_compliant_equilibrium(
+            model, systems, goals, config=config, reference=reference)
+        return _compliant_pose(systems, reference, x, R_object), residual
+
+    return _central_difference_jacobians(systems, perturbation=perturbation,
+                                         max_residual=max_residual, solve_pose=solve_pose)
 
 
 def _compliant_implicit(model, systems, *, config):
