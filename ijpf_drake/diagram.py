@@ -160,7 +160,7 @@ def ApplySelfIdentificationConfig(scenario: Scenario, builder: DiagramBuilder,
 def ApplyPathConfig(scenario: Scenario) -> np.ndarray:
     config = scenario.path
     return make_path(config.name, size=config.size, spacing=config.spacing, plane=config.plane,
-                     offset=config.offset)
+                     offset=config.offset, anchor=config.anchor)
 
 
 def ApplyControllerConfig(scenario: Scenario, builder: DiagramBuilder, station: HandStation,

@@ -8,7 +8,7 @@ scenarios as top-level keys::
       random_seed: 1
       simulation: {object_name: white_cuboid}
       pom: !GroundTruthPom {position_noise: 5.0e-5}
-      path: {name: letter_I, size: 0.01}
+      path: {name: letter_I, size: 0.006}
 
 Load one with :func:`LoadScenario` (``scenario_text`` merges YAML overrides on
 top, as Drake's hardware_sim example does)::
@@ -80,10 +80,15 @@ class ExplorationConfig:
 
 @dataclasses.dataclass
 class ControllerConfig:
-    """The inverse-Jacobian controller (``systems/controller.py``)."""
+    """The inverse-Jacobian controller (``systems/controller.py``).
 
-    tolerance: float = 1e-3
-    max_step: float = 0.03
+    ``tolerance`` is the waypoint radius (m): 0.3 mm by default, tighter than
+    the paper's 1 mm, which the simulated hand reaches in a few steps;
+    ``max_step`` the largest motor move of one step (rad).
+    """
+
+    tolerance: float = 3e-4
+    max_step: float = 0.05
     period: float = 0.3
     max_steps_per_waypoint: int = 30
 
@@ -115,10 +120,14 @@ class PathConfig:
     """The path written by the POM (``core/paths.py``)."""
 
     name: str = "letter_I"
-    size: float = 0.01
+    size: float = 0.006
     spacing: float = 0.002
     plane: str = "xy"
     offset: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # "centre": the path's bounding box is centred on the POM where control
+    # starts (the grasp has to move at most half the path's extent either
+    # way); "start": the path starts there.
+    anchor: str = "centre"
 
 
 @dataclasses.dataclass

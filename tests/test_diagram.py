@@ -69,22 +69,22 @@ def test_unknown_scenario_name_and_yaml_errors_are_clear(tmp_path):
         LoadScenario(filename=tmp_path / "missing.yaml")
 
 
-# Slow (about 2 minutes each) and, with the simulated hand as it is, failing: its
-# motor-to-POM Jacobian is 0.3-0.6 mm/rad across the fingers, so the tag's 0.05 mm
-# noise is as large as an exploratory move and a 10 mm path needs more motor
-# travel than the grasp allows. Run with `pytest -m slow tests/test_diagram.py`.
-@pytest.mark.slow
-@pytest.mark.parametrize("name", ["write_I_cuboid_truth", "square_oval_truth"])
+# The main job (README's first command) runs in the default suite (about 20 s);
+# the square (about 45 s) with `pytest -m slow tests/test_diagram.py`.
+@pytest.mark.parametrize("name", [
+    "write_I_cuboid_truth", pytest.param("square_oval_truth", marks=pytest.mark.slow)])
 def test_end_to_end_identifies_and_writes(name, tmp_path):
     scenario = LoadScenario(filename=SIMULATION, scenario_name=name)
     result = run(scenario=scenario, out_dir=tmp_path, progress=False)
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary == pytest.approx(result.summary, nan_ok=True)
+    assert summary == json.loads(json.dumps(result.summary))
     assert summary["converged"]
-    assert 1 <= summary["iterations"] <= 20
+    assert 3 <= summary["iterations"] <= 20
     assert summary["waypoints_reached"] == summary["waypoints_total"] > 5
-    assert summary["completed"]
-    assert 0 < summary["waypoint_error_mm_mean"] < 1.0
+    assert summary["completed"] and summary["clipped_goals"] == 0
+    # Every waypoint is reached within the controller's 0.3 mm tolerance; the
+    # paper's 1 mm tolerance gave it 0.453 +/- 0.242 mm.
+    assert 0 < summary["waypoint_error_mm_mean"] < 0.3
     assert all(0 < value < 1.0 for value in summary["step_error_mm_mean"])
     for name in ("log.npz", "steps.csv", "waypoints.csv", "filter.csv", "estimate.json",
                  "path.png"):

@@ -159,9 +159,18 @@ def _shape_polyline(name: str, size: float) -> np.ndarray:
     raise ValueError(f"unknown path {name!r}; known paths are {PATH_NAMES!r}")
 
 
+ANCHORS = ("start", "centre")
+"""Where :func:`make_path` puts ``offset``: at the first waypoint, or at the
+centre of the path's bounding box (so that the hand moves at most half the
+path's extent away from where it starts)."""
+
+
 def make_path(name: str, *, size: float = 0.01, spacing: float = 0.002, plane: str = "xy",
-              offset=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Waypoint offsets (k, 3) in metres, the first at ``offset`` (see module docs)."""
+              offset=(0.0, 0.0, 0.0), anchor: str = "start") -> np.ndarray:
+    """Waypoint offsets (k, 3) in metres, the first (``anchor="start"``) or the
+    bounding-box centre (``anchor="centre"``) at ``offset`` (see module docs)."""
+    if anchor not in ANCHORS:
+        raise ValueError(f"unknown anchor {anchor!r}; expected one of {ANCHORS!r}")
     if not (np.isfinite(size) and size > 0):
         raise ValueError(f"size must be a positive length in metres, got {size!r}")
     if plane not in _PLANES:
@@ -170,7 +179,7 @@ def make_path(name: str, *, size: float = 0.01, spacing: float = 0.002, plane: s
     if offset.shape != (3,) or not np.all(np.isfinite(offset)):
         raise ValueError(f"offset must be 3 finite numbers, got {offset!r}")
     flat = resample_polyline(_shape_polyline(name, size), spacing)
-    flat = flat - flat[0]
+    flat = flat - (flat[0] if anchor == "start" else 0.5 * (flat.min(axis=0) + flat.max(axis=0)))
     # Image coordinates grow downwards (camera y); draw letters upright as seen
     # in the image by flipping the second axis of the xy plane.
     if plane == "xy":

@@ -46,6 +46,12 @@ import numpy as np
 from ijpf_drake.core.pose import TASK_SPACE_DIMENSIONS, task_space_dimension
 
 FORMAT_VERSION = 1
+
+PRIOR_STATISTICS = ("moments", "robust")
+"""How :meth:`InverseJacobianPrior.from_samples` summarises samples."""
+
+#: The median absolute deviation of a normal distribution is 0.6745 sigma.
+_MAD_TO_STD = 1.4826
 """Version of the ``.npz`` layout written by :meth:`InverseJacobianPrior.save`."""
 
 _REQUIRED_KEYS = ("mean", "std", "metadata", "format_version")
@@ -286,15 +292,26 @@ class InverseJacobianPrior:
         return draws
 
     @classmethod
-    def from_samples(cls, samples, *, metadata: PriorMetadata) -> InverseJacobianPrior:
-        """Per-entry mean and standard deviation (``ddof=1``) of ``(n, m, d)`` samples.
+    def from_samples(cls, samples, *, metadata: PriorMetadata,
+                     statistic: str = "moments") -> InverseJacobianPrior:
+        """Per-entry centre and spread of ``(n, m, d)`` samples.
 
-        ``metadata.n_samples`` is replaced by ``n`` (the count actually used).
+        ``statistic`` is one of :data:`PRIOR_STATISTICS`: ``"moments"`` (mean
+        and ``ddof=1`` standard deviation, the paper's) or ``"robust"``
+        (median and ``1.4826`` times the median absolute deviation, which equal
+        the mean and std of a normal distribution but ignore the heavy tails
+        that the pseudo-inverses of nearly singular Jacobians put into the
+        moments). ``metadata.n_samples`` is replaced by ``n`` (the count
+        actually used) and ``metadata.extra["statistic"]`` records the choice.
 
         Raises:
             ValueError: not 3-D, fewer than 2 samples, non-finite entries, an
-                entry with zero spread, or ``d`` not matching the task space.
+                entry with zero spread, an unknown ``statistic``, or ``d`` not
+                matching the task space.
         """
+        if statistic not in PRIOR_STATISTICS:
+            raise ValueError(
+                f"unknown statistic {statistic!r}; expected one of {list(PRIOR_STATISTICS)!r}")
         try:
             array = np.asarray(samples, dtype=np.float64)
         except (TypeError, ValueError) as error:
@@ -312,8 +329,15 @@ class InverseJacobianPrior:
             raise ValueError(f"samples has {count!r} non-finite entries; expected all finite")
         if not isinstance(metadata, PriorMetadata):
             raise ValueError(f"metadata must be a PriorMetadata, got {metadata!r}")
-        metadata = dataclasses.replace(metadata, n_samples=int(array.shape[0]))
-        return cls(mean=array.mean(axis=0), std=array.std(axis=0, ddof=1), metadata=metadata)
+        metadata = dataclasses.replace(metadata, n_samples=int(array.shape[0]),
+                                       extra={**metadata.extra, "statistic": statistic})
+        if statistic == "robust":
+            centre = np.median(array, axis=0)
+            spread = _MAD_TO_STD * np.median(np.abs(array - centre), axis=0)
+        else:
+            centre = array.mean(axis=0)
+            spread = array.std(axis=0, ddof=1)
+        return cls(mean=centre, std=spread, metadata=metadata)
 
     def check_shape(self, *, n_motors: int, n_task: int) -> None:
         """Raise ``ValueError`` unless this prior is ``(n_motors, n_task)``.

@@ -347,7 +347,8 @@ def inverse_jacobians(jacobians: np.ndarray, *, task_space: str) -> np.ndarray:
 
 
 def build_prior(jacobians: np.ndarray, *, config: PriorSamplingConfig, task_space: str,
-                command: str = "", extra: dict | None = None) -> InverseJacobianPrior:
+                command: str = "", extra: dict | None = None,
+                statistic: str = "robust") -> InverseJacobianPrior:
     """The :class:`InverseJacobianPrior` of a run's Jacobians in ``task_space``.
 
     Args:
@@ -356,6 +357,9 @@ def build_prior(jacobians: np.ndarray, *, config: PriorSamplingConfig, task_spac
         task_space: ``"position"`` or ``"pose"``.
         command: the command line that made it (recorded in ``method``).
         extra: more metadata (merged into ``metadata.extra``).
+        statistic: how the pseudo-inverses are summarised, see
+            :meth:`InverseJacobianPrior.from_samples` (default ``"robust"``:
+            median and scaled MAD).
     """
     samples = inverse_jacobians(jacobians, task_space=task_space)
     if config.derivative == "finite_difference":
@@ -364,11 +368,11 @@ def build_prior(jacobians: np.ndarray, *, config: PriorSamplingConfig, task_spac
     else:
         how = "implicit-function-theorem derivative of the quasi-static equilibrium"
     method = (f"ijpf_drake.prior_sampling: {how}; Model O kinematics, springs and tendons "
-              f"read from the MultibodyPlant; J+ = pinv(J)")
+              f"read from the MultibodyPlant; J+ = pinv(J); per-entry {statistic} statistic")
     if command:
         method += f"; command: {command}"
     metadata = PriorMetadata(
         hand=config.hand, task_space=task_space, units=UNITS[task_space],
         n_samples=int(samples.shape[0]), perturbation_rad=config.perturbation,
         method=method, extra={"config": config.to_dict(), **(extra or {})})
-    return InverseJacobianPrior.from_samples(samples, metadata=metadata)
+    return InverseJacobianPrior.from_samples(samples, metadata=metadata, statistic=statistic)

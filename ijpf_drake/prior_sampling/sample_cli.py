@@ -2,12 +2,28 @@
 
 Usage::
 
-    ijpf prior sample [--task-space position|pose] [--samples N] [--seed S]
-                      [--out FILE] [--workdir DIR] [--workers K]
+    ijpf prior sample [--task-space position|pose] [--source contact_simulation|quasi_static]
+                      [--grasps G] [--grasp-seed S] [--measurements FILE]
+                      [--samples N] [--seed S] [--out FILE] [--workdir DIR] [--workers K]
                       [--derivative finite_difference|implicit] [--chunk-size C]
+                      [--statistic robust|moments]
 
 Writes the :class:`ijpf_drake.core.prior.InverseJacobianPrior` ``.npz``
-(default ``models/priors/model_o_<task space>.npz``). The chunks go to
+(default ``models/priors/model_o_<task space>.npz``) from one of two sources:
+
+``--source contact_simulation`` (the default, the shipped priors)
+    ``--grasps`` random grasps of the eight objects
+    (:func:`ijpf_drake.prior_sampling.dynamic.random_grasps` with
+    ``--grasp-seed``, 1000 by default, disjoint from ``ijpf prior validate``'s
+    seed 0) in the MultibodyPlant contact simulation, each Jacobian measured
+    by central differences of 5 mrad motor steps. The measurements are kept
+    in ``--measurements`` (default: a file under ``<tmp>/ijpf_prior_chunks``
+    named by the settings and a hash of the hand's SDF): a second run, e.g.
+    for the other task space, reuses them instead of simulating again.
+``--source quasi_static``
+    ``--samples`` hand-object systems of the quasi-static model of
+    :mod:`ijpf_drake.prior_sampling.quasi_static` (the paper's 500,000
+    samples by default). The chunks go to
 ``--workdir`` (default ``<tmp>/ijpf_prior_chunks/<hash of the settings>``): a
 rerun with the same settings resumes an interrupted run, and the two task
 spaces share one set of chunks (the second command only takes the
@@ -21,6 +37,7 @@ import json
 import pathlib
 import time
 
+from ijpf_drake.core.prior import PRIOR_STATISTICS
 from ijpf_drake.prior_sampling.quasi_static import CONTACT_MODELS, QuasiStaticConfig
 from ijpf_drake.prior_sampling.runner import (
     DERIVATIVES,
@@ -75,7 +92,8 @@ def canonical_command(args: argparse.Namespace, task_space: str) -> str:
     return (f"ijpf prior sample --task-space {task_space} --samples {args.samples} "
             f"--seed {args.seed} --perturbation {args.perturbation!r} "
             f"--derivative {args.derivative} --contact-model {args.contact_model} "
-            f"--chunk-size {args.chunk_size}")
+            f"--chunk-size {args.chunk_size} --statistic {args.statistic} "
+            "--source quasi_static")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -87,14 +105,99 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", type=pathlib.Path, default=None,
                         help="chunk folder (default <tmp>/ijpf_prior_chunks/<settings hash>)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary")
+    parser.add_argument("--source", choices=SOURCES, default=SOURCES[0],
+                        help="contact_simulation (random grasps measured in the "
+                             "MultibodyPlant simulation, default) or quasi_static (the "
+                             "sampled quasi-static model)")
+    parser.add_argument("--grasps", type=int, default=300,
+                        help="contact_simulation: grasps to measure (default 300)")
+    parser.add_argument("--grasp-seed", type=int, default=1000,
+                        help="contact_simulation: seed of the grasp variety (default 1000)")
+    parser.add_argument("--measurements", type=pathlib.Path, default=None,
+                        help="contact_simulation: load the measurements from this .npz if it "
+                             "exists, else measure and write them there")
+    parser.add_argument("--statistic", choices=PRIOR_STATISTICS, default="robust",
+                        help="per-entry centre and spread of the samples: median and "
+                             "1.4826 MAD (robust, default) or mean and std (moments, the "
+                             "paper's; dominated by the pseudo-inverses of nearly singular "
+                             "Jacobians)")
     add_sampling_arguments(parser)
+
+
+SOURCES = ("contact_simulation", "quasi_static")
+"""Where ``ijpf prior sample`` gets its Jacobians (see the module doc)."""
+
+
+def default_measurements(args: argparse.Namespace) -> pathlib.Path:
+    """``<tmp>/ijpf_prior_chunks/contact_simulation_<grasps>_<seed>_<hash>.npz``; the
+    hash covers the hand's SDF, so that a changed hand is measured afresh."""
+    import hashlib
+    import tempfile
+
+    from ijpf_drake.sim.objects import MODELS_DIR
+
+    digest = hashlib.sha256((MODELS_DIR / "model_o" / "model_o.sdf").read_bytes())
+    for path in sorted((MODELS_DIR / "objects").glob("*.sdf")):
+        digest.update(path.read_bytes())
+    name = f"contact_simulation_{args.grasps}_{args.grasp_seed}_{digest.hexdigest()[:12]}.npz"
+    return pathlib.Path(tempfile.gettempdir()) / "ijpf_prior_chunks" / name
+
+
+def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path) -> int:
+    from ijpf_drake.prior_sampling.dynamic import DynamicSamplerConfig, random_grasps
+    from ijpf_drake.prior_sampling.validation import (
+        load_measurements,
+        measure_grasps,
+        prior_from_measurements,
+        save_measurements,
+    )
+
+    if isinstance(args.grasps, bool) or args.grasps < 2:
+        raise ValueError(f"--grasps must be an integer >= 2, got {args.grasps!r}")
+    path = args.measurements if args.measurements is not None else default_measurements(args)
+    config = DynamicSamplerConfig()
+    start = time.perf_counter()
+    if path.exists():
+        measurements = load_measurements(path)
+        if len(measurements) != args.grasps:
+            raise ValueError(f"{path} holds {len(measurements)!r} measurements, not the "
+                             f"{args.grasps!r} of --grasps; remove it or pass --measurements")
+        how = f"loaded {path}"
+    else:
+        measurements = measure_grasps(random_grasps(args.grasps, seed=args.grasp_seed),
+                                      config=config, workers=args.workers,
+                                      progress=not args.no_progress)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_measurements(path, measurements)
+        how = f"measured into {path}"
+    seconds = time.perf_counter() - start
+    command = (f"ijpf prior sample --task-space {args.task_space} --source contact_simulation "
+               f"--grasps {args.grasps} --grasp-seed {args.grasp_seed} "
+               f"--statistic {args.statistic}")
+    prior = prior_from_measurements(measurements, task_space=args.task_space, config=config,
+                                    seed=args.grasp_seed, statistic=args.statistic,
+                                    command=command)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    prior.save(out)
+    summary = {"out": str(out), "measurements": str(path), "task_space": args.task_space,
+               "source": "contact_simulation", "grasps": args.grasps,
+               "samples": prior.metadata.n_samples, "seconds": seconds,
+               "mean": prior.mean.tolist(), "std": prior.std.tolist()}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {out} ({prior!r}) from {prior.metadata.n_samples} of {args.grasps} "
+              f"grasps in {seconds:.1f} s; {how}")
+    return 0
 
 
 def run_cli(args: argparse.Namespace) -> int:
     """Samples (or resumes) and writes the prior."""
+    out = args.out if args.out is not None else default_output(args.task_space)
+    if args.source == "contact_simulation":
+        return _run_contact_simulation(args, out)
     config = config_from_args(args)
     workdir = args.workdir if args.workdir is not None else default_workdir(config)
-    out = args.out if args.out is not None else default_output(args.task_space)
     start = time.perf_counter()
     jacobians = sample_jacobians(config, workdir=workdir, workers=args.workers,
                                  progress=not args.no_progress)
@@ -102,6 +205,7 @@ def run_cli(args: argparse.Namespace) -> int:
     counts = acceptance_counts(config, workdir=workdir)
     prior = build_prior(jacobians, config=config, task_space=args.task_space,
                         command=canonical_command(args, args.task_space),
+                        statistic=args.statistic,
                         extra={"candidates": counts["candidates"],
                                "rejected_derivative": counts["rejected_derivative"]})
     out.parent.mkdir(parents=True, exist_ok=True)

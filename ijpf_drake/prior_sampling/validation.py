@@ -80,8 +80,7 @@ def score_prior(prior: InverseJacobianPrior, measurements: list[DynamicMeasureme
     Raises:
         ValueError: no measurement closed and held its object.
     """
-    usable = [m for m in measurements if m.closed and m.held
-              and np.isfinite(m.jacobian).all()]
+    usable = usable_measurements(measurements)
     if not usable:
         raise ValueError(
             f"none of the {len(measurements)!r} measured grasps closed and held its object")
@@ -111,6 +110,53 @@ def score_prior(prior: InverseJacobianPrior, measurements: list[DynamicMeasureme
         "median_relative_error": float(np.median(errors)),
         "per_object": per_object,
     }
+
+
+def usable_measurements(measurements: list[DynamicMeasurement]) -> list[DynamicMeasurement]:
+    """The measurements whose grasp closed, held its object and gave a finite Jacobian."""
+    return [m for m in measurements
+            if m.closed and m.held and np.isfinite(m.jacobian).all()]
+
+
+def prior_from_measurements(measurements: list[DynamicMeasurement], *, task_space: str,
+                            config: DynamicSamplerConfig, seed: int,
+                            statistic: str = "robust", command: str = "",
+                            extra: dict | None = None) -> InverseJacobianPrior:
+    """The prior of the ``pinv`` of measured contact-simulation Jacobians.
+
+    Only :func:`usable_measurements` count; ``metadata.extra`` records how many
+    grasps were measured and kept, per object, and the sampler settings.
+
+    Raises:
+        ValueError: fewer than two usable measurements.
+    """
+    from ijpf_drake.core.prior import PriorMetadata
+    from ijpf_drake.prior_sampling.runner import UNITS
+
+    usable = usable_measurements(measurements)
+    if len(usable) < 2:
+        raise ValueError(
+            f"a prior needs at least 2 grasps that closed and held their object; "
+            f"{len(usable)!r} of the {len(measurements)!r} measured did")
+    samples = np.stack([m.inverse(task_space) for m in usable])
+    objects: dict[str, int] = {}
+    for measurement in usable:
+        objects[measurement.grasp.object_name] = objects.get(measurement.grasp.object_name, 0) + 1
+    method = (f"ijpf_drake.prior_sampling: central differences of +/-{config.perturbation!r} "
+              f"rad per motor in the MultibodyPlant contact simulation of random grasps "
+              f"(random_grasps seed {seed!r}); J+ = pinv(J); per-entry {statistic} statistic")
+    if command:
+        method += f"; command: {command}"
+    metadata = PriorMetadata(
+        hand="yale_model_o", task_space=task_space, units=UNITS[task_space],
+        n_samples=len(usable), perturbation_rad=config.perturbation, method=method,
+        extra={"source": "contact_simulation", "grasps_measured": len(measurements),
+               "grasps_per_object": objects, "seed": seed,
+               "sampler": {"perturbation": config.perturbation,
+                           "settle_time": config.settle_time,
+                           "exploration_settle_time": config.exploration_settle_time},
+               **(extra or {})})
+    return InverseJacobianPrior.from_samples(samples, metadata=metadata, statistic=statistic)
 
 
 def save_measurements(path, measurements: list[DynamicMeasurement]) -> None:

@@ -124,32 +124,50 @@ def _finger_yaw(direction) -> float:
     return math.atan2(direction[0], -direction[1])
 
 
-def _swivel_joint(hand: HandParameters, name: str) -> str:
-    """The finger base's swivel: fixed for the thumb; for the two swivelling
-    fingers a revolute joint about the palm normal held at the abduction angle
-    (its zero) by the abduction servo, modelled as a stiff bilateral
-    ``drake:tendon_constraint`` on the joint angle (an implicit spring)."""
-    if name == "thumb":
-        return (f'<joint name="{name}_swivel" type="fixed"><parent>palm</parent>'
-                f"<child>{name}_base</child></joint>")
-    limit = hand.abduction_play
+def _held_revolute(name: str, parent: str, child: str, axis: str, *, stiffness: float,
+                   damping: float, play: float) -> str:
+    """A revolute joint held at its zero by a bilateral ``drake:tendon_constraint``
+    on its angle (an implicit spring of ``stiffness`` N m/rad, stable at any
+    step), free within ``+/- play`` rad."""
     return (
-        f'<joint name="{name}_swivel" type="revolute"><parent>palm</parent>'
-        f"<child>{name}_base</child><axis><xyz>0 0 1</xyz>"
-        f"<limit><lower>{_f(-limit)}</lower><upper>{_f(limit)}</upper><effort>0</effort>"
-        f"</limit><dynamics><damping>{_f(hand.abduction_damping)}</damping></dynamics>"
+        f'<joint name="{name}" type="revolute"><parent>{parent}</parent>'
+        f"<child>{child}</child><axis><xyz>{axis}</xyz>"
+        f"<limit><lower>{_f(-play)}</lower><upper>{_f(play)}</upper><effort>0</effort>"
+        f"</limit><dynamics><damping>{_f(damping)}</damping></dynamics>"
         "</axis></joint>\n"
         "<drake:tendon_constraint>"
-        f'<drake:tendon_constraint_joint name="{name}_swivel" a="1"/>'
+        f'<drake:tendon_constraint_joint name="{name}" a="1"/>'
         "<drake:tendon_constraint_offset>0</drake:tendon_constraint_offset>"
         "<drake:tendon_constraint_lower_limit>0</drake:tendon_constraint_lower_limit>"
         "<drake:tendon_constraint_upper_limit>0</drake:tendon_constraint_upper_limit>"
-        f"<drake:tendon_constraint_stiffness>{_f(hand.abduction_stiffness)}"
+        f"<drake:tendon_constraint_stiffness>{_f(stiffness)}"
         "</drake:tendon_constraint_stiffness>"
-        f"<drake:tendon_constraint_damping>{_f(hand.abduction_damping)}"
+        f"<drake:tendon_constraint_damping>{_f(damping)}"
         "</drake:tendon_constraint_damping>"
         "</drake:tendon_constraint>"
     )
+
+
+def _swivel_joint(hand: HandParameters, name: str) -> str:
+    """The finger base's swivel: fixed for the thumb; for the two swivelling
+    fingers a revolute joint about the palm normal held at the abduction angle
+    (its zero) by the abduction servo (:func:`_held_revolute`)."""
+    if name == "thumb":
+        return (f'<joint name="{name}_swivel" type="fixed"><parent>palm</parent>'
+                f"<child>{name}_base</child></joint>")
+    return _held_revolute(f"{name}_swivel", "palm", f"{name}_base", "0 0 1",
+                          stiffness=hand.abduction_stiffness,
+                          damping=hand.abduction_damping, play=hand.abduction_play)
+
+
+def _lateral_joint(hand: HandParameters, name: str) -> str:
+    """The finger's sideways compliance: a revolute joint at the proximal
+    pivot about the finger's closing direction (``y`` of the finger frame), so
+    that the straight finger's tip yields across its flexion plane
+    (:func:`_held_revolute`, :attr:`HandParameters.lateral_stiffness`)."""
+    return _held_revolute(f"{name}_lateral_joint", f"{name}_base", f"{name}_lateral", "0 1 0",
+                          stiffness=hand.lateral_stiffness, damping=hand.lateral_damping,
+                          play=hand.lateral_play)
 
 
 def GenerateHandSdf(hand: HandParameters = MODEL_O) -> str:
@@ -206,6 +224,10 @@ def GenerateHandSdf(hand: HandParameters = MODEL_O) -> str:
             f"{_cylinder(0.011, finger.pivot_height)}{_material((0.3, 0.3, 0.3, 1.0))}</visual>",
             "</link>",
             _swivel_joint(hand, name),
+            f'<link name="{name}_lateral">{_pose((0, 0, 0), relative_to=f"{name}_base")}',
+            _inertial(0.005, (1e-7, 1e-7, 1e-7)),
+            "</link>",
+            _lateral_joint(hand, name),
             f'<link name="{name}_proximal">{_pose((0, 0, 0), relative_to=f"{name}_base")}',
             _inertial(finger.proximal_mass,
                       _box_inertia(finger.proximal_mass, proximal_size), proximal_centre),
@@ -230,7 +252,7 @@ def GenerateHandSdf(hand: HandParameters = MODEL_O) -> str:
             "</link>",
         ]
         for joint, parent, child, lower, upper, k, ref, damping in (
-            ("proximal", f"{name}_base", f"{name}_proximal", joints.proximal_lower,
+            ("proximal", f"{name}_lateral", f"{name}_proximal", joints.proximal_lower,
              joints.proximal_upper, joints.proximal_stiffness,
              joints.proximal_spring_reference, joints.proximal_damping),
             ("distal", f"{name}_proximal", f"{name}_distal", joints.distal_lower,

@@ -169,7 +169,7 @@ class ContactParameters:
         link_friction: bare printed finger links and palm (assumed: 0.4).
     """
 
-    pad_hydroelastic_modulus: float = 3.0e5
+    pad_hydroelastic_modulus: float = 1.0e6
     pad_hunt_crossley_dissipation: float = 5.0
     pad_mesh_resolution: float = 0.008
     object_mesh_resolution: float = 0.003
@@ -223,6 +223,17 @@ class HandParameters:
         abduction_damping: swivel damping (assumed: 0.01 N m s/rad).
         abduction_play: swivel range about the abduction angle (assumed:
             +/-0.2 rad, never reached in a grasp).
+        lateral_stiffness: how stiffly each finger resists bending across
+            its flexion plane, as a rotational spring at the proximal pivot
+            about the closing direction (assumed: 3 N m/rad, about 250 N/m at
+            the fingertip: the printed links' pin joints have play and the
+            soft pads shear). This compliance matters: without it the thumb
+            is rigid along its joint axes and the two swivelling fingers can
+            only move their tips along their closing directions, so that a
+            move of the object across the thumb (x) is locked by stiction.
+        lateral_damping: (assumed: 0.01 N m s/rad).
+        lateral_play: range of that bending (assumed: +/-0.2 rad, never
+            reached in a grasp).
         spool_offset: where the motor spools sit, behind the palm (assumed).
     """
 
@@ -235,6 +246,9 @@ class HandParameters:
     abduction_stiffness: float = 2.0
     abduction_damping: float = 0.01
     abduction_play: float = 0.2
+    lateral_stiffness: float = 3.0
+    lateral_damping: float = 0.01
+    lateral_play: float = 0.2
     spool_offset: float = -0.030
     finger: FingerGeometry = FingerGeometry()
     joints: JointParameters = JointParameters()

@@ -32,6 +32,18 @@ def test_square_corners_are_kept_and_plane_and_offset_apply():
     np.testing.assert_allclose(square[:, 1], 0.001)
 
 
+@pytest.mark.parametrize("name", ["letter_I", "letter_C", "square", "heart_big", "star"])
+def test_centre_anchor_centres_the_bounding_box_on_the_offset(name):
+    start = make_path(name, size=0.006, spacing=0.001)
+    centred = make_path(name, size=0.006, spacing=0.001, anchor="centre", offset=(0.001, 0, 0))
+    # The same path, shifted: its bounding box is centred on the offset.
+    np.testing.assert_allclose(np.diff(centred, axis=0), np.diff(start, axis=0), atol=1e-15)
+    box_centre = 0.5 * (centred.min(axis=0) + centred.max(axis=0))
+    np.testing.assert_allclose(box_centre, [0.001, 0.0, 0.0], atol=1e-15)
+    assert np.max(np.abs(centred - [0.001, 0.0, 0.0]), axis=0)[:2] == pytest.approx(
+        0.5 * np.ptp(start, axis=0)[:2])
+
+
 def test_resample_keeps_endpoints():
     points = resample_polyline([[0, 0], [1, 0]], 0.3)
     np.testing.assert_allclose(points[[0, -1]], [[0, 0], [1, 0]])
@@ -49,6 +61,7 @@ def test_words_advance_left_to_right():
     (lambda: make_path("square", spacing=0), "spacing"),
     (lambda: make_path("square", plane="xw"), "plane"),
     (lambda: make_path("square", offset=(0, 0)), "offset"),
+    (lambda: make_path("square", anchor="middle"), r"unknown anchor 'middle'.*'start', 'centre'"),
     (lambda: make_path("text:I?"), "glyph"),
     (lambda: make_path("text: "), "non-empty"),
 ])

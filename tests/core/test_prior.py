@@ -172,6 +172,25 @@ def test_from_samples():
     assert prior.metadata.hand == "yale_model_o"
 
 
+def test_from_samples_robust_ignores_heavy_tails():
+    rng = np.random.default_rng(6)
+    samples = rng.normal(loc=2.0, scale=3.0, size=(20_000, 3, 3))
+    # One sample in a hundred is a pseudo-inverse of a nearly singular Jacobian.
+    outliers = rng.random(samples.shape[0]) < 0.01
+    samples[outliers] *= 1e6
+    robust = InverseJacobianPrior.from_samples(samples, metadata=make_metadata("position"),
+                                               statistic="robust")
+    np.testing.assert_allclose(robust.mean, 2.0, atol=0.15)
+    np.testing.assert_allclose(robust.std, 3.0, rtol=0.06)
+    assert robust.metadata.extra["statistic"] == "robust"
+    moments = InverseJacobianPrior.from_samples(samples, metadata=make_metadata("position"))
+    assert np.all(moments.std > 1e4)
+    assert moments.metadata.extra["statistic"] == "moments"
+    with pytest.raises(ValueError, match=r"unknown statistic 'mode'.*'moments', 'robust'"):
+        InverseJacobianPrior.from_samples(samples, metadata=make_metadata("position"),
+                                          statistic="mode")
+
+
 @pytest.mark.parametrize(
     ("samples", "message"),
     [

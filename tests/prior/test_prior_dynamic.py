@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import numpy as np
 import pytest
 
+from ijpf_drake.cli import main
 from ijpf_drake.core.prior import InverseJacobianPrior
 from ijpf_drake.prior_sampling.dynamic import (
     DynamicGrasp,
@@ -13,7 +17,12 @@ from ijpf_drake.prior_sampling.dynamic import (
     random_grasps,
 )
 from ijpf_drake.prior_sampling.sample_cli import default_output
-from ijpf_drake.prior_sampling.validation import score_prior
+from ijpf_drake.prior_sampling.validation import (
+    load_measurements,
+    prior_from_measurements,
+    save_measurements,
+    score_prior,
+)
 
 
 def test_measured_inverse_jacobian_is_covered_by_the_shipped_prior():
@@ -55,3 +64,40 @@ def test_bad_dynamic_sampler_configuration_is_rejected():
         DynamicSamplerConfig(perturbation=0.0)
     with pytest.raises(ValueError, match="settle_time"):
         DynamicSamplerConfig(settle_time=-1.0)
+
+
+def test_prior_sample_from_the_contact_simulation(tmp_path, capsys):
+    measurements = tmp_path / "grasps.npz"
+    out = tmp_path / "prior.npz"
+    arguments = ["prior", "sample", "--source", "contact_simulation", "--grasps", "2",
+                 "--grasp-seed", "7", "--measurements", str(measurements), "--workers", "1",
+                 "--no-progress", "--json"]
+    assert main(arguments + ["--out", str(out)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["samples"] == 2 and summary["source"] == "contact_simulation"
+    prior = InverseJacobianPrior.load(out, n_motors=3, n_task=3)
+    assert prior.metadata.extra["source"] == "contact_simulation"
+    assert prior.metadata.extra["grasps_measured"] == 2
+    assert "--grasps 2 --grasp-seed 7" in prior.metadata.method
+    saved = load_measurements(measurements)
+    truths = np.stack([m.inverse("position") for m in saved])
+    np.testing.assert_allclose(prior.mean, np.median(truths, axis=0))
+    # The pose prior reuses the measurements (no second simulation).
+    pose_out = tmp_path / "pose.npz"
+    assert main(arguments + ["--out", str(pose_out), "--task-space", "pose"]) == 0
+    assert json.loads(capsys.readouterr().out)["seconds"] < 5.0
+    assert InverseJacobianPrior.load(pose_out, n_motors=3, n_task=6).metadata.n_samples == 2
+    # A measurement file of another size is refused, not silently reused.
+    with pytest.raises(ValueError, match="holds 2 measurements, not the 3 of --grasps"):
+        main(arguments[:5] + ["3"] + arguments[6:] + ["--out", str(out)])
+
+
+def test_prior_from_measurements_needs_two_usable_grasps(tmp_path):
+    measurement = measure_dynamic_jacobian(DynamicGrasp(object_name="green_cube"),
+                                           config=DynamicSamplerConfig())
+    dropped = dataclasses.replace(measurement, held=False)
+    path = tmp_path / "m.npz"
+    save_measurements(path, [measurement, dropped])
+    with pytest.raises(ValueError, match="at least 2 grasps that closed and held.*1 of the 2"):
+        prior_from_measurements(load_measurements(path), task_space="position",
+                                config=DynamicSamplerConfig(), seed=0)

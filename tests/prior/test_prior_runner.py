@@ -47,7 +47,7 @@ def test_small_run_gives_a_valid_prior_that_loads(reference, tmp_path):
         assert loaded.metadata.hand == "yale_model_o"
         assert "command: test" in loaded.metadata.method
         samples = inverse_jacobians(reference, task_space=task_space)
-        np.testing.assert_allclose(loaded.mean, samples.mean(axis=0))
+        np.testing.assert_allclose(loaded.mean, np.median(samples, axis=0))  # robust default
         # J+ is a left inverse of J: J+ J = I for each sample.
         product = samples @ reference[:, :d]
         np.testing.assert_allclose(product, np.broadcast_to(np.eye(3), product.shape),
@@ -118,7 +118,8 @@ def test_bad_configuration_is_rejected(field, value, match):
 
 def test_prior_sample_command(tmp_path, capsys):
     out = tmp_path / "prior.npz"
-    code = main(["prior", "sample", "--task-space", "pose", "--samples", "200", "--seed", "3",
+    code = main(["prior", "sample", "--source", "quasi_static", "--task-space", "pose",
+                 "--samples", "200", "--seed", "3",
                  "--out", str(out), "--workdir", str(tmp_path / "chunks"), "--workers", "1",
                  "--chunk-size", "100", "--derivative", "implicit", "--no-progress", "--json"])
     assert code == 0
@@ -127,11 +128,14 @@ def test_prior_sample_command(tmp_path, capsys):
     prior = InverseJacobianPrior.load(out, n_motors=3, n_task=6)
     assert "ijpf prior sample --task-space pose --samples 200 --seed 3" in prior.metadata.method
     assert prior.metadata.extra["config"]["derivative"] == "implicit"
+    assert prior.metadata.extra["statistic"] == "robust"
+    assert "--statistic robust --source quasi_static" in prior.metadata.method
 
 
 def test_prior_sample_command_rejects_one_sample(tmp_path):
     with pytest.raises(ValueError, match="n_samples"):
-        main(["prior", "sample", "--samples", "1", "--out", str(tmp_path / "p.npz"),
+        main(["prior", "sample", "--source", "quasi_static", "--samples", "1",
+              "--out", str(tmp_path / "p.npz"),
               "--workdir", str(tmp_path), "--no-progress"])
 
 

@@ -57,13 +57,18 @@ def test_hand_parses_with_three_motors_three_tendons_and_springs():
         actuator = plant.get_joint_actuator(index)
         assert actuator.effort_limit() == pytest.approx(MODEL_O.motor.stall_torque)
         assert actuator.has_controller()
-    # The tendons, and the held swivels of the right and left fingers.
-    assert plant.num_constraints() == len(FINGER_NAMES) + 2
+    # The tendons, the held swivels of the right and left fingers and the
+    # sideways compliance of every finger.
+    assert plant.num_constraints() == 2 * len(FINGER_NAMES) + 2
     assert plant.num_force_elements() == 1 + 2 * len(FINGER_NAMES)  # gravity + springs
     for name in ("right", "left"):
         swivel = plant.GetJointByName(f"{name}_swivel", hand)
         assert swivel.num_velocities() == 1
     assert plant.GetJointByName("thumb_swivel", hand).num_velocities() == 0
+    for name in FINGER_NAMES:
+        lateral = plant.GetJointByName(f"{name}_lateral_joint", hand)
+        assert lateral.num_velocities() == 1
+        assert lateral.child_body().name() == f"{name}_lateral"
     joint = plant.GetJointByName("thumb_proximal_joint", hand)
     assert joint.position_lower_limits()[0] == pytest.approx(MODEL_O.joints.proximal_lower)
     assert joint.position_upper_limits()[0] == pytest.approx(MODEL_O.joints.proximal_upper)
