@@ -1,7 +1,6 @@
 # Named simulation scenarios of the Model O writing with a grasped object.
-# Letters and shapes are 6 mm (the paper does not give its letter sizes; its
-# Fig. 5 paths are 5.4 and 12.1 mm): the simulated grasp keeps its fingers
-# taut within about +/-3 mm of where it settles.
+# Letters and shapes are 10 mm (the paper does not give its letter sizes; its
+# Fig. 5 paths are 5.4 and 12.1 mm), centred on where the POM settles.
 # Run one with:  ijpf run diagrams/simulation.yaml --scenario NAME --out out/NAME
 # (the first scenario is the default). The schema is ijpf_drake/scenario.py:
 # keys left out keep their defaults there. Units: m, rad, s.
@@ -12,46 +11,46 @@ write_I_cuboid_truth:
   random_seed: 1
   simulation: {object_name: white_cuboid}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
-  path: {name: letter_I, size: 0.006}
+  path: {name: letter_I, size: 0.01}
 
 # The same through the rendered palm camera and AprilTag detection (slower).
 write_I_cuboid_camera:
   random_seed: 1
   simulation: {object_name: white_cuboid}
   pom: !CameraPom {period: 0.0333333}
-  path: {name: letter_I, size: 0.006}
+  path: {name: letter_I, size: 0.01}
 
-# The blue oval traces a 6 mm square.
+# The blue oval traces a 10 mm square.
 square_oval_truth:
   random_seed: 2
   simulation: {object_name: blue_oval}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
-  path: {name: square, size: 0.006}
+  path: {name: square, size: 0.01}
 
 # "ICRA" as in the paper's Fig. 4: one letter per object.
 write_ICRA_I_cylinder_truth:
   random_seed: 11
   simulation: {object_name: yellow_cylinder}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
-  path: {name: letter_I, size: 0.006}
+  path: {name: letter_I, size: 0.01}
 
 write_ICRA_C_oval_truth:
   random_seed: 12
   simulation: {object_name: blue_oval}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
-  path: {name: letter_C, size: 0.006}
+  path: {name: letter_C, size: 0.01}
 
 write_ICRA_R_hexagon_truth:
   random_seed: 13
   simulation: {object_name: red_hexagon}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
-  path: {name: letter_R, size: 0.006}
+  path: {name: letter_R, size: 0.01}
 
 write_ICRA_A_cuboid_truth:
   random_seed: 14
   simulation: {object_name: white_cuboid}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
-  path: {name: letter_A, size: 0.006}
+  path: {name: letter_A, size: 0.01}
 
 # The shapes of the paper's Fig. 5.
 heart_small_prism_truth:
@@ -70,10 +69,10 @@ star_pear_truth:
   random_seed: 23
   simulation: {object_name: yellow_pear}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
-  path: {name: star, size: 0.006}
+  path: {name: star, size: 0.01}
 
 brush_pattern_truth:
   random_seed: 24
   simulation: {object_name: brush}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
-  path: {name: brush, size: 0.006}
+  path: {name: brush, size: 0.01}

@@ -170,7 +170,8 @@ def ApplyControllerConfig(scenario: Scenario, builder: DiagramBuilder, station: 
         waypoints=waypoints, task_space=scenario.task_space,
         n_motors=len(station.motor_lower), motor_lower=station.motor_lower,
         motor_upper=station.motor_upper, tolerance=config.tolerance, max_step=config.max_step,
-        period=config.period, max_steps_per_waypoint=config.max_steps_per_waypoint))
+        period=config.period, max_steps_per_waypoint=config.max_steps_per_waypoint,
+        max_error=config.max_error))
 
 
 def ConnectIdentificationAndControl(builder, *, pom, self_id, controller, measured_port,

@@ -210,7 +210,10 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
         return [float(v) * 1e3 for v in np.atleast_1d(values)]
 
     return {
-        "scenario_object": handles.scenario.simulation.object_name,
+        "station": handles.scenario.station,
+        # The simulated object; on the real hand the object is whatever it holds.
+        "scenario_object": (handles.scenario.simulation.object_name
+                            if handles.scenario.station == "simulation" else None),
         "path": handles.scenario.path.name,
         "random_seed": handles.scenario.random_seed,
         "converged": bool(converged),
@@ -224,6 +227,7 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
         "control_steps": len(control.steps),
         "saturated_steps": int(sum(step.saturated for step in control.steps)),
         "clipped_goals": int(control.clipped_goals),
+        "fault": control.fault,
         "waypoint_error_mm_mean": mm(waypoint_mean)[0],
         "waypoint_error_mm_std": mm(waypoint_std)[0],
         "step_error_mm_mean": mm(step_mean) if step_error.size else [float("nan")] * 3,
@@ -280,7 +284,7 @@ def write_outputs(handles: HandDiagram, context, summary: dict, out: Path) -> No
         "units": handles.prior.metadata.units}, indent=2))
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_path(handles, context, out / "path.png", title=(
-        f"{summary['scenario_object']}: {summary['path']} (goal red, POM green)"))
+        f"{summary['scenario_object'] or 'hand'}: {summary['path']} (goal red, POM green)"))
 
 
 def plot_path(handles: HandDiagram, context, filename: Path, *, title: str = "") -> None:

@@ -8,7 +8,7 @@ scenarios as top-level keys::
       random_seed: 1
       simulation: {object_name: white_cuboid}
       pom: !GroundTruthPom {position_noise: 5.0e-5}
-      path: {name: letter_I, size: 0.006}
+      path: {name: letter_I, size: 0.01}
 
 Load one with :func:`LoadScenario` (``scenario_text`` merges YAML overrides on
 top, as Drake's hardware_sim example does)::
@@ -84,13 +84,16 @@ class ControllerConfig:
 
     ``tolerance`` is the waypoint radius (m): 0.3 mm by default, tighter than
     the paper's 1 mm, which the simulated hand reaches in a few steps;
-    ``max_step`` the largest motor move of one step (rad).
+    ``max_step`` the largest motor move of one step (rad); ``max_error`` the
+    distance (m) from the current waypoint beyond which control stops with a
+    fault and holds the motors (an object that slipped or dropped).
     """
 
     tolerance: float = 3e-4
     max_step: float = 0.05
     period: float = 0.3
     max_steps_per_waypoint: int = 30
+    max_error: float = 0.02
 
 
 @dataclasses.dataclass
@@ -120,7 +123,7 @@ class PathConfig:
     """The path written by the POM (``core/paths.py``)."""
 
     name: str = "letter_I"
-    size: float = 0.006
+    size: float = 0.01
     spacing: float = 0.002
     plane: str = "xy"
     offset: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -161,7 +164,7 @@ class Scenario:
         default_factory=lambda: SimulatorConfig(target_realtime_rate=0.0,
                                                 publish_every_time_step=False))
     # Longest simulated time of a run (s); the run also stops when the path is done.
-    duration: float = 60.0
+    duration: float = 150.0
 
 
 def LoadScenario(*, filename: "str | os.PathLike | None" = None,

@@ -70,14 +70,19 @@ def test_unknown_scenario_name_and_yaml_errors_are_clear(tmp_path):
 
 
 # The main job (README's first command) runs in the default suite (about 20 s);
-# the square (about 45 s) with `pytest -m slow tests/test_diagram.py`.
+# the square and the letter through the rendered camera and AprilTag detection
+# with `pytest -m slow tests/test_diagram.py`.
 @pytest.mark.parametrize("name", [
-    "write_I_cuboid_truth", pytest.param("square_oval_truth", marks=pytest.mark.slow)])
+    "write_I_cuboid_truth",
+    pytest.param("square_oval_truth", marks=pytest.mark.slow),
+    pytest.param("write_I_cuboid_camera", marks=pytest.mark.slow)])
 def test_end_to_end_identifies_and_writes(name, tmp_path):
     scenario = LoadScenario(filename=SIMULATION, scenario_name=name)
     result = run(scenario=scenario, out_dir=tmp_path, progress=False)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary == json.loads(json.dumps(result.summary))
+    assert summary["station"] == "simulation"
+    assert summary["scenario_object"] == scenario.simulation.object_name
     assert summary["converged"]
     assert 3 <= summary["iterations"] <= 20
     assert summary["waypoints_reached"] == summary["waypoints_total"] > 5

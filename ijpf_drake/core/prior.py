@@ -47,11 +47,13 @@ from ijpf_drake.core.pose import TASK_SPACE_DIMENSIONS, task_space_dimension
 
 FORMAT_VERSION = 1
 
-PRIOR_STATISTICS = ("moments", "robust")
+PRIOR_STATISTICS = ("moments", "robust", "central90")
 """How :meth:`InverseJacobianPrior.from_samples` summarises samples."""
 
 #: The median absolute deviation of a normal distribution is 0.6745 sigma.
 _MAD_TO_STD = 1.4826
+#: The 95th percentile of the standard normal distribution.
+_Z95 = 1.6448536269514722
 """Version of the ``.npz`` layout written by :meth:`InverseJacobianPrior.save`."""
 
 _REQUIRED_KEYS = ("mean", "std", "metadata", "format_version")
@@ -297,11 +299,16 @@ class InverseJacobianPrior:
         """Per-entry centre and spread of ``(n, m, d)`` samples.
 
         ``statistic`` is one of :data:`PRIOR_STATISTICS`: ``"moments"`` (mean
-        and ``ddof=1`` standard deviation, the paper's) or ``"robust"``
-        (median and ``1.4826`` times the median absolute deviation, which equal
-        the mean and std of a normal distribution but ignore the heavy tails
-        that the pseudo-inverses of nearly singular Jacobians put into the
-        moments). ``metadata.n_samples`` is replaced by ``n`` (the count
+        and ``ddof=1`` standard deviation, the paper's); ``"robust"`` (median
+        and ``1.4826`` times the median absolute deviation, which equal the
+        mean and std of a normal distribution but ignore the heavy tails that
+        the pseudo-inverses of nearly singular Jacobians put into the
+        moments); or ``"central90"`` (median, and the half-width of the
+        central 90 % interval over 1.6449, the std of the normal distribution
+        with that interval: it ignores the outer 10 % of the samples but, unlike
+        the MAD, widens the spread towards a minority group of samples, e.g.
+        one object of eight whose entry differs from the others', to within
+        about 3 std). ``metadata.n_samples`` is replaced by ``n`` (the count
         actually used) and ``metadata.extra["statistic"]`` records the choice.
 
         Raises:
@@ -334,6 +341,10 @@ class InverseJacobianPrior:
         if statistic == "robust":
             centre = np.median(array, axis=0)
             spread = _MAD_TO_STD * np.median(np.abs(array - centre), axis=0)
+        elif statistic == "central90":
+            centre = np.median(array, axis=0)
+            low, high = np.percentile(array, [5.0, 95.0], axis=0)
+            spread = (high - low) / (2.0 * _Z95)
         else:
             centre = array.mean(axis=0)
             spread = array.std(axis=0, ddof=1)

@@ -274,7 +274,8 @@ def format_tables(stats: dict, *, command: str, seeds: Sequence[int],
         f"Command: `{command}`",
         "",
         f"Seeds: {', '.join(str(s) for s in seeds)}; {stats['completed']} of {stats['runs']} "
-        "runs wrote their whole path (every waypoint within the 1 mm tolerance).",
+        "runs wrote their whole path (every waypoint within the controller's tolerance, "
+        "0.3 mm by default; the paper's was 1 mm).",
         "",
         "## Table II: per-step absolute position error (mm, mean ± std)",
         "",
@@ -297,8 +298,9 @@ def format_tables(stats: dict, *, command: str, seeds: Sequence[int],
          "Z ours", "Z paper"], rows))
     icra = stats["icra"]
     lines += ["", "## Waypoint L2 error (mm, mean ± std; Section IV-D)", "",
-              "Over the waypoints reached (a waypoint counts as reached within 1 mm, so "
-              "read the error with the reached / total column).", ""]
+              "Over the waypoints reached (a waypoint counts as reached within the "
+              "controller's tolerance, so read the error with the reached / total column).",
+              ""]
     rows = []
     if icra["runs"]:
         rows.append([f"\"ICRA\" letters ({', '.join(icra['paths'])})", icra["runs"],

@@ -52,11 +52,12 @@ Model O simulator; every hand number is read from the plant by
   ``k_r`` as the stiffness where the priors covered the measured inverse
   Jacobians of 24 calibration grasps (``random_grasps(24, seed=1000)``,
   disjoint from the validation seed 0) within 2 std for at least 90 % of the
-  entries in both task spaces (the grid was run before the joint springs
-  were retuned to 0.4 / 0.64 N m/rad; ``ijpf prior validate`` on 200 grasps
-  with the retuned hand gives 99.9 % / 97.2 % coverage, position / pose).
-  The finger swivels (compliant abduction in the SDF) are held at their
-  nominal angle here.
+  entries in both task spaces (the grid was run on an earlier, stiffer
+  simulated hand). The finger swivels and the fingers' sideways compliance
+  (compliant joints in the SDF) are held at their nominal angle here, so
+  this model is stiffer than the simulated hand of today: the shipped priors
+  come from the contact simulation instead (``ijpf prior sample --source
+  contact_simulation``, ``models/priors/README.md``).
 
 Sampling (:func:`sample_systems`): every joint angle uniform in its range
 (with probability ``stop_probability`` exactly on its lower stop, with a

@@ -38,6 +38,7 @@ import pathlib
 import time
 
 from ijpf_drake.core.prior import PRIOR_STATISTICS
+from ijpf_drake.prior_sampling.dynamic import DynamicSamplerConfig
 from ijpf_drake.prior_sampling.quasi_static import CONTACT_MODELS, QuasiStaticConfig
 from ijpf_drake.prior_sampling.runner import (
     DERIVATIVES,
@@ -130,21 +131,22 @@ SOURCES = ("contact_simulation", "quasi_static")
 
 def default_measurements(args: argparse.Namespace) -> pathlib.Path:
     """``<tmp>/ijpf_prior_chunks/contact_simulation_<grasps>_<seed>_<hash>.npz``; the
-    hash covers the hand's SDF, so that a changed hand is measured afresh."""
+    hash covers every hand, object and grasp parameter (and so the model files,
+    which are generated from them), so that a changed hand is measured afresh."""
     import hashlib
     import tempfile
 
-    from ijpf_drake.sim.objects import MODELS_DIR
+    from ijpf_drake.sim import HandSimulationConfig
+    from ijpf_drake.sim.model_o_parameters import MODEL_O, OBJECTS
 
-    digest = hashlib.sha256((MODELS_DIR / "model_o" / "model_o.sdf").read_bytes())
-    for path in sorted((MODELS_DIR / "objects").glob("*.sdf")):
-        digest.update(path.read_bytes())
-    name = f"contact_simulation_{args.grasps}_{args.grasp_seed}_{digest.hexdigest()[:12]}.npz"
+    text = repr((MODEL_O, OBJECTS, HandSimulationConfig(), DynamicSamplerConfig()))
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    name = f"contact_simulation_{args.grasps}_{args.grasp_seed}_{digest}.npz"
     return pathlib.Path(tempfile.gettempdir()) / "ijpf_prior_chunks" / name
 
 
 def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path) -> int:
-    from ijpf_drake.prior_sampling.dynamic import DynamicSamplerConfig, random_grasps
+    from ijpf_drake.prior_sampling.dynamic import random_grasps
     from ijpf_drake.prior_sampling.validation import (
         load_measurements,
         measure_grasps,

@@ -23,6 +23,9 @@ parallel to ``z`` by ``phi`` in opposite directions so that both curl inwards
 so each swivel is a revolute joint held at :attr:`HandParameters.abduction_rad`
 by a stiff implicit spring (the servo and its gear train,
 :attr:`HandParameters.abduction_stiffness`); the thumb does not swivel.
+Every finger (the thumb too) also bends sideways, across its flexion plane,
+about a compliant joint at its proximal pivot
+(:attr:`HandParameters.lateral_stiffness`).
 """
 
 from __future__ import annotations
@@ -334,7 +337,7 @@ OBJECTS: tuple[ObjectParameters, ...] = (
     ObjectParameters(
         name="yellow_cylinder", shape="cylinder", size=(0.025, 0.077), mass=0.070,
         color=(0.95, 0.80, 0.10, 1.0), tag_id=1, tag_size=0.016,
-        tag_face_z=-0.0385, grasp_height=0.0855, grasp_y=0.0),
+        tag_face_z=-0.0385, grasp_height=0.0855, grasp_y=0.006),
     ObjectParameters(
         name="blue_oval", shape="ellipse_prism", size=(0.0225, 0.016, 0.040), mass=0.025,
         color=(0.15, 0.30, 0.85, 1.0), tag_id=2, tag_size=0.016,

@@ -196,7 +196,7 @@ class HandSimulationConfig:
     camera_enabled: bool = True
     hand_height: float = 0.3
     palm_down: bool = True
-    grasp_tensions: list[float] = dataclasses.field(default_factory=lambda: [40.0, 40.0, 100.0])
+    grasp_tensions: list[float] = dataclasses.field(default_factory=lambda: [80.0, 80.0, 160.0])
     contact_tension: float = 3.0
     close_speed: float = 2.0
     close_timeout: float = 4.0

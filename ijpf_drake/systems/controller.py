@@ -9,6 +9,12 @@ motor goals. A waypoint counts as reached when, after at least one step
 towards it, the position error is below ``tolerance`` (1 mm in the paper); the
 controller then moves on to the next one and reports ``done`` after the last.
 
+A fault stops it: when the POM is farther than ``max_error`` from the current
+waypoint (the object slipped or was dropped, or the estimate drives it away),
+the controller holds its motor goals where they are, records the reason in
+:attr:`ControllerState.fault`, logs it, and reports ``done`` (the path is then
+not completed).
+
 Waypoints are offsets (m, camera frame) from the POM position at the moment
 control starts, so that a path is written around wherever the grasp settled.
 With the ``pose`` task space the orientation target is the orientation at
@@ -66,6 +72,7 @@ class ControllerState:
     steps_on_waypoint: int = 0
     next_step_time: float = 0.0
     clipped_goals: int = 0
+    fault: str | None = None  # why control stopped early (see max_error)
     steps: list = dataclasses.field(default_factory=list)
     waypoints: list = dataclasses.field(default_factory=list)
 
@@ -107,6 +114,8 @@ class InverseJacobianController(LeafSystem):
         period: time between control steps (s): one move and its settling.
         max_steps_per_waypoint: steps after which a waypoint is abandoned
             (logged; the run then reports it as not reached).
+        max_error: position error (m) beyond which control stops with a
+            fault and holds the goals (see the module doc); ``inf`` never.
     """
 
     def __init__(
@@ -121,6 +130,7 @@ class InverseJacobianController(LeafSystem):
         max_step: float = 0.03,
         period: float = 0.3,
         max_steps_per_waypoint: int = 30,
+        max_error: float = float("inf"),
     ):
         super().__init__()
         waypoints = np.asarray(waypoints, dtype=float)
@@ -138,6 +148,11 @@ class InverseJacobianController(LeafSystem):
         if int(max_steps_per_waypoint) < 1:
             raise ValueError(
                 f"max_steps_per_waypoint must be >= 1, got {max_steps_per_waypoint!r}")
+        if not (isinstance(max_error, (int, float, np.floating)) and max_error > tolerance):
+            raise ValueError(
+                f"max_error must be a number of metres larger than tolerance ({tolerance!r}), "
+                f"got {max_error!r}")
+        self._max_error = float(max_error)
         self._waypoints = waypoints.copy()
         self._tolerance = float(tolerance)
         self._max_step = float(max_step)
@@ -203,6 +218,14 @@ class InverseJacobianController(LeafSystem):
 
         position = pose[:3]
         error = self._target(state) - position
+        if np.linalg.norm(error) > self._max_error:
+            state.fault = (f"the POM is {1e3 * np.linalg.norm(error):.1f} mm from waypoint "
+                           f"{state.waypoint_index} (more than max_error "
+                           f"{1e3 * self._max_error:.1f} mm): object slipped or dropped, or a "
+                           "wrong inverse Jacobian; motor goals held")
+            _logger.warning("control stopped at t = %.2f s: %s", time, state.fault)
+            state.phase = Phase.DONE
+            return EventStatus.Succeeded()
         while state.steps_on_waypoint > 0 and np.linalg.norm(error) < self._tolerance:
             state.waypoints.append(WaypointResult(
                 time=time, waypoint_index=state.waypoint_index, error=error.copy(),

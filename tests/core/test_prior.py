@@ -186,9 +186,26 @@ def test_from_samples_robust_ignores_heavy_tails():
     moments = InverseJacobianPrior.from_samples(samples, metadata=make_metadata("position"))
     assert np.all(moments.std > 1e4)
     assert moments.metadata.extra["statistic"] == "moments"
+    central = InverseJacobianPrior.from_samples(samples, metadata=make_metadata("position"),
+                                                statistic="central90")
+    np.testing.assert_allclose(central.mean, robust.mean)
+    np.testing.assert_allclose(central.std, 3.0, rtol=0.06)
     with pytest.raises(ValueError, match=r"unknown statistic 'mode'.*'moments', 'robust'"):
         InverseJacobianPrior.from_samples(samples, metadata=make_metadata("position"),
                                           statistic="mode")
+
+
+def test_central90_keeps_a_minority_group_inside_the_spread():
+    rng = np.random.default_rng(7)
+    samples = rng.normal(loc=0.0, scale=1.0, size=(8_000, 3, 3))
+    # One object in eight has one entry far from the others'.
+    samples[:1_000, 2, 0] += 20.0
+    metadata = make_metadata("position")
+    robust = InverseJacobianPrior.from_samples(samples, metadata=metadata, statistic="robust")
+    central = InverseJacobianPrior.from_samples(samples, metadata=metadata, statistic="central90")
+    assert abs(20.0 - robust.mean[2, 0]) > 5 * robust.std[2, 0]
+    assert abs(20.0 - central.mean[2, 0]) < 3.5 * central.std[2, 0]
+    np.testing.assert_allclose(central.std[0], 1.0, rtol=0.1)
 
 
 @pytest.mark.parametrize(

@@ -153,3 +153,44 @@ def test_bad_configuration_is_rejected():
                                   motor_upper=UPPER)
     with pytest.raises(ValueError, match="hidden interval"):
         GroundTruthPomEstimator(hidden_intervals=[(1.0, 0.5)])
+
+
+def test_controller_stops_and_holds_when_the_pom_runs_away():
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    jacobian = np.diag([0.01, 0.012, 0.008])  # m/rad
+    builder = DiagramBuilder()
+    hand = builder.AddNamedSystem("hand", LinearHand(jacobian=jacobian, initial_motors=START))
+    pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
+        position_noise=0.0, rotation_noise=0.0, period=0.01, random_seed=0))
+    # A wrong-signed estimate: every step drives the POM away from the waypoint.
+    controller = builder.AddNamedSystem("controller", InverseJacobianController(
+        waypoints=np.array([[0.001, 0.0, 0.0], [0.002, 0.0, 0.0]]), motor_lower=LOWER,
+        motor_upper=UPPER, period=0.05, tolerance=2e-4, max_error=0.005))
+    builder.Connect(hand.GetOutputPort("pom.true_pose"), pom.GetInputPort("pom.true_pose"))
+    builder.Connect(pom.GetOutputPort("pom.pose"), controller.GetInputPort("pom.pose"))
+    builder.Connect(pom.GetOutputPort("pom.valid"), controller.GetInputPort("pom.valid"))
+    for name, value in (("ijpf.inverse_jacobian", -np.linalg.inv(jacobian).ravel()),
+                        ("ijpf.converged", [1.0]), ("ijpf.motor_goals", START)):
+        source = builder.AddSystem(ConstantVectorSource(np.asarray(value, dtype=float)))
+        builder.Connect(source.get_output_port(), controller.GetInputPort(name))
+    builder.Connect(controller.GetOutputPort("controller.motor_goals"),
+                    hand.GetInputPort("hand.position"))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    simulator.AdvanceTo(5.0)
+    controller_context = controller.GetMyContextFromRoot(context)
+    state = controller.get_state(controller_context)
+    assert state.phase == Phase.DONE
+    assert state.fault is not None and "max_error 5.0 mm" in state.fault
+    assert not state.waypoints  # nothing was reached
+    held = controller.GetOutputPort("controller.motor_goals").Eval(controller_context).copy()
+    assert controller.GetOutputPort("controller.done").Eval(controller_context)[0] == 1.0
+    simulator.AdvanceTo(6.0)
+    np.testing.assert_array_equal(
+        controller.GetOutputPort("controller.motor_goals").Eval(controller_context), held)
+    assert np.all((held >= LOWER) & (held <= UPPER))
+    with pytest.raises(ValueError, match="max_error must be a number of metres larger than"):
+        InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
+                                  motor_upper=UPPER, tolerance=1e-3, max_error=5e-4)
