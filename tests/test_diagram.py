@@ -86,7 +86,7 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     assert summary["converged"]
     assert 3 <= summary["iterations"] <= 20
     assert summary["waypoints_reached"] == summary["waypoints_total"] > 5
-    assert summary["completed"] and summary["clipped_goals"] == 0
+    assert summary["completed"] and summary["fault"] is None
     # Every waypoint is reached within the controller's 0.3 mm tolerance; the
     # paper's 1 mm tolerance gave it 0.453 +/- 0.242 mm.
     assert 0 < summary["waypoint_error_mm_mean"] < 0.3

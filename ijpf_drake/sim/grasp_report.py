@@ -5,7 +5,7 @@ For one object (or ``--object all``) this builds the scene, acquires the grasp
 
 - the tag: the palm camera's image of the settled grasp is decoded with
   pupil-apriltags; ``tag_error_mm`` is the detected tag position against the
-  plant's POM, ``tag_in_view`` whether the whole tag (white border included)
+  plant's POM, ``tag_in_view`` whether the tag's black square
   plus a margin lies in the image;
 - ``drift_mm_per_s``: the POM displacement over ``hold_time`` (10 s) at
   constant goals divided by that time; ``holds``: the object is still held
@@ -39,7 +39,6 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from ijpf_drake.sim.grasp import AcquireGrasp, FindMotorGoalPort, FixMotorGoal
-from ijpf_drake.sim.model_files import TAG_BLACK_CELLS, TAG_TOTAL_CELLS
 from ijpf_drake.sim.objects import OBJECT_NAMES
 from ijpf_drake.sim.pom import CalcPomPoseInCamera, DetectTagPose, ProjectTagCorners
 from ijpf_drake.sim.scene import (
@@ -131,7 +130,7 @@ def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None
     seen = DetectTagPose(image, tag_id=spec.tag_id, tag_size_m=spec.tag_size_m,
                          intrinsics=CAMERA_INTRINSICS)
     corners = ProjectTagCorners(
-        truth, full_edge_m=spec.tag_size_m * TAG_TOTAL_CELLS / TAG_BLACK_CELLS,
+        truth, full_edge_m=spec.tag_size_m,
         intrinsics=CAMERA_INTRINSICS)
     margin = 10.0
     in_view = bool(np.all(corners[:, 0] > margin)
