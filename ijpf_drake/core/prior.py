@@ -46,6 +46,7 @@ import numpy as np
 from ijpf_drake.core.pose import TASK_SPACE_DIMENSIONS, task_space_dimension
 
 FORMAT_VERSION = 1
+"""Version of the ``.npz`` layout written by :meth:`InverseJacobianPrior.save`."""
 
 PRIOR_STATISTICS = ("moments", "robust", "central90")
 """How :meth:`InverseJacobianPrior.from_samples` summarises samples."""
@@ -54,7 +55,6 @@ PRIOR_STATISTICS = ("moments", "robust", "central90")
 _MAD_TO_STD = 1.4826
 #: The 95th percentile of the standard normal distribution.
 _Z95 = 1.6448536269514722
-"""Version of the ``.npz`` layout written by :meth:`InverseJacobianPrior.save`."""
 
 _REQUIRED_KEYS = ("mean", "std", "metadata", "format_version")
 

@@ -6,7 +6,7 @@ Usage::
                       [--grasps G] [--grasp-seed S] [--measurements FILE]
                       [--samples N] [--seed S] [--out FILE] [--workdir DIR] [--workers K]
                       [--derivative finite_difference|implicit] [--chunk-size C]
-                      [--statistic robust|moments]
+                      [--statistic robust|moments|central90]
 
 Writes the :class:`ijpf_drake.core.prior.InverseJacobianPrior` ``.npz``
 (default ``models/priors/model_o_<task space>.npz``) from one of two sources:
@@ -18,7 +18,8 @@ Writes the :class:`ijpf_drake.core.prior.InverseJacobianPrior` ``.npz``
     seed 0) in the MultibodyPlant contact simulation, each Jacobian measured
     by central differences of 5 mrad motor steps. The measurements are kept
     in ``--measurements`` (default: a file under ``<tmp>/ijpf_prior_chunks``
-    named by the settings and a hash of the hand's SDF): a second run, e.g.
+    named by the settings and a hash of the hand, object and grasp
+    parameters, :func:`default_measurements`): a second run, e.g.
     for the other task space, reuses them instead of simulating again.
 ``--source quasi_static``
     ``--samples`` hand-object systems of the quasi-static model of
@@ -119,9 +120,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "exists, else measure and write them there")
     parser.add_argument("--statistic", choices=PRIOR_STATISTICS, default="robust",
                         help="per-entry centre and spread of the samples: median and "
-                             "1.4826 MAD (robust, default) or mean and std (moments, the "
+                             "1.4826 MAD (robust, default), mean and std (moments, the "
                              "paper's; dominated by the pseudo-inverses of nearly singular "
-                             "Jacobians)")
+                             "Jacobians), or median and the central 90%% interval's "
+                             "half-width / 1.645 (central90)")
     add_sampling_arguments(parser)
 
 

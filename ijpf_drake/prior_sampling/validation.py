@@ -25,6 +25,7 @@ order of the grasps.
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import os
 
@@ -139,9 +140,7 @@ def prior_from_measurements(measurements: list[DynamicMeasurement], *, task_spac
             f"a prior needs at least 2 grasps that closed and held their object; "
             f"{len(usable)!r} of the {len(measurements)!r} measured did")
     samples = np.stack([m.inverse(task_space) for m in usable])
-    objects: dict[str, int] = {}
-    for measurement in usable:
-        objects[measurement.grasp.object_name] = objects.get(measurement.grasp.object_name, 0) + 1
+    objects = collections.Counter(measurement.grasp.object_name for measurement in usable)
     method = (f"ijpf_drake.prior_sampling: central differences of +/-{config.perturbation!r} "
               f"rad per motor in the MultibodyPlant contact simulation of random grasps "
               f"(random_grasps seed {seed!r}); J+ = pinv(J); per-entry {statistic} statistic")
@@ -151,7 +150,7 @@ def prior_from_measurements(measurements: list[DynamicMeasurement], *, task_spac
         hand="yale_model_o", task_space=task_space, units=UNITS[task_space],
         n_samples=len(usable), perturbation_rad=config.perturbation, method=method,
         extra={"source": "contact_simulation", "grasps_measured": len(measurements),
-               "grasps_per_object": objects, "seed": seed,
+               "grasps_per_object": dict(objects), "seed": seed,
                "sampler": {"perturbation": config.perturbation,
                            "settle_time": config.settle_time,
                            "exploration_settle_time": config.exploration_settle_time},
