@@ -147,16 +147,11 @@ class DynamicMeasurement:
 def measure_dynamic_jacobian(grasp: DynamicGrasp, *,
                              config: DynamicSamplerConfig) -> DynamicMeasurement:
     """Grasps, explores, and measures the Jacobian by central differences (module doc)."""
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-
     from ijpf_drake.sim import (
         MOTOR_GOAL_LOWER,
         MOTOR_GOAL_UPPER,
-        AcquireGrasp,
-        AddModelOScene,
+        BuildGraspedScene,
         CalcPomPoseInCamera,
-        ExportModelOScenePorts,
         HandSimulationConfig,
     )
 
@@ -171,12 +166,9 @@ def measure_dynamic_jacobian(grasp: DynamicGrasp, *,
     if config.time_step is not None:
         settings["time_step"] = config.time_step
     simulation = HandSimulationConfig(**settings)
-    builder = DiagramBuilder()
-    scene = AddModelOScene(builder, config=simulation)
-    ExportModelOScenePorts(builder, scene)
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    report = AcquireGrasp(simulator, scene, config=simulation)
+    grasped = BuildGraspedScene(simulation)
+    scene, diagram, simulator, report = (grasped.scene, grasped.diagram, grasped.simulator,
+                                         grasped.report)
     context = simulator.get_mutable_context()
     port = diagram.GetInputPort("hand.position")
     plant_context = scene.plant.GetMyContextFromRoot(context)

@@ -12,7 +12,14 @@ report (``ijpf sim grasp``), and :mod:`ijpf_drake.sim.model_o_parameters` for
 every number of the model.
 """
 
-from ijpf_drake.sim.grasp import AcquireGrasp, FindMotorGoalPort, FixMotorGoal, GraspReport
+from ijpf_drake.sim.grasp import (
+    AcquireGrasp,
+    BuildGraspedScene,
+    FindMotorGoalPort,
+    FixMotorGoal,
+    GraspedScene,
+    GraspReport,
+)
 from ijpf_drake.sim.model_o_parameters import FINGER_NAMES, MODEL_O
 from ijpf_drake.sim.objects import OBJECT_NAMES, ObjectSpec, get_object
 from ijpf_drake.sim.pom import CalcPomPoseInCamera, DetectTagPose, PoseToVector
@@ -35,6 +42,7 @@ from ijpf_drake.sim.scene import (
 __all__ = [
     "AcquireGrasp",
     "AddModelOScene",
+    "BuildGraspedScene",
     "CAMERA_INTRINSICS",
     "CalcPomPoseInCamera",
     "CalcTendonTensions",
@@ -43,6 +51,7 @@ __all__ = [
     "DetectTagPose",
     "ExportModelOScenePorts",
     "FINGER_NAMES",
+    "GraspedScene",
     "FindMotorGoalPort",
     "FixMotorGoal",
     "GraspReport",

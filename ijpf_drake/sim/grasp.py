@@ -45,14 +45,16 @@ import numpy as np
 from pydrake.geometry import ProximityProperties, RoleAssign
 from pydrake.multibody.plant import CoulombFriction
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Context, InputPort, InputPortIndex
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, InputPort, InputPortIndex
 
 from ijpf_drake.sim.model_o_parameters import FINGER_NAMES
 from ijpf_drake.sim.pom import CalcPomPoseInCamera
 from ijpf_drake.sim.scene import (
     MOTOR_GOAL_LOWER,
     MOTOR_GOAL_UPPER,
+    AddModelOScene,
     CalcTendonTensions,
+    ExportModelOScenePorts,
     HandSimulationConfig,
     ModelOScene,
     ObjectGraspPoseInPalm,
@@ -237,3 +239,27 @@ def AcquireGrasp(simulator: Simulator, scene: ModelOScene, *,
         end_time=root_context.get_time(),
         closed=bool(touched and closed),
     )
+
+
+@dataclasses.dataclass
+class GraspedScene:
+    """What :func:`BuildGraspedScene` returns."""
+
+    scene: ModelOScene
+    diagram: Diagram
+    simulator: Simulator
+    report: GraspReport
+
+
+def BuildGraspedScene(config: HandSimulationConfig) -> GraspedScene:
+    """Builds the scene of ``config`` with its ports exported
+    (:func:`ijpf_drake.sim.scene.ExportModelOScenePorts`), and runs
+    :func:`AcquireGrasp` on it: the settled grasp, ready for motor goals on
+    ``hand.position``."""
+    builder = DiagramBuilder()
+    scene = AddModelOScene(builder, config=config)
+    ExportModelOScenePorts(builder, scene)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    report = AcquireGrasp(simulator, scene, config=config)
+    return GraspedScene(scene=scene, diagram=diagram, simulator=simulator, report=report)

@@ -35,17 +35,13 @@ import json
 import time
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
 
-from ijpf_drake.sim.grasp import AcquireGrasp, FindMotorGoalPort, FixMotorGoal
+from ijpf_drake.sim.grasp import BuildGraspedScene, FindMotorGoalPort, FixMotorGoal
 from ijpf_drake.sim.objects import OBJECT_NAMES
 from ijpf_drake.sim.pom import CalcPomPoseInCamera, DetectTagPose, ProjectTagCorners
 from ijpf_drake.sim.scene import (
     CAMERA_INTRINSICS,
-    AddModelOScene,
     CalcTendonTensions,
-    ExportModelOScenePorts,
     HandSimulationConfig,
 )
 
@@ -113,13 +109,9 @@ def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None
     if config is None:
         config = HandSimulationConfig()
     config = dataclasses.replace(config, object_name=object_name, camera_enabled=True)
-    builder = DiagramBuilder()
-    scene = AddModelOScene(builder, config=config)
-    ExportModelOScenePorts(builder, scene)
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
+    grasped = BuildGraspedScene(config)
+    scene, simulator, grasp = grasped.scene, grasped.simulator, grasped.report
     context = simulator.get_mutable_context()
-    grasp = AcquireGrasp(simulator, scene, config=config)
     port = FindMotorGoalPort(simulator, scene)
     goals = grasp.motor_goals
 

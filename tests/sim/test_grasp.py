@@ -7,19 +7,15 @@ import json
 import numpy as np
 import pytest
 from pydrake.math import RotationMatrix
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
 
 from ijpf_drake import cli
 from ijpf_drake.sim import (
     CAMERA_INTRINSICS,
     OBJECT_NAMES,
-    AcquireGrasp,
-    AddModelOScene,
+    BuildGraspedScene,
     CalcPomPoseInCamera,
     CalcTendonTensions,
     DetectTagPose,
-    ExportModelOScenePorts,
     HandSimulationConfig,
 )
 from ijpf_drake.sim.grasp_report import MeasureGraspQuality
@@ -27,14 +23,8 @@ from ijpf_drake.sim.pom import ProjectTagCorners, VectorToPose
 
 
 def _grasped(name):
-    config = HandSimulationConfig(object_name=name)
-    builder = DiagramBuilder()
-    scene = AddModelOScene(builder, config=config)
-    ExportModelOScenePorts(builder, scene)
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    report = AcquireGrasp(simulator, scene, config=config)
-    return scene, diagram, simulator, report
+    grasped = BuildGraspedScene(HandSimulationConfig(object_name=name))
+    return grasped.scene, grasped.diagram, grasped.simulator, grasped.report
 
 
 @pytest.mark.parametrize("name", OBJECT_NAMES)
