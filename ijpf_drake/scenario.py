@@ -50,6 +50,16 @@ class FilterConfig:
     min_jitter_relative: float = 1e-3
     dtype: str = "float32"
     backend: str = "numba"
+    # "joint": one weight per particle, Algorithm 1 as printed (the
+    # Diagram's default); "per_motor": each motor's row of the inverse
+    # Jacobian weighed and resampled on its own (the core filter's default,
+    # far more accurate on the synthetic problems). On the simulated hand the
+    # palm-normal axis moves about 0.04 mm per exploratory move against
+    # 0.05 mm of POM noise; per_motor follows that noise and shrinks the
+    # z column of the estimate far below the prior (errors in chi_delta that
+    # the likelihood does not model), joint stays near the prior there. See
+    # the Known limits in README.md.
+    weighting: str = "joint"
 
 
 @dataclasses.dataclass

@@ -142,12 +142,16 @@ def fill_normals(seed, out):
 
 
 @njit(**_JIT)
-def stratified_uniforms(seed, n):
-    """The sorted uniforms ``(j + U_j) / n`` that :func:`resample_move` uses."""
+def stratified_uniforms(seed, n, row=0):
+    """The sorted uniforms ``(j + U_j) / n`` that :func:`resample_move` uses.
+
+    ``row`` k gives those of motor k in :func:`resample_move_rows` (counter
+    ``k * n + j``).
+    """
     base = hash_seed(seed)
     out = np.empty(n, np.float64)
     for j in range(n):
-        out[j] = min((j + uniform53(base, np.uint64(j))) / n, 1.0 - 2.0**-53)
+        out[j] = min((j + uniform53(base, np.uint64(row * n + j))) / n, 1.0 - 2.0**-53)
     return out
 
 
@@ -399,3 +403,267 @@ def resample_move(particles, out, cdfloc, factor, offset, total, mode, systemati
                     else:
                         for jl in range(size):
                             target[jl] = shrink * source[chosen[jl]] + centre + scale * noise[jl]
+
+
+# ------------------------------------------------------- per-motor weighting
+#
+# ``weighting="per_motor"``: the Gaussian likelihood factorises over the
+# motors (``log w = sum_k log w_k`` with ``log w_k = -(u_k - rho_k chi)^2 /
+# (2 sigma^2)``) and the prior is independent per entry, so the posterior is
+# a product over the rows ``rho_k`` of the inverse Jacobian. Each row then
+# has its own weights, CDF, ancestors and kernel move with the row's weighted
+# d x d covariance. Same passes as above, one set per row; buffers are
+# row-major: ``loglik``, ``wloc``, ``cdfloc``, ``ancestors`` (m, N),
+# ``chunk_max``, ``factor``, ``offset`` (m, C).
+
+
+@njit(parallel=True, fastmath=True, **_JIT)
+def weigh_rows(particles, u, chi, log_scale, loglik, wloc, cdfloc, chunk_max, chunk_sums,
+               chunk_moments):
+    """Pass 1 of the per-motor update.
+
+    For each chunk ``c`` and motor ``k``: ``e_i = u_k - rho_{k,i} @ chi``, the
+    log likelihood ``log_scale * e_i^2`` (into ``loglik[k]``), the chunk's
+    maximum ``chunk_max[k, c]``, the local weights and CDF (``wloc[k]``,
+    ``cdfloc[k]``); ``chunk_sums[c, k]`` holds sum w, sum w^2, sum w e and
+    sum w e^2; ``chunk_moments[c, k]`` (length d (d + 2)) holds sum w delta_a
+    (d), sum w delta_a delta_b (d x d, row-major) and the shift K_a (d), with
+    ``delta = rho_k - K`` about the chunk's heaviest particle for this motor.
+    """
+    md, n = particles.shape
+    m = u.shape[0]
+    d = chi.shape[0]
+    n_chunks = chunk_max.shape[1]
+    for c in prange(n_chunks):
+        start = c * CHUNK
+        stop = min(n, start + CHUNK)
+        size = stop - start
+        err = np.empty(size)
+        delta = np.empty((d, size))
+        for k in range(m):
+            lik = loglik[k, start:stop]
+            weight = wloc[k, start:stop]
+            cdf = cdfloc[k, start:stop]
+            err[:] = u[k]
+            for col in range(d):
+                row = particles[k * d + col, start:stop]
+                x = chi[col]
+                for i in range(size):
+                    err[i] -= np.float64(row[i]) * x
+            top = -np.inf
+            heaviest = 0
+            for i in range(size):
+                value = log_scale * err[i] * err[i]
+                lik[i] = value
+                if value > top:
+                    top = value
+                    heaviest = i
+            chunk_max[k, c] = top
+            s_w2 = 0.0
+            s_e = 0.0
+            s_e2 = 0.0
+            for i in range(size):
+                w = exp_nonpositive(lik[i] - top)
+                weight[i] = w
+                s_w2 += w * w
+                we = w * err[i]
+                s_e += we
+                s_e2 += we * err[i]
+            s_w = 0.0
+            for i in range(size):
+                s_w += weight[i]
+                cdf[i] = s_w
+            chunk_sums[c, k, 0] = s_w
+            chunk_sums[c, k, 1] = s_w2
+            chunk_sums[c, k, 2] = s_e
+            chunk_sums[c, k, 3] = s_e2
+            for a in range(d):
+                row = particles[k * d + a, start:stop]
+                shift = np.float64(row[heaviest])
+                chunk_moments[c, k, d + d * d + a] = shift
+                da = delta[a]
+                s1 = 0.0
+                for i in range(size):
+                    v = np.float64(row[i]) - shift
+                    da[i] = v
+                    s1 += weight[i] * v
+                chunk_moments[c, k, a] = s1
+            for a in range(d):
+                da = delta[a]
+                for b in range(a, d):
+                    db = delta[b]
+                    s2 = 0.0
+                    for i in range(size):
+                        s2 += weight[i] * da[i] * db[i]
+                    chunk_moments[c, k, d + a * d + b] = s2
+                    chunk_moments[c, k, d + b * d + a] = s2
+
+
+@njit(**_JIT)
+def combine_rows(chunk_max, chunk_sums, chunk_moments, factor, offset, totals, mean, cov, std):
+    """Serial step of the per-motor update: each motor's chunks rescaled and merged.
+
+    Writes ``factor``, ``offset`` (m, C), ``totals`` (m,), the weighted
+    ``mean`` and ``std`` (flat m*d) and ``cov`` (m, d, d), each row's
+    weighted covariance (chunks merged exactly); returns ``(ess, mean_error,
+    prediction_std)``: the smallest of the motors' effective sample sizes,
+    ``sqrt(sum_k E_k[e_k^2])`` and ``sqrt(sum_k Var_k(e_k))`` (each motor's
+    expectation under its own weights).
+    """
+    m, n_chunks = chunk_max.shape
+    d = cov.shape[1]
+    ess = np.inf
+    mean_square = 0.0
+    variance = 0.0
+    centre = np.empty(d)
+    for k in range(m):
+        top = -np.inf
+        for c in range(n_chunks):
+            top = max(top, chunk_max[k, c])
+        total = 0.0
+        total2 = 0.0
+        s_e = 0.0
+        s_e2 = 0.0
+        for c in range(n_chunks):
+            f = np.exp(chunk_max[k, c] - top)
+            factor[k, c] = f
+            offset[k, c] = total
+            total += f * chunk_sums[c, k, 0]
+            total2 += f * f * chunk_sums[c, k, 1]
+            s_e += f * chunk_sums[c, k, 2]
+            s_e2 += f * chunk_sums[c, k, 3]
+        totals[k] = total
+        ess = min(ess, total * total / total2)
+        first = s_e / total
+        mean_square += s_e2 / total
+        variance += max(s_e2 / total - first * first, 0.0)
+        for a in range(d):
+            acc = 0.0
+            for c in range(n_chunks):
+                weight = chunk_sums[c, k, 0]
+                if factor[k, c] * weight > 0.0:
+                    acc += factor[k, c] * weight * (
+                        chunk_moments[c, k, d + d * d + a] + chunk_moments[c, k, a] / weight)
+            centre[a] = acc / total
+        for a in range(d):
+            for b in range(a, d):
+                m2 = 0.0
+                for c in range(n_chunks):
+                    weight = chunk_sums[c, k, 0]
+                    if factor[k, c] * weight > 0.0:
+                        offset_a = chunk_moments[c, k, a] / weight
+                        offset_b = chunk_moments[c, k, b] / weight
+                        within = chunk_moments[c, k, d + a * d + b] - weight * offset_a * offset_b
+                        if a == b:
+                            within = max(within, 0.0)
+                        between_a = chunk_moments[c, k, d + d * d + a] + offset_a - centre[a]
+                        between_b = chunk_moments[c, k, d + d * d + b] + offset_b - centre[b]
+                        m2 += factor[k, c] * (within + weight * between_a * between_b)
+                cov[k, a, b] = m2 / total
+                cov[k, b, a] = m2 / total
+            mean[k * d + a] = centre[a]
+            std[k * d + a] = np.sqrt(max(cov[k, a, a], 0.0))
+    return ess, np.sqrt(mean_square), np.sqrt(variance)
+
+
+@njit(parallel=True, **_JIT)
+def globalise_cdf_rows(cdfloc, factor, offset):
+    """Turn each row's chunk-local CDFs into its global CDF, in place.
+
+    ``cdfloc[k, i] <- offset[k, c] + factor[k, c] * cdfloc[k, i]`` for the
+    chunk ``c`` of particle ``i``: after it, :func:`resample_move_rows` walks
+    plain arrays.
+    """
+    m, n = cdfloc.shape
+    n_chunks = factor.shape[1]
+    for c in prange(n_chunks):
+        start = c * CHUNK
+        stop = min(n, start + CHUNK)
+        for k in range(m):
+            f = factor[k, c]
+            o = offset[k, c]
+            row = cdfloc[k, start:stop]
+            for i in range(stop - start):
+                row[i] = o + f * row[i]
+
+
+@njit(parallel=True, fastmath=True, **_JIT)
+def resample_move_rows(particles, out, cdf, totals, mode, systematic_u, ancestors,
+                       seed_uniforms, seed_normals, shrink, mean, root):
+    """Pass 2 of the per-motor update: each row resampled and moved on its own.
+
+    As :func:`resample_move`, per motor ``k``: ancestors ``a_kj`` from row
+    ``k``'s global CDF ``cdf[k]`` (see :func:`globalise_cdf_rows`; stratified uniforms keyed by ``k * N + j``, or
+    ``systematic_u[k]``, or given in ``ancestors[k]`` in mode 2), then
+    ``out_kj = shrink rho_{k, a_kj} + (1 - shrink) mean_k + root_k @ z_kj``
+    with ``root`` (m, d, d) the lower-triangular Cholesky factor of the
+    row's kernel covariance (only its lower triangle is read) and ``z`` the same counter-keyed normals as
+    :func:`resample_move` (entry ``k * d + b`` of output particle ``j``).
+    """
+    md, n = particles.shape
+    m = root.shape[0]
+    d = root.shape[1]
+    pairs = (md + 1) // 2
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    base_u = hash_seed(seed_uniforms)
+    base_z = hash_seed(seed_normals)
+    for c in prange(n_chunks):
+        start = c * CHUNK
+        stop = min(n, start + CHUNK)
+        size = stop - start
+        if mode != 2:
+            for k in range(m):
+                row_cdf = cdf[k]
+                limit = totals[k] * (1.0 - 2.0**-52)
+                step = totals[k] / n
+                last = n - 1
+                i = 0
+                for j in range(start, stop):
+                    if mode == 0:
+                        p = (j + uniform53(base_u, np.uint64(k * n + j))) * step
+                    else:
+                        p = (j + systematic_u[k]) * step
+                    p = min(p, limit)
+                    if j == start:
+                        i = min(np.searchsorted(row_cdf, p, side="right"), last)
+                    else:
+                        while i < last and row_cdf[i] <= p:
+                            i += 1
+                    ancestors[k, j] = i
+        z = np.empty((md, size), np.float32)
+        for q in range(pairs):
+            counter = np.uint64(q * n + start)
+            for jl in range(size):
+                x, y = normal_pair(base_z, counter + np.uint64(jl))
+                z[2 * q, jl] = x
+                if 2 * q + 1 < md:
+                    z[2 * q + 1, jl] = y
+        for k in range(m):
+            # Correlate the row's normals in place, z_k <- L_k z_k, from the
+            # last entry up (L_k lower triangular: entry a needs z_b, b <= a).
+            for a in range(d - 1, -1, -1):
+                za = z[k * d + a]
+                diagonal = np.float32(root[k, a, a])
+                if a == 0:
+                    for jl in range(size):
+                        za[jl] *= diagonal
+                else:
+                    s = np.float32(root[k, a, 0])
+                    z0 = z[k * d]
+                    for jl in range(size):
+                        za[jl] = diagonal * za[jl] + s * z0[jl]
+                for b in range(1, a):
+                    s = np.float32(root[k, a, b])
+                    if s != 0.0:
+                        zb = z[k * d + b]
+                        for jl in range(size):
+                            za[jl] += s * zb[jl]
+            chosen = ancestors[k, start:stop]
+            for a in range(d):
+                e = k * d + a
+                source = particles[e]
+                target = out[e, start:stop]
+                centre = (1.0 - shrink) * mean[e]
+                noise = z[e]
+                for jl in range(size):
+                    target[jl] = shrink * source[chosen[jl]] + centre + noise[jl]

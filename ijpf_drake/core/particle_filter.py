@@ -16,7 +16,7 @@ space ``"position"``, 6 for ``"pose"``); the prior
 every ``u`` (``(m,)``, radians) and ``chi_delta`` (``(d,)``) must match it.
 
 What one :meth:`~InverseJacobianParticleFilter.update` does (Algorithm 1,
-lines 7-9):
+lines 7-9, with ``weighting="joint"``; the default is described below):
 
 1. **Predict** ``u_pred_i = rho_i @ chi_delta`` for every particle.
 2. **Weigh** with Eq. 8, in log space. Two likelihoods:
@@ -43,6 +43,28 @@ lines 7-9):
 5. **Move** every resampled particle by Gaussian noise with the weighted
    per-entry std of the weighed cloud (the paper's jitter), in one of three
    modes.
+
+Per-motor weighting (``weighting="per_motor"``, the default with the
+Gaussian likelihood). With the Gaussian likelihood the log weight is a sum
+over the motors, ``-sum_k (u_k - rho_k chi_delta)^2 / (2 sigma^2)``, and the
+prior is independent per entry, so the posterior over ``rho`` is exactly the
+product of the posteriors of its rows ``rho_k`` (one per motor). The filter
+then keeps, for each row, its own weights, effective sample size,
+resampling and move; the move uses the row's weighted ``d x d``
+covariance (``a rho_k,anc + (1 - a) mean_k + L_k z`` with ``L_k L_k^T = h^2
+Sigma_k + diag(floor_k^2)`` for ``"roughened"``, ``Sigma_k +
+diag(floor_k^2)`` for ``"floor"``, ``Sigma_k`` for ``"paper"``), so the
+jitter follows the narrow, correlated ridge that ill-conditioned moves leave
+in each row instead of jumping off it entry by entry. Each row is a d- (3 or
+6-) dimensional filter instead of one m*d- (9 or 18-) dimensional one, and
+its weights do not collapse on the other rows' luck. The rows of a particle
+are therefore not one joint draw (their product is the posterior).
+:attr:`FilterUpdate.effective_sample_size` is then the smallest of the
+rows', and ``mean_particle_error`` is ``sqrt(sum_k E_k[e_k^2])`` under each
+row's weights. ``weighting="joint"`` is Algorithm 1 as printed (one weight
+per particle, the per-entry jitter below); ``likelihood="paper_norm"`` does
+not factorise over the motors and needs it (``weighting=None`` picks
+``"per_motor"`` for the Gaussian and ``"joint"`` for the norm).
 
 The paper's jitter is fragile, for two reasons. It adds the cloud's whole
 variance again at every update, so along every direction the move does not
@@ -104,32 +126,34 @@ with ``numba.set_num_threads``); on a machine other jobs keep busy, one
 thread is far faster than two (each parallel region waits for its slowest
 thread), see ``ijpf bench filter --threads``.
 
-Failure rates: ``ijpf bench filter --study`` runs every (jitter, likelihood)
-pair on the same synthetic problems (N = 10,000, 20 updates, condition
-numbers 1, 5, 20 and 50, prior mean off by 30 %, 0.05 mm noise) and counts a
-run as failed when its estimate is more than 20 % off (relative Frobenius
-error for position; for pose, where part of the inverse Jacobian is not
-identifiable, the motion error ``||rho J - I|| / sqrt(m)``).
-:data:`FAILURE_RATES` holds the figures measured with
+Failure rates: ``ijpf bench filter --study`` runs every (weighting, jitter,
+likelihood) variant on the same synthetic problems (N = 10,000, 20 updates,
+condition numbers 1, 5, 20 and 50, prior mean off by 30 %, 0.05 mm noise)
+and counts a run as failed when its estimate is more than 20 % off (relative
+Frobenius error for position; for pose, where part of the inverse Jacobian
+is not identifiable, the motion error ``||rho J - I|| / sqrt(m)``), and
+prints beside them the exact Gaussian posterior mean of the same prior and
+data (:func:`ijpf_drake.core.synthetic.gaussian_posterior_mean`), the
+information limit. :data:`FAILURE_RATES` holds the table measured with
 ``ijpf bench filter --study --study-seeds 25`` when this was written. In
-short (failure rate, position / pose): the default (roughened, gaussian)
-7 % / 31 %; the paper's jitter as printed 80 % / 100 %; the paper's jitter
-with only the floor 80 % / 100 % (the floor alone does not help: the
-variance doubling is the main problem); ``paper_norm`` at the default
-``sigma`` 77-97 % in every jitter mode (the norm makes the likelihood so
-peaked that the cloud collapses at the first update and "converges" at
-update 3 on a wrong particle). Given its own scale (``ijpf bench filter
---study --study-sigma 0.04``, so that ``2 sigma^2`` is the size of a good
-particle's residual; 40 runs per row) ``paper_norm`` with the roughened
-jitter is about as accurate as the Gaussian (failures 5 % / 27.5 %) but its
-cloud stays wider: only about half the runs pass the convergence test within
-20 updates (median at update 11 / 16, against 94 % / 92 % of the Gaussian
-runs, at update 7.5 / 8). Hence the Gaussian default. The targets of the issue (error below 10 %
-and convergence within 20 updates) are met by the default for position at
-condition numbers 1 and 5 in every seed tried, for about 2 runs in 3 at
-condition number 20 and 1 in 2 at 50, and for pose by about half the runs
-(median identifiable error 8-14 % at condition numbers 1-5, about 20 % at
-50).
+short: the default (per-motor, roughened, Gaussian) is at the information
+limit: for position no run above 10 % (median error 0.032, the exact
+posterior's 0.032), converged in all 100 runs (median at update 6); for pose
+26 % of the runs above 10 % against 24 % for the exact posterior (median
+0.066 against 0.063: with 0.05 mm noise 20 moves do not pin the 3 x 6
+inverse to 10 % in every problem, for any estimator). Algorithm 1 as
+printed (``weighting="joint"``) with the roughened jitter fails 7 % / 31 %
+(position / pose) and is above 10 % in 16 % / 57 % of the runs, mostly at
+condition numbers 20 and 50; with the paper's jitter as printed 80 % / 100 %
+(the variance doubling described above), with only the floor 80 % / 100 %;
+``paper_norm`` at the default ``sigma`` 77-97 % in every jitter mode (the
+norm makes the likelihood so peaked that the cloud collapses at the first
+update and "converges" at update 3-5 on a wrong particle). Given its own
+scale (``--study-sigma 0.04``, so that ``2 sigma^2`` is the size of a good
+particle's residual) ``paper_norm`` with the roughened jitter was about as
+accurate as the joint Gaussian (failures 5 % / 27.5 % over 40 runs per row)
+but only about half its runs passed the convergence test within 20 updates.
+Hence the Gaussian default, and per-motor weights with it.
 
 Errors: a wrong-shaped or non-finite ``u`` or ``chi_delta``, a prior that is
 not an :class:`~ijpf_drake.core.prior.InverseJacobianPrior`, an unknown
@@ -159,6 +183,7 @@ __all__ = [
     "JITTERS",
     "LIKELIHOODS",
     "PAPER_EPSILON",
+    "WEIGHTINGS",
 ]
 
 LIKELIHOODS = ("gaussian", "paper_norm")
@@ -167,6 +192,10 @@ LIKELIHOODS = ("gaussian", "paper_norm")
 JITTERS = ("roughened", "floor", "paper")
 """Names of the jitter modes: kernel shrinkage with a floor (default), the
 paper's jitter with a floor, or the paper's jitter as printed."""
+
+WEIGHTINGS = ("per_motor", "joint")
+"""Names of the weightings: one weight per particle and motor row (default with
+the Gaussian likelihood) or one weight per particle (Algorithm 1 as printed)."""
 
 BACKENDS = ("numba", "numpy")
 """Names of the backends: fused numba kernels (default) or plain NumPy."""
@@ -184,22 +213,30 @@ DEFAULT_JITTER_BANDWIDTH = 0.3
 """Default kernel bandwidth ``h`` of ``jitter="roughened"``."""
 
 FAILURE_RATES = """\
-failure rate = fraction of runs whose estimate is > 20% off after 20 updates (N = 10000, condition numbers 1, 5, 20, 50; pose: identifiable motion error)
+failure rate = fraction of runs whose estimate is > 20% off after 20 updates (N = 10000, default sigma, condition numbers 1, 5, 20, 50; pose: identifiable motion error); '> 10%' the fraction above the issue's target; weighting 'exact' is the exact Gaussian posterior mean of the same data (the information limit)
 
-task space jitter     likelihood   runs  failures median err converged at (median)
-----------------------------------------------------------------------------------
-position   roughened  gaussian      100     7.0%      0.048      94%         7.5
-position   roughened  paper_norm    100    87.0%      0.321     100%         3.0
-position   floor      gaussian      100    80.0%      0.381      12%        14.5
-position   floor      paper_norm    100    77.0%      0.321     100%         3.0
-position   paper      gaussian      100    80.0%      0.381       0%         nan
-position   paper      paper_norm    100    80.0%      0.334      36%         4.0
-pose       roughened  gaussian      100    31.0%      0.122      92%         8.0
-pose       roughened  paper_norm    100    96.0%      0.770     100%         3.0
-pose       floor      gaussian      100   100.0%      1.489      29%        10.0
-pose       floor      paper_norm    100    96.0%      0.718     100%         3.0
-pose       paper      gaussian      100   100.0%      1.490       2%         8.5
-pose       paper      paper_norm    100    97.0%      0.808      32%         3.0
+task space weighting jitter     likelihood   runs  failures   > 10% median err converged at (median)
+----------------------------------------------------------------------------------------------------
+position   per_motor roughened  gaussian      100     0.0%   0.0%      0.032      100%         6.0
+position   per_motor floor      gaussian      100     8.0%  31.0%      0.073        9%        11.0
+position   per_motor paper      gaussian      100     5.0%  29.0%      0.070        0%         nan
+position   joint     roughened  gaussian      100     7.0%  16.0%      0.048       94%         7.5
+position   joint     roughened  paper_norm    100    87.0% 100.0%      0.321       99%         4.0
+position   joint     floor      gaussian      100    80.0%  97.0%      0.381       10%        15.5
+position   joint     floor      paper_norm    100    77.0%  95.0%      0.321       97%         5.0
+position   joint     paper      gaussian      100    80.0%  97.0%      0.381        0%         nan
+position   joint     paper      paper_norm    100    80.0%  98.0%      0.334       36%         4.0
+position   exact     -          gaussian      100     0.0%   0.0%      0.032         -         nan
+pose       per_motor roughened  gaussian      100     5.0%  26.0%      0.066      100%         7.0
+pose       per_motor floor      gaussian      100     1.0%  48.0%      0.095       13%        12.0
+pose       per_motor paper      gaussian      100     1.0%  44.0%      0.096        0%         nan
+pose       joint     roughened  gaussian      100    31.0%  57.0%      0.122       92%         8.0
+pose       joint     roughened  paper_norm    100    96.0% 100.0%      0.770       94%         4.0
+pose       joint     floor      gaussian      100   100.0% 100.0%      1.489       24%        12.0
+pose       joint     floor      paper_norm    100    96.0% 100.0%      0.718       93%         5.0
+pose       joint     paper      gaussian      100   100.0% 100.0%      1.490        2%         8.5
+pose       joint     paper      paper_norm    100    97.0% 100.0%      0.808       32%         3.0
+pose       exact     -          gaussian      100     4.0%  24.0%      0.063         -         nan
 """
 """Output of ``ijpf bench filter --study --study-seeds 25`` (numba backend,
 float32, seed 0) when this module was written: 25 problems per condition
@@ -300,6 +337,7 @@ class InverseJacobianParticleFilter:
         rng: np.random.Generator,
         backend: str = "numba",
         jitter_bandwidth: float = DEFAULT_JITTER_BANDWIDTH,
+        weighting: str | None = None,
     ) -> None:
         if not isinstance(prior, InverseJacobianPrior):
             raise ValueError(f"prior must be an InverseJacobianPrior, got {prior!r}")
@@ -308,6 +346,15 @@ class InverseJacobianParticleFilter:
         self._sigma = _positive_number(sigma, name="sigma")
         self._likelihood = _choice(likelihood, name="likelihood", choices=LIKELIHOODS)
         self._jitter = _choice(jitter, name="jitter", choices=JITTERS)
+        if weighting is None:
+            weighting = "per_motor" if self._likelihood == "gaussian" else "joint"
+        self._weighting = _choice(weighting, name="weighting", choices=WEIGHTINGS)
+        if self._weighting == "per_motor" and self._likelihood != "gaussian":
+            raise ValueError(
+                f"weighting='per_motor' needs likelihood='gaussian' (the norm of Eq. 8 "
+                f"as printed does not factorise over the motors), got likelihood="
+                f"{likelihood!r}; use weighting='joint'"
+            )
         if epsilon is None:
             epsilon = PAPER_EPSILON if self._jitter == "paper" else DEFAULT_RELATIVE_EPSILON
         self._epsilon = _positive_number(epsilon, name="epsilon")
@@ -344,8 +391,32 @@ class InverseJacobianParticleFilter:
         self._estimate = np.empty(md)
         self._std = np.empty(md)
         self._jitter_std = np.empty(md)
+        self._cov = np.zeros((self._m, self._d, self._d))
+        self._floor_variance = np.zeros((self._m, self._d, self._d))
+        if self._jitter != "paper":
+            for k in range(self._m):
+                np.fill_diagonal(self._floor_variance[k],
+                                 self._floor_flat.reshape(self._m, self._d)[k] ** 2)
         n = self._n
-        if self._backend == "numba":
+        if self._backend == "numba" and self._weighting == "per_motor":
+            from ijpf_drake.core import _filter_kernels
+
+            n_chunks = (n + _filter_kernels.CHUNK - 1) // _filter_kernels.CHUNK
+            m, d = self._m, self._d
+            self._cloud = np.empty((md, n), self._dtype)
+            self._spare = np.empty((md, n), self._dtype)
+            self._loglik = np.empty((m, n))
+            self._wloc = np.empty((m, n))
+            self._cdfloc = np.empty((m, n))
+            self._chunk_max = np.empty((m, n_chunks))
+            self._chunk_sums = np.empty((n_chunks, m, 4))
+            self._chunk_moments = np.empty((n_chunks, m, d * (d + 2)))
+            self._factor = np.empty((m, n_chunks))
+            self._offset = np.empty((m, n_chunks))
+            self._totals = np.empty(m)
+            self._ancestors = np.empty((m, n), np.int64)
+            self._kernel_mode = {"stratified": 0, "systematic": 1}.get(self._scheme, 2)
+        elif self._backend == "numba":
             from ijpf_drake.core import _filter_kernels
 
             n_chunks = (n + _filter_kernels.CHUNK - 1) // _filter_kernels.CHUNK
@@ -433,6 +504,11 @@ class InverseJacobianParticleFilter:
     def resampling(self) -> str:
         """The resampling scheme name."""
         return self._scheme
+
+    @property
+    def weighting(self) -> str:
+        """The weighting name (``"per_motor"`` or ``"joint"``)."""
+        return self._weighting
 
     @property
     def backend(self) -> str:
@@ -523,7 +599,12 @@ class InverseJacobianParticleFilter:
         u, chi = self._check_inputs(u, chi_delta)
         previous = self._estimate.reshape(self._m, self._d)
         prediction_error = float(np.linalg.norm(u - previous @ chi))
-        if self._backend == "numba":
+        if self._weighting == "per_motor":
+            if self._backend == "numba":
+                ess, mean_error, prediction_std = self._update_numba_per_motor(u, chi)
+            else:
+                ess, mean_error, prediction_std = self._update_numpy_per_motor(u, chi)
+        elif self._backend == "numba":
             ess, mean_error, prediction_std = self._update_numba(u, chi)
         else:
             ess, mean_error, prediction_std = self._update_numpy(u, chi)
@@ -556,6 +637,82 @@ class InverseJacobianParticleFilter:
         else:
             np.maximum(self._jitter_factor * self._std, self._floor_flat, out=self._jitter_std)
         return self._jitter_std
+
+    def _kernel_root(self) -> np.ndarray:
+        """A square root ``L_k`` (``L_k L_k^T = K_k``) of each row's kernel covariance, (m, d, d).
+
+        ``K_k`` is ``h^2 Sigma_k + diag(floor_k^2)`` for ``"roughened"`` (``h``
+        the bandwidth), ``Sigma_k + diag(floor_k^2)`` for ``"floor"``,
+        ``Sigma_k`` for ``"paper"``: the lower-triangular Cholesky factor;
+        where ``K_k`` is only semi-definite (a collapsed row without the
+        floor), that of the nearest positive-definite matrix (eigenvalues
+        clipped at 1e-12 of the largest, or zero if all are).
+        """
+        kernel = self._jitter_factor**2 * self._cov + self._floor_variance
+        try:
+            return np.linalg.cholesky(kernel)
+        except np.linalg.LinAlgError:
+            values, vectors = np.linalg.eigh(kernel)
+            top = np.max(values, axis=-1, keepdims=True)
+            if np.all(top <= 0.0):
+                return np.zeros_like(kernel)
+            clipped = np.maximum(values, 1e-12 * np.maximum(top, 1e-300))
+            repaired = (vectors * clipped[:, np.newaxis, :]) @ vectors.transpose(0, 2, 1)
+            return np.linalg.cholesky(0.5 * (repaired + repaired.transpose(0, 2, 1)))
+
+    def _update_numba_per_motor(self, u: np.ndarray, chi: np.ndarray) -> tuple[float, float, float]:
+        from ijpf_drake.core import _filter_kernels as kernels
+
+        kernels.weigh_rows(self._cloud, u, chi, self._log_scale, self._loglik, self._wloc,
+                           self._cdfloc, self._chunk_max, self._chunk_sums, self._chunk_moments)
+        ess, mean_error, prediction_std = kernels.combine_rows(
+            self._chunk_max, self._chunk_sums, self._chunk_moments, self._factor, self._offset,
+            self._totals, self._estimate, self._cov, self._std)
+        seeds = self._rng.integers(0, np.iinfo(np.int64).max, size=2)
+        systematic_u = np.zeros(self._m)
+        mode = self._kernel_mode
+        if mode == 1:
+            systematic_u[:] = self._rng.random(self._m)
+        elif mode == 2:
+            chunk_of = np.arange(self._n) // kernels.CHUNK
+            for k in range(self._m):
+                weights = self._wloc[k] * self._factor[k, chunk_of]
+                self._ancestors[k] = resampling.resample(self._scheme, weights, rng=self._rng)
+        if mode != 2:
+            kernels.globalise_cdf_rows(self._cdfloc, self._factor, self._offset)
+        kernels.resample_move_rows(
+            self._cloud, self._spare, self._cdfloc, self._totals, mode, systematic_u, self._ancestors, int(seeds[0]), int(seeds[1]), self._shrink,
+            self._estimate, self._kernel_root())
+        self._cloud, self._spare = self._spare, self._cloud
+        return ess, mean_error, prediction_std
+
+    def _update_numpy_per_motor(self, u: np.ndarray, chi: np.ndarray) -> tuple[float, float, float]:
+        cloud = self._cloud.astype(np.float64)
+        n, m = self._n, self._m
+        residuals = u - cloud @ chi
+        weights = np.empty((m, n))
+        for k in range(m):
+            weights[k], _ = resampling.normalise_log_weights(self._log_scale * residuals[:, k] ** 2)
+        mean = np.einsum("kn,nkd->kd", weights, cloud)
+        centred = cloud - mean
+        self._cov[...] = np.einsum("kn,nka,nkb->kab", weights, centred, centred)
+        self._estimate[:] = mean.reshape(-1)
+        self._std[:] = np.sqrt(np.einsum("kaa->ka", self._cov)).reshape(-1)
+        ess = float(np.min(1.0 / np.einsum("kn,kn->k", weights, weights)))
+        first = np.einsum("kn,nk->k", weights, residuals)
+        second = np.einsum("kn,nk->k", weights, residuals**2)
+        mean_error = math.sqrt(float(second.sum()))
+        prediction_std = math.sqrt(float(np.clip(second - first**2, 0.0, None).sum()))
+        moved = np.empty_like(cloud)
+        for k in range(m):
+            ancestors = resampling.resample(self._scheme, weights[k], rng=self._rng)
+            moved[:, k] = cloud[ancestors, k]
+        if self._shrink != 1.0:
+            moved = self._shrink * moved + (1.0 - self._shrink) * mean
+        noise = self._rng.standard_normal(moved.shape)
+        moved += np.einsum("nkb,kab->nka", noise, self._kernel_root())
+        self._cloud = moved.astype(self._dtype)
+        return ess, mean_error, prediction_std
 
     def _update_numba(self, u: np.ndarray, chi: np.ndarray) -> tuple[float, float, float]:
         # Imported here, not kept on self, so that the filter stays deep-copyable.

@@ -17,8 +17,8 @@ resampling. It has two uses:
   Python loops over particles and entries (use a small N).
 
 It implements the same options as the fast filter (``likelihood``,
-``jitter``, ``sigma``, ``min_jitter_relative``, ``jitter_bandwidth``) with
-the same meaning, but only stratified resampling, only float64, and no
+``jitter``, ``sigma``, ``min_jitter_relative``, ``jitter_bandwidth``,
+``weighting``) with the same meaning, but only stratified resampling, only float64, and no
 convergence test. Its random numbers come from the ``rng`` it is given:
 filterpy draws its stratified uniforms from the global ``numpy.random``
 state, so they are supplied here through a local copy of filterpy's
@@ -64,8 +64,11 @@ class ReferenceParticleFilter:
     Args:
         prior: the prior; defines ``(m, d)``.
         n_particles: N >= 1.
-        sigma, likelihood, jitter, min_jitter_relative, jitter_bandwidth: as
-            for :class:`~ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`.
+        sigma, likelihood, jitter, min_jitter_relative, jitter_bandwidth,
+            weighting: as for
+            :class:`~ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`
+            (``weighting=None``: ``"per_motor"`` for the Gaussian likelihood,
+            ``"joint"`` for the norm).
         rng: the generator for every draw.
         loops: explicit Python loops everywhere (slow; for the tests).
         use_filterpy: resample with filterpy's own function (global
@@ -88,6 +91,7 @@ class ReferenceParticleFilter:
         rng: np.random.Generator,
         loops: bool = False,
         use_filterpy: bool = False,
+        weighting: str | None = None,
     ) -> None:
         if not isinstance(prior, InverseJacobianPrior):
             raise ValueError(f"prior must be an InverseJacobianPrior, got {prior!r}")
@@ -101,6 +105,13 @@ class ReferenceParticleFilter:
             raise ValueError(f"unknown jitter {jitter!r}; expected 'roughened', 'floor' or 'paper'")
         if not isinstance(rng, np.random.Generator):
             raise ValueError(f"rng must be a numpy.random.Generator, got {rng!r}")
+        if weighting is None:
+            weighting = "per_motor" if likelihood == "gaussian" else "joint"
+        if weighting not in ("per_motor", "joint"):
+            raise ValueError(f"unknown weighting {weighting!r}; expected 'per_motor' or 'joint'")
+        if weighting == "per_motor" and likelihood != "gaussian":
+            raise ValueError("weighting='per_motor' needs likelihood='gaussian'")
+        self.weighting = weighting
         self.prior = prior
         self.n = int(n_particles)
         self.m, self.d = prior.shape
@@ -123,6 +134,7 @@ class ReferenceParticleFilter:
         self.weights = np.full(self.n, 1.0 / self.n)
         self.mean = self.particles.mean(axis=0)
         self.std = self.particles.std(axis=0)
+        self.covariance = None
         self.effective_sample_size = float(self.n)
 
     def estimate(self) -> np.ndarray:
@@ -158,8 +170,64 @@ class ReferenceParticleFilter:
             var += w[i] * (self.particles[i] - mean) ** 2
         return mean, np.sqrt(var)
 
+    def _resample(self, w: np.ndarray) -> np.ndarray:
+        if self._filterpy is not None:
+            return self._filterpy(w)
+        return stratified_resample_loop(w, self.rng.random(self.n))
+
+    def _update_per_motor(self, u: np.ndarray, chi: np.ndarray) -> None:
+        """Each motor's row weighed, resampled and moved on its own."""
+        scale = 1.0 / (2.0 * self.sigma**2)
+        n, m, d = self.n, self.m, self.d
+        if self.loops:
+            log_w = np.empty((m, n))
+            for i in range(n):
+                for k in range(m):
+                    predicted = 0.0
+                    for c in range(d):
+                        predicted += self.particles[i, k, c] * chi[c]
+                    log_w[k, i] = -scale * (u[k] - predicted) ** 2
+        else:
+            log_w = -scale * ((u - self.particles @ chi) ** 2).T
+        w = np.exp(log_w - log_w.max(axis=1, keepdims=True))
+        w /= w.sum(axis=1, keepdims=True)
+        self.weights = w
+        self.effective_sample_size = float(np.min(1.0 / np.sum(w**2, axis=1)))
+        mean = np.zeros((m, d))
+        covariance = np.zeros((m, d, d))
+        if self.loops:
+            for k in range(m):
+                for i in range(n):
+                    mean[k] += w[k, i] * self.particles[i, k]
+                for i in range(n):
+                    delta = self.particles[i, k] - mean[k]
+                    covariance[k] += w[k, i] * np.outer(delta, delta)
+        else:
+            mean = np.einsum("kn,nkd->kd", w, self.particles)
+            centred = self.particles - mean
+            covariance = np.einsum("kn,nka,nkb->kab", w, centred, centred)
+        self.mean = mean
+        self.covariance = covariance
+        self.std = np.sqrt(np.einsum("kaa->ka", covariance))
+        if self.jitter == "roughened":
+            shrink = math.sqrt(1.0 - self.bandwidth**2)
+            factor = self.bandwidth**2
+        else:
+            shrink, factor = 1.0, 1.0
+        floor = np.zeros((m, d)) if self.jitter == "paper" else self.floor
+        moved = np.empty_like(self.particles)
+        for k in range(m):
+            ancestors = self._resample(w[k])
+            kernel = factor * covariance[k] + np.diag(floor[k] ** 2)
+            values, vectors = np.linalg.eigh(kernel)
+            root = (vectors * np.sqrt(np.clip(values, 0.0, None))) @ vectors.T
+            noise = self.rng.standard_normal((n, d))
+            moved[:, k] = (shrink * self.particles[ancestors, k] + (1.0 - shrink) * mean[k]
+                           + noise @ root.T)
+        self.particles = moved
+
     def update(self, u, chi_delta) -> None:
-        """One iteration of Algorithm 1."""
+        """One iteration of Algorithm 1 (per motor row with ``weighting="per_motor"``)."""
         u = np.asarray(u, dtype=np.float64)
         chi = np.asarray(chi_delta, dtype=np.float64)
         if u.shape != (self.m,) or chi.shape != (self.d,):
@@ -169,16 +237,16 @@ class ReferenceParticleFilter:
             )
         if not (np.isfinite(u).all() and np.isfinite(chi).all()):
             raise ValueError(f"u and chi_delta must be finite, got {u!r} and {chi!r}")
+        if self.weighting == "per_motor":
+            self._update_per_motor(u, chi)
+            return
         log_w = self._log_weights(u, chi)
         w = np.exp(log_w - log_w.max())
         w /= w.sum()
         self.weights = w
         self.effective_sample_size = 1.0 / float(np.sum(w**2))
         self.mean, self.std = self._moments(w)
-        if self._filterpy is not None:
-            ancestors = self._filterpy(w)
-        else:
-            ancestors = stratified_resample_loop(w, self.rng.random(self.n))
+        ancestors = self._resample(w)
         if self.jitter == "paper":
             shrink, scale = 1.0, self.std
         elif self.jitter == "floor":

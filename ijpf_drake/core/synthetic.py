@@ -349,3 +349,44 @@ def make_move_sequence(
     u = rng.uniform(-problem.amplitude, problem.amplitude, (n, problem.n_motors))
     noise = rng.standard_normal((n, problem.n_task)) * problem.noise_std
     return u, u @ problem.jacobian.T + noise
+
+
+def gaussian_posterior_mean(prior, u_moves, chi_moves, sigma: float) -> np.ndarray:
+    """The exact posterior mean of ``rho`` under the filter's own model, ``(m, d)``.
+
+    The model of the Gaussian likelihood: ``u = rho @ chi_delta + e`` with
+    ``e ~ N(0, sigma^2 I)``, and the prior's independent Gaussian entries.
+    Each row ``rho_k`` then has a Gaussian posterior; its mean solves
+    ``(P_k + X^T X / sigma^2) rho_k = P_k mu_k + X^T u_k / sigma^2`` with
+    ``P_k = diag(1 / std_k^2)`` and ``X`` the stacked ``chi_delta``. No
+    estimator with this prior and likelihood does better on average, so the
+    failure study (``ijpf bench filter --study``) reports it beside the
+    particle filters as the information limit of each problem.
+
+    Args:
+        prior: an :class:`~ijpf_drake.core.prior.InverseJacobianPrior`.
+        u_moves: ``(n, m)`` motor moves.
+        chi_moves: ``(n, d)`` POM deltas.
+        sigma: the likelihood's std in motor radians, > 0.
+
+    Raises:
+        ValueError: shapes that do not match the prior, or ``sigma <= 0``.
+    """
+    mean = np.asarray(prior.mean, dtype=np.float64)
+    std = np.asarray(prior.std, dtype=np.float64)
+    m, d = mean.shape
+    u_moves = np.asarray(u_moves, dtype=np.float64)
+    chi_moves = np.asarray(chi_moves, dtype=np.float64)
+    if u_moves.ndim != 2 or u_moves.shape[1] != m or chi_moves.shape != (u_moves.shape[0], d):
+        raise ValueError(
+            f"u_moves and chi_moves must have shapes (n, {m}) and (n, {d}), got "
+            f"{u_moves.shape!r} and {chi_moves.shape!r}"
+        )
+    sigma = _check_number(sigma, name="sigma", minimum=0.0, inclusive=False)
+    gram = chi_moves.T @ chi_moves / sigma**2
+    out = np.empty((m, d))
+    for k in range(m):
+        precision = np.diag(1.0 / std[k] ** 2)
+        out[k] = np.linalg.solve(precision + gram,
+                                 precision @ mean[k] + chi_moves.T @ u_moves[:, k] / sigma**2)
+    return out

@@ -53,10 +53,11 @@ import numpy as np
 from ijpf_drake.core.particle_filter import (
     JITTERS,
     LIKELIHOODS,
+    WEIGHTINGS,
     InverseJacobianParticleFilter,
 )
 from ijpf_drake.core.reference_filter import ReferenceParticleFilter
-from ijpf_drake.core.synthetic import make_move_sequence, make_problem
+from ijpf_drake.core.synthetic import gaussian_posterior_mean, make_move_sequence, make_problem
 
 _TASK_SPACE = {3: "position", 6: "pose"}
 
@@ -80,6 +81,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="particle storage of the fast filter (default: float32)")
     parser.add_argument("--backend", choices=["numba", "numpy"], default="numba",
                         help="backend of the fast filter (default: numba)")
+    parser.add_argument("--weighting", choices=list(WEIGHTINGS), default="per_motor",
+                        help="weighting of the fast filter (default: per_motor; joint is "
+                             "Algorithm 1 as printed, one weight per particle)")
     parser.add_argument("--threads", type=int, default=None,
                         help="numba threads (default: numba's, one per core); 1 is much "
                              "faster on a machine that other jobs keep busy")
@@ -110,7 +114,8 @@ def _threads() -> int:
     return int(numba.get_num_threads())
 
 
-def time_fast(problem, moves, *, n_particles: int, dtype, backend: str, seed: int) -> float:
+def time_fast(problem, moves, *, n_particles: int, dtype, backend: str, seed: int,
+              weighting: str = "per_motor") -> float:
     """Seconds from before the initial particles are drawn to the last update."""
     u_moves, chi_moves = moves
     start = time.perf_counter()
@@ -119,6 +124,7 @@ def time_fast(problem, moves, *, n_particles: int, dtype, backend: str, seed: in
         n_particles=n_particles,
         dtype=dtype,
         backend=backend,
+        weighting=weighting,
         rng=np.random.default_rng(seed),
     )
     update = pf.update
@@ -127,7 +133,8 @@ def time_fast(problem, moves, *, n_particles: int, dtype, backend: str, seed: in
     return time.perf_counter() - start
 
 
-def time_reference(problem, moves, *, n_particles: int, seed: int) -> float:
+def time_reference(problem, moves, *, n_particles: int, seed: int,
+                   weighting: str = "per_motor") -> float:
     """The same protocol on the filterpy-style reference."""
     u_moves, chi_moves = moves
     start = time.perf_counter()
@@ -136,6 +143,7 @@ def time_reference(problem, moves, *, n_particles: int, seed: int) -> float:
         n_particles=n_particles,
         rng=np.random.default_rng(seed),
         use_filterpy=True,
+        weighting=weighting,
     )
     for k in range(u_moves.shape[0]):
         pf.update(u_moves[k], chi_moves[k])
@@ -153,13 +161,13 @@ def _rates(iterations: int, seconds: list[float]) -> dict[str, float]:
     }
 
 
-def _warm_up(problem, dtype, backend: str) -> None:
+def _warm_up(problem, dtype, backend: str, weighting: str = "per_motor") -> None:
     """Compile (or load from the cache) the kernels outside every timed region."""
     u, chi = make_move_sequence(problem, 3, np.random.default_rng(1))
     for scheme in ("stratified",):
         pf = InverseJacobianParticleFilter(
             problem.prior, n_particles=600, dtype=dtype, backend=backend,
-            resampling=scheme, rng=np.random.default_rng(1),
+            resampling=scheme, weighting=weighting, rng=np.random.default_rng(1),
         )
         for k in range(3):
             pf.update(u[k], chi[k])
@@ -198,16 +206,17 @@ def benchmark(args: argparse.Namespace) -> list[dict]:
             moves = make_move_sequence(problem, max(iterations, reference_iterations), rng)
             reference_moves = (moves[0][:reference_iterations], moves[1][:reference_iterations])
             moves = (moves[0][:iterations], moves[1][:iterations])
-            _warm_up(problem, dtype, args.backend)
+            _warm_up(problem, dtype, args.backend, args.weighting)
             fast = []
             for r in range(args.repeats):
                 fast.append(time_fast(problem, moves, n_particles=n, dtype=dtype,
-                                      backend=args.backend, seed=args.seed + r))
+                                      backend=args.backend, seed=args.seed + r,
+                                      weighting=args.weighting))
                 bar.update(1)
             slow = []
             for r in range(reference_repeats):
                 slow.append(time_reference(problem, reference_moves, n_particles=n,
-                                           seed=args.seed + r))
+                                           seed=args.seed + r, weighting=args.weighting))
                 bar.update(1)
             fast_hz = _rates(iterations, fast)
             slow_hz = _rates(reference_moves[0].shape[0], slow)
@@ -219,6 +228,7 @@ def benchmark(args: argparse.Namespace) -> list[dict]:
                 "dims": d,
                 "dtype": dtype.name,
                 "backend": args.backend,
+                "weighting": args.weighting,
                 "threads": _threads() if args.backend == "numba" else 1,
                 "iterations": iterations,
                 "repeats": args.repeats,
@@ -247,6 +257,7 @@ def format_table(records: list[dict]) -> str:
         f"({first['reference_repeats']} for the reference), clock from before the initial "
         "particles to the last update",
         f"fast = InverseJacobianParticleFilter(backend={first['backend']!r}, "
+        f"weighting={first['weighting']!r}, "
         f"dtype={first['dtype']}, {first['threads']} threads); reference = NumPy float64 + "
         f"{first['reference_resampler']} stratified_resample; 'its' = updates per run",
         "",
@@ -274,23 +285,37 @@ def _study_error(problem, estimate) -> float:
     return problem.relative_motion_error(estimate)
 
 
+STUDY_VARIANTS = (
+    [("per_motor", jitter, "gaussian") for jitter in JITTERS]
+    + [("joint", jitter, likelihood) for jitter in JITTERS for likelihood in LIKELIHOODS]
+)
+"""(weighting, jitter, likelihood) of every filter in the study (per-motor
+weights need the Gaussian likelihood)."""
+
+EXACT_POSTERIOR = ("exact", "-", "gaussian")
+"""The study's row for the exact Gaussian posterior mean (the information limit)."""
+
+
 def failure_study(*, seeds: int, n_particles: int, updates: int, seed: int = 0,
                   sigma: float | None = None, progress: bool = False) -> list[dict]:
-    """Failure rates of every (jitter, likelihood) pair on the synthetic problems.
+    """Failure rates of every filter variant on the synthetic problems.
 
     For each task space (position, pose), condition number (1, 5, 20, 50) and
     ``seeds`` problems (prior mean off by 30 %, AprilTag-level noise), every
-    variant runs ``updates`` updates on the same exploratory moves from the
-    same initial seed; a run fails when its final estimate is more than
-    :data:`FAILURE_THRESHOLD` (20 %) off: the relative Frobenius error for
-    position, the relative motion error ``||rho J - I|| / sqrt(m)`` (the
-    identifiable part) for pose. ``sigma`` (default: the filter's default)
-    applies to every variant. Returns one record per (task space, variant)
-    with the failure rate, the median error, and the fraction that
-    converged.
+    variant of :data:`STUDY_VARIANTS` runs ``updates`` updates on the same
+    exploratory moves from the same initial seed; a run fails when its final
+    estimate is more than :data:`FAILURE_THRESHOLD` (20 %) off: the relative
+    Frobenius error for position, the relative motion error
+    ``||rho J - I|| / sqrt(m)`` (the identifiable part) for pose. The row
+    :data:`EXACT_POSTERIOR` is the exact Gaussian posterior mean of the same
+    prior and data (:func:`ijpf_drake.core.synthetic.gaussian_posterior_mean`
+    with the same ``sigma``): what no estimator beats on average. ``sigma``
+    (default: the filter's default) applies to every variant. Returns one
+    record per (task space, variant) with the failure rate, the fraction
+    above 10 % (the issue's accuracy target), the median error, and the
+    fraction that converged within ``updates``.
     """
     options = {} if sigma is None else {"sigma": sigma}
-    variants = [(jitter, likelihood) for jitter in JITTERS for likelihood in LIKELIHOODS]
     results: dict[tuple, list] = {}
     total = 2 * len(STUDY_CONDITION_NUMBERS) * seeds
     with _progress(total, not progress, "failure study") as bar:
@@ -302,11 +327,11 @@ def failure_study(*, seeds: int, n_particles: int, updates: int, seed: int = 0,
                     problem = make_problem(task_space=task_space,
                                            condition_number=condition_number, rng=rng)
                     u_moves, chi_moves = make_move_sequence(problem, updates, rng)
-                    for jitter, likelihood in variants:
+                    for weighting, jitter, likelihood in STUDY_VARIANTS:
                         pf = InverseJacobianParticleFilter(
                             problem.prior, n_particles=n_particles, jitter=jitter,
-                            likelihood=likelihood, rng=np.random.default_rng([seed, index]),
-                            **options,
+                            likelihood=likelihood, weighting=weighting,
+                            rng=np.random.default_rng([seed, index]), **options,
                         )
                         converged_at = None
                         for k in range(updates):
@@ -314,22 +339,28 @@ def failure_study(*, seeds: int, n_particles: int, updates: int, seed: int = 0,
                             if record.converged and converged_at is None:
                                 converged_at = k + 1
                         error = _study_error(problem, pf.estimate())
-                        results.setdefault((task_space, jitter, likelihood), []).append(
-                            (error, converged_at)
-                        )
+                        results.setdefault((task_space, weighting, jitter, likelihood),
+                                           []).append((error, converged_at))
+                    exact = gaussian_posterior_mean(problem.prior, u_moves, chi_moves,
+                                                    pf.sigma)
+                    results.setdefault((task_space, *EXACT_POSTERIOR), []).append(
+                        (_study_error(problem, exact), None))
                     bar.update(1)
     records = []
-    for (task_space, jitter, likelihood), runs in results.items():
+    for (task_space, weighting, jitter, likelihood), runs in results.items():
         errors = np.array([e for e, _ in runs])
         converged = [c for _, c in runs if c is not None]
+        exact = (weighting, jitter, likelihood) == EXACT_POSTERIOR
         records.append({
             "task_space": task_space,
+            "weighting": weighting,
             "jitter": jitter,
             "likelihood": likelihood,
             "runs": len(runs),
             "failure_rate": float(np.mean(~(errors <= FAILURE_THRESHOLD))),
+            "above_10_percent": float(np.mean(~(errors <= 0.1))),
             "median_error": float(np.median(errors)),
-            "converged_fraction": len(converged) / len(runs),
+            "converged_fraction": math.nan if exact else len(converged) / len(runs),
             "median_converged_at": float(np.median(converged)) if converged else math.nan,
         })
     return records
@@ -343,17 +374,21 @@ def format_study(records: list[dict], *, n_particles: int, updates: int,
         f"failure rate = fraction of runs whose estimate is > {FAILURE_THRESHOLD:.0%} off after "
         f"{updates} updates (N = {n_particles}, {sigma_text}, condition numbers "
         f"{', '.join(f'{c:g}' for c in STUDY_CONDITION_NUMBERS)}; pose: identifiable "
-        "motion error)",
+        "motion error); '> 10%' the fraction above the issue's target; weighting 'exact' is "
+        "the exact Gaussian posterior mean of the same data (the information limit)",
         "",
-        f"{'task space':<10} {'jitter':<10} {'likelihood':<11} {'runs':>5} {'failures':>9} "
-        f"{'median err':>10} {'converged':>9} {'at (median)':>11}",
-        "-" * 82,
+        f"{'task space':<10} {'weighting':<9} {'jitter':<10} {'likelihood':<11} {'runs':>5} "
+        f"{'failures':>9} {'> 10%':>7} {'median err':>10} {'converged':>9} {'at (median)':>11}",
+        "-" * 100,
     ]
     for r in records:
+        converged = ("-" if math.isnan(r["converged_fraction"])
+                     else f"{r['converged_fraction']:.0%}")
         lines.append(
-            f"{r['task_space']:<10} {r['jitter']:<10} {r['likelihood']:<11} {r['runs']:>5} "
-            f"{r['failure_rate']:>8.1%} {r['median_error']:>10.3f} "
-            f"{r['converged_fraction']:>8.0%} {r['median_converged_at']:>11.1f}"
+            f"{r['task_space']:<10} {r['weighting']:<9} {r['jitter']:<10} "
+            f"{r['likelihood']:<11} {r['runs']:>5} {r['failure_rate']:>8.1%} "
+            f"{r['above_10_percent']:>6.1%} {r['median_error']:>10.3f} {converged:>9} "
+            f"{r['median_converged_at']:>11.1f}"
         )
     return "\n".join(lines)
 

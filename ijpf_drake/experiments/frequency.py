@@ -24,7 +24,8 @@ Implementations (``implementations``):
 ``numba``
     :class:`~ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`,
     the project's CPU filter (fused numba kernels, float32 particles, all
-    cores), timed by :func:`ijpf_drake.experiments.bench_filter.time_fast`
+    cores) with ``weighting="joint"``, Algorithm 1 as the paper times it and
+    as the GPU row runs it, timed by :func:`ijpf_drake.experiments.bench_filter.time_fast`
     (the function of ``ijpf bench filter``); the kernels are compiled before
     the first timed run.
 ``numpy``
@@ -283,10 +284,10 @@ def _time_one(implementation: str, problem, moves, *, n_particles: int, seed: in
 
     if implementation == "numba":
         return time_fast(problem, moves, n_particles=n_particles, dtype=np.float32,
-                         backend="numba", seed=seed)
+                         backend="numba", seed=seed, weighting="joint")
     if implementation == "numpy":
         return time_fast(problem, moves, n_particles=n_particles, dtype=np.float64,
-                         backend="numpy", seed=seed)
+                         backend="numpy", seed=seed, weighting="joint")
     return time_torch(problem, moves, n_particles=n_particles,
                       device="cuda" if implementation == "torch-cuda" else "cpu", seed=seed)
 

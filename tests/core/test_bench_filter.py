@@ -54,10 +54,23 @@ def test_study_runs_and_reports_every_variant(capsys):
     out = _run(capsys, ["--study", "--study-seeds", "1", "--study-particles", "300",
                         "--study-updates", "3", "--json", "--no-progress"])
     records = json.loads(out)
-    variants = {(r["task_space"], r["jitter"], r["likelihood"]) for r in records}
-    assert len(variants) == 2 * 3 * 2
+    variants = {(r["task_space"], r["weighting"], r["jitter"], r["likelihood"])
+                for r in records}
+    # Per task space: 3 per-motor (Gaussian) + 6 joint variants + the exact posterior.
+    assert len(variants) == len(records) == 2 * (3 + 3 * 2 + 1)
+    assert ("pose", "exact", "-", "gaussian") in variants
     for r in records:
-        assert 0.0 <= r["failure_rate"] <= 1.0 and r["runs"] == 4
+        assert 0.0 <= r["failure_rate"] <= r["above_10_percent"] <= 1.0 and r["runs"] == 4
+
+
+def test_weighting_option_reaches_the_filter_and_the_record(capsys):
+    out = _run(capsys, ["--particles", "600", "--dims", "3", "--iterations", "5",
+                        "--repeats", "1", "--reference-iterations", "3", "--weighting",
+                        "joint", "--json", "--no-progress"])
+    assert json.loads(out)[0]["weighting"] == "joint"
+    out = _run(capsys, ["--particles", "600", "--dims", "3", "--iterations", "5",
+                        "--repeats", "1", "--reference-iterations", "3", "--no-progress"])
+    assert "weighting='per_motor'" in out
 
 
 def test_bad_options_are_refused(capsys):

@@ -17,7 +17,7 @@ from ijpf_drake.core.particle_filter import (
 )
 from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
 from ijpf_drake.core.reference_filter import ReferenceParticleFilter
-from ijpf_drake.core.synthetic import make_problem
+from ijpf_drake.core.synthetic import gaussian_posterior_mean, make_move_sequence, make_problem
 
 
 def _problem(task_space="position", condition_number=5.0, seed=0):
@@ -117,14 +117,18 @@ def _numba_filter(problem, n, seed, **options):
                                          rng=np.random.default_rng(seed), **options)
 
 
+WEIGHINGS = [("gaussian", "per_motor"), ("gaussian", "joint"), ("paper_norm", "joint")]
+
+
 @pytest.mark.parametrize("task_space", ["position", "pose"])
-@pytest.mark.parametrize("likelihood", ["gaussian", "paper_norm"])
-def test_weights_and_moments_match_the_loop_reference(task_space, likelihood):
+@pytest.mark.parametrize(("likelihood", "weighting"), WEIGHINGS)
+def test_weights_and_moments_match_the_loop_reference(task_space, likelihood, weighting):
     problem = _problem(task_space)
     n = 1500  # three chunks, the last one partial
-    pf = _numba_filter(problem, n, 0, likelihood=likelihood)
+    pf = _numba_filter(problem, n, 0, likelihood=likelihood, weighting=weighting)
     reference = ReferenceParticleFilter(problem.prior, n_particles=n, likelihood=likelihood,
-                                        rng=np.random.default_rng(1), loops=True)
+                                        weighting=weighting, rng=np.random.default_rng(1),
+                                        loops=True)
     reference.particles = np.array(pf.particles)
     u, chi = problem.explore(np.random.default_rng(2))
     record = pf.update(u, chi)
@@ -168,17 +172,65 @@ def test_kernel_ancestors_are_the_inverse_cdf_of_its_uniforms():
     np.testing.assert_allclose(noise, z.T.astype(float), rtol=3e-7, atol=3e-7)
 
 
+def test_per_motor_kernels_resample_each_row_by_its_own_weights():
+    rng = np.random.default_rng(4)
+    n, m, d = 1300, 3, 3
+    md = m * d
+    cloud = rng.normal(size=(md, n))
+    u = rng.normal(size=m)
+    chi = rng.normal(size=d)
+    n_chunks = (n + kernels.CHUNK - 1) // kernels.CHUNK
+    loglik, wloc, cdf = np.empty((m, n)), np.empty((m, n)), np.empty((m, n))
+    chunk_max, chunk_sums = np.empty((m, n_chunks)), np.empty((n_chunks, m, 4))
+    chunk_moments = np.empty((n_chunks, m, d * (d + 2)))
+    kernels.weigh_rows(cloud, u, chi, -0.5, loglik, wloc, cdf, chunk_max, chunk_sums,
+                       chunk_moments)
+    factor, offset, totals = np.empty((m, n_chunks)), np.empty((m, n_chunks)), np.empty(m)
+    mean, std, cov = np.empty(md), np.empty(md), np.empty((m, d, d))
+    kernels.combine_rows(chunk_max, chunk_sums, chunk_moments, factor, offset, totals, mean,
+                         cov, std)
+    # Row k's weights are exp(-(u_k - rho_k chi)^2 / 2) alone.
+    rows = cloud.reshape(m, d, n)
+    expected_weights = np.exp(-0.5 * (u[:, None] - np.einsum("kdn,d->kn", rows, chi)) ** 2)
+    expected_weights /= expected_weights.sum(axis=1, keepdims=True)
+    for k in range(m):
+        expected_mean = rows[k] @ expected_weights[k]
+        centred = rows[k] - expected_mean[:, None]
+        np.testing.assert_allclose(mean[k * d:(k + 1) * d], expected_mean, rtol=1e-9)
+        np.testing.assert_allclose(cov[k], (centred * expected_weights[k]) @ centred.T,
+                                   rtol=1e-9, atol=1e-14)
+    kernels.globalise_cdf_rows(cdf, factor, offset)
+    ancestors = np.empty((m, n), np.int64)
+    out = np.empty_like(cloud)
+    root = np.linalg.cholesky(cov + 0.01 * np.eye(d))
+    kernels.resample_move_rows(cloud, out, cdf, totals, 0, np.zeros(m), ancestors, 41, 42,
+                               1.0, mean, root)
+    for k in range(m):
+        expected = resampling.inverse_cdf(kernels.stratified_uniforms(41, n, k),
+                                          expected_weights[k])
+        np.testing.assert_array_equal(ancestors[k], expected)
+    z = np.empty((n, md), np.float32)
+    kernels.fill_normals(42, z)
+    for k in range(m):
+        block = slice(k * d, (k + 1) * d)
+        noise = out[block] - cloud[block][:, ancestors[k]]
+        np.testing.assert_allclose(noise, root[k] @ z.T[block].astype(float), rtol=1e-5,
+                                   atol=1e-5)
+
+
+@pytest.mark.parametrize("weighting", ["per_motor", "joint"])
 @pytest.mark.parametrize("jitter", ["roughened", "floor", "paper"])
-def test_the_move_has_the_reference_mean_and_spread(jitter):
-    # One update of the fast filter from a known cloud against the loop
+def test_the_move_has_the_reference_mean_and_spread(jitter, weighting):
+    # One update of the fast filter from a known cloud against the
     # reference's weighted moments: the moved cloud's mean is the weighted
     # mean, and its std is sqrt(2) (paper, floor) or 1 (roughened) times the
     # weighted std, within sampling error.
     problem = _problem("position")
     n = 20_000
-    pf = _numba_filter(problem, n, 5, jitter=jitter, sigma=2e-2)
+    pf = _numba_filter(problem, n, 5, jitter=jitter, sigma=2e-2, weighting=weighting)
     reference = ReferenceParticleFilter(problem.prior, n_particles=n, jitter=jitter,
-                                        sigma=2e-2, rng=np.random.default_rng(6))
+                                        sigma=2e-2, weighting=weighting,
+                                        rng=np.random.default_rng(6))
     reference.particles = np.array(pf.particles)
     u, chi = problem.explore(np.random.default_rng(7))
     record = pf.update(u, chi)
@@ -192,25 +244,34 @@ def test_the_move_has_the_reference_mean_and_spread(jitter):
     np.testing.assert_allclose(moved.std(axis=0), expected_std, rtol=0.1)
     # The reference's own moved cloud agrees with the fast one the same way.
     np.testing.assert_allclose(reference.particles.std(axis=0), expected_std, rtol=0.1)
+    if weighting == "per_motor":
+        # Each row moves with its weighted covariance (the correlations too).
+        factor = 1.0 if jitter == "roughened" else 2.0
+        for k in range(3):
+            np.testing.assert_allclose(np.cov(moved[:, k].T), factor * reference.covariance[k],
+                                       atol=0.1 * factor * reference.std[k].max() ** 2)
 
 
-def test_numba_and_numpy_backends_agree_in_distribution():
+@pytest.mark.parametrize("weighting", ["per_motor", "joint"])
+def test_numba_and_numpy_backends_agree_in_distribution(weighting):
     problem = _problem("position", 5.0, seed=3)
     errors = {"numba": [], "numpy": []}
     for backend in errors:
         for seed in range(12):
-            pf, _ = _run(problem, seed=seed, updates=8, n_particles=2000, backend=backend)
+            pf, _ = _run(problem, seed=seed, updates=8, n_particles=2000, backend=backend,
+                         weighting=weighting)
             errors[backend].append(problem.relative_error(pf.estimate()))
     assert stats.ks_2samp(errors["numba"], errors["numpy"]).pvalue > 1e-3
     assert np.median(errors["numba"]) == pytest.approx(np.median(errors["numpy"]), rel=0.5)
 
 
+@pytest.mark.parametrize("weighting", ["per_motor", "joint"])
 @pytest.mark.parametrize("scheme", sorted(resampling.SCHEMES))
-def test_every_scheme_runs_on_both_backends(scheme):
+def test_every_scheme_runs_on_both_backends(scheme, weighting):
     problem = _problem("position")
     for backend in ("numba", "numpy"):
         pf, _ = _run(problem, seed=1, updates=10, n_particles=3000, resampling=scheme,
-                     backend=backend)
+                     backend=backend, weighting=weighting)
         assert problem.relative_error(pf.estimate()) < 0.3
         assert np.isfinite(pf.particles).all()
 
@@ -229,15 +290,18 @@ def test_same_seed_gives_identical_results():
         assert not np.array_equal(a.particles, c.particles)
 
 
+@pytest.mark.parametrize("weighting", ["per_motor", "joint"])
 @pytest.mark.parametrize("scheme", ["stratified", "systematic", "residual"])
-def test_numba_result_does_not_depend_on_the_thread_count(scheme):
+def test_numba_result_does_not_depend_on_the_thread_count(scheme, weighting):
     problem = _problem("pose")
     threads = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
-        one, _ = _run(problem, seed=6, updates=6, n_particles=5000, resampling=scheme)
+        one, _ = _run(problem, seed=6, updates=6, n_particles=5000, resampling=scheme,
+                      weighting=weighting)
         numba.set_num_threads(max(2, threads) if numba.config.NUMBA_NUM_THREADS > 1 else 1)
-        many, _ = _run(problem, seed=6, updates=6, n_particles=5000, resampling=scheme)
+        many, _ = _run(problem, seed=6, updates=6, n_particles=5000, resampling=scheme,
+                       weighting=weighting)
     finally:
         numba.set_num_threads(threads)
     np.testing.assert_array_equal(one.particles, many.particles)
@@ -258,9 +322,10 @@ def test_reset_restarts_reproducibly():
 # ------------------------------------------------------------- convergence
 
 
-@pytest.mark.parametrize("condition_number", [1.0, 5.0])
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("condition_number", [1.0, 5.0, 20.0, 50.0])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_position_estimate_within_10_percent_and_converged_in_20(condition_number, seed):
+    # The target at every condition number (default: per-motor weights).
     problem = _problem("position", condition_number, seed)
     assert problem.relative_error(problem.prior.mean) > 0.15
     pf, converged_at = _run(problem, seed=seed)
@@ -268,33 +333,48 @@ def test_position_estimate_within_10_percent_and_converged_in_20(condition_numbe
     assert converged_at is not None and converged_at <= 20
 
 
-@pytest.mark.parametrize(("condition_number", "median_below"), [(20.0, 0.10), (50.0, 0.25)])
-def test_position_ill_conditioned_mostly_within_target(condition_number, median_below):
-    # Documented limitation (see ijpf bench filter --study): from condition
-    # number 20 on, some runs stay above 10 % after 20 updates (about 1 in 3
-    # at 20, 1 in 2 at 50); the median does not, and nothing diverges.
-    errors = []
+def _study_run(problem, seed, **options):
+    rng = np.random.default_rng([14, seed])
+    u_moves, chi_moves = make_move_sequence(problem, 20, rng)
+    pf = InverseJacobianParticleFilter(problem.prior, rng=np.random.default_rng([15, seed]),
+                                       **options)
+    converged_at = None
+    for k in range(20):
+        if pf.update(u_moves[k], chi_moves[k]).converged and converged_at is None:
+            converged_at = k + 1
+    bound = gaussian_posterior_mean(problem.prior, u_moves, chi_moves, pf.sigma)
+    return _error(problem, pf.estimate()), _error(problem, bound), converged_at
+
+
+@pytest.mark.parametrize("condition_number", [1.0, 5.0, 20.0, 50.0])
+def test_pose_estimate_is_as_good_as_the_exact_posterior(condition_number):
+    # Pose (3 x 6): part of rho is not identifiable, and with AprilTag-level
+    # noise 20 moves do not pin the rest to 10 % in every problem, for any
+    # estimator: the exact Gaussian posterior mean of the same data misses it
+    # as often. The filter matches that information limit (identifiable
+    # motion error) and converges.
+    ours, limit = [], []
+    for seed in range(6):
+        problem = _problem("pose", condition_number, seed)
+        error, bound, converged_at = _study_run(problem, seed)
+        ours.append(error)
+        limit.append(bound)
+        assert converged_at is not None and converged_at <= 20
+    assert np.median(ours) < 1.25 * np.median(limit) + 0.01
+    assert max(ours) < 0.35
+
+
+@pytest.mark.parametrize("condition_number", [20.0, 50.0])
+def test_joint_weighting_is_the_weaker_at_high_condition_numbers(condition_number):
+    # Algorithm 1 as printed (one weight per particle) against the default on
+    # the same problems and moves: the documented reason for the default.
+    joint, per_motor = [], []
     for seed in range(6):
         problem = _problem("position", condition_number, seed)
-        pf, _ = _run(problem, seed=seed)
-        errors.append(problem.relative_error(pf.estimate()))
-        assert np.isfinite(pf.particles).all()
-    assert np.median(errors) < median_below
-    assert max(errors) < 1.0
-
-
-@pytest.mark.parametrize("condition_number", [1.0, 5.0])
-def test_pose_identifiable_error_is_about_10_percent(condition_number):
-    # Pose (3 x 6, 18 entries): the identifiable motion error ends at a
-    # median of about 8-14 %; the 10 % target is not reached for every seed
-    # (documented limitation, see the failure study).
-    errors = []
-    for seed in range(4):
-        problem = _problem("pose", condition_number, seed)
-        pf, converged_at = _run(problem, seed=seed)
-        errors.append(_error(problem, pf.estimate()))
-        assert converged_at is not None
-    assert np.median(errors) < 0.2
+        joint.append(_study_run(problem, seed, weighting="joint")[0])
+        per_motor.append(_study_run(problem, seed)[0])
+    assert max(per_motor) < 0.10
+    assert np.median(joint) > np.median(per_motor)
 
 
 def test_float32_and_float64_both_converge():
@@ -382,6 +462,9 @@ def _prior(m=3, d=3):
         ({"likelihood": "laplace"}, "unknown likelihood 'laplace'"),
         ({"jitter": "none"}, "unknown jitter 'none'"),
         ({"backend": "cuda"}, "unknown backend 'cuda'"),
+        ({"weighting": "rows"}, "unknown weighting 'rows'"),
+        ({"weighting": "per_motor", "likelihood": "paper_norm"},
+         "weighting='per_motor' needs likelihood='gaussian'"),
         ({"dtype": np.int32}, "dtype must be np.float32 or np.float64"),
         ({"min_jitter_relative": 0.0}, "min_jitter_relative"),
         ({"jitter_bandwidth": 1.5}, "jitter_bandwidth must be in"),
