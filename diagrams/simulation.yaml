@@ -27,6 +27,20 @@ square_oval_truth:
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: square, size: 0.01}
 
+# The other two pairings of the white cuboid and the blue oval with the
+# letter I and the square.
+write_I_oval_truth:
+  random_seed: 3
+  simulation: {object_name: blue_oval}
+  pom: !GroundTruthPom {position_noise: 5.0e-5}
+  path: {name: letter_I, size: 0.01}
+
+square_cuboid_truth:
+  random_seed: 4
+  simulation: {object_name: white_cuboid}
+  pom: !GroundTruthPom {position_noise: 5.0e-5}
+  path: {name: square, size: 0.01}
+
 # "ICRA" as in the paper's Fig. 4: one letter per object.
 write_ICRA_I_cylinder_truth:
   random_seed: 11

@@ -348,7 +348,7 @@ def inverse_jacobians(jacobians: np.ndarray, *, task_space: str) -> np.ndarray:
 
 def build_prior(jacobians: np.ndarray, *, config: PriorSamplingConfig, task_space: str,
                 command: str = "", extra: dict | None = None,
-                statistic: str = "robust") -> InverseJacobianPrior:
+                statistic: str = "central90") -> InverseJacobianPrior:
     """The :class:`InverseJacobianPrior` of a run's Jacobians in ``task_space``.
 
     Args:
@@ -358,8 +358,9 @@ def build_prior(jacobians: np.ndarray, *, config: PriorSamplingConfig, task_spac
         command: the command line that made it (recorded in ``method``).
         extra: more metadata (merged into ``metadata.extra``).
         statistic: how the pseudo-inverses are summarised, see
-            :meth:`InverseJacobianPrior.from_samples` (default ``"robust"``:
-            median and scaled MAD).
+            :meth:`InverseJacobianPrior.from_samples` (default
+            ``"central90"``: median and the central 90 % interval's
+            half-width over 1.645).
     """
     samples = inverse_jacobians(jacobians, task_space=task_space)
     if config.derivative == "finite_difference":

@@ -6,7 +6,7 @@ Usage::
                       [--grasps G] [--grasp-seed S] [--measurements FILE]
                       [--samples N] [--seed S] [--out FILE] [--workdir DIR] [--workers K]
                       [--derivative finite_difference|implicit] [--chunk-size C]
-                      [--statistic robust|moments|central90]
+                      [--statistic central90|robust|moments]
 
 Writes the :class:`ijpf_drake.core.prior.InverseJacobianPrior` ``.npz``
 (default ``models/priors/model_o_<task space>.npz``) from one of two sources:
@@ -118,12 +118,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--measurements", type=pathlib.Path, default=None,
                         help="contact_simulation: load the measurements from this .npz if it "
                              "exists, else measure and write them there")
-    parser.add_argument("--statistic", choices=PRIOR_STATISTICS, default="robust",
-                        help="per-entry centre and spread of the samples: median and "
-                             "1.4826 MAD (robust, default), mean and std (moments, the "
-                             "paper's; dominated by the pseudo-inverses of nearly singular "
-                             "Jacobians), or median and the central 90%% interval's "
-                             "half-width / 1.645 (central90)")
+    parser.add_argument("--statistic", choices=PRIOR_STATISTICS, default="central90",
+                        help="per-entry centre and spread of the samples: median and the "
+                             "central 90%% interval's half-width / 1.645 (central90, "
+                             "default: mean +/- 2 std then covers at least 90%% of other "
+                             "grasps' entries), median and 1.4826 MAD (robust; too narrow "
+                             "for that), or mean and std (moments, the paper's; dominated "
+                             "by the pseudo-inverses of nearly singular Jacobians)")
     add_sampling_arguments(parser)
 
 

@@ -121,7 +121,7 @@ def usable_measurements(measurements: list[DynamicMeasurement]) -> list[DynamicM
 
 def prior_from_measurements(measurements: list[DynamicMeasurement], *, task_space: str,
                             config: DynamicSamplerConfig, seed: int,
-                            statistic: str = "robust", command: str = "",
+                            statistic: str = "central90", command: str = "",
                             extra: dict | None = None) -> InverseJacobianPrior:
     """The prior of the ``pinv`` of measured contact-simulation Jacobians.
 

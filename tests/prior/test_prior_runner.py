@@ -47,7 +47,9 @@ def test_small_run_gives_a_valid_prior_that_loads(reference, tmp_path):
         assert loaded.metadata.hand == "yale_model_o"
         assert "command: test" in loaded.metadata.method
         samples = inverse_jacobians(reference, task_space=task_space)
-        np.testing.assert_allclose(loaded.mean, np.median(samples, axis=0))  # robust default
+        np.testing.assert_allclose(loaded.mean, np.median(samples, axis=0))  # central90 default
+        low, high = np.percentile(samples, [5.0, 95.0], axis=0)
+        np.testing.assert_allclose(loaded.std, (high - low) / (2 * 1.6448536269514722))
         # J+ is a left inverse of J: J+ J = I for each sample.
         product = samples @ reference[:, :d]
         np.testing.assert_allclose(product, np.broadcast_to(np.eye(3), product.shape),
@@ -128,8 +130,8 @@ def test_prior_sample_command(tmp_path, capsys):
     prior = InverseJacobianPrior.load(out, n_motors=3, n_task=6)
     assert "ijpf prior sample --task-space pose --samples 200 --seed 3" in prior.metadata.method
     assert prior.metadata.extra["config"]["derivative"] == "implicit"
-    assert prior.metadata.extra["statistic"] == "robust"
-    assert "--statistic robust --source quasi_static" in prior.metadata.method
+    assert prior.metadata.extra["statistic"] == "central90"
+    assert "--statistic central90 --source quasi_static" in prior.metadata.method
 
 
 def test_prior_sample_command_rejects_one_sample(tmp_path):
