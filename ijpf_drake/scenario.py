@@ -53,12 +53,11 @@ class FilterConfig:
     # "joint": one weight per particle, Algorithm 1 as printed (the
     # Diagram's default); "per_motor": each motor's row of the inverse
     # Jacobian weighed and resampled on its own (the core filter's default,
-    # far more accurate on the synthetic problems). On the simulated hand the
-    # palm-normal axis moves about 0.04 mm per exploratory move against
-    # 0.05 mm of POM noise; per_motor follows that noise and shrinks the
-    # z column of the estimate far below the prior (errors in chi_delta that
-    # the likelihood does not model), joint stays near the prior there. See
-    # the Known limits in README.md.
+    # far more accurate on the synthetic problems). On the simulated hand an
+    # exploratory move shifts the POM across the fingers and along the palm
+    # normal by about as much as the POM noise; per_motor follows those data
+    # and shrinks the z column of the estimate far below the prior, joint
+    # stays near the prior there. See the Known limits in README.md.
     weighting: str = "joint"
 
 
