@@ -27,9 +27,10 @@ What ``out`` receives:
   ``label``, ``seed``, ``converged``, ``iterations``, ``completed``,
   ``waypoints_reached``, ``waypoints_total``, ``waypoint_error_mm_mean`` /
   ``_std``, ``step_error_mm_mean`` / ``_std`` (x, y, z), ``control_steps``,
-  ``saturated_steps``, ``sim_seconds``, ``wall_seconds``, ``run_dir`` and
-  ``error`` (None, or why the run failed: a failed run is recorded, not
-  dropped);
+  ``saturated_steps``, ``sim_seconds``, ``wall_seconds``, ``fault`` (None, or
+  why the controller stopped early and held the motors, e.g. the object left
+  the grasp: ``ControllerConfig.max_error``), ``run_dir`` and ``error`` (None,
+  or why the run failed: a failed run is recorded, not dropped);
 - ``aggregate.json``: the statistics of the tables below;
 - ``runs.csv`` (the records), ``steps.csv`` (every control step's absolute
   error per axis, mm), ``waypoints.csv`` (every reached waypoint's L2
@@ -143,7 +144,7 @@ def execute_run(job: RunJob) -> dict:
                       waypoints_reached=0, waypoints_total=None,
                       waypoint_error_mm_mean=float("nan"), waypoint_error_mm_std=float("nan"),
                       step_error_mm_mean=[float("nan")] * 3,
-                      step_error_mm_std=[float("nan")] * 3,
+                      step_error_mm_std=[float("nan")] * 3, fault=None,
                       error=f"{type(error).__name__}: {error}",
                       traceback=traceback.format_exc(limit=8))
         return {"record": record, **empty}
@@ -152,7 +153,7 @@ def execute_run(job: RunJob) -> dict:
     for key in ("converged", "iterations", "completed", "waypoints_reached", "waypoints_total",
                 "waypoint_error_mm_mean", "waypoint_error_mm_std", "step_error_mm_mean",
                 "step_error_mm_std", "control_steps", "saturated_steps", "clipped_goals",
-                "identification_seconds", "sim_seconds", "wall_seconds"):
+                "identification_seconds", "sim_seconds", "wall_seconds", "fault"):
         record[key] = summary.get(key)
     record["random_seed"] = scenario.random_seed
     record["estimator"] = scenario.estimator.name

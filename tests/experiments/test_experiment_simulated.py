@@ -59,6 +59,7 @@ def test_reduced_writing_follows_the_path(tmp_path, scenario_text):
                           scenario_text=_with_duration(scenario_text, 20.0), progress=False)
     (record,) = json.loads((tmp_path / "summary.json").read_text())
     assert record["error"] is None, record.get("traceback")
+    assert "fault" in record and record["fault"] is None  # the run's summary.json "fault"
     assert (record["object"], record["path"], record["seed"]) == (OBJECT, PATH, SEED)
     assert record["converged"] and 1 <= record["iterations"] <= 40
     assert record["waypoints_total"] >= 4
