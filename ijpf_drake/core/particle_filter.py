@@ -391,48 +391,39 @@ class InverseJacobianParticleFilter:
         self._estimate = np.empty(md)
         self._std = np.empty(md)
         self._jitter_std = np.empty(md)
+        # Per-motor weighting: each row's weighted covariance and the floor
+        # variance on the diagonal of its kernel (none for the paper's jitter).
         self._cov = np.zeros((self._m, self._d, self._d))
         self._floor_variance = np.zeros((self._m, self._d, self._d))
         if self._jitter != "paper":
-            for k in range(self._m):
-                np.fill_diagonal(self._floor_variance[k],
-                                 self._floor_flat.reshape(self._m, self._d)[k] ** 2)
+            diagonal = np.arange(self._d)
+            self._floor_variance[:, diagonal, diagonal] = (
+                self._floor_flat.reshape(self._m, self._d) ** 2)
         n = self._n
-        if self._backend == "numba" and self._weighting == "per_motor":
-            from ijpf_drake.core import _filter_kernels
-
-            n_chunks = (n + _filter_kernels.CHUNK - 1) // _filter_kernels.CHUNK
-            m, d = self._m, self._d
-            self._cloud = np.empty((md, n), self._dtype)
-            self._spare = np.empty((md, n), self._dtype)
-            self._loglik = np.empty((m, n))
-            self._wloc = np.empty((m, n))
-            self._cdfloc = np.empty((m, n))
-            self._chunk_max = np.empty((m, n_chunks))
-            self._chunk_sums = np.empty((n_chunks, m, 4))
-            self._chunk_moments = np.empty((n_chunks, m, d * (d + 2)))
-            self._factor = np.empty((m, n_chunks))
-            self._offset = np.empty((m, n_chunks))
-            self._totals = np.empty(m)
-            self._ancestors = np.empty((m, n), np.int64)
-            self._kernel_mode = {"stratified": 0, "systematic": 1}.get(self._scheme, 2)
-        elif self._backend == "numba":
+        if self._backend == "numba":
             from ijpf_drake.core import _filter_kernels
 
             n_chunks = (n + _filter_kernels.CHUNK - 1) // _filter_kernels.CHUNK
             # Entry-major (m*d, N) double buffer.
             self._cloud = np.empty((md, n), self._dtype)
             self._spare = np.empty((md, n), self._dtype)
-            self._loglik = np.empty(n)
-            self._wloc = np.empty(n)
-            self._cdfloc = np.empty(n)
-            self._chunk_max = np.empty(n_chunks)
-            self._chunk_sums = np.empty((n_chunks, 3 + 2 * self._m))
-            self._chunk_moments = np.empty((n_chunks, 3, md))
-            self._factor = np.empty(n_chunks)
-            self._offset = np.empty(n_chunks)
-            self._ancestors = np.empty(n, np.int64)
             self._kernel_mode = {"stratified": 0, "systematic": 1}.get(self._scheme, 2)
+            # Per-motor weighting keeps one set of weights per row (motor).
+            rows = (self._m,) if self._weighting == "per_motor" else ()
+            self._loglik = np.empty(rows + (n,))
+            self._wloc = np.empty(rows + (n,))
+            self._cdfloc = np.empty(rows + (n,))
+            self._chunk_max = np.empty(rows + (n_chunks,))
+            self._factor = np.empty(rows + (n_chunks,))
+            self._offset = np.empty(rows + (n_chunks,))
+            self._ancestors = np.empty(rows + (n,), np.int64)
+            if self._weighting == "per_motor":
+                self._chunk_sums = np.empty((n_chunks, self._m, 4))
+                self._chunk_moments = np.empty((n_chunks, self._m, self._d * (self._d + 2)))
+                self._totals = np.empty(self._m)
+            else:
+                self._chunk_sums = np.empty((n_chunks, 3 + 2 * self._m))
+                self._chunk_moments = np.empty((n_chunks, 3, md))
         else:
             self._cloud = np.empty((n, self._m, self._d), self._dtype)
         self._initialise()
@@ -681,8 +672,9 @@ class InverseJacobianParticleFilter:
         if mode != 2:
             kernels.globalise_cdf_rows(self._cdfloc, self._factor, self._offset)
         kernels.resample_move_rows(
-            self._cloud, self._spare, self._cdfloc, self._totals, mode, systematic_u, self._ancestors, int(seeds[0]), int(seeds[1]), self._shrink,
-            self._estimate, self._kernel_root())
+            self._cloud, self._spare, self._cdfloc, self._totals, mode, systematic_u,
+            self._ancestors, int(seeds[0]), int(seeds[1]), self._shrink, self._estimate,
+            self._kernel_root())
         self._cloud, self._spare = self._spare, self._cloud
         return ess, mean_error, prediction_std
 

@@ -51,6 +51,7 @@ import time
 import numpy as np
 
 from ijpf_drake.core.particle_filter import (
+    DEFAULT_SIGMA,
     JITTERS,
     LIKELIHOODS,
     WEIGHTINGS,
@@ -316,6 +317,7 @@ def failure_study(*, seeds: int, n_particles: int, updates: int, seed: int = 0,
     fraction that converged within ``updates``.
     """
     options = {} if sigma is None else {"sigma": sigma}
+    likelihood_sigma = DEFAULT_SIGMA if sigma is None else sigma
     results: dict[tuple, list] = {}
     total = 2 * len(STUDY_CONDITION_NUMBERS) * seeds
     with _progress(total, not progress, "failure study") as bar:
@@ -342,7 +344,7 @@ def failure_study(*, seeds: int, n_particles: int, updates: int, seed: int = 0,
                         results.setdefault((task_space, weighting, jitter, likelihood),
                                            []).append((error, converged_at))
                     exact = gaussian_posterior_mean(problem.prior, u_moves, chi_moves,
-                                                    pf.sigma)
+                                                    likelihood_sigma)
                     results.setdefault((task_space, *EXACT_POSTERIOR), []).append(
                         (_study_error(problem, exact), None))
                     bar.update(1)
