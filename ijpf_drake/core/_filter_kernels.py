@@ -3,8 +3,8 @@
 Private: use :class:`ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`.
 The functions are importable for the tests.
 
-One filter update is two parallel passes over the particles and one small
-serial step between them:
+One filter update is three parallel passes over the particles and one small
+serial step:
 
 1. :func:`weigh` (parallel over fixed chunks of :data:`CHUNK` particles):
    predict ``u_pred_i = rho_i @ chi_delta``, the log likelihood ``l_i``, the
@@ -19,10 +19,18 @@ serial step between them:
    the chunks, the global CDF offsets, the weighted mean and per-entry std
    (the chunks' centred moments merged exactly), the effective sample size
    and the spread of the predicted moves.
-3. :func:`resample_move` (parallel over chunks of output particles): the
-   inverse CDF (a binary search for each chunk's first output, then a merge
-   walk) and the move ``rho_new_j = a rho_{a_j} + (1 - a) mean + s * z_j`` in
-   one pass.
+3. :func:`points_below_rows` (parallel over chunks of particles): the
+   inverse CDF turned around, how many of the sorted resampling points lie
+   at or below each particle's global CDF (one look at its own stratum).
+4. :func:`resample_move` (parallel over chunks of output particles): the
+   ancestors from those counts (:func:`_ancestors_from_points_below`: a
+   histogram and its running sum, where a merge walk would mispredict a
+   branch on most outputs) and the move ``rho_new_j = a rho_{a_j} + (1 - a)
+   mean + s * z_j`` in one pass.
+
+The per-motor weighting (``weigh_rows``, ``combine_rows``,
+``resample_move_rows``, below) runs the same passes with one set of weights
+per motor.
 
 Determinism: chunks have a fixed size and the partial sums are combined in
 chunk order, and every random number is a pure function of (seed, output
@@ -323,64 +331,30 @@ def combine(chunk_max, chunk_sums, chunk_moments, factor, offset, mean, std):
     return total, top + np.log(total), ess, err / total, np.sqrt(variance)
 
 
-@njit(**_JIT)
-def _cdf_at(i, cdfloc, factor, offset):
-    c = i // CHUNK
-    return offset[c] + factor[c] * cdfloc[i]
-
-
-@njit(**_JIT)
-def _first_above(p, cdfloc, factor, offset, n):
-    """Smallest i with global CDF(i) > p (p < total), by binary search."""
-    lo = 0
-    hi = n - 1
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if _cdf_at(mid, cdfloc, factor, offset) > p:
-            hi = mid
-        else:
-            lo = mid + 1
-    return lo
-
-
 @njit(parallel=True, fastmath=True, **_JIT)
-def resample_move(particles, out, cdfloc, factor, offset, total, mode, systematic_u, ancestors,
-                  seed_uniforms, seed_normals, shrink, mean, jitter_std):
+def resample_move(particles, out, below, mode, ancestors, seed_normals, shrink, mean, jitter_std):
     """Pass 2: ancestors by inverse CDF, then ``out_j = particles_{a_j} + s * z_j``.
 
-    ``particles`` and ``out`` are entry-major (m*d, N). ``mode`` 0 =
-    stratified (uniforms from ``seed_uniforms``), 1 = systematic (the single
-    uniform ``systematic_u``), 2 = the ``ancestors`` given (read, not
-    computed); in modes 0 and 1 the ancestors are written into ``ancestors``.
-    The move is ``out_j = a rho_{a_j} + (1 - a) mean + s z_j`` with ``a`` =
-    ``shrink`` (1 for the paper's jitter), ``mean`` and ``jitter_std`` ``s``
-    flat (m*d,) float64; the normals come from ``seed_normals`` keyed by
-    output index and entry (see :func:`fill_normals`).
+    ``particles`` and ``out`` are entry-major (m*d, N). In modes 0
+    (stratified) and 1 (systematic) the ancestors come from ``below``
+    (1, N), the points below each particle's CDF (:func:`points_below_rows`
+    with the one row of the joint weights), and are written into
+    ``ancestors`` (N,); in mode 2 they are read from it. The move is ``out_j
+    = a rho_{a_j} + (1 - a) mean + s z_j`` with ``a`` = ``shrink`` (1 for
+    the paper's jitter), ``mean`` and ``jitter_std`` ``s`` flat (m*d,)
+    float64; the normals come from ``seed_normals`` keyed by output index and
+    entry (see :func:`fill_normals`).
     """
     md, n = particles.shape
     pairs = (md + 1) // 2
     n_chunks = (n + CHUNK - 1) // CHUNK
-    base_u = hash_seed(seed_uniforms)
     base_z = hash_seed(seed_normals)
-    limit = total * (1.0 - 2.0**-52)
     for c in prange(n_chunks):
         start = c * CHUNK
         stop = min(n, start + CHUNK)
         size = stop - start
         if mode != 2:
-            i = 0
-            for j in range(start, stop):
-                if mode == 0:
-                    p = (j + uniform53(base_u, np.uint64(j))) / n * total
-                else:
-                    p = (j + systematic_u) / n * total
-                p = min(p, limit)
-                if j == start:
-                    i = _first_above(p, cdfloc, factor, offset, n)
-                else:
-                    while i < n - 1 and _cdf_at(i, cdfloc, factor, offset) <= p:
-                        i += 1
-                ancestors[j] = i
+            _ancestors_from_points_below(below[0], ancestors, start, stop)
         z = np.empty((2, size), np.float32)
         chosen = ancestors[start:stop]
         for q in range(pairs):
@@ -439,6 +413,7 @@ def weigh_rows(particles, u, chi, log_scale, loglik, wloc, cdfloc, chunk_max, ch
         stop = min(n, start + CHUNK)
         size = stop - start
         err = np.empty(size)
+        weighted = np.empty(size)
         delta = np.empty((d, size))
         for k in range(m):
             lik = loglik[k, start:stop]
@@ -477,26 +452,52 @@ def weigh_rows(particles, u, chi, log_scale, loglik, wloc, cdfloc, chunk_max, ch
             chunk_sums[c, k, 1] = s_w2
             chunk_sums[c, k, 2] = s_e
             chunk_sums[c, k, 3] = s_e2
+            moments = chunk_moments[c, k]
             for a in range(d):
                 row = particles[k * d + a, start:stop]
                 shift = np.float64(row[heaviest])
-                chunk_moments[c, k, d + d * d + a] = shift
+                moments[d + d * d + a] = shift
+                da = delta[a]
+                for i in range(size):
+                    da[i] = np.float64(row[i]) - shift
+            for a in range(d):
+                # sum w delta_a, then sum (w delta_a) delta_b for b >= a, up to
+                # three b per pass over the chunk (fewer loads per product).
                 da = delta[a]
                 s1 = 0.0
                 for i in range(size):
-                    v = np.float64(row[i]) - shift
-                    da[i] = v
-                    s1 += weight[i] * v
-                chunk_moments[c, k, a] = s1
-            for a in range(d):
-                da = delta[a]
-                for b in range(a, d):
-                    db = delta[b]
+                    x = weight[i] * da[i]
+                    weighted[i] = x
+                    s1 += x
+                moments[a] = s1
+                b = a
+                while b < d:
+                    width = min(3, d - b)
+                    d0 = delta[b]
+                    d1 = delta[b + 1] if width > 1 else d0
+                    d2 = delta[b + 2] if width > 2 else d0
+                    s0 = 0.0
+                    s1 = 0.0
                     s2 = 0.0
-                    for i in range(size):
-                        s2 += weight[i] * da[i] * db[i]
-                    chunk_moments[c, k, d + a * d + b] = s2
-                    chunk_moments[c, k, d + b * d + a] = s2
+                    if width == 3:
+                        for i in range(size):
+                            x = weighted[i]
+                            s0 += x * d0[i]
+                            s1 += x * d1[i]
+                            s2 += x * d2[i]
+                    elif width == 2:
+                        for i in range(size):
+                            x = weighted[i]
+                            s0 += x * d0[i]
+                            s1 += x * d1[i]
+                    else:
+                        for i in range(size):
+                            s0 += weighted[i] * d0[i]
+                    sums = (s0, s1, s2)
+                    for t in range(width):
+                        moments[d + a * d + b + t] = sums[t]
+                        moments[d + (b + t) * d + a] = sums[t]
+                    b += width
 
 
 @njit(**_JIT)
@@ -566,38 +567,115 @@ def combine_rows(chunk_max, chunk_sums, chunk_moments, factor, offset, totals, m
     return ess, np.sqrt(mean_square), np.sqrt(variance)
 
 
-@njit(parallel=True, **_JIT)
-def globalise_cdf_rows(cdfloc, factor, offset):
-    """Turn each row's chunk-local CDFs into its global CDF, in place.
+@njit(**_JIT)
+def kernel_cholesky_rows(cov, scale, floor_variance, root):
+    """``root[k]``: the lower-triangular Cholesky factor of ``scale cov[k] + floor_variance[k]``.
 
-    ``cdfloc[k, i] <- offset[k, c] + factor[k, c] * cdfloc[k, i]`` for the
-    chunk ``c`` of particle ``i``: after it, :func:`resample_move_rows` walks
-    plain arrays.
+    Returns False (``root`` then undefined) if a row's matrix is not
+    numerically positive definite; the caller repairs it.
+    """
+    m, d, _ = cov.shape
+    for k in range(m):
+        for a in range(d):
+            for b in range(a + 1):
+                s = scale * cov[k, a, b] + floor_variance[k, a, b]
+                for c in range(b):
+                    s -= root[k, a, c] * root[k, b, c]
+                if a == b:
+                    if not s > 0.0:
+                        return False
+                    root[k, a, a] = np.sqrt(s)
+                else:
+                    root[k, a, b] = s / root[k, b, b]
+            for b in range(a + 1, d):
+                root[k, a, b] = 0.0
+    return True
+
+
+@njit(parallel=True, **_JIT)
+def points_below_rows(cdfloc, factor, offset, totals, mode, systematic_u, seed_uniforms, below):
+    """The inverse CDF turned around: for each particle, how many resampling points lie at or below its CDF.
+
+    With row ``k``'s global CDF ``C_i = offset[k, c] + factor[k, c] *
+    cdfloc[k, i]`` (``c`` the chunk of ``i``) and the sorted points ``p_j =
+    min((j + U_j) T_k / N, T_k (1 - 2^-52))`` (``T_k = totals[k]``; ``U_j``
+    the stratified uniform keyed by ``k * N + j``, or ``systematic_u[k]`` in
+    mode 1), ``below[k, i] = #{j : p_j <= C_i}``. Only the stratum ``t =
+    floor(C_i N / T_k)`` needs a look: every point of a lower stratum is
+    below ``C_i`` and every point of a higher one above it, so ``below = t +
+    [p_t <= C_i]`` (one hash per particle, no search). Rounding at a stratum
+    boundary could only matter for a ``U`` within 1e-16 of 0 or 1.
+    ``below[k]`` is non-decreasing in ``i``; :func:`resample_move_rows`
+    turns it into ancestors. Modes 0 and 1 only.
     """
     m, n = cdfloc.shape
     n_chunks = factor.shape[1]
+    base_u = hash_seed(seed_uniforms)
     for c in prange(n_chunks):
         start = c * CHUNK
         stop = min(n, start + CHUNK)
         for k in range(m):
             f = factor[k, c]
             o = offset[k, c]
+            limit = totals[k] * (1.0 - 2.0**-52)
+            step = totals[k] / n
+            inverse_step = n / totals[k]
+            key = np.uint64(k * n)
+            fixed_u = systematic_u[k]
             row = cdfloc[k, start:stop]
+            out = below[k, start:stop]
             for i in range(stop - start):
-                row[i] = o + f * row[i]
+                value = o + f * row[i]
+                stratum = np.int64(value * inverse_step)
+                if mode == 0:
+                    uniform = uniform53(base_u, key + np.uint64(stratum))
+                else:
+                    uniform = fixed_u
+                point = min((stratum + uniform) * step, limit)
+                out[i] = stratum + np.int64(point <= value)
+
+
+@njit(**_JIT)
+def _ancestors_from_points_below(below, ancestors, start, stop):
+    """``ancestors[j] = min(#{i : below[i] <= j}, N - 1)`` for ``start <= j < stop``.
+
+    ``below`` (N,) is non-decreasing (from :func:`points_below_rows`): a
+    binary search finds the particles below the first point, a histogram of
+    the following particles' ``below`` values and its running sum give the
+    rest (no data-dependent branch per output, unlike a merge walk).
+    """
+    n = below.shape[0]
+    counts = np.zeros(stop - start, np.int64)
+    first = np.searchsorted(below, start, side="left")
+    i = first
+    while i < n:
+        j = below[i]
+        if j >= stop:
+            break
+        counts[j - start] += 1
+        i += 1
+    running = first
+    for jl in range(stop - start):
+        running += counts[jl]
+        ancestors[start + jl] = min(running, n - 1)
 
 
 @njit(parallel=True, fastmath=True, **_JIT)
-def resample_move_rows(particles, out, cdf, totals, mode, systematic_u, ancestors,
-                       seed_uniforms, seed_normals, shrink, mean, root):
+def resample_move_rows(particles, out, below, mode, ancestors, seed_normals, shrink, mean, root):
     """Pass 2 of the per-motor update: each row resampled and moved on its own.
 
-    As :func:`resample_move`, per motor ``k``: ancestors ``a_kj`` from row
-    ``k``'s global CDF ``cdf[k]`` (see :func:`globalise_cdf_rows`; stratified uniforms keyed by ``k * N + j``, or
-    ``systematic_u[k]``, or given in ``ancestors[k]`` in mode 2), then
-    ``out_kj = shrink rho_{k, a_kj} + (1 - shrink) mean_k + root_k @ z_kj``
-    with ``root`` (m, d, d) the lower-triangular Cholesky factor of the
-    row's kernel covariance (only its lower triangle is read) and ``z`` the same counter-keyed normals as
+    Per motor ``k``: in modes 0 and 1 the ancestor of output particle ``j``
+    is ``a_kj = min(#{i : below[k, i] <= j}, N - 1)``, the first particle
+    whose CDF lies above the point ``p_j`` (``below`` from
+    :func:`points_below_rows`; the same ancestors as a walk of the inverse
+    CDF, without its unpredictable branches): for each chunk of outputs a
+    binary search for the particles below its first point, a histogram of
+    the following particles' ``below`` values and its running sum; they are
+    written into ``ancestors[k]``. In mode 2 the ancestors are read from
+    ``ancestors[k]``. Then ``out_kj = shrink rho_{k, a_kj} + (1 - shrink)
+    mean_k + root_k @ z_kj`` with ``root`` (m, d, d) the lower-triangular
+    Cholesky factor of the row's kernel covariance (only its lower triangle
+    is read) and ``z`` the same counter-keyed normals as
     :func:`resample_move` (entry ``k * d + b`` of output particle ``j``).
     """
     md, n = particles.shape
@@ -605,7 +683,6 @@ def resample_move_rows(particles, out, cdf, totals, mode, systematic_u, ancestor
     d = root.shape[1]
     pairs = (md + 1) // 2
     n_chunks = (n + CHUNK - 1) // CHUNK
-    base_u = hash_seed(seed_uniforms)
     base_z = hash_seed(seed_normals)
     for c in prange(n_chunks):
         start = c * CHUNK
@@ -613,23 +690,7 @@ def resample_move_rows(particles, out, cdf, totals, mode, systematic_u, ancestor
         size = stop - start
         if mode != 2:
             for k in range(m):
-                row_cdf = cdf[k]
-                limit = totals[k] * (1.0 - 2.0**-52)
-                step = totals[k] / n
-                last = n - 1
-                i = 0
-                for j in range(start, stop):
-                    if mode == 0:
-                        p = (j + uniform53(base_u, np.uint64(k * n + j))) * step
-                    else:
-                        p = (j + systematic_u[k]) * step
-                    p = min(p, limit)
-                    if j == start:
-                        i = min(np.searchsorted(row_cdf, p, side="right"), last)
-                    else:
-                        while i < last and row_cdf[i] <= p:
-                            i += 1
-                    ancestors[k, j] = i
+                _ancestors_from_points_below(below[k], ancestors[k], start, stop)
         z = np.empty((md, size), np.float32)
         for q in range(pairs):
             counter = np.uint64(q * n + start)

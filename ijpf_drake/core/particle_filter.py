@@ -420,10 +420,14 @@ class InverseJacobianParticleFilter:
             if self._weighting == "per_motor":
                 self._chunk_sums = np.empty((n_chunks, self._m, 4))
                 self._chunk_moments = np.empty((n_chunks, self._m, self._d * (self._d + 2)))
-                self._totals = np.empty(self._m)
+                self._root = np.zeros((self._m, self._d, self._d))
             else:
                 self._chunk_sums = np.empty((n_chunks, 3 + 2 * self._m))
                 self._chunk_moments = np.empty((n_chunks, 3, md))
+            weight_rows = self._m if self._weighting == "per_motor" else 1
+            self._totals = np.empty(weight_rows)
+            self._systematic_u = np.zeros(weight_rows)
+            self._points_below = np.empty((weight_rows, n), np.int64)
         else:
             self._cloud = np.empty((n, self._m, self._d), self._dtype)
         self._initialise()
@@ -443,6 +447,9 @@ class InverseJacobianParticleFilter:
         self._iterations = 0
         self._below = 0
         self._last = None
+        # The numba kernels' random numbers are counter-based: update t uses
+        # the stream keys 2 t and 2 t + 1 after this one (hashed in the kernels).
+        self._stream = int(self._rng.integers(0, 2**62))
 
     def reset(self, rng: np.random.Generator | None = None) -> None:
         """Draw fresh initial particles and forget every update.
@@ -589,7 +596,8 @@ class InverseJacobianParticleFilter:
         """
         u, chi = self._check_inputs(u, chi_delta)
         previous = self._estimate.reshape(self._m, self._d)
-        prediction_error = float(np.linalg.norm(u - previous @ chi))
+        residual = u - previous @ chi
+        prediction_error = math.sqrt(float(residual @ residual))
         if self._weighting == "per_motor":
             if self._backend == "numba":
                 ess, mean_error, prediction_std = self._update_numba_per_motor(u, chi)
@@ -602,13 +610,13 @@ class InverseJacobianParticleFilter:
         if self._jitter == "paper":
             spread = float(np.linalg.norm(self._std))
         else:
-            move = float(np.linalg.norm(u))
+            move = math.sqrt(float(u @ u))
             spread = prediction_std / move if move > 0.0 else math.inf
         # An update counts towards convergence only if it could show agreement:
         # outside the paper's mode, a cloud whose weight sits on one particle
         # (ESS < 2) has a weighted spread of zero by construction, and a POM that
         # did not move (chi_delta = 0) makes every particle predict the same zero.
-        informative = self._jitter == "paper" or (ess >= 2.0 and np.any(chi != 0.0))
+        informative = self._jitter == "paper" or (ess >= 2.0 and bool(chi.any()))
         self._below = self._below + 1 if (spread < self._epsilon and informative) else 0
         self._iterations += 1
         record = FilterUpdate(
@@ -639,6 +647,12 @@ class InverseJacobianParticleFilter:
         floor), that of the nearest positive-definite matrix (eigenvalues
         clipped at 1e-12 of the largest, or zero if all are).
         """
+        if self._backend == "numba":
+            from ijpf_drake.core import _filter_kernels as kernels
+
+            if kernels.kernel_cholesky_rows(self._cov, self._jitter_factor**2,
+                                            self._floor_variance, self._root):
+                return self._root
         kernel = self._jitter_factor**2 * self._cov + self._floor_variance
         try:
             return np.linalg.cholesky(kernel)
@@ -659,8 +673,8 @@ class InverseJacobianParticleFilter:
         ess, mean_error, prediction_std = kernels.combine_rows(
             self._chunk_max, self._chunk_sums, self._chunk_moments, self._factor, self._offset,
             self._totals, self._estimate, self._cov, self._std)
-        seeds = self._rng.integers(0, np.iinfo(np.int64).max, size=2)
-        systematic_u = np.zeros(self._m)
+        seed = self._stream + 2 * self._iterations
+        systematic_u = self._systematic_u
         mode = self._kernel_mode
         if mode == 1:
             systematic_u[:] = self._rng.random(self._m)
@@ -670,11 +684,11 @@ class InverseJacobianParticleFilter:
                 weights = self._wloc[k] * self._factor[k, chunk_of]
                 self._ancestors[k] = resampling.resample(self._scheme, weights, rng=self._rng)
         if mode != 2:
-            kernels.globalise_cdf_rows(self._cdfloc, self._factor, self._offset)
+            kernels.points_below_rows(self._cdfloc, self._factor, self._offset, self._totals,
+                                      mode, systematic_u, seed, self._points_below)
         kernels.resample_move_rows(
-            self._cloud, self._spare, self._cdfloc, self._totals, mode, systematic_u,
-            self._ancestors, int(seeds[0]), int(seeds[1]), self._shrink, self._estimate,
-            self._kernel_root())
+            self._cloud, self._spare, self._points_below, mode, self._ancestors, seed + 1,
+            self._shrink, self._estimate, self._kernel_root())
         self._cloud, self._spare = self._spare, self._cloud
         return ess, mean_error, prediction_std
 
@@ -732,31 +746,22 @@ class InverseJacobianParticleFilter:
             self._estimate,
             self._std,
         )
-        seeds = self._rng.integers(0, np.iinfo(np.int64).max, size=2)
-        systematic_u = 0.0
+        seed = self._stream + 2 * self._iterations
         mode = self._kernel_mode
-        if mode == 1:
-            systematic_u = float(self._rng.random())
-        elif mode == 2:
+        if mode == 2:
             chunk_of = np.arange(self._n) // kernels.CHUNK
             weights = self._wloc * self._factor[chunk_of]
             self._ancestors[:] = resampling.resample(self._scheme, weights, rng=self._rng)
-        kernels.resample_move(
-            self._cloud,
-            self._spare,
-            self._cdfloc,
-            self._factor,
-            self._offset,
-            total,
-            mode,
-            systematic_u,
-            self._ancestors,
-            int(seeds[0]),
-            int(seeds[1]),
-            self._shrink,
-            self._estimate,
-            self._jitter_scale(),
-        )
+        else:
+            if mode == 1:
+                self._systematic_u[0] = self._rng.random()
+            self._totals[0] = total
+            kernels.points_below_rows(self._cdfloc[np.newaxis], self._factor[np.newaxis],
+                                      self._offset[np.newaxis], self._totals, mode,
+                                      self._systematic_u, seed, self._points_below)
+        kernels.resample_move(self._cloud, self._spare, self._points_below, mode,
+                              self._ancestors, seed + 1, self._shrink, self._estimate,
+                              self._jitter_scale())
         self._cloud, self._spare = self._spare, self._cloud
         return ess, mean_error, prediction_std
 

@@ -156,10 +156,12 @@ def test_kernel_ancestors_are_the_inverse_cdf_of_its_uniforms():
     mean, std = np.empty(md), np.empty(md)
     total, *_ = kernels.combine(buffers["chunk_max"], buffers["chunk_sums"],
                                 buffers["chunk_moments"], factor, offset, mean, std)
+    below = np.empty((1, n), np.int64)
+    kernels.points_below_rows(buffers["cdfloc"][np.newaxis], factor[np.newaxis],
+                              offset[np.newaxis], np.array([total]), 0, np.zeros(1), 41, below)
     ancestors = np.empty(n, np.int64)
     out = np.empty_like(cloud)
-    kernels.resample_move(cloud, out, buffers["cdfloc"], factor, offset, total, 0, 0.0,
-                          ancestors, 41, 42, 1.0, mean, std)
+    kernels.resample_move(cloud, out, below, 0, ancestors, 42, 1.0, mean, std)
     weights = np.exp(buffers["loglik"] - buffers["loglik"].max())
     expected = resampling.inverse_cdf(kernels.stratified_uniforms(41, n), weights)
     np.testing.assert_array_equal(ancestors, expected)
@@ -170,6 +172,75 @@ def test_kernel_ancestors_are_the_inverse_cdf_of_its_uniforms():
     kernels.fill_normals(42, z)
     noise = (out - cloud[:, ancestors]) / std[:, None]
     np.testing.assert_allclose(noise, z.T.astype(float), rtol=3e-7, atol=3e-7)
+
+
+def _weight_patterns(n, rng):
+    uniform = np.ones(n)
+    sparse = np.where(rng.random(n) < 0.1, rng.random(n), 0.0)
+    dominant = np.full(n, 1e-12)
+    dominant[rng.integers(n)] = 1.0
+    spread = np.exp(-30.0 * rng.random(n) ** 2)
+    ends_empty = rng.random(n)
+    ends_empty[:600] = 0.0
+    ends_empty[-400:] = 0.0
+    single = np.zeros(n)
+    single[-1] = 1.0
+    return np.stack([uniform, sparse, dominant, spread, ends_empty, single])
+
+
+@pytest.mark.parametrize("mode", [0, 1])
+def test_points_below_give_the_inverse_cdf_of_every_weight_pattern(mode):
+    # points_below_rows + the histogram give exactly the stratified (mode 0)
+    # or systematic (mode 1) inverse CDF of each row's weights, for weights
+    # that are flat, sparse, on one particle, spread over 13 decades, or
+    # zero at both ends, with chunk-local CDFs rescaled as combine does.
+    rng = np.random.default_rng(11)
+    n = 1300
+    weights = _weight_patterns(n, rng)
+    rows = weights.shape[0]
+    n_chunks = (n + kernels.CHUNK - 1) // kernels.CHUNK
+    factor = 2.0 ** rng.integers(-20, 20, size=(rows, n_chunks))
+    cdfloc = np.empty((rows, n))
+    offset = np.empty((rows, n_chunks))
+    totals = np.zeros(rows)
+    for c in range(n_chunks):
+        block = slice(c * kernels.CHUNK, min(n, (c + 1) * kernels.CHUNK))
+        cdfloc[:, block] = np.cumsum(weights[:, block] / factor[:, c:c + 1], axis=1)
+        offset[:, c] = totals
+        totals += factor[:, c] * cdfloc[:, block][:, -1]
+    systematic_u = rng.random(rows)
+    below = np.empty((rows, n), np.int64)
+    kernels.points_below_rows(cdfloc, factor, offset, totals, mode, systematic_u, 5, below)
+    assert np.all(np.diff(below, axis=1) >= 0)
+    ancestors = np.empty((rows, n), np.int64)
+    for start in range(0, n, kernels.CHUNK):
+        stop = min(n, start + kernels.CHUNK)
+        for k in range(rows):
+            kernels._ancestors_from_points_below(below[k], ancestors[k], start, stop)
+    for k in range(rows):
+        if mode == 0:
+            points = kernels.stratified_uniforms(5, n, k)
+        else:
+            points = (np.arange(n) + systematic_u[k]) / n
+        np.testing.assert_array_equal(ancestors[k], resampling.inverse_cdf(points, weights[k]),
+                                      err_msg=f"weight pattern {k}")
+        assert np.all(weights[k][ancestors[k]] > 0.0)
+
+
+def test_kernel_cholesky_matches_numpy_and_refuses_a_singular_row():
+    rng = np.random.default_rng(12)
+    m, d = 3, 6
+    a = rng.normal(size=(m, d, d))
+    cov = a @ a.transpose(0, 2, 1)
+    floor = np.zeros((m, d, d))
+    floor[:, np.arange(d), np.arange(d)] = 1e-6
+    root = np.full((m, d, d), np.nan)
+    assert kernels.kernel_cholesky_rows(cov, 0.04, floor, root)
+    np.testing.assert_allclose(root, np.linalg.cholesky(0.04 * cov + floor), rtol=1e-12,
+                               atol=1e-15)
+    singular = cov.copy()
+    singular[1] = np.outer(a[1, 0], a[1, 0])
+    assert not kernels.kernel_cholesky_rows(singular, 1.0, np.zeros((m, d, d)), root)
 
 
 def test_per_motor_kernels_resample_each_row_by_its_own_weights():
@@ -199,12 +270,12 @@ def test_per_motor_kernels_resample_each_row_by_its_own_weights():
         np.testing.assert_allclose(mean[k * d:(k + 1) * d], expected_mean, rtol=1e-9)
         np.testing.assert_allclose(cov[k], (centred * expected_weights[k]) @ centred.T,
                                    rtol=1e-9, atol=1e-14)
-    kernels.globalise_cdf_rows(cdf, factor, offset)
+    below = np.empty((m, n), np.int64)
+    kernels.points_below_rows(cdf, factor, offset, totals, 0, np.zeros(m), 41, below)
     ancestors = np.empty((m, n), np.int64)
     out = np.empty_like(cloud)
     root = np.linalg.cholesky(cov + 0.01 * np.eye(d))
-    kernels.resample_move_rows(cloud, out, cdf, totals, 0, np.zeros(m), ancestors, 41, 42,
-                               1.0, mean, root)
+    kernels.resample_move_rows(cloud, out, below, 0, ancestors, 42, 1.0, mean, root)
     for k in range(m):
         expected = resampling.inverse_cdf(kernels.stratified_uniforms(41, n, k),
                                           expected_weights[k])
