@@ -95,7 +95,10 @@ class ControllerConfig:
     the paper's 1 mm, which the simulated hand reaches in a few steps;
     ``max_step`` the largest motor move of one step (rad); ``max_error`` the
     distance (m) from the current waypoint beyond which control stops with a
-    fault and holds the motors (an object that slipped or dropped).
+    fault and holds the motors (an object that slipped or dropped);
+    ``at_limit`` what a step does with a motor that would pass its limit:
+    ``"redistribute"`` (the other motors take over, least squares on the
+    estimate's forward Jacobian) or ``"clip"`` (the goal is only clipped).
     """
 
     tolerance: float = 3e-4
@@ -103,6 +106,7 @@ class ControllerConfig:
     period: float = 0.3
     max_steps_per_waypoint: int = 30
     max_error: float = 0.02
+    at_limit: str = "redistribute"
 
 
 @dataclasses.dataclass

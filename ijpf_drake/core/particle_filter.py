@@ -137,16 +137,16 @@ data (:func:`ijpf_drake.core.synthetic.gaussian_posterior_mean`), the
 information limit. :data:`FAILURE_RATES` holds the table measured with
 ``ijpf bench filter --study --study-seeds 25`` when this was written. In
 short: the default (per-motor, roughened, Gaussian) is at the information
-limit: for position no run above 10 % (median error 0.032, the exact
+limit: for position no run above 10 % (median error 0.033, the exact
 posterior's 0.032), converged in all 100 runs (median at update 6); for pose
-26 % of the runs above 10 % against 24 % for the exact posterior (median
-0.066 against 0.063: with 0.05 mm noise 20 moves do not pin the 3 x 6
+29 % of the runs above 10 % against 24 % for the exact posterior (median
+0.065 against 0.063: with 0.05 mm noise 20 moves do not pin the 3 x 6
 inverse to 10 % in every problem, for any estimator). Algorithm 1 as
-printed (``weighting="joint"``) with the roughened jitter fails 7 % / 31 %
-(position / pose) and is above 10 % in 16 % / 57 % of the runs, mostly at
-condition numbers 20 and 50; with the paper's jitter as printed 80 % / 100 %
-(the variance doubling described above), with only the floor 80 % / 100 %;
-``paper_norm`` at the default ``sigma`` 77-97 % in every jitter mode (the
+printed (``weighting="joint"``) with the roughened jitter fails 7 % / 33 %
+(position / pose) and is above 10 % in 17 % / 57 % of the runs, mostly at
+condition numbers 20 and 50; with the paper's jitter as printed 82 % / 100 %
+(the variance doubling described above), with only the floor 82 % / 100 %;
+``paper_norm`` at the default ``sigma`` 77-96 % in every jitter mode (the
 norm makes the likelihood so peaked that the cloud collapses at the first
 update and "converges" at update 3-5 on a wrong particle). Given its own
 scale (``--study-sigma 0.04``, so that ``2 sigma^2`` is the size of a good
@@ -217,25 +217,25 @@ failure rate = fraction of runs whose estimate is > 20% off after 20 updates (N 
 
 task space weighting jitter     likelihood   runs  failures   > 10% median err converged at (median)
 ----------------------------------------------------------------------------------------------------
-position   per_motor roughened  gaussian      100     0.0%   0.0%      0.032      100%         6.0
-position   per_motor floor      gaussian      100     8.0%  31.0%      0.073        9%        11.0
-position   per_motor paper      gaussian      100     5.0%  29.0%      0.070        0%         nan
-position   joint     roughened  gaussian      100     7.0%  16.0%      0.048       94%         7.5
-position   joint     roughened  paper_norm    100    87.0% 100.0%      0.321       99%         4.0
-position   joint     floor      gaussian      100    80.0%  97.0%      0.381       10%        15.5
-position   joint     floor      paper_norm    100    77.0%  95.0%      0.321       97%         5.0
-position   joint     paper      gaussian      100    80.0%  97.0%      0.381        0%         nan
-position   joint     paper      paper_norm    100    80.0%  98.0%      0.334       36%         4.0
+position   per_motor roughened  gaussian      100     0.0%   0.0%      0.033      100%         6.0
+position   per_motor floor      gaussian      100     6.0%  30.0%      0.074       10%        13.0
+position   per_motor paper      gaussian      100     6.0%  31.0%      0.073        0%         nan
+position   joint     roughened  gaussian      100     7.0%  17.0%      0.048       93%         8.0
+position   joint     roughened  paper_norm    100    87.0%  99.0%      0.323       97%         4.0
+position   joint     floor      gaussian      100    82.0%  99.0%      0.424        7%         9.0
+position   joint     floor      paper_norm    100    77.0%  96.0%      0.318       98%         5.0
+position   joint     paper      gaussian      100    82.0%  99.0%      0.421        0%         nan
+position   joint     paper      paper_norm    100    80.0%  97.0%      0.329       33%         4.0
 position   exact     -          gaussian      100     0.0%   0.0%      0.032         -         nan
-pose       per_motor roughened  gaussian      100     5.0%  26.0%      0.066      100%         7.0
-pose       per_motor floor      gaussian      100     1.0%  48.0%      0.095       13%        12.0
+pose       per_motor roughened  gaussian      100     5.0%  29.0%      0.065      100%         7.0
+pose       per_motor floor      gaussian      100     2.0%  43.0%      0.094       13%        12.0
 pose       per_motor paper      gaussian      100     1.0%  44.0%      0.096        0%         nan
-pose       joint     roughened  gaussian      100    31.0%  57.0%      0.122       92%         8.0
-pose       joint     roughened  paper_norm    100    96.0% 100.0%      0.770       94%         4.0
-pose       joint     floor      gaussian      100   100.0% 100.0%      1.489       24%        12.0
-pose       joint     floor      paper_norm    100    96.0% 100.0%      0.718       93%         5.0
-pose       joint     paper      gaussian      100   100.0% 100.0%      1.490        2%         8.5
-pose       joint     paper      paper_norm    100    97.0% 100.0%      0.808       32%         3.0
+pose       joint     roughened  gaussian      100    33.0%  57.0%      0.130       93%         9.0
+pose       joint     roughened  paper_norm    100    96.0% 100.0%      0.775       96%         4.0
+pose       joint     floor      gaussian      100   100.0% 100.0%      1.332       20%         7.0
+pose       joint     floor      paper_norm    100    96.0%  99.0%      0.670       93%         5.0
+pose       joint     paper      gaussian      100   100.0% 100.0%      1.348        1%         4.0
+pose       joint     paper      paper_norm    100    96.0% 100.0%      0.731       36%         3.5
 pose       exact     -          gaussian      100     4.0%  24.0%      0.063         -         nan
 """
 """Output of ``ijpf bench filter --study --study-seeds 25`` (numba backend,

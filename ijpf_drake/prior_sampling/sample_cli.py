@@ -73,6 +73,14 @@ def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--contact-model", choices=CONTACT_MODELS,
                         default=QuasiStaticConfig().contact_model,
                         help="fingertip contact model of the quasi-static equilibrium")
+    defaults = QuasiStaticConfig()
+    parser.add_argument("--contact-stiffness", type=float, default=defaults.contact_stiffness,
+                        help="compliant model: translational stiffness of each fingertip "
+                             f"contact, N/m (default {defaults.contact_stiffness:g})")
+    parser.add_argument("--contact-rotational-stiffness", type=float,
+                        default=defaults.contact_rotational_stiffness,
+                        help="compliant model: rotational stiffness of each fingertip "
+                             f"contact, N m/rad (default {defaults.contact_rotational_stiffness:g})")
     parser.add_argument("--chunk-size", type=int, default=10_000,
                         help="samples per chunk file (default 10000)")
     parser.add_argument("--workers", type=int, default=None,
@@ -86,7 +94,9 @@ def config_from_args(args: argparse.Namespace) -> PriorSamplingConfig:
         hand=args.hand, n_samples=args.samples, seed=args.seed,
         perturbation=args.perturbation, derivative=args.derivative,
         chunk_size=args.chunk_size,
-        quasi_static=QuasiStaticConfig(contact_model=args.contact_model))
+        quasi_static=QuasiStaticConfig(
+            contact_model=args.contact_model, contact_stiffness=args.contact_stiffness,
+            contact_rotational_stiffness=args.contact_rotational_stiffness))
 
 
 def canonical_command(args: argparse.Namespace, task_space: str) -> str:
@@ -94,6 +104,8 @@ def canonical_command(args: argparse.Namespace, task_space: str) -> str:
     return (f"ijpf prior sample --task-space {task_space} --samples {args.samples} "
             f"--seed {args.seed} --perturbation {args.perturbation!r} "
             f"--derivative {args.derivative} --contact-model {args.contact_model} "
+            f"--contact-stiffness {args.contact_stiffness!r} "
+            f"--contact-rotational-stiffness {args.contact_rotational_stiffness!r} "
             f"--chunk-size {args.chunk_size} --statistic {args.statistic} "
             "--source quasi_static")
 

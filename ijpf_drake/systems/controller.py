@@ -40,6 +40,65 @@ from ijpf_drake.systems.particle_filter import Phase, _check_limits
 _logger = logging.getLogger(__name__)
 
 
+AT_LIMIT = ("redistribute", "clip")
+"""What a control step does with a motor whose goal would leave its limits."""
+
+
+def limited_command(inverse_jacobian, delta, goals, lower, upper, max_step: float, *,
+                    at_limit: str = "redistribute") -> tuple[np.ndarray, bool, bool]:
+    """One control step's motor command, inside the step size and the motor limits.
+
+    ``u = J+ @ delta`` (Eq. 10), scaled down along its direction so that no
+    motor moves more than ``max_step``. A motor whose goal would then leave
+    ``[lower, upper]`` moves only to its limit. With ``at_limit="clip"``
+    (Algorithm 2 as printed, plus the clip) that is all, and the task-space
+    move is then whatever the clipped command gives. With
+    ``"redistribute"`` the other motors take over what the limited one
+    cannot do: with ``J = pinv(J+)`` the forward Jacobian, they solve
+    ``J_free u_free = delta - J_limited u_limited`` in the least-squares
+    sense (again at most ``max_step``), repeated while another motor reaches
+    a limit (resolved-rate control with limits, as for a manipulator's
+    joints).
+
+    Returns:
+        ``(command, saturated, limited)``: the (m,) motor delta (``goals +
+        command`` lies within the limits), whether the step size scaled it,
+        whether a motor limit changed it.
+    """
+    if at_limit not in AT_LIMIT:
+        raise ValueError(f"at_limit must be one of {AT_LIMIT!r}, got {at_limit!r}")
+    inverse_jacobian = np.asarray(inverse_jacobian, dtype=float)
+    delta = np.asarray(delta, dtype=float)
+    goals = np.asarray(goals, dtype=float)
+    command = inverse_jacobian @ delta
+    largest = float(np.max(np.abs(command)))
+    saturated = largest > max_step
+    if saturated:
+        delta = delta * (max_step / largest)
+        command = command * (max_step / largest)
+    free = np.ones(command.shape[0], dtype=bool)
+    forward = None
+    limited = False
+    for _ in range(command.shape[0]):
+        target = goals + command
+        blocked = free & ((target < lower) | (target > upper))
+        if not blocked.any():
+            break
+        limited = True
+        command[blocked] = np.clip(target[blocked], lower[blocked], upper[blocked]) - goals[blocked]
+        free &= ~blocked
+        if at_limit == "clip" or not free.any():
+            break
+        if forward is None:
+            forward = np.linalg.pinv(inverse_jacobian)
+        residual = delta - forward[:, ~free] @ command[~free]
+        command[free] = np.linalg.pinv(forward[:, free]) @ residual
+        largest = float(np.max(np.abs(command[free])))
+        if largest > max_step:
+            command[free] *= max_step / largest
+    return command, saturated, limited
+
+
 @dataclasses.dataclass(frozen=True)
 class ControlStep:
     """One control step: when, towards which waypoint, from where, what was sent."""
@@ -116,6 +175,9 @@ class InverseJacobianController(LeafSystem):
             (logged; the run then reports it as not reached).
         max_error: position error (m) beyond which control stops with a
             fault and holds the goals (see the module doc); ``inf`` never.
+        at_limit: ``"redistribute"`` (the other motors take over from one at
+            its limit) or ``"clip"`` (the goal is only clipped); see
+            :func:`limited_command`.
     """
 
     def __init__(
@@ -131,6 +193,7 @@ class InverseJacobianController(LeafSystem):
         period: float = 0.3,
         max_steps_per_waypoint: int = 30,
         max_error: float = float("inf"),
+        at_limit: str = "redistribute",
     ):
         super().__init__()
         waypoints = np.asarray(waypoints, dtype=float)
@@ -153,6 +216,9 @@ class InverseJacobianController(LeafSystem):
                 f"max_error must be a number of metres larger than tolerance ({tolerance!r}), "
                 f"got {max_error!r}")
         self._max_error = float(max_error)
+        if at_limit not in AT_LIMIT:
+            raise ValueError(f"at_limit must be one of {AT_LIMIT!r}, got {at_limit!r}")
+        self._at_limit = at_limit
         self._waypoints = waypoints.copy()
         self._tolerance = float(tolerance)
         self._max_step = float(max_step)
@@ -245,20 +311,18 @@ class InverseJacobianController(LeafSystem):
 
         target_pose = np.concatenate([self._target(state), state.anchor[3:]])
         delta = pose_delta(pose, target_pose, task_space=self._task_space)
-        command = state.inverse_jacobian @ delta
-        largest = np.max(np.abs(command))
-        saturated = bool(largest > self._max_step)
-        if saturated:
-            command = command * (self._max_step / largest)
-        goals = state.goals + command
-        clipped = np.clip(goals, self._lower, self._upper)
-        if np.any(clipped != goals):
+        command, saturated, limited = limited_command(
+            state.inverse_jacobian, delta, state.goals, self._lower, self._upper,
+            self._max_step, at_limit=self._at_limit)
+        goals = np.clip(state.goals + command, self._lower, self._upper)
+        if limited:
             state.clipped_goals += 1
-            _logger.warning("controller goal %r clipped to the motor limits", goals)
+            _logger.info("control step at t = %.2f s: a motor at its limit (goals %r)", time,
+                         goals)
         state.steps.append(ControlStep(
             time=time, waypoint_index=state.waypoint_index, target=self._target(state).copy(),
-            position=position.copy(), command=clipped - state.goals, saturated=saturated))
-        state.goals = clipped
+            position=position.copy(), command=goals - state.goals, saturated=saturated))
+        state.goals = goals
         state.steps_on_waypoint += 1
         state.next_step_time = time + self._period
         return EventStatus.Succeeded()

@@ -134,6 +134,25 @@ def test_prior_sample_command(tmp_path, capsys):
     assert "--statistic central90 --source quasi_static" in prior.metadata.method
 
 
+def test_prior_sample_command_passes_the_contact_stiffnesses(tmp_path, capsys):
+    out = tmp_path / "prior.npz"
+    code = main(["prior", "sample", "--source", "quasi_static", "--samples", "200",
+                 "--contact-stiffness", "1e5", "--contact-rotational-stiffness", "3",
+                 "--out", str(out), "--workdir", str(tmp_path / "chunks"), "--workers", "1",
+                 "--chunk-size", "100", "--derivative", "implicit", "--no-progress", "--json"])
+    assert code == 0
+    prior = InverseJacobianPrior.load(out, n_motors=3, n_task=3)
+    quasi_static = prior.metadata.extra["config"]["quasi_static"]
+    assert quasi_static["contact_stiffness"] == 1e5
+    assert quasi_static["contact_rotational_stiffness"] == 3.0
+    assert "--contact-stiffness 100000.0 --contact-rotational-stiffness 3.0" in (
+        prior.metadata.method)
+    with pytest.raises(ValueError, match="contact_rotational_stiffness"):
+        main(["prior", "sample", "--source", "quasi_static", "--samples", "200",
+              "--contact-rotational-stiffness", "-1", "--out", str(out),
+              "--workdir", str(tmp_path / "other"), "--no-progress"])
+
+
 def test_prior_sample_command_rejects_one_sample(tmp_path):
     with pytest.raises(ValueError, match="n_samples"):
         main(["prior", "sample", "--source", "quasi_static", "--samples", "1",
