@@ -55,9 +55,9 @@ class FilterConfig:
     # Jacobian weighed and resampled on its own (the core filter's default,
     # far more accurate on the synthetic problems). On the simulated hand an
     # exploratory move shifts the POM across the fingers and along the palm
-    # normal by about as much as the POM noise; per_motor follows those data
-    # and shrinks the z column of the estimate far below the prior, joint
-    # stays near the prior there. See the Known limits in README.md.
+    # normal by about as much as the POM noise, and per_motor, which follows
+    # those data, wrote far less of the writing experiment (6 of 24 runs
+    # complete against joint's 16). See the Known limits in README.md.
     weighting: str = "joint"
 
 
@@ -85,6 +85,8 @@ class ExplorationConfig:
     settle_threshold: float = 2e-5
     max_wait: float = 1.0
     max_iterations: int = 40
+    # POM samples averaged for each pose the filter sees (1: the paper's one).
+    average_samples: int = 1
 
 
 @dataclasses.dataclass

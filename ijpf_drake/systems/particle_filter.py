@@ -78,6 +78,11 @@ class SelfIdentificationState:
     iterations: int = 0
     estimate: np.ndarray | None = None
     history: list = dataclasses.field(default_factory=list)
+    samples: list = dataclasses.field(default_factory=list)  # POM samples being averaged
+    settled: bool = False  # WAIT: the dwell has passed and the POM has stopped
+    pose_after: np.ndarray | None = None  # the averaged POM an UPDATE uses
+    pose_held: np.ndarray | None = None  # that average, the next EXPLORE's "before"
+    settle_time: float = 0.0  # when WAIT found the POM settled
 
 
 def _check_limits(lower, upper, n_motors):
@@ -90,6 +95,23 @@ def _check_limits(lower, upper, n_motors):
     if not np.all(np.isfinite(lower)) or not np.all(np.isfinite(upper)) or np.any(lower >= upper):
         raise ValueError(f"motor limits must be finite with lower < upper, got {lower!r}, {upper!r}")
     return lower, upper
+
+
+def average_poses(poses) -> np.ndarray:
+    """The mean of (k, 7) poses ``[x, y, z, qw, qx, qy, qz]``.
+
+    Positions are averaged; the quaternions are put on the first one's side
+    (``q`` and ``-q`` are the same rotation), averaged and normalised, which
+    is the rotation average to second order for the small spreads of a POM
+    at rest.
+    """
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim != 2 or poses.shape[1] != 7 or poses.shape[0] < 1:
+        raise ValueError(f"poses must have shape (k, 7) with k >= 1, got {poses.shape!r}")
+    quaternions = poses[:, 3:].copy()
+    quaternions[quaternions @ quaternions[0] < 0.0] *= -1.0
+    mean = quaternions.mean(axis=0)
+    return np.concatenate([poses[:, :3].mean(axis=0), mean / np.linalg.norm(mean)])
 
 
 class SelfIdentificationSystem(LeafSystem):
@@ -140,6 +162,16 @@ class SelfIdentificationSystem(LeafSystem):
         max_wait: longest wait after a move before sampling anyway (s).
         max_iterations: updates after which identification gives up.
         random_seed: seeds the filter and the exploratory moves.
+        average_samples: POM samples averaged for each pose the filter sees
+            (1: one sample, as in the paper). With k > 1 the system collects
+            k distinct ``pom.pose`` values once the hand has settled (the
+            pose after a move, which is also the pose before the next one;
+            the first "before" pose is collected in the first ``EXPLORE``)
+            and averages them (positions; quaternions sign-aligned, averaged
+            and normalised), which divides the noise on a POM delta by about
+            sqrt(k). It stops collecting after ``max_wait`` with the samples
+            it has (a POM source that repeats its value, such as a rendered
+            camera of a scene at rest, gives fewer distinct ones).
     """
 
     def __init__(
@@ -160,6 +192,7 @@ class SelfIdentificationSystem(LeafSystem):
         max_wait: float = 1.0,
         max_iterations: int = 40,
         random_seed: int = 0,
+        average_samples: int = 1,
     ):
         super().__init__()
         if not isinstance(prior, InverseJacobianPrior):
@@ -178,6 +211,10 @@ class SelfIdentificationSystem(LeafSystem):
             raise ValueError(f"settle_threshold must be >= 0, got {settle_threshold!r}")
         if int(max_iterations) < 1:
             raise ValueError(f"max_iterations must be >= 1, got {max_iterations!r}")
+        if isinstance(average_samples, bool) or int(average_samples) != average_samples or (
+                average_samples < 1):
+            raise ValueError(f"average_samples must be an integer >= 1, got {average_samples!r}")
+        self._average_samples = int(average_samples)
         if initial_goals is not None:
             initial_goals = np.asarray(initial_goals, dtype=float).reshape(-1)
             if initial_goals.shape != (self._n_motors,):
@@ -293,9 +330,18 @@ class SelfIdentificationSystem(LeafSystem):
             return EventStatus.Succeeded()
 
         if state.phase == Phase.EXPLORE:
-            state.pose_before = pose.copy()
+            if self._average_samples == 1:
+                state.pose_before = pose.copy()
+            elif state.pose_held is not None:
+                state.pose_before = state.pose_held
+            else:
+                averaged = self._collect(state, pose, time - state.phase_start_time)
+                if averaged is None:
+                    return EventStatus.Succeeded()
+                state.pose_before = averaged
             state.move = self._draw_move(state)
             state.goals = state.goals + state.move
+            state.settled = False
             self._enter(state, Phase.WAIT, time)
         elif state.phase == Phase.WAIT:
             waited = time - state.phase_start_time
@@ -303,9 +349,23 @@ class SelfIdentificationSystem(LeafSystem):
                 previous_pose is not None
                 and np.linalg.norm(pose[:3] - previous_pose[:3]) <= self._settle_threshold
             )
-            if waited >= self._max_wait - 1e-9 or (waited >= self._dwell - 1e-9 and settled):
-                self._enter(state, Phase.UPDATE, time)
+            if state.settled or waited >= self._max_wait - 1e-9 or (
+                    waited >= self._dwell - 1e-9 and settled):
+                if self._average_samples == 1:
+                    self._enter(state, Phase.UPDATE, time)
+                else:
+                    if not state.settled:
+                        state.settled = True
+                        state.samples = []
+                        state.settle_time = time
+                    averaged = self._collect(state, pose, time - state.settle_time)
+                    if averaged is not None:
+                        state.pose_after = averaged
+                        self._enter(state, Phase.UPDATE, time)
         elif state.phase == Phase.UPDATE:
+            if self._average_samples > 1:
+                pose = state.pose_after
+                state.pose_held = pose
             chi_delta = pose_delta(state.pose_before, pose, task_space=self._task_space)
             record = state.filter.update(state.move, chi_delta)
             state.iterations += 1
@@ -322,6 +382,21 @@ class SelfIdentificationSystem(LeafSystem):
             else:
                 self._enter(state, Phase.EXPLORE, time)
         return EventStatus.Succeeded()
+
+    def _collect(self, state, pose, collecting_for: float):
+        """Adds ``pose`` to the samples if it is a new value; their average once complete.
+
+        Complete: ``average_samples`` distinct samples, or fewer once
+        ``collecting_for`` (s) has reached ``max_wait``. The samples are then
+        cleared.
+        """
+        if not state.samples or not np.array_equal(pose, state.samples[-1]):
+            state.samples.append(pose.copy())
+        if len(state.samples) < self._average_samples and collecting_for < self._max_wait - 1e-9:
+            return None
+        averaged = average_poses(np.array(state.samples))
+        state.samples = []
+        return averaged
 
     @staticmethod
     def _enter(state, phase, time):

@@ -13,7 +13,7 @@ from ijpf_drake.core.paths import make_path
 from ijpf_drake.core.synthetic import make_problem
 from ijpf_drake.diagram import ConnectIdentificationAndControl
 from ijpf_drake.systems.controller import InverseJacobianController
-from ijpf_drake.systems.particle_filter import Phase, SelfIdentificationSystem
+from ijpf_drake.systems.particle_filter import Phase, SelfIdentificationSystem, average_poses
 from ijpf_drake.systems.pom_estimator import GroundTruthPomEstimator
 from tests.systems.linear_hand import LinearHand
 
@@ -23,7 +23,7 @@ START = np.array([1.0, 1.0, 1.0])
 
 
 def build(*, seed=0, hidden_intervals=(), amplitude=0.02, lower=LOWER, upper=UPPER,
-          start=START, waypoints=None, n_particles=2000):
+          start=START, waypoints=None, n_particles=2000, average_samples=1):
     problem = make_problem(task_space="position", condition_number=5.0,
                            rng=np.random.default_rng(seed))
     builder = DiagramBuilder()
@@ -34,7 +34,7 @@ def build(*, seed=0, hidden_intervals=(), amplitude=0.02, lower=LOWER, upper=UPP
     self_id = builder.AddNamedSystem("ijpf", SelfIdentificationSystem(
         prior=problem.prior, filter_options=dict(n_particles=n_particles),
         motor_lower=lower, motor_upper=upper, initial_goals=start, amplitude=amplitude,
-        dwell=0.15, max_wait=0.3, random_seed=seed))
+        dwell=0.15, max_wait=0.3, random_seed=seed, average_samples=average_samples))
     if waypoints is None:
         waypoints = make_path("square", size=0.004, spacing=0.002)
     controller = builder.AddNamedSystem("controller", InverseJacobianController(
@@ -107,6 +107,43 @@ def test_phases_occur_in_order():
     assert phases[first_control] == Phase.CONVERGED
 
 
+def _delta_noise(handles, context):
+    self_id = handles["self_id"]
+    history = self_id.get_state(self_id.GetMyContextFromRoot(context)).history
+    jacobian = handles["problem"].jacobian
+    return np.array([entry["chi_delta"] - jacobian @ entry["move"] for entry in history])
+
+
+def test_averaged_samples_cut_the_noise_on_the_pom_deltas():
+    # The POM has fresh noise every tick here; averaging 4 samples for each
+    # pose should halve the noise on the deltas the filter sees (sqrt(4)).
+    single, averaged = [], []
+    for seed in range(3):
+        handles = build(seed=seed)
+        single.append(_delta_noise(handles, run_until_done(handles)))
+        handles = build(seed=seed, average_samples=4)
+        context = run_until_done(handles)
+        averaged.append(_delta_noise(handles, context))
+        controller = handles["controller"]
+        state = controller.get_state(controller.GetMyContextFromRoot(context))
+        assert state.phase == Phase.DONE
+        assert len(state.waypoints) == len(controller.waypoints)
+    ratio = np.sqrt(np.mean(np.concatenate(averaged) ** 2) / np.mean(np.concatenate(single) ** 2))
+    assert 0.3 < ratio < 0.75
+
+
+def test_average_poses():
+    q = np.array([np.cos(0.05), np.sin(0.05), 0.0, 0.0])
+    poses = np.array([[0.0, 0.0, 0.1, *q], [0.002, 0.0, 0.1, *(-q)]])
+    np.testing.assert_allclose(average_poses(poses), [0.001, 0.0, 0.1, *q], atol=1e-15)
+    turned = np.array([np.cos(0.07), np.sin(0.07), 0.0, 0.0])
+    mean = average_poses(np.array([[0.0, 0.0, 0.0, *q], [0.0, 0.0, 0.0, *turned]]))
+    assert np.linalg.norm(mean[3:]) == pytest.approx(1.0)
+    assert 2 * np.arccos(mean[3]) == pytest.approx(0.12, rel=1e-6)
+    with pytest.raises(ValueError, match="shape"):
+        average_poses(np.zeros((2, 3)))
+
+
 def test_lost_tag_holds_the_motors_and_recovers():
     hidden = (0.5, 1.5)
     handles = build(seed=2, hidden_intervals=[hidden])
@@ -148,6 +185,10 @@ def test_bad_configuration_is_rejected():
     with pytest.raises(ValueError, match="amplitude"):
         SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
                                  amplitude=0.0)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="average_samples must be an integer >= 1"):
+            SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
+                                     average_samples=bad)
     with pytest.raises(ValueError, match="waypoints"):
         InverseJacobianController(waypoints=np.zeros((2, 2)), motor_lower=LOWER,
                                   motor_upper=UPPER)
