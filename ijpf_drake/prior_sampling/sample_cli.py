@@ -70,10 +70,10 @@ def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"finite-difference step per motor, rad (default {PAPER_PERTURBATION})")
     parser.add_argument("--derivative", choices=DERIVATIVES, default="finite_difference",
                         help="finite differences (the paper's) or the implicit-function theorem")
-    parser.add_argument("--contact-model", choices=CONTACT_MODELS,
-                        default=QuasiStaticConfig().contact_model,
-                        help="fingertip contact model of the quasi-static equilibrium")
     defaults = QuasiStaticConfig()
+    parser.add_argument("--contact-model", choices=CONTACT_MODELS,
+                        default=defaults.contact_model,
+                        help="fingertip contact model of the quasi-static equilibrium")
     parser.add_argument("--contact-stiffness", type=float, default=defaults.contact_stiffness,
                         help="compliant model: translational stiffness of each fingertip "
                              f"contact, N/m (default {defaults.contact_stiffness:g})")

@@ -79,10 +79,10 @@ class SelfIdentificationState:
     estimate: np.ndarray | None = None
     history: list = dataclasses.field(default_factory=list)
     samples: list = dataclasses.field(default_factory=list)  # POM samples being averaged
-    settled: bool = False  # WAIT: the dwell has passed and the POM has stopped
-    pose_after: np.ndarray | None = None  # the averaged POM an UPDATE uses
-    pose_held: np.ndarray | None = None  # that average, the next EXPLORE's "before"
-    settle_time: float = 0.0  # when WAIT found the POM settled
+    # The averaged settled POM: the pose after the last move (UPDATE) and
+    # before the next (EXPLORE).
+    pose_held: np.ndarray | None = None
+    settle_time: float | None = None  # when WAIT found the POM settled (None: not yet)
 
 
 def _check_limits(lower, upper, n_motors):
@@ -341,7 +341,7 @@ class SelfIdentificationSystem(LeafSystem):
                 state.pose_before = averaged
             state.move = self._draw_move(state)
             state.goals = state.goals + state.move
-            state.settled = False
+            state.settle_time = None
             self._enter(state, Phase.WAIT, time)
         elif state.phase == Phase.WAIT:
             waited = time - state.phase_start_time
@@ -349,23 +349,21 @@ class SelfIdentificationSystem(LeafSystem):
                 previous_pose is not None
                 and np.linalg.norm(pose[:3] - previous_pose[:3]) <= self._settle_threshold
             )
-            if state.settled or waited >= self._max_wait - 1e-9 or (
+            if state.settle_time is not None or waited >= self._max_wait - 1e-9 or (
                     waited >= self._dwell - 1e-9 and settled):
                 if self._average_samples == 1:
                     self._enter(state, Phase.UPDATE, time)
                 else:
-                    if not state.settled:
-                        state.settled = True
-                        state.samples = []
+                    if state.settle_time is None:
                         state.settle_time = time
+                        state.samples = []
                     averaged = self._collect(state, pose, time - state.settle_time)
                     if averaged is not None:
-                        state.pose_after = averaged
+                        state.pose_held = averaged
                         self._enter(state, Phase.UPDATE, time)
         elif state.phase == Phase.UPDATE:
             if self._average_samples > 1:
-                pose = state.pose_after
-                state.pose_held = pose
+                pose = state.pose_held
             chi_delta = pose_delta(state.pose_before, pose, task_space=self._task_space)
             record = state.filter.update(state.move, chi_delta)
             state.iterations += 1
