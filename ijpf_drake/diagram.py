@@ -171,7 +171,9 @@ def ApplyControllerConfig(scenario: Scenario, builder: DiagramBuilder, station: 
         n_motors=len(station.motor_lower), motor_lower=station.motor_lower,
         motor_upper=station.motor_upper, tolerance=config.tolerance, max_step=config.max_step,
         period=config.period, max_steps_per_waypoint=config.max_steps_per_waypoint,
-        max_error=config.max_error, at_limit=config.at_limit))
+        max_error=config.max_error, at_limit=config.at_limit, refine=config.refine,
+        refine_options=config.refine_options, refine_min_move=config.refine_min_move,
+        refine_max_innovation=config.refine_max_innovation))
 
 
 def ConnectIdentificationAndControl(builder, *, pom, self_id, controller, measured_port,

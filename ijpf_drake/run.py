@@ -233,6 +233,10 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
         "step_error_mm_mean": mm(step_mean) if step_error.size else [float("nan")] * 3,
         "step_error_mm_std": mm(step_std) if step_error.size else [float("nan")] * 3,
         "inverse_jacobian": np.asarray(identification.estimate).tolist(),
+        "refinements": int(control.refinements),
+        "refinements_rejected": int(control.refinements_rejected),
+        "inverse_jacobian_final": (None if control.inverse_jacobian is None
+                                   else np.asarray(control.inverse_jacobian).tolist()),
         "sim_seconds": float(sim_seconds),
         "wall_seconds": float(wall_seconds),
         "realtime_rate": float(sim_seconds / wall_seconds) if wall_seconds > 0 else None,
@@ -280,6 +284,8 @@ def write_outputs(handles: HandDiagram, context, summary: dict, out: Path) -> No
                  *entry["chi_delta"]] for entry in identification.history))
     (out / "estimate.json").write_text(json.dumps({
         "inverse_jacobian": np.asarray(identification.estimate).tolist(),
+        **{key: summary[key] for key in ("refinements", "refinements_rejected",
+                                         "inverse_jacobian_final")},
         "task_space": handles.prior.task_space,
         "units": handles.prior.metadata.units}, indent=2))
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -308,10 +314,13 @@ def plot_path(handles: HandDiagram, context, filename: Path, *, title: str = "")
         axes.plot(actual[:, a], actual[:, b], "g-", label="POM", linewidth=1)
         if handles.scenario.path.plane == "xy":
             axes.invert_yaxis()  # image y points down: show the path as the camera sees it
+        axes.legend(loc="best")
+    else:
+        axes.text(0.5, 0.5, "no control phase in this run", ha="center",
+                  va="center", transform=axes.transAxes)
     axes.set_xlabel(f"{'xyz'[axes_index[0]]} (mm, camera frame)")
     axes.set_ylabel(f"{'xyz'[axes_index[1]]} (mm, camera frame)")
     axes.set_aspect("equal", adjustable="datalim")
-    axes.legend(loc="best")
     axes.set_title(title, fontsize=9)
     figure.tight_layout()
     figure.savefig(filename, dpi=120)

@@ -100,7 +100,19 @@ class ControllerConfig:
     fault and holds the motors (an object that slipped or dropped);
     ``at_limit`` what a step does with a motor that would pass its limit:
     ``"redistribute"`` (the other motors take over, least squares on the
-    estimate's forward Jacobian) or ``"clip"`` (the goal is only clipped).
+    estimate's forward Jacobian) or ``"clip"`` (the goal is only clipped);
+    ``refine`` ``"rls"`` by default: every control step refines the
+    estimate from the move it made (``systems/controller.py``), with
+    ``refine_options`` the estimator's keyword arguments, over the defaults
+    of ``REFINE_DEFAULTS`` there (for ``"rls"``: forgetting 0.9, a memory of
+    about ten steps; ``initial_covariance`` 10 rad^-2; ``max_covariance`` 100
+    rad^-2 against windup), ``refine_min_move`` (m) the smallest POM move it
+    uses and ``refine_max_innovation`` (m) the largest gap between a move and
+    its prediction it accepts (1 mm: a slip or contact change is left out;
+    ``.inf``: no gate). ``refine: none`` keeps the identified estimate, the
+    paper's Algorithm 2; ``"kalman"`` and ``"broyden"`` are the other
+    choices. Write YAML exponents with a sign (``1.0e+1``): YAML 1.1 reads
+    ``1.0e1`` as a string.
     """
 
     tolerance: float = 3e-4
@@ -109,6 +121,10 @@ class ControllerConfig:
     max_steps_per_waypoint: int = 30
     max_error: float = 0.02
     at_limit: str = "redistribute"
+    refine: str = "rls"
+    refine_options: dict[str, int | float] = dataclasses.field(default_factory=dict)
+    refine_min_move: float = 0.0
+    refine_max_innovation: float = 1e-3
 
 
 @dataclasses.dataclass

@@ -40,6 +40,9 @@ def test_station_exports_the_station_ports():
     ("{path: {name: spiral}}", ValueError, "spiral"),
     ("{task_space: orientation}", ValueError, "orientation"),
     ("{filter: {resampling: lottery}}", ValueError, "lottery"),
+    ("{controller: {refine: newton}}", ValueError, "newton"),
+    ("{controller: {refine: rls, refine_options: {forgetting: 2.0}}}", ValueError,
+     "forgetting"),
 ])
 def test_bad_scenarios_fail_at_build_time(override, error, message):
     scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_cuboid_truth",
@@ -69,12 +72,15 @@ def test_unknown_scenario_name_and_yaml_errors_are_clear(tmp_path):
         LoadScenario(filename=tmp_path / "missing.yaml")
 
 
-# The main job (README's first command) runs in the default suite (about 20 s);
-# the square and the letter through the rendered camera and AprilTag detection
-# with `pytest -m slow tests/test_diagram.py`.
+# The main job (README's first command) runs in the default suite (about 40 s);
+# the other pairs of the white cuboid and the blue oval with the 10 mm square and
+# the letter I, and the letter through the rendered camera and AprilTag
+# detection, with `pytest -m slow tests/test_diagram.py`.
 @pytest.mark.parametrize("name", [
     "write_I_cuboid_truth",
+    pytest.param("square_cuboid_truth", marks=pytest.mark.slow),
     pytest.param("square_oval_truth", marks=pytest.mark.slow),
+    pytest.param("write_I_oval_truth", marks=pytest.mark.slow),
     pytest.param("write_I_cuboid_camera", marks=pytest.mark.slow)])
 def test_end_to_end_identifies_and_writes(name, tmp_path):
     scenario = LoadScenario(filename=SIMULATION, scenario_name=name)
@@ -91,6 +97,10 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     # paper's 1 mm tolerance gave it 0.453 +/- 0.242 mm.
     assert 0 < summary["waypoint_error_mm_mean"] < 0.3
     assert all(0 < value < 1.0 for value in summary["step_error_mm_mean"])
+    # The scenarios' controller refines the estimate from its own steps.
+    assert scenario.controller.refine == "rls"
+    assert 0 < summary["refinements"] + summary["refinements_rejected"] < summary["control_steps"]
+    assert np.shape(summary["inverse_jacobian_final"]) == np.shape(summary["inverse_jacobian"])
     for name in ("log.npz", "steps.csv", "waypoints.csv", "filter.csv", "estimate.json",
                  "path.png"):
         assert (tmp_path / name).stat().st_size > 0

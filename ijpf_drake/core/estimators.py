@@ -299,6 +299,14 @@ class RecursiveLeastSquaresEstimator(InverseJacobianEstimator):
             is pulled towards ``initial`` with weight ``1 / initial_covariance``.
             The default 1e8 is large against the ``chi_delta chi_delta^T`` of
             sub-millimetre moves (1e-8 to 1e-6 m^2).
+        max_covariance: ``None`` (classic RLS) or a bound on ``P``'s
+            eigenvalues, applied after every update: with forgetting, ``P``
+            then stops growing in directions the moves do not excite
+            (covariance windup, which makes one unusual move swing the
+            estimate), while the excited directions still forget. Set it
+            above their steady state ``(1 - forgetting) / |x|^2`` (``x`` the
+            regressor of a typical move), or the bound is active everywhere
+            and the update is a constant-gain (normalised LMS) one.
         tolerance, patience: the convergence rule (module docstring).
     """
 
@@ -310,12 +318,15 @@ class RecursiveLeastSquaresEstimator(InverseJacobianEstimator):
         *,
         forgetting: float = 1.0,
         initial_covariance=1e8,
+        max_covariance: float | None = None,
         tolerance: float = 1e-2,
         patience: int = 3,
     ):
         self._forgetting = _check_number(
             forgetting, name="forgetting", low=0.0, high=1.0, low_open=True
         )
+        self._max_covariance = (None if max_covariance is None else _check_number(
+            max_covariance, name="max_covariance", low=0.0, low_open=True))
         n_task = _as_initial(initial).shape[1]
         if np.ndim(initial_covariance) == 0:
             value = _check_number(
@@ -357,7 +368,12 @@ class RecursiveLeastSquaresEstimator(InverseJacobianEstimator):
         error = u - self._estimate @ chi_delta
         updated = self._estimate + np.outer(error, gain)
         covariance = (covariance - np.outer(projected, gain)) / self._forgetting
-        self._covariance = 0.5 * (covariance + covariance.T)
+        covariance = 0.5 * (covariance + covariance.T)
+        if self._max_covariance is not None:
+            values, vectors = np.linalg.eigh(covariance)
+            if values[-1] > self._max_covariance:
+                covariance = (vectors * np.minimum(values, self._max_covariance)) @ vectors.T
+        self._covariance = covariance
         return updated, math.sqrt(max(float(np.trace(self._covariance)), 0.0))
 
 

@@ -27,14 +27,24 @@ worker processes need no Drake):
   (an ``Ellipsoid``; its pose in the body, its three radii and its friction);
 * the tendons: the ``drake:tendon_constraint`` coefficients of the loaded SDF
   (pydrake 1.51 does not bind the plant's tendon-constraint specs, so they are
-  read from the same file the parser loaded), and its stiffness.
+  read from the same file the parser loaded), and its stiffness;
+* the passive joints of each finger, between the palm and the proximal joint:
+  the swivel (about the base's ``z``; the thumb's is a ``WeldJoint``) and the
+  sideways ``lateral_joint`` (about ``y``), their poses, axes and limits, and
+  their springs: each is held by a one-joint bilateral
+  ``drake:tendon_constraint`` (``a q + offset`` held at ``lower = upper``), a
+  spring of stiffness ``k a^2`` about ``(lower - offset) / a``.
 
 :func:`fingertip_positions_and_jacobians` evaluates the serial two-link chain
 of every finger for a batch of configurations in NumPy: the positions of given
 material points of the distal bodies in the camera frame, their Jacobians with
-respect to the finger's two joint angles, and the second derivatives. The
-tests check it against the plant's ``CalcPointsPositions`` and
-``CalcJacobianTranslationalVelocity`` on random configurations (to 1e-9).
+respect to the finger's two joint angles, and the second derivatives; the
+passive joints are held at their default angles (0). Its sibling
+:func:`finger_chain_positions_and_jacobians` evaluates the whole four-joint
+chain ``(swivel, lateral, proximal, distal)`` (the thumb's welded swivel a
+joint with a zero axis). The tests check both against the plant's
+``CalcPointsPositions`` and ``CalcJacobianTranslationalVelocity`` on random
+configurations (to 1e-12).
 """
 
 from __future__ import annotations
@@ -87,6 +97,21 @@ class HandModel:
         motor_lower, motor_upper: accepted motor goal angles (rad).
         camera_from_palm_rotation, camera_from_palm_translation: the palm
             frame in the camera frame (for reference and tests).
+        passive_joint_names: ``(F, 2)`` the passive joints ``(swivel,
+            lateral)`` of each finger.
+        passive_present: ``(F, 2)`` bool: False for a welded joint (the
+            thumb's swivel), whose axis is stored as zero.
+        passive_parent_rotation, passive_parent_translation: ``(F, 2, 3, 3)``,
+            ``(F, 2, 3)``: each passive joint's parent frame, for the swivel in
+            the camera frame, for the lateral joint in the swivel's child
+            body (a weld's fixed ``X_FM`` included).
+        passive_child_rotation, passive_child_translation: as ``child_*``.
+        passive_axes: ``(F, 2, 3)`` unit revolute axes (zero where welded).
+        passive_lower, passive_upper: ``(F, 2)`` limits (rad; 0 where welded).
+        passive_stiffness, passive_nominal: ``(F, 2)`` their springs
+            (N m/rad, rad; 0 where welded).
+        proximal_parent_rotation, proximal_parent_translation: ``(F, 3, 3)``,
+            ``(F, 3)``: the proximal joint's parent frame in the lateral body.
     """
 
     finger_names: tuple
@@ -116,6 +141,19 @@ class HandModel:
     motor_upper: float
     camera_from_palm_rotation: np.ndarray
     camera_from_palm_translation: np.ndarray
+    passive_joint_names: tuple
+    passive_present: np.ndarray
+    passive_parent_rotation: np.ndarray
+    passive_parent_translation: np.ndarray
+    passive_child_rotation: np.ndarray
+    passive_child_translation: np.ndarray
+    passive_axes: np.ndarray
+    passive_lower: np.ndarray
+    passive_upper: np.ndarray
+    passive_stiffness: np.ndarray
+    passive_nominal: np.ndarray
+    proximal_parent_rotation: np.ndarray
+    proximal_parent_translation: np.ndarray
 
     @property
     def effective_tendon_stiffness(self) -> np.ndarray:
@@ -147,6 +185,31 @@ def _read_tendons(sdf_path) -> dict[str, tuple[dict[str, float], float]]:
         for name in coefficients:
             tendons[name] = (coefficients, float(stiffness_element.text))
     return tendons
+
+
+def _read_joint_springs(sdf_path) -> dict[str, tuple[float, float]]:
+    """``{joint: (stiffness, nominal angle)}`` of the one-joint bilateral tendons.
+
+    Such a ``drake:tendon_constraint`` holds ``a q + offset`` at ``lower =
+    upper``: a spring of stiffness ``k a^2`` (N m/rad) about ``(lower - offset)
+    / a`` (rad).
+    """
+    tree = ElementTree.parse(sdf_path)
+    springs = {}
+    for element in tree.iter(f"{_DRAKE_NAMESPACE}tendon_constraint"):
+        joints = element.findall(f"{_DRAKE_NAMESPACE}tendon_constraint_joint")
+        if len(joints) != 1:
+            continue
+        values = {}
+        for field in ("offset", "lower_limit", "upper_limit", "stiffness"):
+            child = element.find(f"{_DRAKE_NAMESPACE}tendon_constraint_{field}")
+            values[field] = 0.0 if child is None else float(child.text)
+        if values["lower_limit"] != values["upper_limit"]:
+            continue
+        a = float(joints[0].get("a"))
+        springs[joints[0].get("name")] = (
+            values["stiffness"] * a**2, (values["lower_limit"] - values["offset"]) / a)
+    return springs
 
 
 def _pose_arrays(transform) -> tuple[np.ndarray, np.ndarray]:
@@ -317,6 +380,8 @@ def ExtractHandModel(plant, scene_graph, hand_instance, *, sdf_path) -> HandMode
 
     X_CH = plant.CalcRelativeTransform(context, camera, palm)
     rotation, translation = _pose_arrays(X_CH)
+    passive = _extract_passive_joints(plant, context, camera, hand_instance,
+                                      sdf_path=sdf_path, finger_names=FINGER_NAMES)
     return HandModel(
         finger_names=tuple(FINGER_NAMES),
         joint_names=tuple(joint_names),
@@ -325,7 +390,78 @@ def ExtractHandModel(plant, scene_graph, hand_instance, *, sdf_path) -> HandMode
         camera_from_palm_rotation=rotation,
         camera_from_palm_translation=translation,
         **fields,
+        **passive,
     )
+
+
+def _extract_passive_joints(plant, context, camera, hand_instance, *, sdf_path,
+                            finger_names) -> dict:
+    """The ``passive_*`` and ``proximal_parent_*`` fields of :class:`HandModel`.
+
+    Each finger's chain is palm -> ``<finger>_swivel`` (revolute, or a weld)
+    -> ``<finger>_lateral_joint`` -> ``<finger>_proximal_joint``.
+    """
+    from pydrake.multibody.tree import RevoluteJoint, WeldJoint
+
+    springs = _read_joint_springs(sdf_path)
+    n = len(finger_names)
+    fields = {
+        "passive_present": np.zeros((n, 2), dtype=bool),
+        "passive_parent_rotation": np.zeros((n, 2, 3, 3)),
+        "passive_parent_translation": np.zeros((n, 2, 3)),
+        "passive_child_rotation": np.zeros((n, 2, 3, 3)),
+        "passive_child_translation": np.zeros((n, 2, 3)),
+        "passive_axes": np.zeros((n, 2, 3)),
+        "passive_lower": np.zeros((n, 2)),
+        "passive_upper": np.zeros((n, 2)),
+        "passive_stiffness": np.zeros((n, 2)),
+        "passive_nominal": np.zeros((n, 2)),
+        "proximal_parent_rotation": np.zeros((n, 3, 3)),
+        "proximal_parent_translation": np.zeros((n, 3)),
+    }
+    names = []
+    for f, name in enumerate(finger_names):
+        chain = (f"{name}_swivel", f"{name}_lateral_joint")
+        names.append(chain)
+        joints = [plant.GetJointByName(joint_name, hand_instance) for joint_name in chain]
+        proximal = plant.GetJointByName(f"{name}_proximal_joint", hand_instance)
+        if (joints[1].parent_body().index() != joints[0].child_body().index()
+                or proximal.parent_body().index() != joints[1].child_body().index()):
+            raise ValueError(
+                f"finger {name!r}: expected the chain palm -> {chain[0]!r} -> {chain[1]!r} "
+                f"-> {proximal.name()!r}")
+        for j, joint in enumerate(joints):
+            if j == 0:
+                X_parent = plant.CalcRelativeTransform(context, camera, joint.frame_on_parent())
+            else:
+                X_parent = joint.frame_on_parent().GetFixedPoseInBodyFrame()
+            if isinstance(joint, WeldJoint):
+                X_parent = X_parent @ joint.X_FM()
+            elif isinstance(joint, RevoluteJoint):
+                if joint.name() not in springs:
+                    raise ValueError(
+                        f"passive joint {joint.name()!r} has no one-joint bilateral "
+                        f"drake:tendon_constraint (its spring) in {sdf_path!r}")
+                axis = np.array(joint.revolute_axis())
+                fields["passive_present"][f, j] = True
+                fields["passive_axes"][f, j] = axis / np.linalg.norm(axis)
+                fields["passive_lower"][f, j] = joint.position_lower_limits()[0]
+                fields["passive_upper"][f, j] = joint.position_upper_limits()[0]
+                (fields["passive_stiffness"][f, j],
+                 fields["passive_nominal"][f, j]) = springs[joint.name()]
+            else:
+                raise ValueError(
+                    f"passive joint {joint.name()!r} is a {type(joint).__name__}; expected a "
+                    "RevoluteJoint or a WeldJoint")
+            (fields["passive_parent_rotation"][f, j],
+             fields["passive_parent_translation"][f, j]) = _pose_arrays(X_parent)
+            (fields["passive_child_rotation"][f, j],
+             fields["passive_child_translation"][f, j]) = _pose_arrays(
+                joint.frame_on_child().GetFixedPoseInBodyFrame().inverse())
+        (fields["proximal_parent_rotation"][f],
+         fields["proximal_parent_translation"][f]) = _pose_arrays(
+            proximal.frame_on_parent().GetFixedPoseInBodyFrame())
+    return {"passive_joint_names": tuple(names), **fields}
 
 
 def LoadModelOHandModel() -> HandModel:
@@ -460,6 +596,96 @@ def fingertip_positions_and_jacobians(
             H[:, f, :, 0, 1] = mixed
             H[:, f, :, 1, 0] = mixed
             H[:, f, :, 1, 1] = np.cross(a2, np.cross(a2, r2))
+    if frames:
+        return p, J, H, rotations, axes
+    return p, J, H
+
+
+CHAIN_JOINTS = ("swivel", "lateral", "proximal", "distal")
+"""The joints of a finger's whole chain, palm to distal body
+(:func:`finger_chain_positions_and_jacobians`)."""
+
+
+def chain_angles(passive_angles: np.ndarray, joint_angles: np.ndarray) -> np.ndarray:
+    """``(n, F, 4)`` chain angles from ``(n, F, 2)`` passive and ``(n, F, 2)`` finger angles."""
+    return np.concatenate([np.asarray(passive_angles, dtype=float),
+                           np.asarray(joint_angles, dtype=float)], axis=2)
+
+
+def _chain_frames(model: HandModel, f: int):
+    """Finger ``f``'s parent poses, axes and child poses, in :data:`CHAIN_JOINTS` order."""
+    parent_rotation = (model.passive_parent_rotation[f, 0], model.passive_parent_rotation[f, 1],
+                       model.proximal_parent_rotation[f], model.parent_rotation[f, 1])
+    parent_translation = (model.passive_parent_translation[f, 0],
+                          model.passive_parent_translation[f, 1],
+                          model.proximal_parent_translation[f], model.parent_translation[f, 1])
+    axes = (model.passive_axes[f, 0], model.passive_axes[f, 1], model.axes[f, 0],
+            model.axes[f, 1])
+    child_rotation = (model.passive_child_rotation[f, 0], model.passive_child_rotation[f, 1],
+                      model.child_rotation[f, 0], model.child_rotation[f, 1])
+    child_translation = (model.passive_child_translation[f, 0],
+                         model.passive_child_translation[f, 1],
+                         model.child_translation[f, 0], model.child_translation[f, 1])
+    return parent_rotation, parent_translation, axes, child_rotation, child_translation
+
+
+def finger_chain_positions_and_jacobians(
+    model: HandModel, angles: np.ndarray, points: np.ndarray, *, second: bool = True,
+    frames: bool = False,
+):
+    """:func:`fingertip_positions_and_jacobians` over each finger's whole chain.
+
+    Args:
+        model: the hand.
+        angles: ``(n, F, 4)`` angles of :data:`CHAIN_JOINTS` (rad; see
+            :func:`chain_angles`); the thumb's welded swivel has a zero axis,
+            so its angle moves nothing.
+        points: ``(n, F, 3)`` points fixed in each finger's distal body (m).
+        second: also return the second derivatives.
+        frames: also return the distal bodies' orientations ``(n, F, 3, 3)``
+            and the joint axes in the camera frame ``(n, F, 4, 3)``.
+
+    Returns:
+        ``(p, J, H)`` (and with ``frames`` the orientations and axes): ``p``
+        ``(n, F, 3)``, ``J`` ``(n, F, 3, 4)``, ``H`` ``(n, F, 3, 4, 4)``. With
+        the passive angles 0 the last two columns of ``J`` are those of
+        :func:`fingertip_positions_and_jacobians` (to rounding).
+    """
+    q = np.asarray(angles, dtype=float)
+    n = q.shape[0]
+    n_fingers = len(model.finger_names)
+    m = len(CHAIN_JOINTS)
+    p = np.empty((n, n_fingers, 3))
+    J = np.empty((n, n_fingers, 3, m))
+    H = np.empty((n, n_fingers, 3, m, m)) if second else None
+    rotations = np.empty((n, n_fingers, 3, 3)) if frames else None
+    axes = np.empty((n, n_fingers, m, 3))
+    origins = np.empty((n, n_fingers, m, 3))
+    for f in range(n_fingers):
+        parent_rotation, parent_translation, joint_axes, child_rotation, child_translation = (
+            _chain_frames(model, f))
+        body_rotation = np.broadcast_to(np.eye(3), (n, 3, 3))
+        body_translation = np.zeros((n, 3))
+        for k in range(m):
+            R_F = body_rotation @ parent_rotation[k]
+            origins[:, f, k] = body_translation + body_rotation @ parent_translation[k]
+            axes[:, f, k] = R_F @ joint_axes[k]
+            R_M = R_F @ _axis_rotation(joint_axes[k], q[:, f, k])
+            body_rotation = R_M @ child_rotation[k]
+            body_translation = origins[:, f, k] + R_M @ child_translation[k]
+        p[:, f] = body_translation + np.einsum("nij,nj->ni", body_rotation, points[:, f])
+        if frames:
+            rotations[:, f] = body_rotation
+    arms = p[:, :, None, :] - origins                                    # (n, F, m, 3)
+    J[:] = np.swapaxes(np.cross(axes, arms), 2, 3)
+    if second:
+        # d2p/dqi dqj = (a_i x a_j) x (p - o_j) + a_j x (a_i x (p - o_j)), i <= j.
+        for i in range(m):
+            for j in range(i, m):
+                a_i, a_j, r_j = axes[:, :, i], axes[:, :, j], arms[:, :, j]
+                value = np.cross(np.cross(a_i, a_j), r_j) + np.cross(a_j, np.cross(a_i, r_j))
+                H[:, :, :, i, j] = value
+                H[:, :, :, j, i] = value
     if frames:
         return p, J, H, rotations, axes
     return p, J, H

@@ -53,11 +53,33 @@ Model O simulator; every hand number is read from the plant by
   Jacobians of 24 calibration grasps (``random_grasps(24, seed=1000)``,
   disjoint from the validation seed 0) within 2 std for at least 90 % of the
   entries in both task spaces (the grid was run on an earlier, stiffer
-  simulated hand). The finger swivels and the fingers' sideways compliance
-  (compliant joints in the SDF) are held at their nominal angle here, so
-  this model is stiffer than the simulated hand of today: the shipped priors
-  come from the contact simulation instead (``ijpf prior sample --source
-  contact_simulation``, ``models/priors/README.md``).
+  simulated hand). By default the finger swivels and the fingers' sideways
+  compliance (compliant joints in the SDF) are held at their nominal angle
+  here, so this model is stiffer than the simulated hand of today: the
+  shipped priors come from the contact simulation instead (``ijpf prior
+  sample --source contact_simulation``, ``models/priors/README.md``).
+
+* ``passive_joints=True`` (compliant model only; ``--passive-joints on``)
+  adds each finger's passive joints to the energy: the chain is palm ->
+  swivel (about the base's ``z``; the thumb's is welded) -> lateral (``y``)
+  -> proximal -> distal, and each passive joint has the spring of its SDF
+  (:attr:`HandModel.passive_stiffness`: 2 N m/rad on the swivels, 3 on the
+  laterals), so the coordinates become ``[q (12), x (3), omega (3)]``
+  (:func:`~ijpf_drake.prior_sampling.hand_model.finger_chain_positions_and_jacobians`).
+  The preload at the sampled state puts a torque ``tau = J_s^T f`` on each
+  passive joint (``f`` the object's forces on the fingertips). Treatment:
+  the passive joints are sampled at angle 0 (where the default model holds
+  them, so the sampled systems are the same draws as without the option)
+  and each free passive spring rests at ``-tau / k_s``, which makes the
+  sampled state an exact equilibrium; the Hessian, and so the Jacobian, does
+  not depend on the rest angle. A joint the preload would push past its
+  limit (``s0 + tau / k_s`` outside its range, ``s0`` the SDF spring's
+  rest) rests on that limit: it is held, like the welded thumb swivel and
+  the joints on a stop. (Solving instead for the deflected passive angles
+  ``s = s0 + J_s(s)^T f(s) / k_s`` moves the chains by up to the 0.2 rad
+  range, the plain fixed-point iteration of it did not converge in 40 steps
+  for about a third of the plausible systems, and it keeps other draws than
+  the default model; it is not done.)
 
 Sampling (:func:`sample_systems`): every joint angle uniform in its range
 (with probability ``stop_probability`` exactly on its lower stop, with a
@@ -86,8 +108,8 @@ vector, rad/rad):
 * :func:`implicit_jacobians` -- exact: the implicit-function theorem on the
   equilibrium (point model: the KKT matrix ``[[H, C^T], [C, -I/k_c]]`` and
   the least-squares rigid velocity of the triangle; compliant model: the
-  12 x 12 Hessian of the energy). Agrees with the finite differences to
-  O(h^2) (tests).
+  12 x 12 Hessian of the energy, 18 x 18 with the passive joints). Agrees
+  with the finite differences to O(h^2) (tests).
 """
 
 from __future__ import annotations
@@ -100,7 +122,9 @@ import numpy as np
 from ijpf_drake.core.pose import poses_delta
 from ijpf_drake.prior_sampling.hand_model import (
     HandModel,
+    chain_angles,
     distal_rotations,
+    finger_chain_positions_and_jacobians,
     fingertip_positions_and_jacobians,
     pad_normals,
     pad_points,
@@ -156,6 +180,9 @@ class QuasiStaticConfig:
             fingertip contact (N m/rad).
         closure_stiffness: for the ``"point"`` model, the stiffness k_c of the
             closure (N/m); ``math.inf`` keeps the distances exactly constant.
+        passive_joints: ``"compliant"`` model only: also model each finger's
+            passive swivel and lateral joints, with their springs (see the
+            module doc); False (default) holds them at their nominal angle.
     """
 
     stop_probability: float = 0.0
@@ -172,6 +199,7 @@ class QuasiStaticConfig:
     contact_stiffness: float = 3.0e5
     contact_rotational_stiffness: float = 30.0
     closure_stiffness: float = math.inf
+    passive_joints: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.stop_probability < 1.0:
@@ -220,6 +248,13 @@ class QuasiStaticConfig:
         if not self.closure_stiffness > 0.0:
             raise ValueError(
                 f"closure_stiffness must be > 0 (N/m) or math.inf, got {self.closure_stiffness!r}")
+        if not isinstance(self.passive_joints, (bool, np.bool_)):
+            raise ValueError(
+                f"passive_joints must be True or False, got {self.passive_joints!r}")
+        if self.passive_joints and self.contact_model != "compliant":
+            raise ValueError(
+                "passive_joints needs contact_model 'compliant', "
+                f"got contact_model {self.contact_model!r}")
 
     def depth_range(self) -> tuple[float, float]:
         """The POM depth range in use (m)."""
@@ -241,6 +276,12 @@ class HandObjectSystems:
         tensions: ``(n, 3)`` (N).
         internal_forces: ``(n, 3)`` the multipliers lambda (N, < 0 compression).
         pom_position: ``(n, 3)`` the POM in the camera frame (m).
+        passive_angles: ``(n, 3, 2)`` the passive (swivel, lateral) angles
+            (rad): 0 unless ``QuasiStaticConfig.passive_joints``.
+        passive_held: ``(n, 3, 2)`` bool: passive joints that do not move
+            (all of them unless ``passive_joints``; else the welded and
+            those resting on a limit).
+        passive_reference: ``(n, 3, 2)`` the rest angles of their springs (rad).
     """
 
     joint_angles: np.ndarray
@@ -251,6 +292,9 @@ class HandObjectSystems:
     tensions: np.ndarray
     internal_forces: np.ndarray
     pom_position: np.ndarray
+    passive_angles: np.ndarray
+    passive_held: np.ndarray
+    passive_reference: np.ndarray
 
     def __len__(self) -> int:
         return int(self.joint_angles.shape[0])
@@ -375,6 +419,46 @@ def _candidate_systems(model: HandModel, *, config: QuasiStaticConfig, n: int,
     pom = np.stack([(pixel[:, 0] - camera.cx) / camera.fx * depth,
                     (pixel[:, 1] - camera.cy) / camera.fy * depth, depth], axis=1)
 
+    balance = _balance(model, config, q, stop_torque, points)
+    keep = balance.keep
+    passive = np.zeros((n, 3, 2))
+    passive_held = np.ones((n, 3, 2), dtype=bool)
+    passive_reference = np.broadcast_to(model.passive_nominal, (n, 3, 2)).copy()
+    if config.passive_joints:
+        passive_held[keep], passive_reference[keep] = _passive_springs(
+            model, q[keep], points[keep], balance.forces[keep])
+    distances = balance.distances
+    if math.isfinite(config.closure_stiffness):
+        # The sampled distances are the loaded ones; the closure rests at
+        # d0 = d - lambda / k_c so that c(q) = lambda / k_c holds.
+        distances = distances - balance.internal / config.closure_stiffness
+    systems = HandObjectSystems(
+        joint_angles=q[keep], locked=locked[keep], contact_points=points[keep],
+        distances=distances[keep], motor_goals=balance.goals[keep],
+        tensions=balance.tensions[keep], internal_forces=balance.internal[keep],
+        pom_position=pom[keep], passive_angles=passive[keep],
+        passive_held=passive_held[keep], passive_reference=passive_reference[keep])
+    _, matrix, _, _ = _kkt(model, systems, systems.joint_angles, systems.internal_forces,
+                           systems.motor_goals, config.closure_stiffness)
+    return systems.select(np.linalg.cond(matrix) < config.max_kkt_condition)
+
+
+@dataclasses.dataclass
+class _Balance:
+    """The preload that makes sampled angles an equilibrium, and its plausibility."""
+
+    distances: np.ndarray      # (n, 3)
+    tensions: np.ndarray       # (n, 3)
+    internal: np.ndarray       # (n, 3)
+    goals: np.ndarray          # (n, 3)
+    forces: np.ndarray         # (n, 3, 3) object on fingertips
+    keep: np.ndarray           # (n,) plausible
+
+
+def _balance(model: HandModel, config: QuasiStaticConfig, q: np.ndarray,
+             stop_torque: np.ndarray, points: np.ndarray) -> _Balance:
+    """Solves ``K (q - q0) - R^T t + C^T lambda - tau_stop = 0`` for ``(t, lambda)``."""
+    n = q.shape[0]
     p, J, _ = fingertip_positions_and_jacobians(model, q, points, second=False)
     distances, gradient, _ = _closure(p, J, None)
     R = _tendon_matrix(model)
@@ -417,17 +501,30 @@ def _candidate_systems(model: HandModel, *, config: QuasiStaticConfig, n: int,
         & np.all(distances >= config.min_fingertip_distance, axis=1)
         & (eigen > (0.2 * config.min_fingertip_distance) ** 2)
     )
-    if math.isfinite(config.closure_stiffness):
-        # The sampled distances are the loaded ones; the closure rests at
-        # d0 = d - lambda / k_c so that c(q) = lambda / k_c holds.
-        distances = distances - internal / config.closure_stiffness
-    systems = HandObjectSystems(
-        joint_angles=q[keep], locked=locked[keep], contact_points=points[keep],
-        distances=distances[keep], motor_goals=goals[keep], tensions=tensions[keep],
-        internal_forces=internal[keep], pom_position=pom[keep])
-    _, matrix, _, _ = _kkt(model, systems, systems.joint_angles, systems.internal_forces,
-                           systems.motor_goals, config.closure_stiffness)
-    return systems.select(np.linalg.cond(matrix) < config.max_kkt_condition)
+    return _Balance(distances=distances, tensions=tensions, internal=internal, goals=goals,
+                    forces=forces, keep=keep)
+
+
+def _passive_springs(model: HandModel, q: np.ndarray, points: np.ndarray,
+                     forces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(held, reference)`` ``(n, 3, 2)`` of the passive joints at angle 0 (module doc).
+
+    The preload's torque on each passive joint is ``tau = J_s^T f`` (``f`` the
+    object's forces on the fingertips); the spring rest angle ``-tau / k_s``
+    makes angle 0 an equilibrium. Where the SDF spring (rest ``s0``) would
+    be pushed past a limit (``s0 + tau / k_s`` outside the range) the joint
+    rests on that limit: held, like a welded one.
+    """
+    n = q.shape[0]
+    _, J, _ = finger_chain_positions_and_jacobians(
+        model, chain_angles(np.zeros((n, 3, 2)), q), points, second=False)
+    torque = np.einsum("nfak,nfa->nfk", J[..., :2], forces)
+    stiffness = np.where(model.passive_present, model.passive_stiffness, 1.0)
+    deflection = model.passive_nominal + torque / stiffness
+    held = (~model.passive_present | (deflection <= model.passive_lower)
+            | (deflection >= model.passive_upper))
+    reference = np.where(held, model.passive_nominal, -torque / stiffness)
+    return held, reference
 
 
 def _kkt(model: HandModel, systems: HandObjectSystems, q: np.ndarray, internal: np.ndarray,
@@ -589,7 +686,8 @@ def _point_implicit(model, systems, *, closure_stiffness):
     n = len(systems)
     _, matrix, p, J = _kkt(model, systems, systems.joint_angles, systems.internal_forces,
                            systems.motor_goals, closure_stiffness)
-    derivative = np.linalg.solve(matrix, -_motor_forcing(model, systems, 9))[:, :6, :]
+    forcing = _motor_forcing(model, _tendon_matrix(model), systems.locked.reshape(n, 6), 9)
+    derivative = np.linalg.solve(matrix, -forcing)[:, :6, :]
     velocity = np.einsum("nfak,nfkm->nfam", J,
                          derivative.reshape(n, 3, 2, 3))               # dp_f / dtheta
     centroid, arms, inertia = _triangle_frame(p)
@@ -601,13 +699,18 @@ def _point_implicit(model, systems, *, closure_stiffness):
     return np.concatenate([position, -omega], axis=1)
 
 
-def _motor_forcing(model: HandModel, systems: HandObjectSystems, size: int) -> np.ndarray:
-    """d gradient / d motor goal ``(n, size, 3)``: ``-R^T k_eff r_m`` on free joints."""
-    n = len(systems)
-    R = _tendon_matrix(model)
+def _motor_forcing(model: HandModel, tendon: np.ndarray, held: np.ndarray,
+                   size: int) -> np.ndarray:
+    """d gradient / d motor goal ``(n, size, 3)``: ``-R^T k_eff r_m`` on free joints.
+
+    ``tendon`` is the ``(3, j)`` tendon matrix ``R`` of the ``j`` joint
+    coordinates first in the gradient, ``held`` ``(n, j)`` those held still.
+    """
+    n, joints = held.shape
     forcing = np.zeros((n, size, 3))
-    forcing[:, :6, :] = -(R.T * (model.effective_tendon_stiffness * model.tendon_motor_radius))
-    forcing[:, :6, :] *= ~systems.locked.reshape(n, 6)[:, :, None]
+    forcing[:, :joints, :] = -(tendon.T * (model.effective_tendon_stiffness
+                                           * model.tendon_motor_radius))
+    forcing[:, :joints, :] *= ~held[:, :, None]
     return forcing
 
 
@@ -652,79 +755,138 @@ def _axial(M: np.ndarray) -> np.ndarray:
 
 
 @dataclasses.dataclass
+class _Coordinates:
+    """The compliant model's joint coordinates: ``per_finger`` of each finger.
+
+    Two (proximal, distal), or four (swivel, lateral, proximal, distal) with
+    ``QuasiStaticConfig.passive_joints``; flattened finger by finger.
+    """
+
+    per_finger: int
+    stiffness: np.ndarray      # (j,) joint springs, j = 3 per_finger (N m/rad)
+    reference: np.ndarray      # (n, j) their rest angles (rad)
+    held: np.ndarray           # (n, j) joints held still (stops, welds, limits)
+    tendon: np.ndarray         # (3, j) the tendon matrix R
+    angles: np.ndarray         # (n, 3, per_finger) at the sampled state
+    passive: bool
+
+    @property
+    def size(self) -> int:
+        return 3 * self.per_finger
+
+
+def _coordinates(model: HandModel, systems: HandObjectSystems, *,
+                 passive: bool) -> _Coordinates:
+    n = len(systems)
+    if not passive:
+        return _Coordinates(
+            per_finger=2, stiffness=model.spring_stiffness.reshape(6),
+            reference=np.broadcast_to(model.spring_nominal.reshape(6), (n, 6)),
+            held=systems.locked.reshape(n, 6), tendon=_tendon_matrix(model),
+            angles=systems.joint_angles, passive=False)
+    stiffness = np.concatenate([model.passive_stiffness, model.spring_stiffness], axis=1)
+    nominal = np.broadcast_to(model.spring_nominal, (n, 3, 2))
+    tendon = np.zeros((3, 12))
+    for f in range(3):
+        tendon[f, 4 * f + 2:4 * f + 4] = model.tendon_joint_radii[f]
+    return _Coordinates(
+        per_finger=4, stiffness=stiffness.reshape(12),
+        reference=chain_angles(systems.passive_reference, nominal).reshape(n, 12),
+        held=np.concatenate([systems.passive_held, systems.locked], axis=2).reshape(n, 12),
+        tendon=tendon, angles=chain_angles(systems.passive_angles, systems.joint_angles),
+        passive=True)
+
+
+def _compliant_kinematics(model, coordinates, q, points, *, second=True):
+    """``(p, J, H, rotations, axes)`` of the coordinates' chains at angles ``q``."""
+    if coordinates.passive:
+        return finger_chain_positions_and_jacobians(model, q, points, second=second,
+                                                    frames=True)
+    return fingertip_positions_and_jacobians(model, q, points, second=second, frames=True)
+
+
+@dataclasses.dataclass
 class _CompliantReference:
     points: np.ndarray        # (n, 3, 3) fingertip points at the sampled state
     centroid: np.ndarray      # (n, 3)
     arms: np.ndarray          # (n, 3, 3) points - centroid
     rotations: np.ndarray     # (n, 3, 3, 3) distal orientations
     forces: np.ndarray        # (n, 3, 3) preload: object on fingertips
+    coordinates: _Coordinates
 
 
-def _compliant_reference(model: HandModel, systems: HandObjectSystems) -> _CompliantReference:
-    p, _, _, rotations, _ = fingertip_positions_and_jacobians(
-        model, systems.joint_angles, systems.contact_points, second=False, frames=True)
+def _compliant_reference(model: HandModel, systems: HandObjectSystems, *,
+                         config: QuasiStaticConfig) -> _CompliantReference:
+    coordinates = _coordinates(model, systems, passive=config.passive_joints)
+    p, _, _, rotations, _ = _compliant_kinematics(model, coordinates, coordinates.angles,
+                                                  systems.contact_points, second=False)
     centroid = p.mean(axis=1)
     return _CompliantReference(points=p, centroid=centroid, arms=p - centroid[:, None],
                                rotations=rotations,
-                               forces=contact_forces(p, systems.internal_forces))
+                               forces=contact_forces(p, systems.internal_forces),
+                               coordinates=coordinates)
 
 
 def _compliant_system(model, systems, reference, q, x, R_object, goals, k_c, k_r):
-    """Gradient ``(n, 12)`` and Hessian ``(n, 12, 12)`` of the compliant-contact energy.
+    """Gradient ``(n, j + 6)`` and Hessian ``(n, j + 6, j + 6)`` of the compliant energy.
 
-    Coordinates ``[q (6), x (3), omega (3)]``: joint angles, object
+    Coordinates ``[q (j), x (3), omega (3)]``: the ``j`` joint angles of
+    ``reference.coordinates`` (``q`` is ``(n, 3, j / 3)``), object
     translation, and a left perturbation ``exp([omega]) R_object`` of its
     orientation. The gradient is exact everywhere; the Hessian is exact at
     the sampled state (where the contact springs carry their preload forces
     and no moments) and first-order accurate near it.
     """
     n = q.shape[0]
-    p, J, H, rotations, axes = fingertip_positions_and_jacobians(
-        model, q, systems.contact_points, frames=True)
-    flat = q.reshape(n, 6)
-    R = _tendon_matrix(model)
+    coordinates = reference.coordinates
+    m, size = coordinates.per_finger, coordinates.size
+    translation, rotation = slice(size, size + 3), slice(size + 3, size + 6)
+    p, J, H, rotations, axes = _compliant_kinematics(model, coordinates, q,
+                                                     systems.contact_points)
+    flat = q.reshape(n, size)
+    R = coordinates.tendon
     k_eff = model.effective_tendon_stiffness
-    K = model.spring_stiffness.reshape(6)
+    K = coordinates.stiffness
     tension = k_eff * (model.tendon_motor_radius * goals - flat @ R.T)
-    gradient = np.zeros((n, 12))
-    hessian = np.zeros((n, 12, 12))
-    gradient[:, :6] = K * (flat - model.spring_nominal.reshape(6)) - tension @ R
-    hessian[:, :6, :6] = np.diag(K) + (R.T * k_eff) @ R
+    gradient = np.zeros((n, size + 6))
+    hessian = np.zeros((n, size + 6, size + 6))
+    gradient[:, :size] = K * (flat - coordinates.reference) - tension @ R
+    hessian[:, :size, :size] = np.diag(K) + (R.T * k_eff) @ R
     arms = np.einsum("nab,nib->nia", R_object, reference.arms)          # R rho_i
     attached = reference.centroid[:, None] + x[:, None] + arms
     error = p - attached - reference.forces / k_c                        # (n, 3, 3)
     arm_skew = _skew(arms)                                               # (n, 3, 3, 3)
     for f in range(3):
-        rows = slice(2 * f, 2 * f + 2)
-        Jf = J[:, f]                                                     # (n, 3, 2)
+        rows = slice(m * f, m * f + m)
+        Jf = J[:, f]                                                     # (n, 3, m)
         gradient[:, rows] += k_c * np.einsum("nak,na->nk", Jf, error[:, f])
         hessian[:, rows, rows] += k_c * (np.einsum("nak,nal->nkl", Jf, Jf)
                                          + np.einsum("na,nakl->nkl", error[:, f], H[:, f]))
-        hessian[:, rows, 6:9] += -k_c * np.swapaxes(Jf, 1, 2)
-        hessian[:, 6:9, rows] += -k_c * Jf
+        hessian[:, rows, translation] += -k_c * np.swapaxes(Jf, 1, 2)
+        hessian[:, translation, rows] += -k_c * Jf
         coupling = k_c * np.einsum("nak,nab->nkb", Jf, arm_skew[:, f])    # J^T [R rho]x
-        hessian[:, rows, 9:12] += coupling
-        hessian[:, 9:12, rows] += np.swapaxes(coupling, 1, 2)
+        hessian[:, rows, rotation] += coupling
+        hessian[:, rotation, rows] += np.swapaxes(coupling, 1, 2)
         # Rotational spring k_r / 2 (3 - tr M), M = R_object R_i0 R_i(q)^T.
         if k_r > 0.0:
             M = R_object @ reference.rotations[:, f] @ np.swapaxes(rotations[:, f], 1, 2)
             axial = _axial(M)
-            a = axes[:, f]                                               # (n, 2, 3)
-            gradient[:, 9:12] += k_r * axial
+            a = axes[:, f]                                               # (n, m, 3)
+            gradient[:, rotation] += k_r * axial
             gradient[:, rows] += -k_r * np.einsum("nka,na->nk", a, axial)
-            hessian[:, 9:12, 9:12] += k_r * np.eye(3)
+            hessian[:, rotation, rotation] += k_r * np.eye(3)
             hessian[:, rows, rows] += k_r * np.einsum("nka,nla->nkl", a, a)
-            hessian[:, rows, 9:12] += -k_r * a
-            hessian[:, 9:12, rows] += -k_r * np.swapaxes(a, 1, 2)
-    gradient[:, 6:9] = -k_c * error.sum(axis=1)
-    gradient[:, 9:12] += -k_c * np.cross(arms, error).sum(axis=1)
-    hessian[:, 6:9, 6:9] = 3.0 * k_c * np.eye(3)
-    hessian[:, 6:9, 9:12] = -k_c * arm_skew.sum(axis=1)
-    hessian[:, 9:12, 6:9] = k_c * arm_skew.sum(axis=1)
-    hessian[:, 9:12, 9:12] += -k_c * np.einsum(
+            hessian[:, rows, rotation] += -k_r * a
+            hessian[:, rotation, rows] += -k_r * np.swapaxes(a, 1, 2)
+    gradient[:, translation] = -k_c * error.sum(axis=1)
+    gradient[:, rotation] += -k_c * np.cross(arms, error).sum(axis=1)
+    hessian[:, translation, translation] = 3.0 * k_c * np.eye(3)
+    hessian[:, translation, rotation] = -k_c * arm_skew.sum(axis=1)
+    hessian[:, rotation, translation] = k_c * arm_skew.sum(axis=1)
+    hessian[:, rotation, rotation] += -k_c * np.einsum(
         "niab,nibc->nac", _skew(error) + arm_skew, arm_skew)
     # Held joints: their row and column become the identity (dq_j = 0).
-    rows, joints = np.nonzero(systems.locked.reshape(n, 6))
+    rows, joints = np.nonzero(coordinates.held)
     hessian[rows, joints, :] = 0.0
     hessian[rows, :, joints] = 0.0
     hessian[rows, joints, joints] = 1.0
@@ -743,14 +905,18 @@ def solve_compliant_equilibrium(model, systems, goals, *, config, reference=None
     """Newton's method for the compliant-contact equilibrium at motor goals ``(n, 3)``.
 
     Returns:
-        ``(joint_angles (n, 3, 2), object_translation (n, 3), object_rotation
-        (n, 3, 3), gradient_norm (n,))``; the object's pose is relative to the
+        ``(joint_angles, object_translation (n, 3), object_rotation (n, 3, 3),
+        gradient_norm (n,))``; ``joint_angles`` is ``(n, 3, 2)`` (proximal,
+        distal), or with ``config.passive_joints`` ``(n, 3, 4)`` (swivel,
+        lateral, proximal, distal); the object's pose is relative to the
         sampled one (translation of the contact centroid, rotation about it).
     """
-    reference = _compliant_reference(model, systems) if reference is None else reference
+    if reference is None:
+        reference = _compliant_reference(model, systems, config=config)
     n = len(systems)
+    size = reference.coordinates.size
     k_c, k_r = config.contact_stiffness, config.contact_rotational_stiffness
-    q = systems.joint_angles.copy()
+    q = reference.coordinates.angles.copy()
     x = np.zeros((n, 3))
     R_object = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
     for _ in range(iterations):
@@ -759,15 +925,15 @@ def solve_compliant_equilibrium(model, systems, goals, *, config, reference=None
         if np.all(np.linalg.norm(gradient, axis=1) < tolerance):
             break
         step = np.linalg.solve(hessian, -gradient[:, :, None])[:, :, 0]
-        q = q + step[:, :6].reshape(n, 3, 2)
-        x = x + step[:, 6:9]
-        R_object = _exp_rotation(step[:, 9:12]) @ R_object
+        q = q + step[:, :size].reshape(q.shape)
+        x = x + step[:, size:size + 3]
+        R_object = _exp_rotation(step[:, size + 3:]) @ R_object
     gradient, _ = _compliant_system(model, systems, reference, q, x, R_object, goals, k_c, k_r)
     return q, x, R_object, np.linalg.norm(gradient, axis=1)
 
 
 def _compliant_finite_difference(model, systems, *, config, perturbation, max_residual):
-    reference = _compliant_reference(model, systems)
+    reference = _compliant_reference(model, systems, config=config)
 
     def solve_pose(goals):
         _, x, R_object, residual = solve_compliant_equilibrium(
@@ -780,13 +946,16 @@ def _compliant_finite_difference(model, systems, *, config, perturbation, max_re
 
 def _compliant_implicit(model, systems, *, config):
     n = len(systems)
-    reference = _compliant_reference(model, systems)
+    reference = _compliant_reference(model, systems, config=config)
+    coordinates = reference.coordinates
+    size = coordinates.size
     _, hessian = _compliant_system(
-        model, systems, reference, systems.joint_angles, np.zeros((n, 3)),
+        model, systems, reference, coordinates.angles, np.zeros((n, 3)),
         np.broadcast_to(np.eye(3), (n, 3, 3)).copy(), systems.motor_goals,
         config.contact_stiffness, config.contact_rotational_stiffness)
-    derivative = np.linalg.solve(hessian, -_motor_forcing(model, systems, 12))
-    translation, omega = derivative[:, 6:9], derivative[:, 9:12]
+    forcing = _motor_forcing(model, coordinates.tendon, coordinates.held, size + 6)
+    derivative = np.linalg.solve(hessian, -forcing)
+    translation, omega = derivative[:, size:size + 3], derivative[:, size + 3:]
     offset = systems.pom_position - reference.centroid
     position = translation + np.cross(omega, offset[:, :, None], axis=1)
     return np.concatenate([position, -omega], axis=1)

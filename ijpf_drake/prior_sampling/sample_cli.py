@@ -6,7 +6,7 @@ Usage::
                       [--grasps G] [--grasp-seed S] [--measurements FILE]
                       [--samples N] [--seed S] [--out FILE] [--workdir DIR] [--workers K]
                       [--derivative finite_difference|implicit] [--chunk-size C]
-                      [--statistic central90|robust|moments]
+                      [--statistic central90|robust|moments] [--passive-joints off|on]
 
 Writes the :class:`ijpf_drake.core.prior.InverseJacobianPrior` ``.npz``
 (default ``models/priors/model_o_<task space>.npz``) from one of two sources:
@@ -24,7 +24,9 @@ Writes the :class:`ijpf_drake.core.prior.InverseJacobianPrior` ``.npz``
 ``--source quasi_static``
     ``--samples`` hand-object systems of the quasi-static model of
     :mod:`ijpf_drake.prior_sampling.quasi_static` (the paper's 500,000
-    samples by default). The chunks go to
+    samples by default); ``--passive-joints on`` also models the fingers'
+    passive swivel and lateral joints (``QuasiStaticConfig.passive_joints``,
+    the compliant contact model only). The chunks go to
 ``--workdir`` (default ``<tmp>/ijpf_prior_chunks/<hash of the settings>``): a
 rerun with the same settings resumes an interrupted run, and the two task
 spaces share one set of chunks (the second command only takes the
@@ -81,6 +83,10 @@ def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
                         default=defaults.contact_rotational_stiffness,
                         help="compliant model: rotational stiffness of each fingertip "
                              f"contact, N m/rad (default {defaults.contact_rotational_stiffness:g})")
+    parser.add_argument("--passive-joints", choices=PASSIVE_JOINTS, default="off",
+                        help="compliant model: also model the fingers' passive swivel and "
+                             "lateral joints and their springs (on), or hold them at their "
+                             "nominal angle (off, default)")
     parser.add_argument("--chunk-size", type=int, default=10_000,
                         help="samples per chunk file (default 10000)")
     parser.add_argument("--workers", type=int, default=None,
@@ -88,24 +94,33 @@ def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+PASSIVE_JOINTS = ("off", "on")
+"""The values of ``--passive-joints`` (``QuasiStaticConfig.passive_joints`` False, True)."""
+
+
 def config_from_args(args: argparse.Namespace) -> PriorSamplingConfig:
     """The :class:`PriorSamplingConfig` of parsed arguments (ValueError on bad values)."""
+    if args.passive_joints not in PASSIVE_JOINTS:
+        raise ValueError(f"--passive-joints must be one of {list(PASSIVE_JOINTS)!r}, "
+                         f"got {args.passive_joints!r}")
     return PriorSamplingConfig(
         hand=args.hand, n_samples=args.samples, seed=args.seed,
         perturbation=args.perturbation, derivative=args.derivative,
         chunk_size=args.chunk_size,
         quasi_static=QuasiStaticConfig(
             contact_model=args.contact_model, contact_stiffness=args.contact_stiffness,
-            contact_rotational_stiffness=args.contact_rotational_stiffness))
+            contact_rotational_stiffness=args.contact_rotational_stiffness,
+            passive_joints=args.passive_joints == "on"))
 
 
 def canonical_command(args: argparse.Namespace, task_space: str) -> str:
     """The command line that reproduces the prior (paths and workers left out)."""
+    passive = " --passive-joints on" if args.passive_joints == "on" else ""
     return (f"ijpf prior sample --task-space {task_space} --samples {args.samples} "
             f"--seed {args.seed} --perturbation {args.perturbation!r} "
             f"--derivative {args.derivative} --contact-model {args.contact_model} "
             f"--contact-stiffness {args.contact_stiffness!r} "
-            f"--contact-rotational-stiffness {args.contact_rotational_stiffness!r} "
+            f"--contact-rotational-stiffness {args.contact_rotational_stiffness!r}{passive} "
             f"--chunk-size {args.chunk_size} --statistic {args.statistic} "
             "--source quasi_static")
 

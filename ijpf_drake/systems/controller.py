@@ -15,6 +15,21 @@ the controller holds its motor goals where they are, records the reason in
 :attr:`ControllerState.fault`, logs it, and reports ``done`` (the path is then
 not completed).
 
+With ``refine="none"`` (this class's default) the estimate stays as
+self-identification left it: Algorithm 2 as printed. With ``refine`` set to
+one of the baseline estimators of :mod:`ijpf_drake.core.estimators`
+(``"rls"``, the scenarios' default, ``"kalman"`` or ``"broyden"``), every
+control step also refines it from the move it just made: the estimator,
+started from ``pinv(J+)``, fits the forward Jacobian ``chi_delta = J u``
+(the exact motor move is the regressor and the noisy POM move the target, so
+the noise does not shrink the estimate as it does when ``u`` is regressed on
+``chi_delta``), and the next step uses ``pinv(J)``. A step whose POM move
+misses the prediction by more than ``refine_max_innovation`` (a slip, a
+contact that changed) is left out. This tracks a Jacobian that changes along
+a path of several millimetres (the paper's closing remark: the filter is
+fast enough to update itself as the system changes); ``README.md`` has what
+it does on the writing experiment.
+
 Waypoints are offsets (m, camera frame) from the POM position at the moment
 control starts, so that a path is written around wherever the grasp settled.
 With the ``pose`` task space the orientation target is the orientation at
@@ -34,6 +49,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from ijpf_drake.core.estimators import ESTIMATORS, InverseJacobianEstimator
 from ijpf_drake.core.pose import pose_delta, task_space_dimension
 from ijpf_drake.systems.particle_filter import Phase, _check_limits
 
@@ -42,6 +58,19 @@ _logger = logging.getLogger(__name__)
 
 AT_LIMIT = ("redistribute", "clip")
 """What a control step does with a motor whose goal would leave its limits."""
+
+REFINE_DEFAULTS: dict[str, dict[str, float]] = {
+    "rls": dict(forgetting=0.9, initial_covariance=10.0, max_covariance=100.0),
+}
+"""Options of the refining estimator that ``refine_options`` are merged over.
+
+For ``"rls"`` (regressor: a motor move, at most ``max_step`` = 0.05 rad per
+motor): forgetting 0.9 remembers about ten steps; ``initial_covariance`` 10
+rad^-2 weighs the identified estimate like a few full steps; the bound of 100
+rad^-2 on ``P`` is five times the steady state of a direction the moves
+excite, ``(1 - 0.9) / 0.005``, and stops the windup of the others. Chosen on
+the writing experiment (README); ``"kalman"`` needs ``initial_std`` (m/rad).
+"""
 
 
 def limited_command(inverse_jacobian, delta, goals, lower, upper, max_step: float, *,
@@ -109,6 +138,7 @@ class ControlStep:
     position: np.ndarray  # (3,) POM position when the step was computed, m
     command: np.ndarray  # (m,) motor delta sent, rad
     saturated: bool
+    pose: np.ndarray | None = None  # (7,) the whole POM pose the step was computed from
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +156,10 @@ class ControllerState:
     phase: Phase
     goals: np.ndarray | None = None
     anchor: np.ndarray | None = None  # pose (7,) when control started
-    inverse_jacobian: np.ndarray | None = None  # (m, d) frozen at the start of control
+    inverse_jacobian: np.ndarray | None = None  # (m, d): the estimate when control started
+    refiner: InverseJacobianEstimator | None = None  # refines it from the control steps
+    refinements: int = 0
+    refinements_rejected: int = 0  # steps the innovation gate left out
     waypoint_index: int = 0
     steps_on_waypoint: int = 0
     next_step_time: float = 0.0
@@ -178,6 +211,19 @@ class InverseJacobianController(LeafSystem):
         at_limit: ``"redistribute"`` (the other motors take over from one at
             its limit) or ``"clip"`` (the goal is only clipped); see
             :func:`limited_command`.
+        refine: ``"none"`` (the estimate is kept) or the name of a
+            :data:`~ijpf_drake.core.estimators.ESTIMATORS` entry that refines
+            it from each control step (see the module doc).
+        refine_options: keyword arguments of that estimator, merged over
+            :data:`REFINE_DEFAULTS` (for ``"rls"``: ``forgetting``,
+            ``initial_covariance`` and ``max_covariance`` in rad^-2;
+            ``"kalman"``: ``initial_std``, ``process_noise`` in m/rad,
+            ``measurement_noise`` in m).
+        refine_min_move: a step whose POM moved by at most this (m) is left
+            out of the refinement.
+        refine_max_innovation: a step whose POM move differs from the
+            estimate's prediction by more than this (m) is left out too (an
+            innovation gate against slips and contact changes).
     """
 
     def __init__(
@@ -194,6 +240,10 @@ class InverseJacobianController(LeafSystem):
         max_steps_per_waypoint: int = 30,
         max_error: float = float("inf"),
         at_limit: str = "redistribute",
+        refine: str = "none",
+        refine_options: dict | None = None,
+        refine_min_move: float = 0.0,
+        refine_max_innovation: float = float("inf"),
     ):
         super().__init__()
         waypoints = np.asarray(waypoints, dtype=float)
@@ -219,6 +269,25 @@ class InverseJacobianController(LeafSystem):
         if at_limit not in AT_LIMIT:
             raise ValueError(f"at_limit must be one of {AT_LIMIT!r}, got {at_limit!r}")
         self._at_limit = at_limit
+        if refine != "none" and refine not in ESTIMATORS:
+            raise ValueError(f"refine must be 'none' or one of {sorted(ESTIMATORS)!r}, "
+                             f"got {refine!r}")
+        self._refine = refine
+        self._refine_options = {**REFINE_DEFAULTS.get(refine, {}), **(refine_options or {})}
+        if not (np.isfinite(refine_min_move) and refine_min_move >= 0):
+            raise ValueError(f"refine_min_move must be a number >= 0, got {refine_min_move!r}")
+        self._refine_min_move = float(refine_min_move)
+        if not (refine_max_innovation > 0):
+            raise ValueError(
+                f"refine_max_innovation must be a positive number of metres (or inf), got "
+                f"{refine_max_innovation!r}")
+        self._refine_max_innovation = float(refine_max_innovation)
+        if refine != "none":  # a bad option fails here, not when control starts
+            try:
+                ESTIMATORS[refine](np.eye(self._n_task, self._n_motors), **self._refine_options)
+            except TypeError as error:
+                raise ValueError(f"refine_options {self._refine_options!r} do not fit the "
+                                 f"{refine!r} estimator: {error}") from error
         self._waypoints = waypoints.copy()
         self._tolerance = float(tolerance)
         self._max_step = float(max_step)
@@ -276,6 +345,9 @@ class InverseJacobianController(LeafSystem):
             state.goals = np.array(self.get_input_port(4).Eval(context), dtype=float)
             state.anchor = pose.copy()
             state.inverse_jacobian = estimate.reshape(self._n_motors, self._n_task)
+            if self._refine != "none":
+                state.refiner = ESTIMATORS[self._refine](
+                    np.linalg.pinv(state.inverse_jacobian), **self._refine_options)
             state.next_step_time = time
         if time + 1e-9 < state.next_step_time or not valid:
             return EventStatus.Succeeded()
@@ -283,6 +355,8 @@ class InverseJacobianController(LeafSystem):
             raise ValueError(f"pom.pose is not finite while pom.valid is set: {pose!r}")
 
         position = pose[:3]
+        if state.refiner is not None and state.steps:
+            self._refine_from_last_step(state, pose)
         error = self._target(state) - position
         if np.linalg.norm(error) > self._max_error:
             state.fault = (f"the POM is {1e3 * np.linalg.norm(error):.1f} mm from waypoint "
@@ -321,11 +395,29 @@ class InverseJacobianController(LeafSystem):
                          goals)
         state.steps.append(ControlStep(
             time=time, waypoint_index=state.waypoint_index, target=self._target(state).copy(),
-            position=position.copy(), command=goals - state.goals, saturated=saturated))
+            position=position.copy(), command=goals - state.goals, saturated=saturated,
+            pose=pose.copy()))
         state.goals = goals
         state.steps_on_waypoint += 1
         state.next_step_time = time + self._period
         return EventStatus.Succeeded()
+
+    def _refine_from_last_step(self, state: ControllerState, pose: np.ndarray):
+        """Folds the last step (its command and the POM move it made) into the estimate."""
+        last = state.steps[-1]
+        chi_delta = pose_delta(last.pose, pose, task_space=self._task_space)
+        if (np.linalg.norm(chi_delta[:3]) <= self._refine_min_move
+                or not np.any(last.command)):
+            return
+        predicted = state.refiner.estimate() @ last.command
+        if np.linalg.norm((chi_delta - predicted)[:3]) > self._refine_max_innovation:
+            state.refinements_rejected += 1  # a slip or a contact change, not the Jacobian
+            return
+        # The forward Jacobian, chi_delta = J u: the exact motor move is the
+        # regressor, the noisy POM move the target (no errors-in-variables bias).
+        state.refiner.update(chi_delta, last.command)
+        state.inverse_jacobian = np.linalg.pinv(state.refiner.estimate())
+        state.refinements += 1
 
     def _advance(self, state: ControllerState):
         state.waypoint_index += 1

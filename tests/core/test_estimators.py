@@ -129,6 +129,39 @@ def test_recursive_least_squares_with_forgetting_matches_weighted_ridge(forgetti
     )
 
 
+def test_bounded_covariance_stops_windup_in_unexcited_directions():
+    # Moves along one motor direction only: with forgetting, classic RLS lets
+    # P grow without bound across it, the bounded one keeps it at the bound.
+    rng = np.random.default_rng(4)
+    forward = np.array([[8.0, -3.0, 1.0], [2.0, 10.0, -2.0], [1.0, 2.0, 6.0]]) * 1e-3
+    moves = np.outer(rng.choice([-1.0, 1.0], size=60), [0.05, -0.05, 0.0])
+    classic = RecursiveLeastSquaresEstimator(forward, forgetting=0.9, initial_covariance=10.0)
+    bounded = RecursiveLeastSquaresEstimator(
+        forward, forgetting=0.9, initial_covariance=10.0, max_covariance=100.0
+    )
+    for move in moves:
+        observed = forward @ move + rng.normal(scale=5e-5, size=3)
+        classic.update(observed, move)
+        bounded.update(observed, move)
+    assert np.linalg.eigvalsh(classic.covariance).max() > 1e3
+    assert np.linalg.eigvalsh(bounded.covariance).max() == pytest.approx(100.0)
+    # The excited direction is unaffected: forgetting holds it at the steady
+    # state (1 - lambda) / |u|^2 = 20, below the bound.
+    direction = np.array([1.0, -1.0, 0.0]) / np.sqrt(2.0)
+    assert direction @ bounded.covariance @ direction == pytest.approx(20.0, rel=0.01)
+    np.testing.assert_allclose(direction @ classic.covariance @ direction, 20.0, rtol=0.01)
+    # One unusual move (the unexcited third motor) swings the classic
+    # estimate much more than the bounded one.
+    unusual = np.array([0.0, 0.0, 0.05])
+    before = [classic.estimate(), bounded.estimate()]
+    wrong = forward @ unusual + np.array([1e-3, 0.0, 0.0])  # a 1 mm surprise
+    classic.update(wrong, unusual)
+    bounded.update(wrong, unusual)
+    swing_classic = np.linalg.norm(classic.estimate() - before[0])
+    swing_bounded = np.linalg.norm(bounded.estimate() - before[1])
+    assert swing_bounded < 0.9 * swing_classic
+
+
 def test_kalman_without_process_noise_is_bayesian_linear_regression():
     rng = np.random.default_rng(13)
     problem = make_problem(task_space="pose", rng=rng)
@@ -342,6 +375,10 @@ def test_broyden_rejects_zero_chi_delta():
                 np.eye(3), initial_covariance=np.triu(np.ones((3, 3)))
             ),
             "symmetric",
+        ),
+        (
+            lambda: RecursiveLeastSquaresEstimator(np.eye(3), max_covariance=0.0),
+            "max_covariance",
         ),
         (lambda: KalmanEstimator(np.eye(3), initial_std=0.0), "initial_std must be finite and > 0"),
         (

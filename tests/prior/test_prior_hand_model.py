@@ -9,6 +9,8 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from ijpf_drake.prior_sampling.hand_model import (
     BuildHandPlant,
     ExtractHandModel,
+    chain_angles,
+    finger_chain_positions_and_jacobians,
     fingertip_positions_and_jacobians,
     pad_normals,
     pad_points,
@@ -49,6 +51,67 @@ def test_kinematics_match_the_plant(plant_and_model):
             np.testing.assert_allclose(rotations[i, f], rotation, rtol=0, atol=1e-12)
 
 
+def test_chain_kinematics_with_passive_joints_match_the_plant(plant_and_model):
+    plant, hand, model = plant_and_model
+    rng = np.random.default_rng(13)
+    n = 12
+    q = rng.uniform(model.lower, model.upper, (n, 3, 2))
+    passive = rng.uniform(model.passive_lower, model.passive_upper, (n, 3, 2))
+    points = pad_points(model, rng.uniform(-1.0, 1.0, (n, 3)))
+    p, J, _, rotations, axes = finger_chain_positions_and_jacobians(
+        model, chain_angles(passive, q), points, frames=True)
+    context = plant.CreateDefaultContext()
+    camera = plant.GetFrameByName("camera_optical", hand)
+    chains = [passive_names + names
+              for passive_names, names in zip(model.passive_joint_names, model.joint_names)]
+    for i in range(n):
+        for f, names in enumerate(chains):
+            for k, name in enumerate(names):
+                if k >= 2 or model.passive_present[f, k]:
+                    angle = q[i, f, k - 2] if k >= 2 else passive[i, f, k]
+                    plant.GetJointByName(name, hand).set_angle(context, angle)
+        for f, names in enumerate(chains):
+            frame = plant.GetJointByName(names[3], hand).child_body().body_frame()
+            expected = plant.CalcPointsPositions(context, frame, points[i, f][:, None], camera)
+            np.testing.assert_allclose(p[i, f], expected[:, 0], rtol=0, atol=1e-12)
+            jacobian = plant.CalcJacobianTranslationalVelocity(
+                context, JacobianWrtVariable.kQDot, frame, points[i, f][:, None], camera, camera)
+            for k, name in enumerate(names):
+                joint = plant.GetJointByName(name, hand)
+                column = (jacobian[:, joint.position_start()] if joint.num_positions() == 1
+                          else np.zeros(3))
+                np.testing.assert_allclose(J[i, f, :, k], column, rtol=0, atol=1e-12)
+            rotation = plant.CalcRelativeTransform(context, camera, frame).rotation().matrix()
+            np.testing.assert_allclose(rotations[i, f], rotation, rtol=0, atol=1e-12)
+    # The thumb's welded swivel moves nothing; at passive angles 0 the chain
+    # is the two-joint finger.
+    assert np.all(axes[:, 2, 0] == 0.0)
+    p0, J0, H0 = fingertip_positions_and_jacobians(model, q, points)
+    p4, J4, H4 = finger_chain_positions_and_jacobians(
+        model, chain_angles(np.zeros_like(q), q), points)
+    np.testing.assert_allclose(p4, p0, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(J4[..., 2:], J0, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(H4[..., 2:, 2:], H0, rtol=0, atol=1e-15)
+
+
+def test_chain_second_derivatives_match_differences_of_the_jacobian(plant_and_model):
+    _, _, model = plant_and_model
+    rng = np.random.default_rng(14)
+    angles = chain_angles(rng.uniform(model.passive_lower, model.passive_upper, (20, 3, 2)),
+                          rng.uniform(model.lower, model.upper, (20, 3, 2)))
+    points = pad_points(model, rng.uniform(-1.0, 1.0, (20, 3)))
+    _, _, H = finger_chain_positions_and_jacobians(model, angles, points)
+    h = 1e-6
+    for k in range(4):
+        step = np.zeros_like(angles)
+        step[:, :, k] = h
+        _, plus, _ = finger_chain_positions_and_jacobians(model, angles + step, points,
+                                                          second=False)
+        _, minus, _ = finger_chain_positions_and_jacobians(model, angles - step, points,
+                                                           second=False)
+        np.testing.assert_allclose((plus - minus) / (2 * h), H[..., k], rtol=0, atol=1e-9)
+
+
 def test_second_derivatives_match_differences_of_the_jacobian(plant_and_model):
     _, _, model = plant_and_model
     rng = np.random.default_rng(4)
@@ -74,6 +137,15 @@ def test_model_reads_the_parameters_the_plant_was_built_from(plant_and_model):
     np.testing.assert_allclose(model.upper[:, 1], MODEL_O.joints.distal_upper)
     np.testing.assert_allclose(model.servo_position_gain, MODEL_O.motor.position_gain)
     np.testing.assert_allclose(model.pad_friction, MODEL_O.contact.pad_friction)
+    # The passive joints: the two swivels (the thumb's is welded), the laterals.
+    np.testing.assert_array_equal(model.passive_present, [[True, True], [True, True],
+                                                          [False, True]])
+    present = model.passive_present
+    np.testing.assert_allclose(model.passive_stiffness[:, 1], MODEL_O.lateral_stiffness)
+    np.testing.assert_allclose(model.passive_stiffness[:2, 0], MODEL_O.abduction_stiffness)
+    np.testing.assert_allclose(model.passive_upper[:, 1], MODEL_O.lateral_play)
+    np.testing.assert_allclose(model.passive_upper[:2, 0], MODEL_O.abduction_play)
+    np.testing.assert_allclose(model.passive_nominal[present], 0.0)
 
 
 def test_pad_points_lie_on_the_grasp_side_of_the_pads(plant_and_model):

@@ -29,7 +29,11 @@ def model():
     QuasiStaticConfig(stop_probability=0.3),
     QuasiStaticConfig(contact_model="point"),
     QuasiStaticConfig(contact_model="point", closure_stiffness=5e3),
-], ids=["compliant", "compliant-stops", "point", "point-compliant-closure"])
+    QuasiStaticConfig(passive_joints=True),
+    QuasiStaticConfig(passive_joints=True, stop_probability=0.3,
+                      contact_rotational_stiffness=3.0),
+], ids=["compliant", "compliant-stops", "point", "point-compliant-closure", "passive-joints",
+        "passive-joints-stops"])
 def test_finite_differences_agree_with_the_implicit_derivative(model, config):
     systems, _ = sample_systems(model, config=config, n=300, rng=np.random.default_rng(5))
     implicit = implicit_jacobians(model, systems, config=config)
@@ -68,6 +72,49 @@ def test_sampled_systems_are_equilibria(model):
     assert np.all((systems.pom_position[:, 2] >= low) & (systems.pom_position[:, 2] <= high))
 
 
+def test_sampled_systems_with_passive_joints_are_equilibria(model):
+    config = QuasiStaticConfig(passive_joints=True)
+    systems, _ = sample_systems(model, config=config, n=200, rng=np.random.default_rng(6))
+    q, x, rotation, residual = solve_compliant_equilibrium(
+        model, systems, systems.motor_goals, config=config)
+    assert q.shape == (200, 3, 4)
+    np.testing.assert_allclose(q[:, :, 2:], systems.joint_angles, atol=1e-10)
+    np.testing.assert_allclose(q[:, :, :2], systems.passive_angles, atol=1e-10)
+    np.testing.assert_allclose(x, 0.0, atol=1e-10)
+    np.testing.assert_allclose(rotation, np.broadcast_to(np.eye(3), rotation.shape), atol=1e-10)
+    assert residual.max() < 1e-9
+    # The passive joints sit at 0; a free one's spring rests where the SDF
+    # spring's deflection under the preload (minus the rest angle) is within
+    # the joint's range; the others, and the thumb's welded swivel, are held.
+    assert np.all(systems.passive_angles == 0.0)
+    assert np.all(systems.passive_held[:, 2, 0])
+    free = ~systems.passive_held
+    assert 0.2 < free.mean() < 1.0
+    deflection = (model.passive_nominal - systems.passive_reference)[free]
+    assert np.all((deflection > np.broadcast_to(model.passive_lower, free.shape)[free])
+                  & (deflection < np.broadcast_to(model.passive_upper, free.shape)[free]))
+
+
+def test_passive_joints_make_the_fingers_more_compliant(model):
+    # Same systems, passive joints at 0 and all held: the same Jacobians as
+    # without the option; free passive springs let the object move more.
+    config = QuasiStaticConfig()
+    systems, _ = sample_systems(model, config=config, n=200, rng=np.random.default_rng(10))
+    passive = dataclasses.replace(config, passive_joints=True)
+    # The option samples the same systems; it only adds the passive springs.
+    same, _ = sample_systems(model, config=passive, n=200, rng=np.random.default_rng(10))
+    np.testing.assert_array_equal(same.joint_angles, systems.joint_angles)
+    np.testing.assert_array_equal(same.motor_goals, systems.motor_goals)
+    held = implicit_jacobians(model, systems, config=config)
+    np.testing.assert_allclose(implicit_jacobians(model, systems, config=passive), held,
+                               rtol=0, atol=1e-9 * np.abs(held).max())
+    free = dataclasses.replace(systems, passive_held=np.broadcast_to(
+        ~model.passive_present, systems.passive_held.shape).copy())
+    moved = implicit_jacobians(model, free, config=passive)
+    size = np.linalg.norm(moved[:, :3], axis=(1, 2)) / np.linalg.norm(held[:, :3], axis=(1, 2))
+    assert np.median(size) > 1.5
+
+
 def test_stiff_compliant_contacts_reduce_to_the_point_model(model):
     stiff = QuasiStaticConfig(contact_stiffness=1e9, contact_rotational_stiffness=0.0)
     point = QuasiStaticConfig(contact_model="point")
@@ -99,10 +146,16 @@ def test_motor_moves_close_the_finger(model):
     ("friction", 0.0),
     ("pom_depth_range", (0.05, 0.01)),
     ("pad_coordinate_range", (-2.0, 0.0)),
+    ("passive_joints", "yes"),
 ])
 def test_bad_quasi_static_configuration_is_rejected(field, value):
     with pytest.raises(ValueError, match=field):
         QuasiStaticConfig(**{field: value})
+
+
+def test_passive_joints_need_the_compliant_contact_model():
+    with pytest.raises(ValueError, match="passive_joints needs contact_model 'compliant'"):
+        QuasiStaticConfig(contact_model="point", passive_joints=True)
 
 
 def test_bad_perturbation_is_rejected(model):

@@ -153,6 +153,28 @@ def test_prior_sample_command_passes_the_contact_stiffnesses(tmp_path, capsys):
               "--workdir", str(tmp_path / "other"), "--no-progress"])
 
 
+def test_prior_sample_command_passes_the_passive_joints(tmp_path, capsys):
+    out = tmp_path / "prior.npz"
+    code = main(["prior", "sample", "--source", "quasi_static", "--samples", "200",
+                 "--passive-joints", "on", "--out", str(out),
+                 "--workdir", str(tmp_path / "chunks"), "--workers", "1",
+                 "--chunk-size", "100", "--derivative", "implicit", "--no-progress", "--json"])
+    assert code == 0
+    prior = InverseJacobianPrior.load(out, n_motors=3, n_task=3)
+    assert prior.metadata.extra["config"]["quasi_static"]["passive_joints"] is True
+    assert "--contact-rotational-stiffness 30.0 --passive-joints on --chunk-size" in (
+        prior.metadata.method)
+    with pytest.raises(ValueError, match="passive_joints needs contact_model 'compliant'"):
+        main(["prior", "sample", "--source", "quasi_static", "--samples", "200",
+              "--contact-model", "point", "--passive-joints", "on", "--out", str(out),
+              "--workdir", str(tmp_path / "other"), "--no-progress"])
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(["prior", "sample", "--source", "quasi_static", "--passive-joints", "yes",
+              "--out", str(out), "--no-progress"])
+    assert "--passive-joints: invalid choice: 'yes'" in capsys.readouterr().err
+
+
 def test_prior_sample_command_rejects_one_sample(tmp_path):
     with pytest.raises(ValueError, match="n_samples"):
         main(["prior", "sample", "--source", "quasi_static", "--samples", "1",

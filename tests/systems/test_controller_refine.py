@@ -1,0 +1,127 @@
+"""The controller's online refinement of the inverse Jacobian (``refine``) on the
+linear stand-in hand: a wrong estimate is corrected by the control steps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from ijpf_drake.core.paths import make_path
+from ijpf_drake.systems.controller import InverseJacobianController
+from ijpf_drake.systems.particle_filter import Phase
+from ijpf_drake.systems.pom_estimator import GroundTruthPomEstimator
+from tests.systems.linear_hand import LinearHand
+
+LOWER = np.zeros(3)
+UPPER = np.full(3, 2.0)
+START = np.ones(3)
+# A coupled forward Jacobian (m/rad) and a wrong estimate of it: one column
+# 2.5 times too small, another 1.6 times too large, a coupling left out.
+JACOBIAN = np.array([[8.0, -3.0, 1.0], [2.0, 10.0, -2.0], [1.0, 2.0, 6.0]]) * 1e-3
+WRONG = JACOBIAN @ np.diag([0.4, 1.6, 1.0])
+WRONG[0, 2] = 0.0
+PATH = make_path("square", size=0.002, spacing=0.0005)
+
+
+def run(refine: str, options: dict | None = None, *, seed: int = 0):
+    builder = DiagramBuilder()
+    hand = builder.AddNamedSystem("hand", LinearHand(jacobian=JACOBIAN, initial_motors=START))
+    pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
+        position_noise=2e-5, period=0.01, random_seed=seed))
+    controller = builder.AddNamedSystem("controller", InverseJacobianController(
+        waypoints=PATH, motor_lower=LOWER,
+        motor_upper=UPPER, period=0.1, tolerance=2e-4, max_step=0.05,
+        max_steps_per_waypoint=40, refine=refine, refine_options=options))
+    builder.Connect(hand.GetOutputPort("pom.true_pose"), pom.GetInputPort("pom.true_pose"))
+    builder.Connect(pom.GetOutputPort("pom.pose"), controller.GetInputPort("pom.pose"))
+    builder.Connect(pom.GetOutputPort("pom.valid"), controller.GetInputPort("pom.valid"))
+    for name, value in (("ijpf.inverse_jacobian", np.linalg.inv(WRONG).ravel()),
+                        ("ijpf.converged", [1.0]), ("ijpf.motor_goals", START)):
+        source = builder.AddSystem(ConstantVectorSource(np.asarray(value, dtype=float)))
+        builder.Connect(source.get_output_port(), controller.GetInputPort(name))
+    builder.Connect(controller.GetOutputPort("controller.motor_goals"),
+                    hand.GetInputPort("hand.position"))
+    simulator = Simulator(builder.Build())
+    context = controller.GetMyContextFromRoot(simulator.get_context())
+    while (controller.get_state(context).phase != Phase.DONE
+           and simulator.get_context().get_time() < 40.0):
+        simulator.AdvanceTo(simulator.get_context().get_time() + 0.5)
+    return controller.get_state(context)
+
+
+def relative_error(inverse_jacobian) -> float:
+    truth = np.linalg.inv(JACOBIAN)
+    return float(np.linalg.norm(inverse_jacobian - truth) / np.linalg.norm(truth))
+
+
+def test_without_refinement_the_estimate_is_kept():
+    state = run("none")
+    assert state.phase == Phase.DONE and state.fault is None
+    assert state.refinements == 0
+    np.testing.assert_array_equal(state.inverse_jacobian, np.linalg.inv(WRONG))
+
+
+@pytest.mark.parametrize("refine, options", [
+    ("rls", dict(forgetting=0.9, initial_covariance=10.0)),
+    ("kalman", dict(initial_std=3e-3, process_noise=1e-4, measurement_noise=3e-5)),
+])
+def test_refinement_corrects_a_wrong_estimate_and_writes_in_fewer_steps(refine, options):
+    kept = run("none")
+    refined = run(refine, options)
+    assert refined.phase == Phase.DONE and refined.fault is None
+    assert len(refined.waypoints) == len(kept.waypoints) == len(PATH)
+    assert refined.refinements >= len(refined.steps) - 5
+    # The wrong estimate is 80 % off; the refined one ends within 30 %.
+    assert relative_error(np.linalg.inv(WRONG)) > 0.5
+    assert relative_error(refined.inverse_jacobian) < 0.3
+    assert len(refined.steps) < 0.8 * len(kept.steps)
+
+
+def test_bad_refinement_settings_are_rejected_at_construction():
+    common = dict(waypoints=np.zeros((1, 3)), motor_lower=LOWER, motor_upper=UPPER)
+    with pytest.raises(ValueError, match="refine must be 'none' or one of"):
+        InverseJacobianController(refine="newton", **common)
+    with pytest.raises(ValueError, match="forgetting"):
+        InverseJacobianController(refine="rls", refine_options=dict(forgetting=1.5), **common)
+    with pytest.raises(ValueError, match="initial_std"):
+        InverseJacobianController(refine="kalman", **common)
+    with pytest.raises(ValueError, match="refine_min_move must be"):
+        InverseJacobianController(refine="rls", refine_min_move=-1.0, **common)
+
+
+def test_the_innovation_gate_leaves_a_jump_out_of_the_refinement():
+    from ijpf_drake.core.estimators import RecursiveLeastSquaresEstimator
+    from ijpf_drake.systems.controller import ControllerState, ControlStep
+
+    controller = InverseJacobianController(
+        waypoints=np.zeros((1, 3)), motor_lower=LOWER, motor_upper=UPPER, refine="rls",
+        refine_options=dict(forgetting=0.9, initial_covariance=10.0),
+        refine_max_innovation=1e-3)
+    start = np.array([0.0, 0.0, 0.06, 1.0, 0.0, 0.0, 0.0])
+    command = np.array([0.05, 0.0, 0.0])
+
+    def state_after(move):
+        state = ControllerState(phase=Phase.CONTROL, inverse_jacobian=np.linalg.inv(JACOBIAN))
+        state.refiner = RecursiveLeastSquaresEstimator(JACOBIAN, forgetting=0.9,
+                                                       initial_covariance=10.0)
+        state.steps.append(ControlStep(time=0.0, waypoint_index=0, target=start[:3],
+                                       position=start[:3], command=command, saturated=False,
+                                       pose=start))
+        pose = start.copy()
+        pose[:3] += move
+        controller._refine_from_last_step(state, pose)
+        return state
+
+    # A move 0.2 mm off its prediction is used; a 3 mm jump (a slip) is not.
+    used = state_after(JACOBIAN @ command + np.array([2e-4, 0.0, 0.0]))
+    assert (used.refinements, used.refinements_rejected) == (1, 0)
+    assert not np.allclose(used.inverse_jacobian, np.linalg.inv(JACOBIAN))
+    jump = state_after(JACOBIAN @ command + np.array([0.0, 0.0, 3e-3]))
+    assert (jump.refinements, jump.refinements_rejected) == (0, 1)
+    np.testing.assert_array_equal(jump.inverse_jacobian, np.linalg.inv(JACOBIAN))
+    with pytest.raises(ValueError, match="refine_max_innovation must be"):
+        InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
+                                  motor_upper=UPPER, refine="rls", refine_max_innovation=0.0)
