@@ -99,7 +99,9 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     assert all(0 < value < 1.0 for value in summary["step_error_mm_mean"])
     # The scenarios' controller refines the estimate from its own steps.
     assert scenario.controller.refine == "rls"
-    assert 0 < summary["refinements"] + summary["refinements_rejected"] < summary["control_steps"]
+    # Each step is folded in at the next tick, the last one's too (when the
+    # last waypoint is reached), unless its POM did not move.
+    assert 0 < summary["refinements"] + summary["refinements_rejected"] <= summary["control_steps"]
     assert np.shape(summary["inverse_jacobian_final"]) == np.shape(summary["inverse_jacobian"])
     for name in ("log.npz", "steps.csv", "waypoints.csv", "filter.csv", "estimate.json",
                  "path.png"):
