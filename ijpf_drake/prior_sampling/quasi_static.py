@@ -341,11 +341,15 @@ def _closure(p: np.ndarray, J: np.ndarray, H: np.ndarray | None):
     return distances, gradient, hessian
 
 
-def _tendon_matrix(model: HandModel) -> np.ndarray:
-    """``R`` (3, 6): tendon excursion per joint angle, block-diagonal ``[r_1, r_2]``."""
-    R = np.zeros((3, 6))
+def _tendon_matrix(model: HandModel, per_finger: int = 2) -> np.ndarray:
+    """``R`` (3, 3 per_finger): tendon excursion per joint angle, block-diagonal.
+
+    Each finger's block is ``[0, ..., r_1, r_2]``: its coordinates end with the
+    proximal and distal joints, the only ones the tendon crosses.
+    """
+    R = np.zeros((3, 3 * per_finger))
     for f in range(3):
-        R[f, 2 * f:2 * f + 2] = model.tendon_joint_radii[f]
+        R[f, per_finger * (f + 1) - 2:per_finger * (f + 1)] = model.tendon_joint_radii[f]
     return R
 
 
@@ -768,11 +772,15 @@ class _Coordinates:
     held: np.ndarray           # (n, j) joints held still (stops, welds, limits)
     tendon: np.ndarray         # (3, j) the tendon matrix R
     angles: np.ndarray         # (n, 3, per_finger) at the sampled state
-    passive: bool
 
     @property
     def size(self) -> int:
         return 3 * self.per_finger
+
+    @property
+    def passive(self) -> bool:
+        """Whether the chains include the passive joints."""
+        return self.per_finger == 4
 
 
 def _coordinates(model: HandModel, systems: HandObjectSystems, *,
@@ -783,18 +791,15 @@ def _coordinates(model: HandModel, systems: HandObjectSystems, *,
             per_finger=2, stiffness=model.spring_stiffness.reshape(6),
             reference=np.broadcast_to(model.spring_nominal.reshape(6), (n, 6)),
             held=systems.locked.reshape(n, 6), tendon=_tendon_matrix(model),
-            angles=systems.joint_angles, passive=False)
+            angles=systems.joint_angles)
     stiffness = np.concatenate([model.passive_stiffness, model.spring_stiffness], axis=1)
     nominal = np.broadcast_to(model.spring_nominal, (n, 3, 2))
-    tendon = np.zeros((3, 12))
-    for f in range(3):
-        tendon[f, 4 * f + 2:4 * f + 4] = model.tendon_joint_radii[f]
     return _Coordinates(
         per_finger=4, stiffness=stiffness.reshape(12),
         reference=chain_angles(systems.passive_reference, nominal).reshape(n, 12),
         held=np.concatenate([systems.passive_held, systems.locked], axis=2).reshape(n, 12),
-        tendon=tendon, angles=chain_angles(systems.passive_angles, systems.joint_angles),
-        passive=True)
+        tendon=_tendon_matrix(model, per_finger=4),
+        angles=chain_angles(systems.passive_angles, systems.joint_angles))
 
 
 def _compliant_kinematics(model, coordinates, q, points, *, second=True):

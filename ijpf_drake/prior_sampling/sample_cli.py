@@ -100,9 +100,6 @@ PASSIVE_JOINTS = ("off", "on")
 
 def config_from_args(args: argparse.Namespace) -> PriorSamplingConfig:
     """The :class:`PriorSamplingConfig` of parsed arguments (ValueError on bad values)."""
-    if args.passive_joints not in PASSIVE_JOINTS:
-        raise ValueError(f"--passive-joints must be one of {list(PASSIVE_JOINTS)!r}, "
-                         f"got {args.passive_joints!r}")
     return PriorSamplingConfig(
         hand=args.hand, n_samples=args.samples, seed=args.seed,
         perturbation=args.perturbation, derivative=args.derivative,
