@@ -32,6 +32,11 @@ model_o_hardware:
   # The tag on the grasped object: set its id and the edge of its black square (m).
   pom: !CameraPom {tag_id: 0, tag_size: 0.016, period: 0.0333333}
   path: {name: letter_I, size: 0.01}
+  # min_tension (rad) holds a motor whose tendon goes slack; it reads the
+  # servos' following error, which depends on their gains: measure the lag of
+  # a settled grasp (ijpf run logs hand.position_measured) and set about a
+  # third of it. 0 leaves it off.
+  controller: {min_tension: 0.0}
   simulator_config:
     target_realtime_rate: 1.0
     publish_every_time_step: false

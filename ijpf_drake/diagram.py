@@ -169,11 +169,14 @@ def ApplyControllerConfig(scenario: Scenario, builder: DiagramBuilder, station: 
     return builder.AddNamedSystem("controller", InverseJacobianController(
         waypoints=waypoints, task_space=scenario.task_space,
         n_motors=len(station.motor_lower), motor_lower=station.motor_lower,
-        motor_upper=station.motor_upper, tolerance=config.tolerance, max_step=config.max_step,
+        motor_upper=station.motor_upper, tolerance=config.tolerance,
+        relaxed_tolerance=(None if np.isnan(config.relaxed_tolerance)
+                           else config.relaxed_tolerance),
+        relaxed_after=config.relaxed_after, max_step=config.max_step,
         period=config.period, max_steps_per_waypoint=config.max_steps_per_waypoint,
         max_error=config.max_error, at_limit=config.at_limit, refine=config.refine,
         refine_options=config.refine_options, refine_min_move=config.refine_min_move,
-        refine_max_innovation=config.refine_max_innovation))
+        refine_max_innovation=config.refine_max_innovation, min_tension=config.min_tension))
 
 
 def ConnectIdentificationAndControl(builder, *, pom, self_id, controller, measured_port,
@@ -183,7 +186,8 @@ def ConnectIdentificationAndControl(builder, *, pom, self_id, controller, measur
     for system in (self_id, controller):
         builder.Connect(pom.GetOutputPort("pom.pose"), system.GetInputPort("pom.pose"))
         builder.Connect(pom.GetOutputPort("pom.valid"), system.GetInputPort("pom.valid"))
-    builder.Connect(measured_port, self_id.GetInputPort("hand.position_measured"))
+    for system in (self_id, controller):
+        builder.Connect(measured_port, system.GetInputPort("hand.position_measured"))
     for name in ("ijpf.inverse_jacobian", "ijpf.converged", "ijpf.motor_goals"):
         builder.Connect(self_id.GetOutputPort(name), controller.GetInputPort(name))
     builder.Connect(controller.GetOutputPort("controller.motor_goals"), goal_port)

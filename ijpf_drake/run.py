@@ -222,11 +222,13 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
                                    else float(converged_time - start_time)),
         "waypoints_reached": len(control.waypoints),
         "waypoints_total": len(handles.waypoints),
+        "waypoints_relaxed": int(sum(result.relaxed for result in control.waypoints)),
         "completed": bool(control.phase == Phase.DONE
                           and len(control.waypoints) == len(handles.waypoints)),
         "control_steps": len(control.steps),
         "saturated_steps": int(sum(step.saturated for step in control.steps)),
         "clipped_goals": int(control.clipped_goals),
+        "tension_holds": int(control.tension_holds),
         "fault": control.fault,
         "waypoint_error_mm_mean": mm(waypoint_mean)[0],
         "waypoint_error_mm_std": mm(waypoint_std)[0],
@@ -269,8 +271,9 @@ def write_outputs(handles: HandDiagram, context, summary: dict, out: Path) -> No
                ([s.time, s.waypoint_index, *s.target, *s.position, *s.command, int(s.saturated)]
                 for s in control.steps))
     _write_csv(out / "waypoints.csv", ["time", "waypoint", "error_x", "error_y", "error_z",
-                                       "error_norm_mm", "steps"],
-               ([w.time, w.waypoint_index, *w.error, 1e3 * np.linalg.norm(w.error), w.steps]
+                                       "error_norm_mm", "steps", "relaxed"],
+               ([w.time, w.waypoint_index, *w.error, 1e3 * np.linalg.norm(w.error), w.steps,
+                 int(w.relaxed)]
                 for w in control.waypoints))
     n_task = handles.prior.n_task
     _write_csv(out / "filter.csv",

@@ -94,7 +94,11 @@ class ControllerConfig:
     """The inverse-Jacobian controller (``systems/controller.py``).
 
     ``tolerance`` is the waypoint radius (m): 0.3 mm by default, tighter than
-    the paper's 1 mm, which the simulated hand reaches in a few steps;
+    the paper's 1 mm, which the simulated hand reaches in a few steps; with
+    ``relaxed_tolerance`` set (m; ``.nan``, the default, never relaxes) a
+    waypoint not within ``tolerance`` after ``relaxed_after`` steps is
+    reached within it (the paper's 1 mm: ``1.0e-3``), and counted as relaxed
+    in the summary (``waypoints_relaxed``);
     ``max_step`` the largest motor move of one step (rad); ``max_error`` the
     distance (m) from the current waypoint beyond which control stops with a
     fault and holds the motors (an object that slipped or dropped);
@@ -111,11 +115,20 @@ class ControllerConfig:
     its prediction it accepts (1 mm: a slip or contact change is left out;
     ``.inf``: no gate). ``refine: none`` keeps the identified estimate, the
     paper's Algorithm 2; ``"kalman"`` and ``"broyden"`` are the other
-    choices. Write YAML exponents with a sign (``1.0e+1``): YAML 1.1 reads
-    ``1.0e1`` as a string.
+    choices. ``min_tension`` (rad; 0, the default, is off) keeps every
+    tendon pulling: a motor whose following error (goal minus measured
+    angle, the servo's lag under the tendon's load) is below it is not
+    loosened in that step, and the other motors take over (counted as
+    ``tension_holds``). The simulated fingers lag 24 mrad in a settled grasp
+    (the thumb about 48); 5 mrad was measured (README, Known limits). On the
+    real hand the lag depends on the servos' gains.
+    Write YAML exponents with a sign (``1.0e+1``): YAML 1.1 reads ``1.0e1``
+    as a string.
     """
 
     tolerance: float = 3e-4
+    relaxed_tolerance: float = float("nan")
+    relaxed_after: int = 10
     max_step: float = 0.05
     period: float = 0.3
     max_steps_per_waypoint: int = 30
@@ -125,6 +138,7 @@ class ControllerConfig:
     refine_options: dict[str, int | float] = dataclasses.field(default_factory=dict)
     refine_min_move: float = 0.0
     refine_max_innovation: float = 1e-3
+    min_tension: float = 0.0
 
 
 @dataclasses.dataclass

@@ -43,6 +43,8 @@ def test_station_exports_the_station_ports():
     ("{controller: {refine: newton}}", ValueError, "newton"),
     ("{controller: {refine: rls, refine_options: {forgetting: 2.0}}}", ValueError,
      "forgetting"),
+    ("{controller: {min_tension: -1.0e-3}}", ValueError, "min_tension"),
+    ("{controller: {relaxed_tolerance: 1.0e-4}}", ValueError, "relaxed_tolerance"),
 ])
 def test_bad_scenarios_fail_at_build_time(override, error, message):
     scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_cuboid_truth",
@@ -93,6 +95,7 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     assert 3 <= summary["iterations"] <= 20
     assert summary["waypoints_reached"] == summary["waypoints_total"] > 5
     assert summary["completed"] and summary["fault"] is None
+    assert 0 <= summary["waypoints_relaxed"] <= summary["waypoints_reached"]
     # Every waypoint is reached within the controller's 0.3 mm tolerance; the
     # paper's 1 mm tolerance gave it 0.453 +/- 0.242 mm.
     assert 0 < summary["waypoint_error_mm_mean"] < 0.3

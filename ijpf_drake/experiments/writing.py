@@ -151,9 +151,10 @@ def execute_run(job: RunJob) -> dict:
     handles, context = result.handles, result.simulator.get_context()
     summary = result.summary
     for key in ("converged", "iterations", "completed", "waypoints_reached", "waypoints_total",
+                "waypoints_relaxed",
                 "waypoint_error_mm_mean", "waypoint_error_mm_std", "step_error_mm_mean",
                 "step_error_mm_std", "control_steps", "saturated_steps", "clipped_goals",
-                "identification_seconds", "sim_seconds", "wall_seconds", "fault"):
+                "tension_holds", "identification_seconds", "sim_seconds", "wall_seconds", "fault"):
         record[key] = summary.get(key)
     record["random_seed"] = scenario.random_seed
     record["estimator"] = scenario.estimator.name

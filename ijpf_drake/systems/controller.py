@@ -8,6 +8,22 @@ scaled down so that no motor moves more than ``max_step`` in one step, to its
 motor goals. A waypoint counts as reached when, after at least one step
 towards it, the position error is below ``tolerance`` (1 mm in the paper); the
 controller then moves on to the next one and reports ``done`` after the last.
+With ``relaxed_tolerance`` set, a waypoint still not within ``tolerance``
+after ``relaxed_after`` steps counts as reached once the error is below
+``relaxed_tolerance`` (so a tight tolerance is tried first and the paper's 1
+mm accepted when the grasp cannot do better); such a waypoint is marked
+``relaxed`` in its :class:`WaypointResult`.
+
+A tendon can only pull. When a motor is loosened until its tendon goes slack
+the finger stops pushing on the object, that motor's moves do nothing until
+it is wound back past the slack, and the grasp rests on two fingers (the
+runs that lose their way in the writing experiment all do this). With
+``min_tension`` set, the controller reads ``hand.position_measured`` and
+treats a motor whose following error ``goal - measured`` (a position servo's
+lag under the tendon's pull, rad) is below ``min_tension`` as being at a
+lower limit for that step: it is not loosened further and the other motors
+take over (as at any other limit, see :func:`limited_command`). The count of
+such steps is :attr:`ControllerState.tension_holds`.
 
 A fault stops it: when the POM is farther than ``max_error`` from the current
 waypoint (the object slipped or was dropped, or the estimate drives it away),
@@ -149,6 +165,7 @@ class WaypointResult:
     waypoint_index: int
     error: np.ndarray  # (3,) target - position, m
     steps: int
+    relaxed: bool = False  # reached within relaxed_tolerance, not tolerance
 
 
 @dataclasses.dataclass
@@ -164,6 +181,7 @@ class ControllerState:
     steps_on_waypoint: int = 0
     next_step_time: float = 0.0
     clipped_goals: int = 0
+    tension_holds: int = 0  # steps in which a slack tendon's motor was held (min_tension)
     fault: str | None = None  # why control stopped early (see max_error)
     steps: list = dataclasses.field(default_factory=list)
     waypoints: list = dataclasses.field(default_factory=list)
@@ -181,6 +199,7 @@ class InverseJacobianController(LeafSystem):
         - ijpf.inverse_jacobian
         - ijpf.converged
         - ijpf.motor_goals
+        - hand.position_measured
         output_ports:
         - controller.motor_goals
         - controller.waypoint_index
@@ -201,6 +220,9 @@ class InverseJacobianController(LeafSystem):
         motor_lower, motor_upper: goal limits (rad); goals never leave them
             (a clipped goal is logged and counted).
         tolerance: a waypoint is reached below this position error (m).
+        relaxed_tolerance, relaxed_after: after ``relaxed_after`` steps on a
+            waypoint it is reached below ``relaxed_tolerance`` (m) too; None
+            (the default) never relaxes.
         max_step: largest motor move of one step (rad); a larger command is
             scaled down along its direction.
         period: time between control steps (s): one move and its settling.
@@ -224,6 +246,9 @@ class InverseJacobianController(LeafSystem):
         refine_max_innovation: a step whose POM move differs from the
             estimate's prediction by more than this (m) is left out too (an
             innovation gate against slips and contact changes).
+        min_tension: a motor whose following error (goal minus
+            ``hand.position_measured``, rad) is below this is not loosened
+            (see the module doc); 0 never reads the measured angles.
     """
 
     def __init__(
@@ -235,6 +260,8 @@ class InverseJacobianController(LeafSystem):
         motor_lower,
         motor_upper,
         tolerance: float = 1e-3,
+        relaxed_tolerance: float | None = None,
+        relaxed_after: int = 10,
         max_step: float = 0.03,
         period: float = 0.3,
         max_steps_per_waypoint: int = 30,
@@ -244,6 +271,7 @@ class InverseJacobianController(LeafSystem):
         refine_options: dict | None = None,
         refine_min_move: float = 0.0,
         refine_max_innovation: float = float("inf"),
+        min_tension: float = 0.0,
     ):
         super().__init__()
         waypoints = np.asarray(waypoints, dtype=float)
@@ -258,6 +286,14 @@ class InverseJacobianController(LeafSystem):
         for name, value in (("tolerance", tolerance), ("max_step", max_step), ("period", period)):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if relaxed_tolerance is not None and not (
+                np.isfinite(relaxed_tolerance) and relaxed_tolerance >= tolerance):
+            raise ValueError(f"relaxed_tolerance must be None or a number of metres >= tolerance "
+                             f"({tolerance!r}), got {relaxed_tolerance!r}")
+        if int(relaxed_after) < 1:
+            raise ValueError(f"relaxed_after must be >= 1 step, got {relaxed_after!r}")
+        self._relaxed_tolerance = None if relaxed_tolerance is None else float(relaxed_tolerance)
+        self._relaxed_after = int(relaxed_after)
         if int(max_steps_per_waypoint) < 1:
             raise ValueError(
                 f"max_steps_per_waypoint must be >= 1, got {max_steps_per_waypoint!r}")
@@ -282,6 +318,9 @@ class InverseJacobianController(LeafSystem):
                 f"refine_max_innovation must be a positive number of metres (or inf), got "
                 f"{refine_max_innovation!r}")
         self._refine_max_innovation = float(refine_max_innovation)
+        if not (np.isfinite(min_tension) and min_tension >= 0):
+            raise ValueError(f"min_tension must be a number of radians >= 0, got {min_tension!r}")
+        self._min_tension = float(min_tension)
         if refine != "none":  # a bad option fails here, not when control starts
             try:
                 ESTIMATORS[refine](np.eye(self._n_task, self._n_motors), **self._refine_options)
@@ -302,6 +341,8 @@ class InverseJacobianController(LeafSystem):
         self.DeclareVectorInputPort("ijpf.inverse_jacobian", self._n_motors * self._n_task)
         self.DeclareVectorInputPort("ijpf.converged", 1)
         self.DeclareVectorInputPort("ijpf.motor_goals", self._n_motors)
+        self._measured_port = self.DeclareVectorInputPort("hand.position_measured",
+                                                          self._n_motors)
         ticket = {self.abstract_state_ticket(self._state_index), self.all_input_ports_ticket()}
         self.DeclareVectorOutputPort("controller.motor_goals", self._n_motors, self._calc_goals,
                                      prerequisites_of_calc=ticket)
@@ -366,10 +407,12 @@ class InverseJacobianController(LeafSystem):
             _logger.warning("control stopped at t = %.2f s: %s", time, state.fault)
             state.phase = Phase.DONE
             return EventStatus.Succeeded()
-        while state.steps_on_waypoint > 0 and np.linalg.norm(error) < self._tolerance:
+        while state.steps_on_waypoint > 0 and (
+                np.linalg.norm(error) < self._tolerance or self._relaxed(state, error)):
             state.waypoints.append(WaypointResult(
                 time=time, waypoint_index=state.waypoint_index, error=error.copy(),
-                steps=state.steps_on_waypoint))
+                steps=state.steps_on_waypoint,
+                relaxed=bool(np.linalg.norm(error) >= self._tolerance)))
             self._advance(state)
             if state.phase == Phase.DONE:
                 return EventStatus.Succeeded()
@@ -386,8 +429,8 @@ class InverseJacobianController(LeafSystem):
         target_pose = np.concatenate([self._target(state), state.anchor[3:]])
         delta = pose_delta(pose, target_pose, task_space=self._task_space)
         command, saturated, limited = limited_command(
-            state.inverse_jacobian, delta, state.goals, self._lower, self._upper,
-            self._max_step, at_limit=self._at_limit)
+            state.inverse_jacobian, delta, state.goals, self._step_lower(context, state, time),
+            self._upper, self._max_step, at_limit=self._at_limit)
         goals = np.clip(state.goals + command, self._lower, self._upper)
         if limited:
             state.clipped_goals += 1
@@ -401,6 +444,27 @@ class InverseJacobianController(LeafSystem):
         state.steps_on_waypoint += 1
         state.next_step_time = time + self._period
         return EventStatus.Succeeded()
+
+    def _relaxed(self, state: ControllerState, error: np.ndarray) -> bool:
+        return (self._relaxed_tolerance is not None
+                and state.steps_on_waypoint >= self._relaxed_after
+                and np.linalg.norm(error) < self._relaxed_tolerance)
+
+    def _step_lower(self, context, state: ControllerState, time: float) -> np.ndarray:
+        """This step's lower goal limits: a motor whose tendon is slack is held."""
+        if self._min_tension == 0.0:
+            return self._lower
+        measured = np.array(self._measured_port.Eval(context), dtype=float)
+        if not np.all(np.isfinite(measured)):
+            raise ValueError(f"hand.position_measured is not finite: {measured!r}")
+        slack = (state.goals - measured) < self._min_tension
+        if not slack.any():
+            return self._lower
+        state.tension_holds += 1
+        _logger.info("control step at t = %.2f s: motors %s slack (following error %s rad, "
+                     "below min_tension %.4f); not loosened", time, np.flatnonzero(slack).tolist(),
+                     np.round(state.goals - measured, 4).tolist(), self._min_tension)
+        return np.where(slack, np.maximum(self._lower, state.goals), self._lower)
 
     def _refine_from_last_step(self, state: ControllerState, pose: np.ndarray):
         """Folds the last step (its command and the POM move it made) into the estimate."""

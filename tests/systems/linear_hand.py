@@ -5,6 +5,11 @@ Motor positions approach their goals with a first-order lag; the POM moves by
 vector ``rotation_jacobian @ (motor - motor0)``. It exports the same
 ``hand.position`` / ``hand.position_measured`` ports as the hand stations and
 the ground truth as ``pom.true_pose``.
+
+Optionally each motor pulls a tendon that goes slack below ``slack_angle``:
+above it the tendon's pull makes the servo lag its goal by
+``lag_fraction * (goal - slack_angle)`` (a stiff spring against a position
+servo), below it the motor moves freely and the POM no longer follows it.
 """
 
 import numpy as np
@@ -15,10 +20,14 @@ from ijpf_drake.core.pose import quaternion_multiply, rotation_vector_to_quatern
 
 class LinearHand(LeafSystem):
     def __init__(self, *, jacobian, initial_motors, rotation_jacobian=None, time_constant=0.03,
-                 time_step=0.002, initial_position=(0.0, 0.0, 0.06)):
+                 time_step=0.002, initial_position=(0.0, 0.0, 0.06), slack_angle=None,
+                 lag_fraction=0.0):
         super().__init__()
         self._jacobian = np.asarray(jacobian, dtype=float)
         m = self._jacobian.shape[1]
+        self._slack = np.full(m, -np.inf) if slack_angle is None else np.asarray(
+            slack_angle, dtype=float)
+        self._lag_fraction = float(lag_fraction)
         self._rotation_jacobian = (np.zeros((3, m)) if rotation_jacobian is None
                                    else np.asarray(rotation_jacobian, dtype=float))
         self._motor0 = np.asarray(initial_motors, dtype=float)
@@ -33,12 +42,15 @@ class LinearHand(LeafSystem):
 
     def _update(self, context, discrete_state):
         motors = context.get_discrete_state(self._motor_state).get_value()
-        goals = self.get_input_port(0).Eval(context)
+        goals = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
+        lag = self._lag_fraction * np.where(
+            np.isfinite(self._slack), np.maximum(0.0, goals - self._slack), 0.0)
         discrete_state.get_mutable_vector(self._motor_state).SetFromVector(
-            motors + self._alpha * (goals - motors))
+            motors + self._alpha * (goals - lag - motors))
 
     def _calc_pose(self, context, output: BasicVector):
-        motion = context.get_discrete_state(self._motor_state).get_value() - self._motor0
+        motors = context.get_discrete_state(self._motor_state).get_value()
+        motion = np.maximum(motors, self._slack) - np.maximum(self._motor0, self._slack)
         position = self._position0 + self._jacobian @ motion
         q = quaternion_multiply(np.array([1.0, 0, 0, 0]),
                                 rotation_vector_to_quaternion(self._rotation_jacobian @ motion))

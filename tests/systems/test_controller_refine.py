@@ -125,3 +125,84 @@ def test_the_innovation_gate_leaves_a_jump_out_of_the_refinement():
     with pytest.raises(ValueError, match="refine_max_innovation must be"):
         InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
                                   motor_upper=UPPER, refine="rls", refine_max_innovation=0.0)
+
+
+def run_to_slack(min_tension: float, **options):
+    """Motor 0's tendon goes slack at 0.8 rad; the single waypoint needs that motor
+    loosened by 0.3 rad, past the slack. Returns the controller's state and the
+    lowest goal motor 0 was sent."""
+    slack = np.array([0.8, -np.inf, -np.inf])
+    builder = DiagramBuilder()
+    hand = builder.AddNamedSystem("hand", LinearHand(
+        jacobian=JACOBIAN, initial_motors=START, slack_angle=slack, lag_fraction=0.1))
+    pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
+        position_noise=0.0, period=0.01, random_seed=0))
+    controller = builder.AddNamedSystem("controller", InverseJacobianController(
+        waypoints=(JACOBIAN[:, 0] * -0.3)[None, :], motor_lower=LOWER, motor_upper=UPPER,
+        period=0.1, tolerance=2e-4, max_step=0.05, max_steps_per_waypoint=40,
+        min_tension=min_tension, **options))
+    builder.Connect(hand.GetOutputPort("pom.true_pose"), pom.GetInputPort("pom.true_pose"))
+    builder.Connect(pom.GetOutputPort("pom.pose"), controller.GetInputPort("pom.pose"))
+    builder.Connect(pom.GetOutputPort("pom.valid"), controller.GetInputPort("pom.valid"))
+    builder.Connect(hand.GetOutputPort("hand.position_measured"),
+                    controller.GetInputPort("hand.position_measured"))
+    for name, value in (("ijpf.inverse_jacobian", np.linalg.inv(JACOBIAN).ravel()),
+                        ("ijpf.converged", [1.0]), ("ijpf.motor_goals", START)):
+        source = builder.AddSystem(ConstantVectorSource(np.asarray(value, dtype=float)))
+        builder.Connect(source.get_output_port(), controller.GetInputPort(name))
+    builder.Connect(controller.GetOutputPort("controller.motor_goals"),
+                    hand.GetInputPort("hand.position"))
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(0.3)  # the servo settles to its lag before control starts
+    context = controller.GetMyContextFromRoot(simulator.get_context())
+    lowest = np.inf
+    while (controller.get_state(context).phase != Phase.DONE
+           and simulator.get_context().get_time() < 10.0):
+        simulator.AdvanceTo(simulator.get_context().get_time() + 0.1)
+        goals = controller.GetOutputPort("controller.motor_goals").Eval(context)
+        lowest = min(lowest, goals[0])
+    return controller.get_state(context), lowest
+
+
+def test_min_tension_keeps_a_tendon_from_going_slack():
+    # Without it the controller loosens motor 0 past the slack (0.8 rad) and on
+    # towards its limit, since the POM stops following that motor there.
+    free, free_lowest = run_to_slack(0.0)
+    assert free.tension_holds == 0
+    assert free_lowest < 0.7
+    # With it, motor 0 is held once its lag falls below 8 mrad (a goal about
+    # 0.08 rad above the slack; the last step may pass it by at most max_step).
+    held, held_lowest = run_to_slack(8e-3)
+    assert held.tension_holds > 0
+    assert held_lowest > 0.8
+    assert held.fault is None
+
+
+def test_min_tension_must_be_a_nonnegative_number():
+    for bad in (-1e-3, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="min_tension"):
+            InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
+                                      motor_upper=UPPER, min_tension=bad)
+
+
+def test_a_stalled_waypoint_is_reached_within_the_relaxed_tolerance():
+    # Held at the slack, the other two motors bring the POM within 1.5 mm of the
+    # waypoint (1.2 mm) but not within 0.2 mm: without relaxing it is abandoned.
+    strict, _ = run_to_slack(8e-3)
+    assert strict.waypoints == []
+    relaxed, _ = run_to_slack(8e-3, relaxed_tolerance=1.5e-3, relaxed_after=10)
+    assert relaxed.phase == Phase.DONE and len(relaxed.waypoints) == 1
+    reached = relaxed.waypoints[0]
+    assert reached.relaxed and reached.steps >= 10
+    assert 2e-4 <= np.linalg.norm(reached.error) < 1.5e-3
+
+
+@pytest.mark.parametrize("options, match", [
+    (dict(relaxed_tolerance=1e-4), "relaxed_tolerance"),
+    (dict(relaxed_tolerance=float("nan")), "relaxed_tolerance"),
+    (dict(relaxed_tolerance=1e-3, relaxed_after=0), "relaxed_after"),
+])
+def test_bad_relaxed_settings_are_rejected(options, match):
+    with pytest.raises(ValueError, match=match):
+        InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
+                                  motor_upper=UPPER, tolerance=2e-4, **options)
