@@ -128,7 +128,7 @@ class ControllerConfig:
 
     tolerance: float = 3e-4
     relaxed_tolerance: float = float("nan")
-    relaxed_after: int = 10
+    relaxed_after: int = 30
     max_step: float = 0.05
     period: float = 0.3
     max_steps_per_waypoint: int = 30

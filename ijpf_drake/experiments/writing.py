@@ -264,6 +264,7 @@ def aggregate(runs: list[dict]) -> dict:
         },
         "completed": sum(bool(r.get("completed")) for r in records),
         "runs": len(records),
+        "waypoints_relaxed": sum(int(r.get("waypoints_relaxed") or 0) for r in records),
     }
 
 
@@ -277,7 +278,10 @@ def format_tables(stats: dict, *, command: str, seeds: Sequence[int],
         "",
         f"Seeds: {', '.join(str(s) for s in seeds)}; {stats['completed']} of {stats['runs']} "
         "runs wrote their whole path (every waypoint within the controller's tolerance, "
-        "0.3 mm by default; the paper's was 1 mm).",
+        "0.3 mm by default; the paper's was 1 mm)"
+        + (f"; {stats['waypoints_relaxed']} waypoints were reached only within the relaxed "
+           "tolerance after a stall (`controller.relaxed_tolerance`)."
+           if stats.get("waypoints_relaxed") else "."),
         "",
         "## Table II: per-step absolute position error (mm, mean ± std)",
         "",

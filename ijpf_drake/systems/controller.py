@@ -261,7 +261,7 @@ class InverseJacobianController(LeafSystem):
         motor_upper,
         tolerance: float = 1e-3,
         relaxed_tolerance: float | None = None,
-        relaxed_after: int = 10,
+        relaxed_after: int = 30,
         max_step: float = 0.03,
         period: float = 0.3,
         max_steps_per_waypoint: int = 30,

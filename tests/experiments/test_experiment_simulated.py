@@ -17,6 +17,7 @@ from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
 from ijpf_drake.diagram import ResolvePath
 from ijpf_drake.experiments import common, run_convergence, run_writing
 from ijpf_drake.experiments.convergence import true_inverse_jacobian
+from ijpf_drake.experiments.writing import format_tables
 from ijpf_drake.scenario import Scenario
 
 OBJECT, PATH, SEED = "white_cuboid", "letter_I", 0
@@ -80,6 +81,11 @@ def test_reduced_writing_follows_the_path(tmp_path, scenario_text):
     assert stats["icra"]["waypoints_total"] == record["waypoints_total"]
     tables = (tmp_path / "tables.md").read_text()
     assert "Table II" in tables and "0.453 ± 0.242" in tables and "5.43 ± 2.77" in tables
+    # No relaxed tolerance by default; the tables say when waypoints were relaxed.
+    assert stats["waypoints_relaxed"] == record["waypoints_relaxed"] == 0
+    assert "relaxed" not in tables
+    relaxed = format_tables({**stats, "waypoints_relaxed": 3}, command="c", seeds=[SEED])
+    assert "3 waypoints were reached only within the relaxed tolerance" in relaxed
     for name in ("runs.csv", "steps.csv", "waypoints.csv", "aggregate.json",
                  "figures/writing.png",
                  f"figures/{common.run_name(OBJECT, PATH, SEED)}.png",
