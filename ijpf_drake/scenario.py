@@ -120,7 +120,7 @@ class ControllerConfig:
     angle, the servo's lag under the tendon's load) is below it is not
     loosened in that step, and the other motors take over (counted as
     ``tension_holds``). The simulated fingers lag 24 mrad in a settled grasp
-    (the thumb about 48); 5 mrad was measured (README, Known limits). On the
+    (the thumb about 48); README (Results) has what 1.5, 5 and 8 mrad did. On the
     real hand the lag depends on the servos' gains.
     Write YAML exponents with a sign (``1.0e+1``): YAML 1.1 reads ``1.0e1``
     as a string.
