@@ -26,6 +26,19 @@ WRONG[0, 2] = 0.0
 PATH = make_path("square", size=0.002, spacing=0.0005)
 
 
+def _connect(builder, hand, pom, controller, *, estimate):
+    """Hand -> POM -> controller -> hand, the controller converged on ``estimate``."""
+    builder.Connect(hand.GetOutputPort("pom.true_pose"), pom.GetInputPort("pom.true_pose"))
+    builder.Connect(pom.GetOutputPort("pom.pose"), controller.GetInputPort("pom.pose"))
+    builder.Connect(pom.GetOutputPort("pom.valid"), controller.GetInputPort("pom.valid"))
+    for name, value in (("ijpf.inverse_jacobian", estimate.ravel()),
+                        ("ijpf.converged", [1.0]), ("ijpf.motor_goals", START)):
+        source = builder.AddSystem(ConstantVectorSource(np.asarray(value, dtype=float)))
+        builder.Connect(source.get_output_port(), controller.GetInputPort(name))
+    builder.Connect(controller.GetOutputPort("controller.motor_goals"),
+                    hand.GetInputPort("hand.position"))
+
+
 def run(refine: str, options: dict | None = None, *, seed: int = 0):
     builder = DiagramBuilder()
     hand = builder.AddNamedSystem("hand", LinearHand(jacobian=JACOBIAN, initial_motors=START))
@@ -35,15 +48,7 @@ def run(refine: str, options: dict | None = None, *, seed: int = 0):
         waypoints=PATH, motor_lower=LOWER,
         motor_upper=UPPER, period=0.1, tolerance=2e-4, max_step=0.05,
         max_steps_per_waypoint=40, refine=refine, refine_options=options))
-    builder.Connect(hand.GetOutputPort("pom.true_pose"), pom.GetInputPort("pom.true_pose"))
-    builder.Connect(pom.GetOutputPort("pom.pose"), controller.GetInputPort("pom.pose"))
-    builder.Connect(pom.GetOutputPort("pom.valid"), controller.GetInputPort("pom.valid"))
-    for name, value in (("ijpf.inverse_jacobian", np.linalg.inv(WRONG).ravel()),
-                        ("ijpf.converged", [1.0]), ("ijpf.motor_goals", START)):
-        source = builder.AddSystem(ConstantVectorSource(np.asarray(value, dtype=float)))
-        builder.Connect(source.get_output_port(), controller.GetInputPort(name))
-    builder.Connect(controller.GetOutputPort("controller.motor_goals"),
-                    hand.GetInputPort("hand.position"))
+    _connect(builder, hand, pom, controller, estimate=np.linalg.inv(WRONG))
     simulator = Simulator(builder.Build())
     context = controller.GetMyContextFromRoot(simulator.get_context())
     while (controller.get_state(context).phase != Phase.DONE
@@ -141,17 +146,9 @@ def run_to_slack(min_tension: float, **options):
         waypoints=(JACOBIAN[:, 0] * -0.3)[None, :], motor_lower=LOWER, motor_upper=UPPER,
         period=0.1, tolerance=2e-4, max_step=0.05, max_steps_per_waypoint=40,
         min_tension=min_tension, **options))
-    builder.Connect(hand.GetOutputPort("pom.true_pose"), pom.GetInputPort("pom.true_pose"))
-    builder.Connect(pom.GetOutputPort("pom.pose"), controller.GetInputPort("pom.pose"))
-    builder.Connect(pom.GetOutputPort("pom.valid"), controller.GetInputPort("pom.valid"))
+    _connect(builder, hand, pom, controller, estimate=np.linalg.inv(JACOBIAN))
     builder.Connect(hand.GetOutputPort("hand.position_measured"),
                     controller.GetInputPort("hand.position_measured"))
-    for name, value in (("ijpf.inverse_jacobian", np.linalg.inv(JACOBIAN).ravel()),
-                        ("ijpf.converged", [1.0]), ("ijpf.motor_goals", START)):
-        source = builder.AddSystem(ConstantVectorSource(np.asarray(value, dtype=float)))
-        builder.Connect(source.get_output_port(), controller.GetInputPort(name))
-    builder.Connect(controller.GetOutputPort("controller.motor_goals"),
-                    hand.GetInputPort("hand.position"))
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(0.3)  # the servo settles to its lag before control starts
     context = controller.GetMyContextFromRoot(simulator.get_context())
