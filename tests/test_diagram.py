@@ -74,7 +74,7 @@ def test_unknown_scenario_name_and_yaml_errors_are_clear(tmp_path):
         LoadScenario(filename=tmp_path / "missing.yaml")
 
 
-# The main job (README's first command) runs in the default suite (about 40 s);
+# The main job (README's first command) runs in the default suite (about 100 s);
 # the other pairs of the white cuboid and the blue oval with the 10 mm square and
 # the letter I, and the letter through the rendered camera and AprilTag
 # detection, with `pytest -m slow tests/test_diagram.py`.

@@ -67,6 +67,7 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from ijpf_drake.core.estimators import ESTIMATORS, InverseJacobianEstimator
 from ijpf_drake.core.pose import pose_delta, task_space_dimension
+from ijpf_drake.systems._records import deepcopy_sharing_records, read_only
 from ijpf_drake.systems.particle_filter import Phase, _check_limits
 
 _logger = logging.getLogger(__name__)
@@ -156,6 +157,11 @@ class ControlStep:
     saturated: bool
     pose: np.ndarray | None = None  # (7,) the whole POM pose the step was computed from
 
+    def __post_init__(self):
+        for name in ("target", "position", "command", "pose"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, read_only(getattr(self, name)))
+
 
 @dataclasses.dataclass(frozen=True)
 class WaypointResult:
@@ -166,6 +172,9 @@ class WaypointResult:
     error: np.ndarray  # (3,) target - position, m
     steps: int
     relaxed: bool = False  # reached within relaxed_tolerance, not tolerance
+
+    def __post_init__(self):
+        object.__setattr__(self, "error", read_only(self.error))
 
 
 @dataclasses.dataclass
@@ -183,8 +192,11 @@ class ControllerState:
     clipped_goals: int = 0
     tension_holds: int = 0  # steps in which a slack tendon's motor was held (min_tension)
     fault: str | None = None  # why control stopped early (see max_error)
-    steps: list = dataclasses.field(default_factory=list)
-    waypoints: list = dataclasses.field(default_factory=list)
+    steps: list = dataclasses.field(default_factory=list)  # ControlStep records
+    waypoints: list = dataclasses.field(default_factory=list)  # WaypointResult records
+
+    def __deepcopy__(self, memo):
+        return deepcopy_sharing_records(self, memo, ("steps", "waypoints"))
 
 
 class InverseJacobianController(LeafSystem):

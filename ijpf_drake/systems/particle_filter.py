@@ -46,6 +46,7 @@ from ijpf_drake.core.estimators import ESTIMATORS, make_estimator
 from ijpf_drake.core.particle_filter import InverseJacobianParticleFilter
 from ijpf_drake.core.pose import pose_delta, task_space_dimension
 from ijpf_drake.core.prior import InverseJacobianPrior
+from ijpf_drake.systems._records import deepcopy_sharing_records, read_only
 
 _logger = logging.getLogger(__name__)
 
@@ -77,12 +78,16 @@ class SelfIdentificationState:
     phase_start_time: float = 0.0
     iterations: int = 0
     estimate: np.ndarray | None = None
+    # One dict per filter update (time, move, chi_delta, record), never changed.
     history: list = dataclasses.field(default_factory=list)
     samples: list = dataclasses.field(default_factory=list)  # POM samples being averaged
     # The averaged settled POM: the pose after the last move (UPDATE) and
     # before the next (EXPLORE).
     pose_held: np.ndarray | None = None
     settle_time: float | None = None  # when WAIT found the POM settled (None: not yet)
+
+    def __deepcopy__(self, memo):
+        return deepcopy_sharing_records(self, memo, ("history",))
 
 
 def _check_limits(lower, upper, n_motors):
@@ -369,7 +374,8 @@ class SelfIdentificationSystem(LeafSystem):
             state.iterations += 1
             state.estimate = state.filter.estimate()
             state.history.append(
-                dict(time=time, move=state.move.copy(), chi_delta=chi_delta, record=record))
+                dict(time=time, move=read_only(state.move), chi_delta=read_only(chi_delta),
+                     record=record))
             if state.filter.converged:
                 self._enter(state, Phase.CONVERGED, time)
             elif state.iterations >= self._max_iterations:
