@@ -262,14 +262,46 @@ def default_workers(n_jobs: int) -> int:
     return max(1, min(os.cpu_count() or 1, n_jobs))
 
 
+def _die_with_parent() -> None:
+    """On Linux, has the kernel send this process SIGTERM when its parent dies.
+
+    A run that is killed (SIGTERM, SIGKILL, a closed terminal) then takes its
+    workers with it instead of leaving them to finish their simulations.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    pr_set_pdeathsig = 1
+    if libc.prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0) != 0:
+        return  # not fatal: the worker still runs, it just outlives a killed parent
+    if os.getppid() == 1:  # the parent died before the call
+        os._exit(1)
+
+
 def _initialise_worker(numba_threads: int) -> None:
-    """Keeps a worker's numba pool to its share of the cores."""
+    """Keeps a worker's numba pool to its share of the cores; dies with its parent."""
+    _die_with_parent()
     try:
         import numba
 
         numba.set_num_threads(max(1, min(numba_threads, numba.config.NUMBA_NUM_THREADS)))
     except ImportError:
         pass
+
+
+def _stop_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
+    """Cancels the jobs not yet started and terminates the running ones."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
+    if terminate is not None:
+        terminate()
+        return
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        if process.is_alive():
+            process.terminate()
 
 
 def run_jobs(function: Callable, jobs: Sequence, *, workers: int | None = None,
@@ -281,7 +313,8 @@ def run_jobs(function: Callable, jobs: Sequence, *, workers: int | None = None,
     numba's thread pool do not survive a fork) and each gets
     ``cpu_count // workers`` numba threads. ``function`` must be a module-level
     function and the jobs picklable. A progress bar (tqdm, on stderr) counts
-    finished jobs.
+    finished jobs. An exception here (a job's, or Ctrl-C) cancels the jobs not
+    yet started; on Linux the workers also die when this process is killed.
     """
     from tqdm import tqdm
 
@@ -303,9 +336,13 @@ def run_jobs(function: Callable, jobs: Sequence, *, workers: int | None = None,
                 max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"),
                 initializer=_initialise_worker, initargs=(threads,)) as pool:
             futures = {pool.submit(function, job): index for index, job in enumerate(jobs)}
-            for future in concurrent.futures.as_completed(futures):
-                results[futures[future]] = future.result()
-                bar.update(1)
+            try:
+                for future in concurrent.futures.as_completed(futures):
+                    results[futures[future]] = future.result()
+                    bar.update(1)
+            except BaseException:
+                _stop_workers(pool)
+                raise
     return results
 
 

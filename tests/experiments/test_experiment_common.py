@@ -1,5 +1,12 @@
 """Pairs, seeds, scenario layering and table helpers of the experiments (no simulation)."""
 
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import pytest
 
 from ijpf_drake.experiments import common
@@ -78,3 +85,52 @@ def test_run_jobs_keeps_order_and_checks_workers():
     assert common.run_jobs(abs, [-3, 2, -1], workers=1, progress=False) == [3, 2, 1]
     with pytest.raises(ValueError, match="workers"):
         common.run_jobs(abs, [1], workers=0, progress=False)
+
+
+_KILLED_RUN = '''
+import os, sys, time
+from pathlib import Path
+from ijpf_drake.experiments import common
+
+def job(index):
+    Path(sys.argv[1], f"{index}.pid").write_text(str(os.getpid()))
+    time.sleep(120)
+    return index
+
+if __name__ == "__main__":
+    common.run_jobs(job, [0, 1], workers=2, progress=False)
+'''
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie (exited, not yet reaped by its new parent) counts as gone.
+    status = Path(f"/proc/{pid}/stat")
+    return not (status.exists() and status.read_text().split(") ")[-1].startswith("Z"))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux's")
+def test_killed_run_takes_its_workers_with_it(tmp_path):
+    script = tmp_path / "killed_run.py"
+    script.write_text(_KILLED_RUN)
+    parent = subprocess.Popen([sys.executable, str(script), str(tmp_path)])
+    try:
+        deadline = time.monotonic() + 60.0
+        while len(list(tmp_path.glob("*.pid"))) < 2:
+            assert time.monotonic() < deadline, "the workers did not start"
+            assert parent.poll() is None, "the run exited early"
+            time.sleep(0.1)
+        workers = [int(path.read_text()) for path in tmp_path.glob("*.pid")]
+        assert all(_alive(pid) for pid in workers)
+        parent.send_signal(signal.SIGTERM)
+        parent.wait(timeout=30)
+        deadline = time.monotonic() + 30.0
+        while any(_alive(pid) for pid in workers):
+            assert time.monotonic() < deadline, f"workers {workers} outlived their parent"
+            time.sleep(0.1)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
