@@ -192,6 +192,32 @@ def _step_errors(steps) -> np.ndarray:
     return metrics.step_errors(targets, reached)
 
 
+def following_error_min(handles: HandDiagram, context) -> list[float] | None:
+    """Per motor, the smallest following error (goal - measured angle, rad)
+    logged while the controller was controlling; None if it never did.
+
+    A tendon-driven finger pulls while its servo lags its goal; a value near
+    0 (or below) says that motor's tendon went slack at some point (see the
+    controller's ``min_tension``).
+    """
+    goals_log = handles.loggers["controller.motor_goals"].FindLog(context)
+    measured_log = handles.loggers["hand.position_measured"].FindLog(context)
+    phase_log = handles.loggers["controller.phase"].FindLog(context)
+    times = goals_log.sample_times()
+    if times.size == 0 or measured_log.sample_times().size == 0:
+        return None
+    # The phase as it was at each sample (zero-order hold).
+    held = np.searchsorted(phase_log.sample_times(), times, side="right") - 1
+    phase = phase_log.data()[0][np.clip(held, 0, None)]
+    controlling = phase == float(int(Phase.CONTROL))
+    if not controlling.any():
+        return None
+    measured = np.array([np.interp(times, measured_log.sample_times(), row)
+                         for row in measured_log.data()])
+    lag = goals_log.data()[:, controlling] - measured[:, controlling]
+    return [float(value) for value in lag.min(axis=1)]
+
+
 def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds: float) -> dict:
     """The run's ``summary.json`` content (lengths in mm where the key says so)."""
     control = handles.controller.get_state(handles.controller.GetMyContextFromRoot(context))
@@ -229,6 +255,7 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
         "saturated_steps": int(sum(step.saturated for step in control.steps)),
         "clipped_goals": int(control.clipped_goals),
         "tension_holds": int(control.tension_holds),
+        "following_error_min_rad": following_error_min(handles, context),
         "fault": control.fault,
         "waypoint_error_mm_mean": mm(waypoint_mean)[0],
         "waypoint_error_mm_std": mm(waypoint_std)[0],

@@ -96,6 +96,9 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     assert summary["waypoints_reached"] == summary["waypoints_total"] > 5
     assert summary["completed"] and summary["fault"] is None
     assert 0 <= summary["waypoints_relaxed"] <= summary["waypoints_reached"]
+    # A completed run kept every tendon pulling: its servos lagged their goals.
+    assert len(summary["following_error_min_rad"]) == 3
+    assert all(0.0 < lag < 0.2 for lag in summary["following_error_min_rad"])
     # Every waypoint is reached within the controller's 0.3 mm tolerance; the
     # paper's 1 mm tolerance gave it 0.453 +/- 0.242 mm.
     assert 0 < summary["waypoint_error_mm_mean"] < 0.3
@@ -120,3 +123,45 @@ def test_diagram_command_writes_graphviz(tmp_path):
     text = out.read_text()
     for name in ("station", "pom", "ijpf", "controller"):
         assert name in text
+
+
+class _Log:
+    def __init__(self, times, data):
+        self._times, self._data = np.asarray(times, float), np.atleast_2d(np.asarray(data, float))
+
+    def sample_times(self):
+        return self._times
+
+    def data(self):
+        return self._data
+
+
+class _Logger:
+    def __init__(self, log):
+        self._log = log
+
+    def FindLog(self, context):
+        return self._log
+
+
+def test_following_error_min_counts_only_the_control_phase():
+    from types import SimpleNamespace
+
+    from ijpf_drake.run import following_error_min
+    from ijpf_drake.systems.particle_filter import Phase
+
+    times = [0.0, 0.01, 0.02, 0.03]
+    control, done = float(int(Phase.CONTROL)), float(int(Phase.DONE))
+    goals = [[1.0, 1.0, 1.0, 1.0], [2.0, 2.0, 2.0, 2.0]]
+    # Motor 0 goes slack (lag 0) while exploring and lags 0.03 / 0.01 while
+    # controlling; motor 1 lags 0.02 throughout.
+    measured = [[1.0, 0.97, 0.99, 1.0], [1.98, 1.98, 1.98, 1.98]]
+    handles = SimpleNamespace(loggers={
+        "controller.motor_goals": _Logger(_Log(times, goals)),
+        "hand.position_measured": _Logger(_Log(times, measured)),
+        # The phase log starts later: held, the first sample is still exploring.
+        "controller.phase": _Logger(_Log([0.0, 0.005, 0.025], [[0.0, control, done]])),
+    })
+    assert np.allclose(following_error_min(handles, None), [0.01, 0.02])
+    handles.loggers["controller.phase"] = _Logger(_Log(times, [[0.0] * 4]))
+    assert following_error_min(handles, None) is None
