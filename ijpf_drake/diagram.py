@@ -176,7 +176,8 @@ def ApplyControllerConfig(scenario: Scenario, builder: DiagramBuilder, station: 
         period=config.period, max_steps_per_waypoint=config.max_steps_per_waypoint,
         max_error=config.max_error, at_limit=config.at_limit, refine=config.refine,
         refine_options=config.refine_options, refine_min_move=config.refine_min_move,
-        refine_max_innovation=config.refine_max_innovation, min_tension=config.min_tension))
+        refine_max_innovation=config.refine_max_innovation, min_tension=config.min_tension,
+        damping=config.damping))
 
 
 def ConnectIdentificationAndControl(builder, *, pom, self_id, controller, measured_port,

@@ -121,7 +121,11 @@ class ControllerConfig:
     loosened in that step, and the other motors take over (counted as
     ``tension_holds``). The simulated fingers lag 24 mrad in a settled grasp
     (the thumb about 48); README (Results) has what 1.5, 5 and 8 mrad did. On the
-    real hand the lag depends on the servos' gains.
+    real hand the lag depends on the servos' gains. ``damping`` (m/rad; 0,
+    the default, is the paper's ``J+``) steps with the damped least-squares
+    inverse (``damped_inverse_jacobian`` in ``systems/controller.py``): a
+    direction the hand moves the POM along by less than ``damping`` per rad
+    gets a smaller gain.
     Write YAML exponents with a sign (``1.0e+1``): YAML 1.1 reads ``1.0e1``
     as a string.
     """
@@ -139,6 +143,7 @@ class ControllerConfig:
     refine_min_move: float = 0.0
     refine_max_innovation: float = 1e-3
     min_tension: float = 0.0
+    damping: float = 0.0
 
 
 @dataclasses.dataclass

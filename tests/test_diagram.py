@@ -44,6 +44,7 @@ def test_station_exports_the_station_ports():
     ("{controller: {refine: rls, refine_options: {forgetting: 2.0}}}", ValueError,
      "forgetting"),
     ("{controller: {min_tension: -1.0e-3}}", ValueError, "min_tension"),
+    ("{controller: {damping: -1.0e-3}}", ValueError, "damping"),
     ("{controller: {relaxed_tolerance: 1.0e-4}}", ValueError, "relaxed_tolerance"),
 ])
 def test_bad_scenarios_fail_at_build_time(override, error, message):

@@ -90,6 +90,25 @@ the writing experiment (README); ``"kalman"`` needs ``initial_std`` (m/rad).
 """
 
 
+def damped_inverse_jacobian(inverse_jacobian, damping: float) -> np.ndarray:
+    """The damped least-squares (Levenberg-Marquardt) form of an inverse Jacobian.
+
+    With ``J = pinv(J+)`` the forward Jacobian and ``lambda = damping`` (task
+    units per rad, m/rad for position), ``J^T (J J^T + lambda^2 I)^-1``: each
+    singular value ``1 / sigma`` of ``J+`` becomes ``sigma / (sigma^2 +
+    lambda^2)``, so directions the hand moves the POM along well (``sigma >>
+    lambda``) keep their gain, and a weak one (``sigma`` below ``lambda``)
+    gets at most ``1 / (2 lambda)`` instead of ``1 / sigma``: the motors no
+    longer swing hard after an error the hand can barely correct. 0 returns
+    ``J+`` unchanged.
+    """
+    inverse_jacobian = np.asarray(inverse_jacobian, dtype=float)
+    if damping == 0.0:
+        return inverse_jacobian
+    left, values, right = np.linalg.svd(inverse_jacobian, full_matrices=False)
+    return (left * (values / (1.0 + (damping * values) ** 2))) @ right
+
+
 def limited_command(inverse_jacobian, delta, goals, lower, upper, max_step: float, *,
                     at_limit: str = "redistribute") -> tuple[np.ndarray, bool, bool]:
     """One control step's motor command, inside the step size and the motor limits.
@@ -261,6 +280,9 @@ class InverseJacobianController(LeafSystem):
         min_tension: a motor whose following error (goal minus
             ``hand.position_measured``, rad) is below this is not loosened
             (see the module doc); 0 never reads the measured angles.
+        damping: the steps use :func:`damped_inverse_jacobian` of the
+            estimate with this damping (m/rad for position, >= 0; 0 is the
+            paper's plain ``J+``).
     """
 
     def __init__(
@@ -284,6 +306,7 @@ class InverseJacobianController(LeafSystem):
         refine_min_move: float = 0.0,
         refine_max_innovation: float = float("inf"),
         min_tension: float = 0.0,
+        damping: float = 0.0,
     ):
         super().__init__()
         waypoints = np.asarray(waypoints, dtype=float)
@@ -333,6 +356,9 @@ class InverseJacobianController(LeafSystem):
         if not (np.isfinite(min_tension) and min_tension >= 0):
             raise ValueError(f"min_tension must be a number of radians >= 0, got {min_tension!r}")
         self._min_tension = float(min_tension)
+        if not (np.isfinite(damping) and damping >= 0):
+            raise ValueError(f"damping must be a number >= 0 (m/rad for position), got {damping!r}")
+        self._damping = float(damping)
         if refine != "none":  # a bad option fails here, not when control starts
             try:
                 ESTIMATORS[refine](np.eye(self._n_task, self._n_motors), **self._refine_options)
@@ -441,7 +467,7 @@ class InverseJacobianController(LeafSystem):
         target_pose = np.concatenate([self._target(state), state.anchor[3:]])
         delta = pose_delta(pose, target_pose, task_space=self._task_space)
         command, saturated, limited = limited_command(
-            state.inverse_jacobian, delta, state.goals, self._step_lower(context, state, time),
+            damped_inverse_jacobian(state.inverse_jacobian, self._damping), delta, state.goals, self._step_lower(context, state, time),
             self._upper, self._max_step, at_limit=self._at_limit)
         goals = np.clip(state.goals + command, self._lower, self._upper)
         if limited:

@@ -92,3 +92,28 @@ def test_unknown_at_limit_is_rejected():
     with pytest.raises(ValueError, match="at_limit must be one of"):
         InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
                                   motor_upper=UPPER, at_limit="wrap")
+
+
+def test_damped_inverse_is_the_levenberg_marquardt_step():
+    from ijpf_drake.systems.controller import damped_inverse_jacobian
+
+    damping = 1e-3  # m/rad, between FORWARD's singular values
+    expected = FORWARD.T @ np.linalg.inv(FORWARD @ FORWARD.T + damping**2 * np.eye(3))
+    np.testing.assert_allclose(damped_inverse_jacobian(INVERSE, damping), expected, rtol=1e-9)
+    np.testing.assert_array_equal(damped_inverse_jacobian(INVERSE, 0.0), INVERSE)
+    # The weakest direction's gain (the largest of J+) drops most, to at most
+    # 1 / (2 damping); the strongest direction's gain hardly changes.
+    gains = np.linalg.svd(damped_inverse_jacobian(INVERSE, damping), compute_uv=False)
+    plain = np.linalg.svd(INVERSE, compute_uv=False)
+    assert np.all(gains <= 1.0 / (2.0 * damping) + 1e-9)
+    assert gains[0] < 0.75 * plain[0] and gains[-1] > 0.85 * plain[-1]
+    # Pose task space: a (3, 6) inverse Jacobian keeps its shape.
+    pose = np.hstack([INVERSE, 0.1 * INVERSE])
+    assert damped_inverse_jacobian(pose, damping).shape == (3, 6)
+
+
+def test_damping_must_be_a_nonnegative_number():
+    for bad in (-1e-3, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="damping"):
+            InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
+                                      motor_upper=UPPER, damping=bad)
