@@ -193,28 +193,27 @@ def _step_errors(steps) -> np.ndarray:
 
 
 def following_error_min(handles: HandDiagram, context) -> list[float] | None:
-    """Per motor, the smallest following error (goal - measured angle, rad)
-    logged while the controller was controlling; None if it never did.
+    """Per motor, the smallest settled following error (goal - measured
+    angle, rad) over the control steps; None before the first step.
 
-    A tendon-driven finger pulls while its servo lags its goal; a value near
-    0 (or below) says that motor's tendon went slack at some point (see the
-    controller's ``min_tension``).
+    Each step's lag is the last logged sample before the step, when the hand
+    has settled from the step before (a servo still moving to a lowered goal
+    lags by a negative amount, which says nothing about its tendon). A
+    tendon-driven finger pulls while its servo lags its goal: 0 says that
+    motor's tendon went slack (see the controller's ``min_tension``).
     """
+    control = handles.controller.get_state(handles.controller.GetMyContextFromRoot(context))
     goals_log = handles.loggers["controller.motor_goals"].FindLog(context)
     measured_log = handles.loggers["hand.position_measured"].FindLog(context)
-    phase_log = handles.loggers["controller.phase"].FindLog(context)
     times = goals_log.sample_times()
-    if times.size == 0 or measured_log.sample_times().size == 0:
+    step_times = np.array([step.time for step in control.steps])
+    before = np.searchsorted(times, step_times, side="left") - 1
+    before = before[before >= 0]
+    if before.size == 0:
         return None
-    # The phase as it was at each sample (zero-order hold).
-    held = np.searchsorted(phase_log.sample_times(), times, side="right") - 1
-    phase = phase_log.data()[0][np.clip(held, 0, None)]
-    controlling = phase == float(int(Phase.CONTROL))
-    if not controlling.any():
-        return None
-    measured = np.array([np.interp(times, measured_log.sample_times(), row)
+    measured = np.array([np.interp(times[before], measured_log.sample_times(), row)
                          for row in measured_log.data()])
-    lag = goals_log.data()[:, controlling] - measured[:, controlling]
+    lag = goals_log.data()[:, before] - measured
     return [float(value) for value in lag.min(axis=1)]
 
 

@@ -145,24 +145,31 @@ class _Logger:
         return self._log
 
 
-def test_following_error_min_counts_only_the_control_phase():
+def test_following_error_min_is_the_settled_lag_before_each_step():
     from types import SimpleNamespace
 
     from ijpf_drake.run import following_error_min
+    from ijpf_drake.systems.controller import ControllerState, ControlStep
     from ijpf_drake.systems.particle_filter import Phase
 
-    times = [0.0, 0.01, 0.02, 0.03]
-    control, done = float(int(Phase.CONTROL)), float(int(Phase.DONE))
-    goals = [[1.0, 1.0, 1.0, 1.0], [2.0, 2.0, 2.0, 2.0]]
-    # Motor 0 goes slack (lag 0) while exploring and lags 0.03 / 0.01 while
-    # controlling; motor 1 lags 0.02 throughout.
-    measured = [[1.0, 0.97, 0.99, 1.0], [1.98, 1.98, 1.98, 1.98]]
-    handles = SimpleNamespace(loggers={
+    times = [0.0, 0.01, 0.02, 0.03, 0.04]
+    goals = [[1.0, 1.0, 0.9, 0.9, 0.9], [2.0, 2.0, 2.0, 2.0, 2.0]]
+    # Motor 0 lags 0.03 before the step at t = 0.015, runs past its lowered
+    # goal (lag -0.05, not counted), and has settled 0.01 short of it before
+    # the step at t = 0.04; motor 1 lags 0.02 throughout.
+    measured = [[0.97, 0.97, 0.95, 0.89, 0.89], [1.98, 1.98, 1.98, 1.98, 1.98]]
+
+    def step(time):
+        return ControlStep(time=time, waypoint_index=0, target=np.zeros(3),
+                           position=np.zeros(3), command=np.zeros(2), saturated=False)
+
+    state = ControllerState(phase=Phase.CONTROL, steps=[step(0.015), step(0.04)])
+    controller = SimpleNamespace(GetMyContextFromRoot=lambda context: None,
+                                 get_state=lambda context: state)
+    handles = SimpleNamespace(controller=controller, loggers={
         "controller.motor_goals": _Logger(_Log(times, goals)),
         "hand.position_measured": _Logger(_Log(times, measured)),
-        # The phase log starts later: held, the first sample is still exploring.
-        "controller.phase": _Logger(_Log([0.0, 0.005, 0.025], [[0.0, control, done]])),
     })
     assert np.allclose(following_error_min(handles, None), [0.01, 0.02])
-    handles.loggers["controller.phase"] = _Logger(_Log(times, [[0.0] * 4]))
+    state.steps = []
     assert following_error_min(handles, None) is None
