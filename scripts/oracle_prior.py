@@ -1,0 +1,72 @@
+"""Write an "oracle" prior: the simulated grasp's own inverse Jacobian, nearly certain.
+
+Usage::
+
+    python scripts/oracle_prior.py --object white_cuboid --out out/oracle_cuboid.npz
+    ijpf run diagrams/simulation.yaml --scenario square_cuboid_truth \\
+        --scenario_text '{prior_file: out/oracle_cuboid.npz, controller: {refine: none}}'
+
+A diagnostic, not a prior for real use: the mean is the central-difference
+inverse Jacobian of the settled grasp (``true_inverse_jacobian`` of
+:mod:`ijpf_drake.experiments.convergence`, each motor stepped by
+``--step`` rad and held for one control period), and the std is
+``--std-fraction`` of each entry plus that fraction of the largest entry, so
+the filter hands the controller (almost) the true inverse Jacobian. A run
+with it separates what identification gets wrong from what the grasp or the
+controller cannot do. The grasp is the one a run of ``--scenario`` (with
+``--object`` and ``--seed``) starts from. Prints the inverse Jacobian
+(rad/m) and the forward Jacobian (mm/rad).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
+from ijpf_drake.experiments import common
+from ijpf_drake.experiments.convergence import true_inverse_jacobian
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--object", default="white_cuboid", help="simulated object")
+    parser.add_argument("--path", default="square",
+                        help="path whose base scenario is used (default: square)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed of the scenario")
+    parser.add_argument("--step", type=float, default=0.01, help="motor step (rad, > 0)")
+    parser.add_argument("--std-fraction", type=float, default=1e-3,
+                        help="prior std as a fraction of each entry (> 0, default 1e-3)")
+    parser.add_argument("--scenario_text", default="{}", help="YAML overrides")
+    parser.add_argument("--out", required=True, help="the prior file to write (.npz)")
+    args = parser.parse_args(argv)
+    if not (args.std_fraction > 0 and np.isfinite(args.std_fraction)):
+        parser.error(f"--std-fraction must be a positive number, got {args.std_fraction!r}")
+    scenario = common.build_scenario(object_name=args.object, path_name=args.path,
+                                     seed=args.seed, scenario_text=args.scenario_text)
+    if scenario.task_space != "position":
+        parser.error(f"the oracle prior is for task space 'position', the scenario has "
+                     f"{scenario.task_space!r}")
+    truth = true_inverse_jacobian(scenario, step=args.step)
+    mean = truth.inverse_jacobian
+    std = args.std_fraction * (np.abs(mean) + np.abs(mean).max())
+    command = "python scripts/oracle_prior.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    prior = InverseJacobianPrior(mean=mean, std=std, metadata=PriorMetadata(
+        hand="yale_model_o", task_space="position", units="rad/m", n_samples=1,
+        perturbation_rad=float(args.step),
+        method=f"oracle: central differences of the settled {args.object} grasp ({command})"))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    prior.save(out)
+    np.set_printoptions(precision=2, suppress=True)
+    print(f"inverse Jacobian (rad/m):\n{mean}")
+    print(f"Jacobian (mm/rad):\n{truth.jacobian * 1e3}")
+    print(f"condition number {np.linalg.cond(truth.jacobian):.1f}; wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
