@@ -192,9 +192,11 @@ def _step_errors(steps) -> np.ndarray:
     return metrics.step_errors(targets, reached)
 
 
-def following_error_min(handles: HandDiagram, context) -> list[float] | None:
+def following_error_min(handles: HandDiagram, context, steps) -> list[float] | None:
     """Per motor, the smallest settled following error (goal - measured
-    angle, rad) over the control steps; None before the first step.
+    angle, rad) over the control ``steps`` (the controller's
+    :class:`~ijpf_drake.systems.controller.ControlStep` records); None
+    before the first step.
 
     Each step's lag is the last logged sample before the step, when the hand
     has settled from the step before (a servo still moving to a lowered goal
@@ -202,11 +204,10 @@ def following_error_min(handles: HandDiagram, context) -> list[float] | None:
     tendon-driven finger pulls while its servo lags its goal: 0 says that
     motor's tendon went slack (see the controller's ``min_tension``).
     """
-    control = handles.controller.get_state(handles.controller.GetMyContextFromRoot(context))
     goals_log = handles.loggers["controller.motor_goals"].FindLog(context)
     measured_log = handles.loggers["hand.position_measured"].FindLog(context)
     times = goals_log.sample_times()
-    step_times = np.array([step.time for step in control.steps])
+    step_times = np.array([step.time for step in steps])
     before = np.searchsorted(times, step_times, side="left") - 1
     before = before[before >= 0]
     if before.size == 0:
@@ -254,7 +255,7 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
         "saturated_steps": int(sum(step.saturated for step in control.steps)),
         "clipped_goals": int(control.clipped_goals),
         "tension_holds": int(control.tension_holds),
-        "following_error_min_rad": following_error_min(handles, context),
+        "following_error_min_rad": following_error_min(handles, context, control.steps),
         "fault": control.fault,
         "waypoint_error_mm_mean": mm(waypoint_mean)[0],
         "waypoint_error_mm_std": mm(waypoint_std)[0],

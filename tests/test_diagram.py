@@ -149,8 +149,7 @@ def test_following_error_min_is_the_settled_lag_before_each_step():
     from types import SimpleNamespace
 
     from ijpf_drake.run import following_error_min
-    from ijpf_drake.systems.controller import ControllerState, ControlStep
-    from ijpf_drake.systems.particle_filter import Phase
+    from ijpf_drake.systems.controller import ControlStep
 
     times = [0.0, 0.01, 0.02, 0.03, 0.04]
     goals = [[1.0, 1.0, 0.9, 0.9, 0.9], [2.0, 2.0, 2.0, 2.0, 2.0]]
@@ -163,13 +162,10 @@ def test_following_error_min_is_the_settled_lag_before_each_step():
         return ControlStep(time=time, waypoint_index=0, target=np.zeros(3),
                            position=np.zeros(3), command=np.zeros(2), saturated=False)
 
-    state = ControllerState(phase=Phase.CONTROL, steps=[step(0.015), step(0.04)])
-    controller = SimpleNamespace(GetMyContextFromRoot=lambda context: None,
-                                 get_state=lambda context: state)
-    handles = SimpleNamespace(controller=controller, loggers={
+    handles = SimpleNamespace(loggers={
         "controller.motor_goals": _Logger(_Log(times, goals)),
         "hand.position_measured": _Logger(_Log(times, measured)),
     })
-    assert np.allclose(following_error_min(handles, None), [0.01, 0.02])
-    state.steps = []
-    assert following_error_min(handles, None) is None
+    assert np.allclose(following_error_min(handles, None, [step(0.015), step(0.04)]),
+                       [0.01, 0.02])
+    assert following_error_min(handles, None, []) is None

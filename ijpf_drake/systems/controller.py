@@ -184,7 +184,11 @@ class ControlStep:
 
 @dataclasses.dataclass(frozen=True)
 class WaypointResult:
-    """A waypoint reached: the residual error when it was declared reached."""
+    """A waypoint reached: the residual error when it was declared reached.
+
+    Its arrays, like :class:`ControlStep`'s, are read-only copies of what it
+    was made from.
+    """
 
     time: float
     waypoint_index: int
@@ -448,7 +452,7 @@ class InverseJacobianController(LeafSystem):
         while state.steps_on_waypoint > 0 and (
                 np.linalg.norm(error) < self._tolerance or self._relaxed(state, error)):
             state.waypoints.append(WaypointResult(
-                time=time, waypoint_index=state.waypoint_index, error=error.copy(),
+                time=time, waypoint_index=state.waypoint_index, error=error,
                 steps=state.steps_on_waypoint,
                 relaxed=bool(np.linalg.norm(error) >= self._tolerance)))
             self._advance(state)
@@ -467,17 +471,17 @@ class InverseJacobianController(LeafSystem):
         target_pose = np.concatenate([self._target(state), state.anchor[3:]])
         delta = pose_delta(pose, target_pose, task_space=self._task_space)
         command, saturated, limited = limited_command(
-            damped_inverse_jacobian(state.inverse_jacobian, self._damping), delta, state.goals, self._step_lower(context, state, time),
-            self._upper, self._max_step, at_limit=self._at_limit)
+            damped_inverse_jacobian(state.inverse_jacobian, self._damping), delta, state.goals,
+            self._step_lower(context, state, time), self._upper, self._max_step,
+            at_limit=self._at_limit)
         goals = np.clip(state.goals + command, self._lower, self._upper)
         if limited:
             state.clipped_goals += 1
             _logger.info("control step at t = %.2f s: a motor at its limit (goals %r)", time,
                          goals)
         state.steps.append(ControlStep(
-            time=time, waypoint_index=state.waypoint_index, target=self._target(state).copy(),
-            position=position.copy(), command=goals - state.goals, saturated=saturated,
-            pose=pose.copy()))
+            time=time, waypoint_index=state.waypoint_index, target=self._target(state),
+            position=position, command=goals - state.goals, saturated=saturated, pose=pose))
         state.goals = goals
         state.steps_on_waypoint += 1
         state.next_step_time = time + self._period
