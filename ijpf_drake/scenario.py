@@ -108,9 +108,10 @@ class ControllerConfig:
     ``refine`` ``"rls"`` by default: every control step refines the
     estimate from the move it made (``systems/controller.py``), with
     ``refine_options`` the estimator's keyword arguments, over the defaults
-    of ``REFINE_DEFAULTS`` there (for ``"rls"``: forgetting 0.9, a memory of
-    about ten steps; ``initial_covariance`` 10 rad^-2; ``max_covariance`` 100
-    rad^-2 against windup), ``refine_min_move`` (m) the smallest POM move it
+    of ``REFINE_DEFAULTS`` there (for ``"rls"``: forgetting 0.9;
+    ``initial_covariance`` 1 rad^-2, so the first steps barely move the
+    identified estimate; ``max_covariance`` 10 rad^-2, against windup and for
+    a memory of about 20 steps), ``refine_min_move`` (m) the smallest POM move it
     uses and ``refine_max_innovation`` (m) the largest gap between a move and
     its prediction it accepts (1 mm: a slip or contact change is left out;
     ``.inf``: no gate). ``refine: none`` keeps the identified estimate, the

@@ -97,9 +97,11 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     assert summary["waypoints_reached"] == summary["waypoints_total"] > 5
     assert summary["completed"] and summary["fault"] is None
     assert 0 <= summary["waypoints_relaxed"] <= summary["waypoints_reached"]
-    # A completed run kept every tendon pulling: its servos lagged their goals.
+    # A servo lags its goal under its tendon's pull and never leads it; a
+    # smallest lag near 0 means that tendon went slack on the way (the
+    # cuboid's square takes a finger there and back).
     assert len(summary["following_error_min_rad"]) == 3
-    assert all(0.0 < lag < 0.2 for lag in summary["following_error_min_rad"])
+    assert all(-1e-3 < lag < 0.2 for lag in summary["following_error_min_rad"])
     # Every waypoint is reached within the controller's 0.3 mm tolerance; the
     # paper's 1 mm tolerance gave it 0.453 +/- 0.242 mm.
     assert 0 < summary["waypoint_error_mm_mean"] < 0.3

@@ -77,17 +77,25 @@ AT_LIMIT = ("redistribute", "clip")
 """What a control step does with a motor whose goal would leave its limits."""
 
 REFINE_DEFAULTS: dict[str, dict[str, float]] = {
-    "rls": dict(forgetting=0.9, initial_covariance=10.0, max_covariance=100.0),
+    "rls": dict(forgetting=0.9, initial_covariance=1.0, max_covariance=10.0),
 }
 """Options of the refining estimator that ``refine_options`` are merged over.
 
 For ``"rls"`` (regressor: a motor move, at most ``max_step`` = 0.05 rad per
-motor): forgetting 0.9 remembers about ten steps; ``initial_covariance`` 10
-rad^-2 weighs the identified estimate like a few full steps; the bound of 100
-rad^-2 on ``P`` is five times the steady state of a direction the moves
-excite, ``(1 - 0.9) / 0.005``, and stops the windup of the others. Chosen on
-the writing experiment (README); ``"kalman"`` needs ``initial_std`` (m/rad).
+motor, ``|u|^2`` about 0.005 rad^2 for a typical step): ``initial_covariance``
+1 rad^-2 weighs the identified estimate like a couple of hundred steps at
+first, so the first steps barely move it; forgetting 0.9 then lets ``P``
+grow by 1/0.9 a step until, after about 20 steps, it meets the bound of 10
+rad^-2, which is below the steady state ``(1 - 0.9) / 0.005`` = 20 of a
+direction the moves excite. From there the update has a constant gain of
+about ``10 * 0.005`` = 5 % of a step's innovation (a memory of about 20
+steps) in every direction, with no windup. Chosen on the writing
+experiments (README): the faster ``initial_covariance`` 10 and bound 100
+(the default until 2026-12-16, a memory of about ten steps) followed the
+moves of a grasp pushed to its edge and lost the cuboid's square even from
+its true inverse Jacobian. ``"kalman"`` needs ``initial_std`` (m/rad).
 """
+
 
 
 def damped_inverse_jacobian(inverse_jacobian, damping: float) -> np.ndarray:

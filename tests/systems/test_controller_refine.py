@@ -70,7 +70,7 @@ def test_without_refinement_the_estimate_is_kept():
 
 
 @pytest.mark.parametrize("refine, options", [
-    ("rls", dict(forgetting=0.9, initial_covariance=10.0)),
+    ("rls", dict(forgetting=0.9, initial_covariance=10.0, max_covariance=100.0)),
     ("kalman", dict(initial_std=3e-3, process_noise=1e-4, measurement_noise=3e-5)),
 ])
 def test_refinement_corrects_a_wrong_estimate_and_writes_in_fewer_steps(refine, options):
@@ -83,6 +83,22 @@ def test_refinement_corrects_a_wrong_estimate_and_writes_in_fewer_steps(refine, 
     assert relative_error(np.linalg.inv(WRONG)) > 0.5
     assert relative_error(refined.inverse_jacobian) < 0.3
     assert len(refined.steps) < 0.8 * len(kept.steps)
+
+
+def test_the_default_refinement_moves_the_identified_estimate_slowly():
+    # REFINE_DEFAULTS weigh the identified estimate like a couple of hundred
+    # steps at first: it is still corrected on the way, and the path takes
+    # fewer steps than with the estimate kept, but less of the error goes
+    # than with the faster settings above.
+    kept = run("none")
+    default = run("rls")
+    fast = run("rls", dict(forgetting=0.9, initial_covariance=10.0, max_covariance=100.0))
+    assert default.phase == Phase.DONE and default.fault is None
+    assert len(default.waypoints) == len(PATH)
+    start = relative_error(np.linalg.inv(WRONG))
+    assert relative_error(fast.inverse_jacobian) < relative_error(default.inverse_jacobian)
+    assert relative_error(default.inverse_jacobian) < 0.7 * start
+    assert len(fast.steps) < len(default.steps) < len(kept.steps)
 
 
 def test_bad_refinement_settings_are_rejected_at_construction():
