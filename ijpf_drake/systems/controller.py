@@ -97,7 +97,6 @@ its true inverse Jacobian. ``"kalman"`` needs ``initial_std`` (m/rad).
 """
 
 
-
 def damped_inverse_jacobian(inverse_jacobian, damping: float) -> np.ndarray:
     """The damped least-squares (Levenberg-Marquardt) form of an inverse Jacobian.
 

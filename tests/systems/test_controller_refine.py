@@ -24,6 +24,8 @@ JACOBIAN = np.array([[8.0, -3.0, 1.0], [2.0, 10.0, -2.0], [1.0, 2.0, 6.0]]) * 1e
 WRONG = JACOBIAN @ np.diag([0.4, 1.6, 1.0])
 WRONG[0, 2] = 0.0
 PATH = make_path("square", size=0.002, spacing=0.0005)
+# The RLS settings that were the default until 2026-12-16: a faster refinement.
+FAST_RLS = dict(forgetting=0.9, initial_covariance=10.0, max_covariance=100.0)
 
 
 def _connect(builder, hand, pom, controller, *, estimate):
@@ -70,7 +72,7 @@ def test_without_refinement_the_estimate_is_kept():
 
 
 @pytest.mark.parametrize("refine, options", [
-    ("rls", dict(forgetting=0.9, initial_covariance=10.0, max_covariance=100.0)),
+    ("rls", FAST_RLS),
     ("kalman", dict(initial_std=3e-3, process_noise=1e-4, measurement_noise=3e-5)),
 ])
 def test_refinement_corrects_a_wrong_estimate_and_writes_in_fewer_steps(refine, options):
@@ -92,7 +94,7 @@ def test_the_default_refinement_moves_the_identified_estimate_slowly():
     # than with the faster settings above.
     kept = run("none")
     default = run("rls")
-    fast = run("rls", dict(forgetting=0.9, initial_covariance=10.0, max_covariance=100.0))
+    fast = run("rls", FAST_RLS)
     assert default.phase == Phase.DONE and default.fault is None
     assert len(default.waypoints) == len(PATH)
     start = relative_error(np.linalg.inv(WRONG))
