@@ -82,8 +82,9 @@ Model O simulator; every hand number is read from the plant by
   the default model; it is not done.)
 
 Sampling (:func:`sample_systems`): every joint angle uniform in its range
-(with probability ``stop_probability`` exactly on its lower stop, with a
-stop reaction uniform in ``[0, max_stop_torque]``), a contact point uniform
+(the joint limits, the paper's, or ``joint_ranges``; with probability
+``stop_probability`` exactly on its lower stop, with a stop reaction uniform
+in ``[0, max_stop_torque]``), a contact point uniform
 along each pad, then the tensions and internal forces that make this
 configuration an equilibrium are solved for (a 6 x 6 linear system), and the
 motor goals follow from the tendon law. A sample is kept when it is a
@@ -92,8 +93,12 @@ by the object (its contact force, at least ``min_contact_force``, inside the
 friction cone about the pad's normal), motor goals within the servo's limits, the fingertips in front of
 the camera and at least ``min_fingertip_distance`` apart. The POM is a point
 uniform within the palm camera's view (a pixel uniform over the image, the
-depth uniform in ``pom_depth_range``), rigidly attached to the contact
-triangle.
+depth uniform in ``pom_depth_range``; or uniform in ``pom_box``), rigidly
+attached to the contact triangle. The simulated hand holds its objects with
+nearly straight fingers, a corner of the joint limits: a prior for it comes
+from the ranges its grasps visit
+(:func:`ijpf_drake.prior_sampling.validation.calibrate_quasi_static`,
+``ijpf prior sample --calibration-grasps``; ``models/priors/README.md``).
 
 Derivatives of the POM pose with respect to the motor goals, as ``(n, 6, 3)``
 Jacobians whose rows are the position change (m/rad) and the rotation part of
@@ -183,6 +188,18 @@ class QuasiStaticConfig:
         passive_joints: ``"compliant"`` model only: also model each finger's
             passive swivel and lateral joints, with their springs (see the
             module doc); False (default) holds them at their nominal angle.
+        joint_ranges: ``(low, high)``, each ``(F, 2)`` nested tuples (rad):
+            each joint angle is drawn uniformly within its own range, which
+            must lie within the joint's limits; None (default, the paper's):
+            the whole range between the limits.
+        pom_box: ``(low, high)``, each ``(x, y, z)`` in the camera frame (m):
+            the POM uniform in that box; None (default, the paper's): a
+            pixel uniform over the image and a depth uniform in
+            ``pom_depth_range``.
+
+    :func:`ijpf_drake.prior_sampling.validation.calibrate_quasi_static` sets
+    ``joint_ranges``, ``pom_box`` and ``tension_range`` from grasps measured
+    in the contact simulation.
     """
 
     stop_probability: float = 0.0
@@ -200,6 +217,8 @@ class QuasiStaticConfig:
     contact_rotational_stiffness: float = 30.0
     closure_stiffness: float = math.inf
     passive_joints: bool = False
+    joint_ranges: tuple | None = None
+    pom_box: tuple | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.stop_probability < 1.0:
@@ -255,12 +274,52 @@ class QuasiStaticConfig:
             raise ValueError(
                 "passive_joints needs contact_model 'compliant', "
                 f"got contact_model {self.contact_model!r}")
+        if self.joint_ranges is not None:
+            low, high = _range_pair("joint_ranges", self.joint_ranges, (3, 2), "rad")
+            if not np.all(low < high):
+                raise ValueError(
+                    f"joint_ranges must have every low < high (rad), got {self.joint_ranges!r}")
+        if self.pom_box is not None:
+            low, high = _range_pair("pom_box", self.pom_box, (3,), "m")
+            if not (np.all(low < high) and low[2] > 0.0):
+                raise ValueError(
+                    "pom_box must have every low < high and the depth (z) > 0 (m), "
+                    f"got {self.pom_box!r}")
+
+    def joint_bounds(self, model: HandModel) -> tuple[np.ndarray, np.ndarray]:
+        """The ``(F, 2)`` lower and upper bounds the joint angles are drawn in (rad).
+
+        Raises:
+            ValueError: ``joint_ranges`` reach outside the model's joint limits.
+        """
+        if self.joint_ranges is None:
+            return model.lower, model.upper
+        low, high = (np.asarray(bound, dtype=float) for bound in self.joint_ranges)
+        if np.any(low < model.lower) or np.any(high > model.upper):
+            raise ValueError(
+                f"joint_ranges {self.joint_ranges!r} reach outside the joint limits "
+                f"{model.lower.tolist()!r} .. {model.upper.tolist()!r} (rad)")
+        return low, high
 
     def depth_range(self) -> tuple[float, float]:
         """The POM depth range in use (m)."""
         if self.pom_depth_range is not None:
             return tuple(self.pom_depth_range)
         return _default_depth_range()
+
+
+def _range_pair(name: str, value, shape: tuple, unit: str) -> tuple[np.ndarray, np.ndarray]:
+    """``value`` as two finite float arrays of ``shape``, or ValueError naming ``name``."""
+    try:
+        low, high = (np.asarray(bound, dtype=float) for bound in value)
+    except (TypeError, ValueError):
+        low = high = None
+    if low is None or low.shape != shape or high.shape != shape or not (
+            np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+        raise ValueError(
+            f"{name} must be (low, high), each of shape {shape!r} and finite ({unit}), "
+            f"got {value!r}")
+    return low, high
 
 
 @dataclasses.dataclass
@@ -406,22 +465,26 @@ def sample_systems(
 
 def _candidate_systems(model: HandModel, *, config: QuasiStaticConfig, n: int,
                        rng: np.random.Generator) -> HandObjectSystems:
-    lower, upper = model.lower, model.upper
+    lower, upper = config.joint_bounds(model)
     q = lower + (upper - lower) * rng.random((n, 3, 2))
     locked = rng.random((n, 3, 2)) < config.stop_probability
-    q = np.where(locked, lower, q)
+    q = np.where(locked, model.lower, q)
     stop_torque = np.where(locked, config.max_stop_torque * rng.random((n, 3, 2)), 0.0)
     low, high = config.pad_coordinate_range
     points = pad_points(model, low + (high - low) * rng.random((n, 3)))
-    # The POM: a pixel uniform over the image, a depth uniform in the range.
-    from ijpf_drake.sim.model_o_parameters import MODEL_O
+    if config.pom_box is not None:
+        box_low, box_high = (np.asarray(bound, dtype=float) for bound in config.pom_box)
+        pom = box_low + (box_high - box_low) * rng.random((n, 3))
+    else:
+        # The POM: a pixel uniform over the image, a depth uniform in the range.
+        from ijpf_drake.sim.model_o_parameters import MODEL_O
 
-    camera = MODEL_O.camera
-    pixel = rng.random((n, 2)) * np.array([camera.width, camera.height])
-    depth_low, depth_high = config.depth_range()
-    depth = depth_low + (depth_high - depth_low) * rng.random(n)
-    pom = np.stack([(pixel[:, 0] - camera.cx) / camera.fx * depth,
-                    (pixel[:, 1] - camera.cy) / camera.fy * depth, depth], axis=1)
+        camera = MODEL_O.camera
+        pixel = rng.random((n, 2)) * np.array([camera.width, camera.height])
+        depth_low, depth_high = config.depth_range()
+        depth = depth_low + (depth_high - depth_low) * rng.random(n)
+        pom = np.stack([(pixel[:, 0] - camera.cx) / camera.fx * depth,
+                        (pixel[:, 1] - camera.cy) / camera.fy * depth, depth], axis=1)
 
     balance = _balance(model, config, q, stop_torque, points)
     keep = balance.keep

@@ -7,6 +7,7 @@ Usage::
                       [--samples N] [--seed S] [--out FILE] [--workdir DIR] [--workers K]
                       [--derivative finite_difference|implicit] [--chunk-size C]
                       [--statistic central90|robust|moments] [--passive-joints off|on]
+                      [--calibration-grasps G]
 
 Writes the :class:`ijpf_drake.core.prior.InverseJacobianPrior` ``.npz``
 (default ``models/priors/model_o_<task space>.npz``) from one of two sources:
@@ -26,7 +27,12 @@ Writes the :class:`ijpf_drake.core.prior.InverseJacobianPrior` ``.npz``
     :mod:`ijpf_drake.prior_sampling.quasi_static` (the paper's 500,000
     samples by default); ``--passive-joints on`` also models the fingers'
     passive swivel and lateral joints (``QuasiStaticConfig.passive_joints``,
-    the compliant contact model only). The chunks go to
+    the compliant contact model only); ``--calibration-grasps G`` draws the
+    joint angles, tensions and POM within the ranges of ``G`` grasps of
+    the contact simulation (seed ``--grasp-seed``, kept in
+    ``--measurements`` like the other source's;
+    :func:`ijpf_drake.prior_sampling.validation.calibrate_quasi_static`)
+    instead of the paper's whole ranges. The chunks go to
 ``--workdir`` (default ``<tmp>/ijpf_prior_chunks/<hash of the settings>``): a
 rerun with the same settings resumes an interrupted run, and the two task
 spaces share one set of chunks (the second command only takes the
@@ -112,12 +118,15 @@ def config_from_args(args: argparse.Namespace) -> PriorSamplingConfig:
 
 def canonical_command(args: argparse.Namespace, task_space: str) -> str:
     """The command line that reproduces the prior (paths and workers left out)."""
-    passive = " --passive-joints on" if args.passive_joints == "on" else ""
+    options = " --passive-joints on" if args.passive_joints == "on" else ""
+    if args.calibration_grasps:
+        options += (f" --calibration-grasps {args.calibration_grasps} "
+                    f"--grasp-seed {args.grasp_seed}")
     return (f"ijpf prior sample --task-space {task_space} --samples {args.samples} "
             f"--seed {args.seed} --perturbation {args.perturbation!r} "
             f"--derivative {args.derivative} --contact-model {args.contact_model} "
             f"--contact-stiffness {args.contact_stiffness!r} "
-            f"--contact-rotational-stiffness {args.contact_rotational_stiffness!r}{passive} "
+            f"--contact-rotational-stiffness {args.contact_rotational_stiffness!r}{options} "
             f"--chunk-size {args.chunk_size} --statistic {args.statistic} "
             "--source quasi_static")
 
@@ -140,8 +149,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--grasp-seed", type=int, default=1000,
                         help="contact_simulation: seed of the grasp variety (default 1000)")
     parser.add_argument("--measurements", type=pathlib.Path, default=None,
-                        help="contact_simulation: load the measurements from this .npz if it "
-                             "exists, else measure and write them there")
+                        help="contact_simulation (and quasi_static's calibration): load the "
+                             "measurements from this .npz if it exists, else measure and "
+                             "write them there")
+    parser.add_argument("--calibration-grasps", type=int, default=0,
+                        help="quasi_static: draw the joint angles, tensions and POM within "
+                             "the ranges of this many contact-simulation grasps (seed "
+                             "--grasp-seed; 0, the default, samples the paper's whole "
+                             "ranges)")
     parser.add_argument("--statistic", choices=PRIOR_STATISTICS, default="central90",
                         help="per-entry centre and spread of the samples: median and the "
                              "central 90%% interval's half-width / 1.645 (central90, "
@@ -156,10 +171,11 @@ SOURCES = ("contact_simulation", "quasi_static")
 """Where ``ijpf prior sample`` gets its Jacobians (see the module doc)."""
 
 
-def default_measurements(args: argparse.Namespace) -> pathlib.Path:
-    """``<tmp>/ijpf_prior_chunks/contact_simulation_<grasps>_<seed>_<hash>.npz``; the
-    hash covers every hand, object and grasp parameter (and so the model files,
-    which are generated from them), so that a changed hand is measured afresh."""
+def default_measurements(args: argparse.Namespace, grasps: int | None = None) -> pathlib.Path:
+    """``<tmp>/ijpf_prior_chunks/contact_simulation_<grasps>_<seed>_<hash>.npz``
+    (``grasps`` defaults to ``args.grasps``); the hash covers every hand, object
+    and grasp parameter (and so the model files, which are generated from
+    them), so that a changed hand is measured afresh."""
     import hashlib
     import tempfile
 
@@ -168,37 +184,47 @@ def default_measurements(args: argparse.Namespace) -> pathlib.Path:
 
     text = repr((MODEL_O, OBJECTS, HandSimulationConfig(), DynamicSamplerConfig()))
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
-    name = f"contact_simulation_{args.grasps}_{args.grasp_seed}_{digest}.npz"
+    grasps = args.grasps if grasps is None else grasps
+    name = f"contact_simulation_{grasps}_{args.grasp_seed}_{digest}.npz"
     return pathlib.Path(tempfile.gettempdir()) / "ijpf_prior_chunks" / name
 
 
-def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path) -> int:
+def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str):
+    """``grasps`` contact-simulation measurements of ``random_grasps(grasps,
+    seed=--grasp-seed)``: loaded from ``--measurements`` (or the default file
+    of :func:`default_measurements`) if it exists, else measured and written
+    there. Returns ``(measurements, path, how)``."""
     from ijpf_drake.prior_sampling.dynamic import random_grasps
     from ijpf_drake.prior_sampling.validation import (
         load_measurements,
         measure_grasps,
-        prior_from_measurements,
         save_measurements,
     )
 
-    if isinstance(args.grasps, bool) or args.grasps < 2:
-        raise ValueError(f"--grasps must be an integer >= 2, got {args.grasps!r}")
-    path = args.measurements if args.measurements is not None else default_measurements(args)
-    config = DynamicSamplerConfig()
-    start = time.perf_counter()
+    path = (args.measurements if args.measurements is not None
+            else default_measurements(args, grasps))
     if path.exists():
         measurements = load_measurements(path)
-        if len(measurements) != args.grasps:
+        if len(measurements) != grasps:
             raise ValueError(f"{path} holds {len(measurements)!r} measurements, not the "
-                             f"{args.grasps!r} of --grasps; remove it or pass --measurements")
-        how = f"loaded {path}"
-    else:
-        measurements = measure_grasps(random_grasps(args.grasps, seed=args.grasp_seed),
-                                      config=config, workers=args.workers,
-                                      progress=not args.no_progress)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        save_measurements(path, measurements)
-        how = f"measured into {path}"
+                             f"{grasps!r} of {option}; remove it or pass --measurements")
+        return measurements, path, f"loaded {path}"
+    measurements = measure_grasps(random_grasps(grasps, seed=args.grasp_seed),
+                                  config=DynamicSamplerConfig(), workers=args.workers,
+                                  progress=not args.no_progress)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_measurements(path, measurements)
+    return measurements, path, f"measured into {path}"
+
+
+def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path) -> int:
+    from ijpf_drake.prior_sampling.validation import prior_from_measurements
+
+    if isinstance(args.grasps, bool) or args.grasps < 2:
+        raise ValueError(f"--grasps must be an integer >= 2, got {args.grasps!r}")
+    config = DynamicSamplerConfig()
+    start = time.perf_counter()
+    measurements, path, how = _grasp_measurements(args, args.grasps, "--grasps")
     seconds = time.perf_counter() - start
     command = (f"ijpf prior sample --task-space {args.task_space} --source contact_simulation "
                f"--grasps {args.grasps} --grasp-seed {args.grasp_seed} "
@@ -220,14 +246,47 @@ def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path) -> int:
     return 0
 
 
+def _calibrated(args: argparse.Namespace, config: PriorSamplingConfig):
+    """``config`` with its quasi-static sampling ranges calibrated on
+    ``--calibration-grasps`` contact-simulation grasps (seed ``--grasp-seed``),
+    and the metadata that records it."""
+    import dataclasses
+
+    from ijpf_drake.prior_sampling.hand_model import LoadModelOHandModel
+    from ijpf_drake.prior_sampling.validation import (
+        calibrate_quasi_static,
+        usable_measurements,
+    )
+
+    grasps = args.calibration_grasps
+    if isinstance(grasps, bool) or grasps < 2:
+        raise ValueError(
+            f"--calibration-grasps must be 0 (no calibration) or an integer >= 2, got {grasps!r}")
+    measurements, path, how = _grasp_measurements(args, grasps, "--calibration-grasps")
+    if not args.no_progress:
+        print(f"calibration: {how}")
+    calibrated = calibrate_quasi_static(measurements, model=LoadModelOHandModel(),
+                                        base=config.quasi_static)
+    extra = {"calibration": {"grasps_measured": grasps, "grasp_seed": args.grasp_seed,
+                             "grasps_used": len(usable_measurements(measurements)),
+                             "measurements": str(path)}}
+    return dataclasses.replace(config, quasi_static=calibrated), extra
+
+
 def run_cli(args: argparse.Namespace) -> int:
     """Samples (or resumes) and writes the prior."""
     out = args.out if args.out is not None else default_output(args.task_space)
     if args.source == "contact_simulation":
+        if args.calibration_grasps:
+            raise ValueError("--calibration-grasps calibrates --source quasi_static; "
+                             "the contact_simulation source measures --grasps itself")
         return _run_contact_simulation(args, out)
     config = config_from_args(args)
-    workdir = args.workdir if args.workdir is not None else default_workdir(config)
     start = time.perf_counter()
+    calibration = {}
+    if args.calibration_grasps:
+        config, calibration = _calibrated(args, config)
+    workdir = args.workdir if args.workdir is not None else default_workdir(config)
     jacobians = sample_jacobians(config, workdir=workdir, workers=args.workers,
                                  progress=not args.no_progress)
     seconds = time.perf_counter() - start
@@ -236,7 +295,8 @@ def run_cli(args: argparse.Namespace) -> int:
                         command=canonical_command(args, args.task_space),
                         statistic=args.statistic,
                         extra={"candidates": counts["candidates"],
-                               "rejected_derivative": counts["rejected_derivative"]})
+                               "rejected_derivative": counts["rejected_derivative"],
+                               **calibration})
     out.parent.mkdir(parents=True, exist_ok=True)
     prior.save(out)
     summary = {"out": str(out), "workdir": str(workdir), "task_space": args.task_space,

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import dataclasses
 import os
 
 import numpy as np
@@ -38,6 +39,8 @@ from ijpf_drake.prior_sampling.dynamic import (
     DynamicSamplerConfig,
     measure_dynamic_jacobian,
 )
+from ijpf_drake.prior_sampling.hand_model import HandModel
+from ijpf_drake.prior_sampling.quasi_static import QuasiStaticConfig
 
 
 def measure_grasps(grasps: list[DynamicGrasp], *, config: DynamicSamplerConfig,
@@ -156,6 +159,59 @@ def prior_from_measurements(measurements: list[DynamicMeasurement], *, task_spac
                            "exploration_settle_time": config.exploration_settle_time},
                **(extra or {})})
     return InverseJacobianPrior.from_samples(samples, metadata=metadata, statistic=statistic)
+
+
+CALIBRATION_JOINT_MARGIN = 0.05
+"""How far (rad) :func:`calibrate_quasi_static` widens the measured joint
+angles' range on either side (within the joint limits): other grasps than
+the calibration's reach a little further."""
+
+
+def calibrate_quasi_static(measurements: list[DynamicMeasurement], *, model: HandModel,
+                           base: QuasiStaticConfig | None = None,
+                           joint_margin: float = CALIBRATION_JOINT_MARGIN) -> QuasiStaticConfig:
+    """The quasi-static sampling ranges of the grasps the contact simulation makes.
+
+    The paper samples every joint angle over its whole range and the POM
+    anywhere in the camera's view; the simulated hand grasps the eight
+    objects with nearly straight fingers (0-0.46 rad of 1.75), 49-199 N of
+    tendon tension and the POM on the tag 42-82 mm in front of the camera
+    (seed 1000's 300 grasps), and over the whole ranges the model's inverse
+    Jacobians have another shape (``models/priors/README.md``). This
+    returns ``base`` with
+
+    * ``joint_ranges``: each finger joint's measured range, widened by
+      ``joint_margin`` on either side and kept within the joint limits;
+    * ``tension_range``: the measured tensions' range (N);
+    * ``pom_box``: the box of the measured POM positions (camera frame, m),
+
+    over the :func:`usable_measurements`.
+
+    Raises:
+        ValueError: fewer than two usable measurements, or a negative margin.
+    """
+    usable = usable_measurements(measurements)
+    if len(usable) < 2:
+        raise ValueError(
+            f"calibration needs at least 2 grasps that closed and held their object; "
+            f"{len(usable)!r} of the {len(measurements)!r} measured did")
+    if not joint_margin >= 0.0:
+        raise ValueError(f"joint_margin must be >= 0 (rad), got {joint_margin!r}")
+    base = QuasiStaticConfig() if base is None else base
+    angles = np.stack([m.joint_angles for m in usable])
+    low = np.maximum(model.lower, angles.min(axis=0) - joint_margin)
+    high = np.minimum(model.upper, angles.max(axis=0) + joint_margin)
+    tensions = np.stack([m.tendon_tensions for m in usable])
+    positions = np.stack([m.pom_pose[:3] for m in usable])
+
+    def nested(array: np.ndarray) -> tuple:
+        return tuple(nested(row) for row in array) if array.ndim > 1 else tuple(
+            float(value) for value in array)
+
+    return dataclasses.replace(
+        base, joint_ranges=(nested(low), nested(high)),
+        tension_range=(float(tensions.min()), float(tensions.max())),
+        pom_box=(nested(positions.min(axis=0)), nested(positions.max(axis=0))))
 
 
 def save_measurements(path, measurements: list[DynamicMeasurement]) -> None:

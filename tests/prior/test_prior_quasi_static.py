@@ -137,6 +137,66 @@ def test_motor_moves_close_the_finger(model):
     assert np.all(excursion < model.tendon_motor_radius[0] * 0.01 + 1e-12)
 
 
+# Ranges like those of the simulated grasps (calibrate_quasi_static).
+GRASP_JOINT_RANGES = (((0.0, 0.04), (0.0, 0.04), (0.0, 0.08)),
+                      ((0.3, 0.26), (0.25, 0.27), (0.18, 0.44)))
+GRASP_POM_BOX = ((-0.003, -0.001, 0.041), (0.032, 0.012, 0.082))
+
+
+def test_sampling_stays_within_the_given_joint_ranges_and_pom_box(model):
+    config = QuasiStaticConfig(joint_ranges=GRASP_JOINT_RANGES, pom_box=GRASP_POM_BOX,
+                               passive_joints=True, contact_rotational_stiffness=3.0)
+    systems, _ = sample_systems(model, config=config, n=300, rng=np.random.default_rng(12))
+    low, high = (np.array(bound) for bound in GRASP_JOINT_RANGES)
+    assert np.all((systems.joint_angles >= low) & (systems.joint_angles <= high))
+    # The whole range is used, not a corner of it.
+    assert np.all(systems.joint_angles.max(axis=0) - systems.joint_angles.min(axis=0)
+                  > 0.5 * (high - low))
+    box_low, box_high = (np.array(bound) for bound in GRASP_POM_BOX)
+    assert np.all((systems.pom_position >= box_low) & (systems.pom_position <= box_high))
+    # Still equilibria, and the derivatives still agree.
+    _, _, _, residual = solve_compliant_equilibrium(model, systems, systems.motor_goals,
+                                                    config=config)
+    assert residual.max() < 1e-9
+    implicit = implicit_jacobians(model, systems, config=config)
+    differences, converged = finite_difference_jacobians(model, systems, config=config,
+                                                         perturbation=0.00025)
+    error = (np.abs(differences - implicit).max(axis=(1, 2))
+             / np.abs(implicit).max(axis=(1, 2)))
+    assert converged.mean() > 0.97 and np.median(error[converged]) < 1e-7
+
+
+def test_the_default_ranges_are_the_joint_limits_and_the_camera_view(model):
+    config = QuasiStaticConfig()
+    low, high = config.joint_bounds(model)
+    np.testing.assert_array_equal(low, model.lower)
+    np.testing.assert_array_equal(high, model.upper)
+    systems, _ = sample_systems(model, config=config, n=200, rng=np.random.default_rng(13))
+    # Nearly straight fingers are a small corner of the paper's sampling.
+    assert np.mean(np.all(systems.joint_angles < 0.45, axis=(1, 2))) < 0.05
+
+
+def test_joint_ranges_outside_the_joint_limits_are_refused(model):
+    beyond = (GRASP_JOINT_RANGES[0], ((0.3, 0.26), (0.25, 0.27), (0.18, 9.0)))
+    config = QuasiStaticConfig(joint_ranges=beyond)
+    with pytest.raises(ValueError, match="joint_ranges .* reach outside the joint limits"):
+        sample_systems(model, config=config, n=10, rng=np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("field, value", [
+    ("joint_ranges", ((0.0, 0.1), (0.2, 0.3))),
+    ("joint_ranges", (GRASP_JOINT_RANGES[1], GRASP_JOINT_RANGES[0])),
+    ("joint_ranges", "straight"),
+    ("pom_box", ((0.0, 0.0, 0.05), (0.01, 0.01, 0.04))),
+    ("pom_box", ((0.0, 0.0, -0.05), (0.01, 0.01, 0.04))),
+    ("pom_box", ((0.0, 0.0), (0.01, 0.01))),
+    ("pom_box", ((0.0, 0.0, 0.04), (0.01, math.nan, 0.05))),
+])
+def test_bad_sampling_ranges_are_rejected(field, value):
+    with pytest.raises(ValueError, match=field):
+        QuasiStaticConfig(**{field: value})
+
+
 @pytest.mark.parametrize("field, value", [
     ("stop_probability", 1.0),
     ("tension_range", (5.0, 1.0)),
