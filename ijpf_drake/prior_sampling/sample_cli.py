@@ -246,13 +246,12 @@ def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path) -> int:
     return 0
 
 
-def _calibrated(args: argparse.Namespace, config: PriorSamplingConfig):
+def _calibrated(args: argparse.Namespace, config: PriorSamplingConfig, model):
     """``config`` with its quasi-static sampling ranges calibrated on
-    ``--calibration-grasps`` contact-simulation grasps (seed ``--grasp-seed``),
-    and the metadata that records it."""
+    ``--calibration-grasps`` contact-simulation grasps (seed ``--grasp-seed``)
+    for the hand ``model``, and the metadata that records it."""
     import dataclasses
 
-    from ijpf_drake.prior_sampling.hand_model import LoadModelOHandModel
     from ijpf_drake.prior_sampling.validation import (
         calibrate_quasi_static,
         usable_measurements,
@@ -265,8 +264,7 @@ def _calibrated(args: argparse.Namespace, config: PriorSamplingConfig):
     measurements, path, how = _grasp_measurements(args, grasps, "--calibration-grasps")
     if not args.no_progress:
         print(f"calibration: {how}")
-    calibrated = calibrate_quasi_static(measurements, model=LoadModelOHandModel(),
-                                        base=config.quasi_static)
+    calibrated = calibrate_quasi_static(measurements, model=model, base=config.quasi_static)
     extra = {"calibration": {"grasps_measured": grasps, "grasp_seed": args.grasp_seed,
                              "grasps_used": len(usable_measurements(measurements)),
                              "measurements": str(path)}}
@@ -284,11 +282,15 @@ def run_cli(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     start = time.perf_counter()
     calibration = {}
+    model = None  # sample_jacobians reads the hand from the plant itself
     if args.calibration_grasps:
-        config, calibration = _calibrated(args, config)
+        from ijpf_drake.prior_sampling.hand_model import LoadModelOHandModel
+
+        model = LoadModelOHandModel()
+        config, calibration = _calibrated(args, config, model)
     workdir = args.workdir if args.workdir is not None else default_workdir(config)
     jacobians = sample_jacobians(config, workdir=workdir, workers=args.workers,
-                                 progress=not args.no_progress)
+                                 progress=not args.no_progress, model=model)
     seconds = time.perf_counter() - start
     counts = acceptance_counts(config, workdir=workdir)
     prior = build_prior(jacobians, config=config, task_space=args.task_space,
