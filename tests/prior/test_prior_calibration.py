@@ -11,18 +11,12 @@ import pytest
 from ijpf_drake.cli import main
 from ijpf_drake.core.prior import InverseJacobianPrior
 from ijpf_drake.prior_sampling.dynamic import DynamicGrasp, DynamicMeasurement
-from ijpf_drake.prior_sampling.hand_model import LoadModelOHandModel
 from ijpf_drake.prior_sampling.quasi_static import QuasiStaticConfig
 from ijpf_drake.prior_sampling.validation import (
     CALIBRATION_JOINT_MARGIN,
     calibrate_quasi_static,
     save_measurements,
 )
-
-
-@pytest.fixture(scope="module")
-def model():
-    return LoadModelOHandModel()
 
 
 def _measurement(joint_angles, tensions, pom, *, held=True) -> DynamicMeasurement:

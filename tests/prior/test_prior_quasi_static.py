@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-from ijpf_drake.prior_sampling.hand_model import LoadModelOHandModel
 from ijpf_drake.prior_sampling.quasi_static import (
     QuasiStaticConfig,
     finite_difference_jacobians,
@@ -17,11 +16,6 @@ from ijpf_drake.prior_sampling.quasi_static import (
     solve_compliant_equilibrium,
     solve_equilibrium,
 )
-
-
-@pytest.fixture(scope="module")
-def model():
-    return LoadModelOHandModel()
 
 
 @pytest.mark.parametrize("config", [

@@ -11,7 +11,6 @@ import pytest
 
 from ijpf_drake.cli import main
 from ijpf_drake.core.prior import InverseJacobianPrior
-from ijpf_drake.prior_sampling.hand_model import LoadModelOHandModel
 from ijpf_drake.prior_sampling.runner import (
     PriorSamplingConfig,
     build_prior,
@@ -21,11 +20,6 @@ from ijpf_drake.prior_sampling.runner import (
 )
 
 SMALL = PriorSamplingConfig(n_samples=300, seed=11, chunk_size=100)
-
-
-@pytest.fixture(scope="module")
-def model():
-    return LoadModelOHandModel()
 
 
 @pytest.fixture(scope="module")
