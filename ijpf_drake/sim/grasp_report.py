@@ -13,10 +13,11 @@ For one object (or ``--object all``) this builds the scene, acquires the grasp
   tendon still taut); ``realtime_rate``: simulated over wall-clock time of
   that hold (camera not rendered), a benchmark;
 - the Jacobian: for each motor a goal step of ``+step`` and ``-step`` (rad)
-  from the settled goals, each held ``step_time`` and then returned to the
-  settled goals; column ``i`` of ``jacobian_mm_per_rad`` is the central
-  difference ``(p(+) - p(-)) / (2 step)`` of the POM position (camera frame,
-  mm); ``condition_number`` its 2-norm condition number;
+  from the settled goals, each held ``step_time`` (0.4 s, ``--step_time``)
+  and then returned to the settled goals; column ``i`` of
+  ``jacobian_mm_per_rad`` is the central difference
+  ``(p(+) - p(-)) / (2 step)`` of the POM position (camera frame, mm);
+  ``condition_number`` its 2-norm condition number;
   ``step_response_mm`` the POM displacement of each ``+step``;
   ``settling_time_s`` the longest time, over the six steps, after which the
   POM stays within 5 % of that step's displacement (at least 1 um) of its
@@ -102,10 +103,22 @@ def _rise_time(times: np.ndarray, positions: np.ndarray) -> float:
     return float(times[reached[0]])
 
 
+def CheckMeasurementTimes(*, hold_time: float, step: float, step_time: float) -> None:
+    """Raises ValueError naming the first of ``hold_time`` (more than one 4 ms
+    POM sample), ``step`` (positive) or ``step_time`` (more than two samples)
+    that is too small or NaN."""
+    for name, value, least in (("hold_time", hold_time, _SAMPLE_PERIOD),
+                               ("step", step, 0.0),
+                               ("step_time", step_time, 2 * _SAMPLE_PERIOD)):
+        if not value > least:
+            raise ValueError(f"{name} must be greater than {least:g}, got {value!r}")
+
+
 def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None = None,
                         hold_time: float = 10.0, step: float = 0.02, step_time: float = 0.4,
                         hold_tolerance_mm: float = 5.0) -> GraspQuality:
     """Builds, grasps and measures ``object_name`` (see the module docstring)."""
+    CheckMeasurementTimes(hold_time=hold_time, step=step, step_time=step_time)
     if config is None:
         config = HandSimulationConfig()
     config = dataclasses.replace(config, object_name=object_name, camera_enabled=True)
@@ -210,6 +223,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds at constant goals for drift and holding (default 10)")
     parser.add_argument("--step", type=float, default=0.02,
                         help="motor step for the Jacobian (rad, default 0.02)")
+    parser.add_argument("--step_time", type=float, default=0.4,
+                        help="seconds each step and each return is held (default 0.4); "
+                             "settling time and return error are measured within it")
     defaults = HandSimulationConfig()
     parser.add_argument("--time_step", type=float, default=defaults.time_step,
                         help=f"plant time step (s, default {defaults.time_step})")
@@ -227,7 +243,13 @@ def run_cli(args: argparse.Namespace) -> int:
         raise SystemExit(f"unknown object {args.object!r}; expected one of "
                          f"{list(OBJECT_NAMES) + ['all']}")
     config = HandSimulationConfig(time_step=args.time_step, contact_model=args.contact_model)
-    results = [MeasureGraspQuality(name, config=config, hold_time=args.hold_time, step=args.step)
+    try:
+        CheckMeasurementTimes(hold_time=args.hold_time, step=args.step,
+                              step_time=args.step_time)
+    except ValueError as error:
+        raise SystemExit(f"ijpf sim grasp: {error}") from None
+    results = [MeasureGraspQuality(name, config=config, hold_time=args.hold_time,
+                                   step=args.step, step_time=args.step_time)
                for name in names]
     if args.json:
         payload = [dataclasses.asdict(r) for r in results]

@@ -74,11 +74,19 @@ def _material(rgba) -> str:
     return f"<material><diffuse>{_vec(rgba)}</diffuse></material>"
 
 
+def _dissipation() -> str:
+    """SAP's contact dissipation (:attr:`ContactParameters.relaxation_time`),
+    written on every contact geometry of the hand and the objects."""
+    return (f"<drake:relaxation_time>{_f(MODEL_O.contact.relaxation_time)}"
+            "</drake:relaxation_time>")
+
+
 def _point_contact(mu: float) -> str:
     return (
         "<drake:proximity_properties>"
         f"<drake:mu_dynamic>{_f(mu)}</drake:mu_dynamic>"
         f"<drake:mu_static>{_f(mu)}</drake:mu_static>"
+        f"{_dissipation()}"
         "</drake:proximity_properties>"
     )
 
@@ -90,6 +98,7 @@ def _rigid_hydroelastic(mu: float) -> str:
         "</drake:mesh_resolution_hint>"
         f"<drake:mu_dynamic>{_f(mu)}</drake:mu_dynamic>"
         f"<drake:mu_static>{_f(mu)}</drake:mu_static>"
+        f"{_dissipation()}"
         "</drake:proximity_properties>"
     )
 
@@ -106,6 +115,7 @@ def _compliant_pad(hand: HandParameters) -> str:
         "</drake:mesh_resolution_hint>"
         f"<drake:mu_dynamic>{_f(contact.pad_friction)}</drake:mu_dynamic>"
         f"<drake:mu_static>{_f(contact.pad_friction)}</drake:mu_static>"
+        f"{_dissipation()}"
         "</drake:proximity_properties>"
     )
 

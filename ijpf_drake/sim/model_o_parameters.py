@@ -156,16 +156,23 @@ class MotorParameters:
 
 @dataclasses.dataclass(frozen=True)
 class ContactParameters:
-    """Contact properties of the hand.
+    """Contact properties of the hand (and the dissipation of the objects).
 
     Args:
         pad_hydroelastic_modulus: soft fingertip (assumed: 1 MPa, a durometer
             30 Shore A elastomer is 1 to 2 MPa).
         pad_hunt_crossley_dissipation: (assumed: 5 s/m, a lossy elastomer).
+            Used only by the "similar" and "lagged" contact approximations
+            (``HandSimulationConfig.discrete_contact_approximation``); SAP,
+            the default, ignores it and uses ``relaxation_time``.
+        relaxation_time: SAP's linear Kelvin-Voigt dissipation, the ratio of
+            contact damping to stiffness, on every contact geometry of the
+            hand and the objects (s; Drake's default 0.1, which the model
+            always ran with before it was written out; with 0.01 or 0.002 the
+            yellow cylinder's 0.4 s step responses grow by at most 15 % and
+            settle no faster, so it is kept).
         pad_mesh_resolution: hydroelastic mesh resolution hint of the pads
-            (assumed: 1.5 mm; a fine pad mesh spreads a contact over many
-            quadrature points, which is what keeps SAP's regularised friction
-            from creeping).
+            (assumed: 8 mm, about the pad's width; a coarse pad mesh).
         object_mesh_resolution: rigid-hydroelastic mesh resolution hint of
             the curved objects (cylinder, pear spheres) (assumed: 3 mm).
         pad_friction: (assumed: 1.0, rubber on printed plastic).
@@ -174,6 +181,7 @@ class ContactParameters:
 
     pad_hydroelastic_modulus: float = 1.0e6
     pad_hunt_crossley_dissipation: float = 5.0
+    relaxation_time: float = 0.1
     pad_mesh_resolution: float = 0.008
     object_mesh_resolution: float = 0.003
     pad_friction: float = 1.0

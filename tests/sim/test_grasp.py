@@ -96,6 +96,13 @@ def test_cli_rejects_an_unknown_object():
         cli.main(["sim", "grasp", "--object", "teapot"])
 
 
+@pytest.mark.parametrize("option, value", [("--step_time", "0"), ("--step_time", "nan"),
+                                           ("--hold_time", "-1"), ("--step", "0")])
+def test_cli_rejects_a_measurement_time_or_step_that_is_not_positive(option, value):
+    with pytest.raises(SystemExit, match=option.lstrip("-") + " must be greater than"):
+        cli.main(["sim", "grasp", "--object", "green_cube", option, value])
+
+
 @pytest.mark.slow
 def test_cli_full_report_of_all_objects(capsys):
     assert cli.main(["sim", "grasp", "--object", "all", "--json"]) == 0

@@ -6,8 +6,10 @@ import math
 
 import numpy as np
 import pytest
+from pydrake.geometry import Role
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.systems.framework import DiagramBuilder
 
 from ijpf_drake.sim import OBJECT_NAMES, ConfigureParser, get_object
 from ijpf_drake.sim.model_files import GenerateModelFiles
@@ -90,3 +92,23 @@ def test_finger_geometry_matches_the_public_facts():
     ratio = MODEL_O.tendon.proximal_pulley_radius / MODEL_O.tendon.distal_pulley_radius
     assert ratio == pytest.approx(2.0)
     assert MODEL_O.joints.distal_stiffness / MODEL_O.joints.proximal_stiffness == pytest.approx(1.6)
+
+
+def test_every_contact_geometry_states_the_dissipation_sap_uses():
+    # SAP ignores hunt_crossley_dissipation; a geometry without a
+    # relaxation_time would silently run on SceneGraph's default instead.
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.002)
+    parser = Parser(plant)
+    ConfigureParser(parser)
+    parser.AddModels(url="package://ijpf_drake/model_o/model_o.sdf")
+    for name in OBJECT_NAMES:
+        parser.AddModels(url=get_object(name).sdf_url)
+    inspector = scene_graph.model_inspector()
+    collisions = inspector.GetAllGeometryIds(Role.kProximity)
+    assert len(collisions) >= 10 + len(OBJECT_NAMES)
+    for geometry in collisions:
+        properties = inspector.GetProximityProperties(geometry)
+        assert properties.HasProperty("material", "relaxation_time"), inspector.GetName(geometry)
+        assert properties.GetProperty("material", "relaxation_time") == \
+            MODEL_O.contact.relaxation_time, inspector.GetName(geometry)
