@@ -436,7 +436,10 @@ def sample_systems(
 
     Returns:
         ``(systems, n_candidates)``: the kept systems and how many candidates
-        were drawn to find them.
+        it took to find them: every candidate of the earlier batches and those
+        of the last one up to the ``n``-th kept system, so that
+        ``n / n_candidates`` is the acceptance rate (the rest of the last
+        batch is drawn but not counted).
 
     Raises:
         ValueError: ``n < 1``, or fewer than ``n`` plausible systems in
@@ -450,12 +453,13 @@ def sample_systems(
     # A first guess of 1 % acceptance; later batches use the measured rate.
     batch = int(min(max(4096, 150 * n), 200_000))
     for _ in range(max_rounds):
-        systems = _candidate_systems(model, config=config, n=batch, rng=rng)
-        candidates += batch
+        systems, drawn_index = _candidate_systems(model, config=config, n=batch, rng=rng)
         kept.append(systems)
-        count += len(systems)
-        if count >= n:
+        if count + len(systems) >= n:
+            candidates += int(drawn_index[n - count - 1]) + 1
             return HandObjectSystems.concatenate(kept).select(slice(0, n)), candidates
+        candidates += batch
+        count += len(systems)
         rate = max(count / candidates, 1e-4)
         batch = int(min(max(4096, 1.2 * (n - count) / rate), 200_000))
     raise ValueError(
@@ -464,7 +468,9 @@ def sample_systems(
 
 
 def _candidate_systems(model: HandModel, *, config: QuasiStaticConfig, n: int,
-                       rng: np.random.Generator) -> HandObjectSystems:
+                       rng: np.random.Generator) -> tuple[HandObjectSystems, np.ndarray]:
+    """Draws ``n`` candidates; returns the plausible ones, in draw order, and
+    their indices among the ``n``."""
     lower, upper = config.joint_bounds(model)
     q = lower + (upper - lower) * rng.random((n, 3, 2))
     locked = rng.random((n, 3, 2)) < config.stop_probability
@@ -507,7 +513,8 @@ def _candidate_systems(model: HandModel, *, config: QuasiStaticConfig, n: int,
         passive_held=passive_held[keep], passive_reference=passive_reference[keep])
     _, matrix, _, _ = _kkt(model, systems, systems.joint_angles, systems.internal_forces,
                            systems.motor_goals, config.closure_stiffness)
-    return systems.select(np.linalg.cond(matrix) < config.max_kkt_condition)
+    conditioned = np.linalg.cond(matrix) < config.max_kkt_condition
+    return systems.select(conditioned), np.flatnonzero(keep)[conditioned]
 
 
 @dataclasses.dataclass

@@ -10,7 +10,9 @@ Usage::
                       [--calibration-grasps G]
 
 Writes the :class:`ijpf_drake.core.prior.InverseJacobianPrior` ``.npz``
-(default ``models/priors/model_o_<task space>.npz``) from one of two sources:
+(``--out``; by default the shipped ``models/priors/model_o_<task space>.npz``
+for the contact simulation and ``out/priors/model_o_<task
+space>_quasi_static.npz`` for the quasi-static model) from one of two sources:
 
 ``--source contact_simulation`` (the default, the shipped priors)
     ``--grasps`` random grasps of the eight objects
@@ -61,8 +63,14 @@ from ijpf_drake.prior_sampling.runner import (
 )
 
 
-def default_output(task_space: str) -> pathlib.Path:
-    """``models/priors/model_o_<task_space>.npz`` in this repository."""
+def default_output(task_space: str, source: str = "contact_simulation") -> pathlib.Path:
+    """Where ``--out`` defaults to: for the contact simulation, the shipped
+    prior ``models/priors/model_o_<task_space>.npz`` in this repository (its
+    command regenerates it); for the quasi-static model
+    ``out/priors/model_o_<task_space>_quasi_static.npz`` under the working
+    directory, so that it never overwrites a shipped prior."""
+    if source == "quasi_static":
+        return pathlib.Path("out") / "priors" / f"model_o_{task_space}_quasi_static.npz"
     from ijpf_drake.sim.objects import MODELS_DIR
 
     return MODELS_DIR / "priors" / f"model_o_{task_space}.npz"
@@ -136,7 +144,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task-space", choices=["position", "pose"], default="position",
                         help="position (3 x 3 inverse Jacobians) or pose (3 x 6)")
     parser.add_argument("--out", type=pathlib.Path, default=None,
-                        help="the prior .npz (default models/priors/model_o_<task space>.npz)")
+                        help="the prior .npz (default: models/priors/model_o_<task space>.npz, "
+                             "the shipped prior, for the contact simulation; "
+                             "out/priors/model_o_<task space>_quasi_static.npz for quasi_static)")
     parser.add_argument("--workdir", type=pathlib.Path, default=None,
                         help="chunk folder (default <tmp>/ijpf_prior_chunks/<settings hash>)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary")
@@ -273,7 +283,7 @@ def _calibrated(args: argparse.Namespace, config: PriorSamplingConfig, model):
 
 def run_cli(args: argparse.Namespace) -> int:
     """Samples (or resumes) and writes the prior."""
-    out = args.out if args.out is not None else default_output(args.task_space)
+    out = args.out if args.out is not None else default_output(args.task_space, args.source)
     if args.source == "contact_simulation":
         if args.calibration_grasps:
             raise ValueError("--calibration-grasps calibrates --source quasi_static; "

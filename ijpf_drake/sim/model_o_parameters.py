@@ -168,9 +168,11 @@ class ContactParameters:
         relaxation_time: SAP's linear Kelvin-Voigt dissipation, the ratio of
             contact damping to stiffness, on every contact geometry of the
             hand and the objects (s; Drake's default 0.1, which the model
-            always ran with before it was written out; with 0.01 or 0.002 the
-            yellow cylinder's 0.4 s step responses grow by at most 15 % and
-            settle no faster, so it is kept).
+            ran with before it was written out; with 0.01 or 0.002 the yellow
+            cylinder's 0.02 rad steps move its POM 0.128-0.146 mm instead of
+            0.112-0.128 and come back 0.095-0.099 mm short instead of 0.085,
+            settling no faster (``ijpf sim grasp --object yellow_cylinder``),
+            so 0.1 is kept).
         pad_mesh_resolution: hydroelastic mesh resolution hint of the pads
             (assumed: 8 mm, about the pad's width; a coarse pad mesh).
         object_mesh_resolution: rigid-hydroelastic mesh resolution hint of

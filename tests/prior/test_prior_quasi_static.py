@@ -10,6 +10,7 @@ import pytest
 
 from ijpf_drake.prior_sampling.quasi_static import (
     QuasiStaticConfig,
+    _candidate_systems,
     finite_difference_jacobians,
     implicit_jacobians,
     sample_systems,
@@ -218,3 +219,16 @@ def test_bad_perturbation_is_rejected(model):
     for bad in (0.0, -0.00025, math.nan):
         with pytest.raises(ValueError, match="perturbation"):
             finite_difference_jacobians(model, systems, config=config, perturbation=bad)
+
+
+def test_candidates_count_gives_the_acceptance_rate(model):
+    config = QuasiStaticConfig()
+    systems, candidates = sample_systems(model, config=config, n=200,
+                                         rng=np.random.default_rng(21))
+    # One first batch of 30,000 holds them all; only the candidates up to the
+    # 200th kept one count.
+    assert len(systems) == 200 and 200 <= candidates < 30_000
+    accepted, _ = _candidate_systems(model, config=config, n=20_000,
+                                     rng=np.random.default_rng(22))
+    rate = len(accepted) / 20_000
+    assert abs(200 / candidates - rate) < 0.25 * rate

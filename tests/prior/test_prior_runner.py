@@ -18,6 +18,7 @@ from ijpf_drake.prior_sampling.runner import (
     inverse_jacobians,
     sample_jacobians,
 )
+from ijpf_drake.prior_sampling.sample_cli import default_output
 
 SMALL = PriorSamplingConfig(n_samples=300, seed=11, chunk_size=100)
 
@@ -126,6 +127,21 @@ def test_prior_sample_command(tmp_path, capsys):
     assert prior.metadata.extra["config"]["derivative"] == "implicit"
     assert prior.metadata.extra["statistic"] == "central90"
     assert "--statistic central90 --source quasi_static" in prior.metadata.method
+
+
+def test_quasi_static_prior_without_out_leaves_the_shipped_prior_alone(tmp_path, monkeypatch):
+    shipped = default_output("pose")
+    before = shipped.read_bytes()
+    monkeypatch.chdir(tmp_path)
+    code = main(["prior", "sample", "--source", "quasi_static", "--task-space", "pose",
+                 "--samples", "200", "--seed", "3", "--workdir", str(tmp_path / "chunks"),
+                 "--workers", "1", "--chunk-size", "100", "--derivative", "implicit",
+                 "--no-progress", "--json"])
+    assert code == 0
+    assert shipped.read_bytes() == before
+    written = tmp_path / "out" / "priors" / "model_o_pose_quasi_static.npz"
+    prior = InverseJacobianPrior.load(written, n_motors=3, n_task=6)
+    assert "--source quasi_static" in prior.metadata.method
 
 
 def test_prior_sample_command_passes_the_contact_stiffnesses(tmp_path, capsys):
