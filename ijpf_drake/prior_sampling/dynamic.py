@@ -213,22 +213,38 @@ def measure_dynamic_jacobian(grasp: DynamicGrasp, *,
 
 def random_grasps(n: int, *, seed: int, tension_scale_range=(0.6, 1.4),
                   close_speed_range=(1.0, 3.0), max_explorations: int = 3,
-                  exploration_scale: float = 0.08) -> list[DynamicGrasp]:
+                  exploration_scale: float = 0.08,
+                  objects: tuple[str, ...] | None = None) -> list[DynamicGrasp]:
     """``n`` reproducible grasps over the eight objects (see the module doc).
 
     Args:
-        n: how many (>= 1); grasp ``i`` uses object ``i mod 8``.
+        n: how many (>= 1); grasp ``i`` of the sequence uses object ``i mod 8``.
         seed: the root seed; grasp ``i`` draws from ``SeedSequence(seed, spawn_key=(i,))``.
         tension_scale_range, close_speed_range: uniform ranges (-, rad/s).
         max_explorations: up to this many exploratory moves (uniform count 0..max).
         exploration_scale: each move's offsets are uniform in +/- this (rad).
+        objects: only grasps of these objects: the first ``n`` of the same
+            sequence whose object is one of them (so they are the grasps the
+            whole sequence holds of those objects; None: every object).
     """
     from ijpf_drake.sim.objects import OBJECT_NAMES
 
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    if objects is None:
+        indices = range(n)
+    else:
+        objects = tuple(objects)
+        unknown = [name for name in objects if name not in OBJECT_NAMES]
+        if not objects or unknown:
+            raise ValueError(f"objects must name one or more of {list(OBJECT_NAMES)}, "
+                             f"got {list(objects)!r}")
+        wanted = [i for i, name in enumerate(OBJECT_NAMES) if name in objects]
+        per_cycle = len(wanted)
+        indices = [len(OBJECT_NAMES) * (k // per_cycle) + wanted[k % per_cycle]
+                   for k in range(n)]
     grasps = []
-    for index in range(n):
+    for index in indices:
         rng = np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(index,)))
         count = int(rng.integers(0, max_explorations + 1))
         grasps.append(DynamicGrasp(

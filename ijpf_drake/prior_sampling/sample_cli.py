@@ -7,7 +7,7 @@ Usage::
                       [--samples N] [--seed S] [--out FILE] [--workdir DIR] [--workers K]
                       [--derivative finite_difference|implicit] [--chunk-size C]
                       [--statistic central90|robust|moments] [--passive-joints off|on]
-                      [--calibration-grasps G]
+                      [--calibration-grasps G] [--objects NAME,...]
 
 Writes the :class:`ijpf_drake.core.prior.InverseJacobianPrior` ``.npz``
 (``--out``; by default the shipped ``models/priors/model_o_<task space>.npz``
@@ -15,7 +15,8 @@ for the contact simulation and ``out/priors/model_o_<task
 space>_quasi_static.npz`` for the quasi-static model) from one of two sources:
 
 ``--source contact_simulation`` (the default, the shipped priors)
-    ``--grasps`` random grasps of the eight objects
+    ``--grasps`` random grasps of the eight objects (of those named by
+    ``--objects`` only, for a per-object prior)
     (:func:`ijpf_drake.prior_sampling.dynamic.random_grasps` with
     ``--grasp-seed``, 1000 by default, disjoint from ``ijpf prior validate``'s
     seed 0) in the MultibodyPlant contact simulation, each Jacobian measured
@@ -130,6 +131,8 @@ def canonical_command(args: argparse.Namespace, task_space: str) -> str:
     if args.calibration_grasps:
         options += (f" --calibration-grasps {args.calibration_grasps} "
                     f"--grasp-seed {args.grasp_seed}")
+        if _objects(args) is not None:
+            options += f" --objects {','.join(_objects(args))}"
     return (f"ijpf prior sample --task-space {task_space} --samples {args.samples} "
             f"--seed {args.seed} --perturbation {args.perturbation!r} "
             f"--derivative {args.derivative} --contact-model {args.contact_model} "
@@ -158,6 +161,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="contact_simulation: grasps to measure (default 300)")
     parser.add_argument("--grasp-seed", type=int, default=1000,
                         help="contact_simulation: seed of the grasp variety (default 1000)")
+    parser.add_argument("--objects", default=None,
+                        help="contact_simulation (and quasi_static's calibration): measure "
+                             "grasps of these objects only, comma-separated (default: all "
+                             "eight); a per-object prior")
     parser.add_argument("--measurements", type=pathlib.Path, default=None,
                         help="contact_simulation (and quasi_static's calibration): load the "
                              "measurements from this .npz if it exists, else measure and "
@@ -195,15 +202,24 @@ def default_measurements(args: argparse.Namespace, grasps: int | None = None) ->
     text = repr((MODEL_O, OBJECTS, HandSimulationConfig(), DynamicSamplerConfig()))
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
     grasps = args.grasps if grasps is None else grasps
-    name = f"contact_simulation_{grasps}_{args.grasp_seed}_{digest}.npz"
+    objects = "" if _objects(args) is None else "_" + "-".join(_objects(args))
+    name = f"contact_simulation_{grasps}_{args.grasp_seed}{objects}_{digest}.npz"
     return pathlib.Path(tempfile.gettempdir()) / "ijpf_prior_chunks" / name
+
+
+def _objects(args: argparse.Namespace) -> tuple[str, ...] | None:
+    """``--objects`` as a tuple of names (None: every object)."""
+    text = getattr(args, "objects", None)
+    return None if text is None else tuple(name.strip() for name in text.split(","))
 
 
 def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str):
     """``grasps`` contact-simulation measurements of ``random_grasps(grasps,
-    seed=--grasp-seed)``: loaded from ``--measurements`` (or the default file
-    of :func:`default_measurements`) if it exists, else measured and written
-    there. Returns ``(measurements, path, how)``."""
+    seed=--grasp-seed, objects=--objects)``: loaded from ``--measurements`` (or
+    the default file of :func:`default_measurements`) if it exists (the
+    number of measurements must match, and with ``--objects`` their objects
+    too), else measured and written there. Returns ``(measurements, path,
+    how)``."""
     from ijpf_drake.prior_sampling.dynamic import random_grasps
     from ijpf_drake.prior_sampling.validation import (
         load_measurements,
@@ -211,6 +227,7 @@ def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str):
         save_measurements,
     )
 
+    wanted = random_grasps(grasps, seed=args.grasp_seed, objects=_objects(args))
     path = (args.measurements if args.measurements is not None
             else default_measurements(args, grasps))
     if path.exists():
@@ -218,8 +235,14 @@ def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str):
         if len(measurements) != grasps:
             raise ValueError(f"{path} holds {len(measurements)!r} measurements, not the "
                              f"{grasps!r} of {option}; remove it or pass --measurements")
+        objects = _objects(args)
+        others = sorted({m.grasp.object_name for m in measurements} - set(objects or ()))
+        if objects is not None and others:
+            raise ValueError(f"{path} holds measurements of {others!r}, objects that "
+                             f"--objects {args.objects} leaves out; remove it or pass "
+                             "--measurements")
         return measurements, path, f"loaded {path}"
-    measurements = measure_grasps(random_grasps(grasps, seed=args.grasp_seed),
+    measurements = measure_grasps(wanted,
                                   config=DynamicSamplerConfig(), workers=args.workers,
                                   progress=not args.no_progress)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -239,6 +262,8 @@ def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path) -> int:
     command = (f"ijpf prior sample --task-space {args.task_space} --source contact_simulation "
                f"--grasps {args.grasps} --grasp-seed {args.grasp_seed} "
                f"--statistic {args.statistic}")
+    if _objects(args) is not None:
+        command += f" --objects {','.join(_objects(args))}"
     prior = prior_from_measurements(measurements, task_space=args.task_space, config=config,
                                     seed=args.grasp_seed, statistic=args.statistic,
                                     command=command)
@@ -276,6 +301,7 @@ def _calibrated(args: argparse.Namespace, config: PriorSamplingConfig, model):
         print(f"calibration: {how}")
     calibrated = calibrate_quasi_static(measurements, model=model, base=config.quasi_static)
     extra = {"calibration": {"grasps_measured": grasps, "grasp_seed": args.grasp_seed,
+                             "objects": None if _objects(args) is None else list(_objects(args)),
                              "grasps_used": len(usable_measurements(measurements)),
                              "measurements": str(path)}}
     return dataclasses.replace(config, quasi_static=calibrated), extra
@@ -289,6 +315,9 @@ def run_cli(args: argparse.Namespace) -> int:
             raise ValueError("--calibration-grasps calibrates --source quasi_static; "
                              "the contact_simulation source measures --grasps itself")
         return _run_contact_simulation(args, out)
+    if args.objects is not None and not args.calibration_grasps:
+        raise ValueError("--objects selects the contact simulation's grasps: use it with "
+                         "--source contact_simulation or with --calibration-grasps")
     config = config_from_args(args)
     start = time.perf_counter()
     calibration = {}

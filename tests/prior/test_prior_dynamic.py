@@ -49,6 +49,18 @@ def test_random_grasps_are_reproducible_and_cycle_the_objects():
     assert first != random_grasps(10, seed=5)
 
 
+def test_random_grasps_of_some_objects_are_the_sequence_s_grasps_of_them():
+    pears = random_grasps(5, seed=4, objects=("yellow_pear",))
+    assert pears == [g for g in random_grasps(40, seed=4) if g.object_name == "yellow_pear"]
+    two = random_grasps(4, seed=4, objects=("brush", "white_cuboid"))
+    assert [g.object_name for g in two] == ["white_cuboid", "brush"] * 2
+    assert two == [g for g in random_grasps(16, seed=4)
+                   if g.object_name in ("white_cuboid", "brush")]
+    for objects in (("teapot",), ()):
+        with pytest.raises(ValueError, match="objects must name one or more of"):
+            random_grasps(3, seed=4, objects=objects)
+
+
 @pytest.mark.parametrize("kwargs, match", [
     ({"object_name": "teapot"}, "unknown object 'teapot'"),
     ({"object_name": "white_cuboid", "tension_scale": 0.0}, "tension_scale"),
@@ -90,6 +102,14 @@ def test_prior_sample_from_the_contact_simulation(tmp_path, capsys):
     # A measurement file of another size is refused, not silently reused.
     with pytest.raises(ValueError, match="holds 2 measurements, not the 3 of --grasps"):
         main(arguments[:5] + ["3"] + arguments[6:] + ["--out", str(out)])
+    # So is one of objects that --objects leaves out.
+    with pytest.raises(ValueError, match=r"measurements of \['white_cuboid', "
+                                         r"'yellow_cylinder'\], objects that --objects brush"):
+        main(arguments + ["--out", str(out), "--objects", "brush"])
+    # --objects selects grasps, which the plain quasi-static model has none of.
+    with pytest.raises(ValueError, match="--objects selects the contact simulation's"):
+        main(["prior", "sample", "--source", "quasi_static", "--objects", "brush",
+              "--samples", "10", "--out", str(out)])
 
 
 def test_prior_from_measurements_needs_two_usable_grasps(tmp_path):
