@@ -131,8 +131,7 @@ def canonical_command(args: argparse.Namespace, task_space: str) -> str:
     if args.calibration_grasps:
         options += (f" --calibration-grasps {args.calibration_grasps} "
                     f"--grasp-seed {args.grasp_seed}")
-        if _objects(args) is not None:
-            options += f" --objects {','.join(_objects(args))}"
+        options += _objects_option(args)
     return (f"ijpf prior sample --task-space {task_space} --samples {args.samples} "
             f"--seed {args.seed} --perturbation {args.perturbation!r} "
             f"--derivative {args.derivative} --contact-model {args.contact_model} "
@@ -209,8 +208,13 @@ def default_measurements(args: argparse.Namespace, grasps: int | None = None) ->
 
 def _objects(args: argparse.Namespace) -> tuple[str, ...] | None:
     """``--objects`` as a tuple of names (None: every object)."""
-    text = getattr(args, "objects", None)
-    return None if text is None else tuple(name.strip() for name in text.split(","))
+    return None if args.objects is None else tuple(
+        name.strip() for name in args.objects.split(","))
+
+
+def _objects_option(args: argparse.Namespace) -> str:
+    """``--objects`` as the recorded commands write it ("" for every object)."""
+    return "" if _objects(args) is None else f" --objects {','.join(_objects(args))}"
 
 
 def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str):
@@ -261,9 +265,7 @@ def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path) -> int:
     seconds = time.perf_counter() - start
     command = (f"ijpf prior sample --task-space {args.task_space} --source contact_simulation "
                f"--grasps {args.grasps} --grasp-seed {args.grasp_seed} "
-               f"--statistic {args.statistic}")
-    if _objects(args) is not None:
-        command += f" --objects {','.join(_objects(args))}"
+               f"--statistic {args.statistic}{_objects_option(args)}")
     prior = prior_from_measurements(measurements, task_space=args.task_space, config=config,
                                     seed=args.grasp_seed, statistic=args.statistic,
                                     command=command)
