@@ -46,6 +46,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "ijpf_drake.sim.grasp_report",
         "grasp quality of the simulated Model O: holding, drift, Jacobian, tag (one object or all)",
     ),
+    ("sim", "step"): (
+        "ijpf_drake.sim.step_trace",
+        "the time course of one motor step of the simulated grasp: POM, motors, tendons, joints",
+    ),
     ("prior", "sample"): (
         "ijpf_drake.prior_sampling.sample_cli",
         "sample the Model O inverse-Jacobian prior from the plant (chunked, resumable, parallel)",

@@ -24,7 +24,7 @@ For one object (or ``--object all``) this builds the scene, acquires the grasp
   final value (``step_time`` when it creeps on to the end);
   ``rise_time_s`` the longest time to come within 10 % of the displacement
   reached at the end of the step (the fast part of the response, before
-  the slow creep of SAP's regularised friction); ``return_error_mm`` the
+  the slow creep that ``ijpf sim step`` traces); ``return_error_mm`` the
   largest POM offset after a ``+step``/return cycle.
 """
 

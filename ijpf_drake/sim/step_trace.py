@@ -1,0 +1,280 @@
+"""The time course of one motor step: ``ijpf sim step --object NAME --motor thumb``.
+
+``ijpf sim grasp`` summarises each 0.02 rad motor step by its displacement,
+settling time and return error. This command shows how the grasp gets
+there, to tell a lagging response from a creeping one: it grasps the object,
+holds the settled goals for ``--settle`` seconds, steps one motor's goal by
+``--step`` for ``--duration`` seconds, then returns it for as long, and at
+roughly log-spaced times (10 ms, 20 ms, 50 ms, 0.1 s, 0.2 s, ... and the end
+of each phase) records, relative to the start of the step:
+
+- ``pom_mm``: the POM displacement (camera frame, mm);
+- ``motor_mrad``: the three spool angles' change (mrad);
+- ``tendon_tension_n``: the three tendon tensions' change (N);
+- ``joints_mrad``: the change of every other hand joint (finger flexion,
+  lateral bending, swivel; mrad);
+- ``contacts``: each contact between two bodies: its normal force (N), the
+  ratio of its tangential to its normal force (sliding needs the friction
+  coefficient, 1 on the pads), and its slip, the bodies' relative
+  tangential speed (mm/s) averaged over the contact surface's faces (the
+  point's slip speed for a point contact).
+
+The summary gives the POM displacement at 0.4 s (the window of
+``ijpf sim grasp``) and at the end of the step, and the return error at the
+end of the return. A grasp that settles shows the same displacement at both;
+one that creeps keeps growing (README, "The simulated grasps").
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+
+import numpy as np
+
+from ijpf_drake.sim.grasp import BuildGraspedScene, FindMotorGoalPort, FixMotorGoal
+from ijpf_drake.sim.objects import OBJECT_NAMES
+from ijpf_drake.sim.pom import CalcPomPoseInCamera
+from ijpf_drake.sim.scene import (
+    FINGER_NAMES,
+    CalcTendonTensions,
+    HandSimulationConfig,
+)
+
+#: The sample times of each phase (s), kept up to its duration.
+_MARKS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.8, 1.6, 3.2, 6.4, 12.8)
+
+#: The window of ``ijpf sim grasp``'s step (s).
+_GRASP_WINDOW = 0.4
+
+
+@dataclasses.dataclass
+class StepTrace:
+    """One motor step and return, sampled (see the module docstring).
+
+    Args:
+        object: the object's name.
+        motor: the stepped motor (right, left or thumb).
+        step_rad: the goal step (rad).
+        phase: per sample, "step" or "return".
+        times_s: per sample, the time since the start of its phase (s).
+        pom_mm: per sample, the POM displacement since the step began (mm).
+        motor_mrad: per sample, the spool angles' change (mrad), [right, left, thumb].
+        tendon_tension_n: per sample, the tendon tensions' change (N).
+        joints_mrad: joint name to its per-sample change (mrad).
+        contacts: per sample, the contacts (dicts with ``bodies``,
+            ``normal_force_n``, ``tangential_ratio``, ``slip_mm_per_s``).
+        step_at_window_mm: ``|pom|`` at 0.4 s into the step (None when the
+            step is shorter).
+        step_at_end_mm: ``|pom|`` at the end of the step.
+        return_error_mm: ``|pom|`` at the end of the return.
+    """
+
+    object: str
+    motor: str
+    step_rad: float
+    phase: list
+    times_s: list
+    pom_mm: list
+    motor_mrad: list
+    tendon_tension_n: list
+    joints_mrad: dict
+    contacts: list
+    step_at_window_mm: float | None
+    step_at_end_mm: float
+    return_error_mm: float
+
+
+def _point_velocity(body, plant_context, point) -> np.ndarray:
+    X_WB = body.EvalPoseInWorld(plant_context)
+    V_WB = body.EvalSpatialVelocityInWorld(plant_context)
+    return V_WB.translational() + np.cross(V_WB.rotational(), point - X_WB.translation())
+
+
+def _split(force, normal) -> tuple[float, float]:
+    normal_part = float(np.dot(force, normal))
+    return abs(normal_part), float(np.linalg.norm(force - normal_part * normal))
+
+
+def CalcContactSlip(plant, scene_graph, plant_context) -> list[dict]:
+    """Each contact's bodies, normal force (N), tangential-to-normal force
+    ratio and mean slip speed (mm/s); see the module docstring."""
+    inspector = scene_graph.model_inspector()
+    results = plant.get_contact_results_output_port().Eval(plant_context)
+    contacts = []
+    for i in range(results.num_hydroelastic_contacts()):
+        info = results.hydroelastic_contact_info(i)
+        surface = info.contact_surface()
+        body_m = plant.GetBodyFromFrameId(inspector.GetFrameId(surface.id_M()))
+        body_n = plant.GetBodyFromFrameId(inspector.GetFrameId(surface.id_N()))
+        slips, normals = [], []
+        for face in range(surface.num_faces()):
+            point, normal = surface.centroid(face), surface.face_normal(face)
+            v = (_point_velocity(body_n, plant_context, point)
+                 - _point_velocity(body_m, plant_context, point))
+            slips.append(np.linalg.norm(v - np.dot(v, normal) * normal))
+            normals.append(normal * surface.area(face))
+        normal = np.sum(normals, axis=0)
+        normal_force, tangential_force = _split(info.F_Ac_W().translational(),
+                                                normal / np.linalg.norm(normal))
+        contacts.append(dict(bodies=[body_m.name(), body_n.name()],
+                             normal_force_n=normal_force,
+                             tangential_ratio=tangential_force / normal_force,
+                             slip_mm_per_s=1e3 * float(np.mean(slips))))
+    for i in range(results.num_point_pair_contacts()):
+        info = results.point_pair_contact_info(i)
+        normal_force, tangential_force = _split(info.contact_force(),
+                                                info.point_pair().nhat_BA_W)
+        contacts.append(dict(bodies=[plant.get_body(info.bodyA_index()).name(),
+                                     plant.get_body(info.bodyB_index()).name()],
+                             normal_force_n=normal_force,
+                             tangential_ratio=tangential_force / max(normal_force, 1e-12),
+                             slip_mm_per_s=1e3 * float(info.slip_speed())))
+    return contacts
+
+
+def _marks(duration: float) -> list[float]:
+    return [m for m in _MARKS if m < duration - 1e-9] + [duration]
+
+
+def CheckStepOptions(*, motor: str, step: float, duration: float, settle: float) -> None:
+    """Raises ValueError naming the first bad option: ``motor`` one of
+    right, left, thumb; ``step`` a nonzero finite angle below 0.2 rad;
+    ``duration`` at least 10 ms; ``settle`` not negative."""
+    if motor not in FINGER_NAMES:
+        raise ValueError(f"motor {motor!r} is not one of {list(FINGER_NAMES)}")
+    if not (np.isfinite(step) and 0.0 < abs(step) <= 0.2):
+        raise ValueError(f"step must be a nonzero angle of at most 0.2 rad, got {step!r}")
+    if not duration >= 0.01:
+        raise ValueError(f"duration must be at least 0.01 s, got {duration!r}")
+    if not settle >= 0.0:
+        raise ValueError(f"settle must not be negative, got {settle!r}")
+
+
+def TraceMotorStep(object_name: str, *, motor: str = "thumb", step: float = 0.02,
+                   duration: float = 1.6, settle: float = 1.0,
+                   config: HandSimulationConfig | None = None) -> StepTrace:
+    """Grasps ``object_name``, steps ``motor``'s goal by ``step`` rad for
+    ``duration`` s after ``settle`` s at the settled goals, returns it for
+    ``duration`` s, and samples the grasp (see the module docstring)."""
+    CheckStepOptions(motor=motor, step=step, duration=duration, settle=settle)
+    if config is None:
+        config = HandSimulationConfig()
+    config = dataclasses.replace(config, object_name=object_name, camera_enabled=False)
+    grasped = BuildGraspedScene(config)
+    scene, simulator = grasped.scene, grasped.simulator
+    plant = scene.plant
+    context = simulator.get_mutable_context()
+    plant_context = plant.GetMyContextFromRoot(context)
+    port = FindMotorGoalPort(simulator, scene)
+    goals = grasped.report.motor_goals
+    motor_indices = {joint.index() for joint in scene.motor_joints}
+    joints = [plant.get_joint(index) for index in plant.GetJointIndices(scene.hand_instance)]
+    joints = [joint for joint in joints
+              if joint.num_positions() == 1 and joint.index() not in motor_indices]
+
+    simulator.AdvanceTo(context.get_time() + settle)
+
+    def pom():
+        return 1e3 * CalcPomPoseInCamera(scene, context)[:3]
+
+    def angles(chosen):
+        return np.array([joint.GetOnePosition(plant_context) for joint in chosen])
+
+    pom0, motors0, joints0 = pom(), angles(scene.motor_joints), angles(joints)
+    tensions0 = CalcTendonTensions(scene, plant_context)
+    phase, times, poms, motors, tensions, changes, contacts = [], [], [], [], [], [], []
+    delta = np.zeros(len(FINGER_NAMES))
+    delta[FINGER_NAMES.index(motor)] = step
+    window = None
+    for name, target in (("step", goals + delta), ("return", goals)):
+        FixMotorGoal(port, context, scene, target)
+        start = context.get_time()
+        for mark in _marks(duration):
+            simulator.AdvanceTo(start + mark)
+            phase.append(name)
+            times.append(mark)
+            poms.append((pom() - pom0).tolist())
+            motors.append((1e3 * (angles(scene.motor_joints) - motors0)).tolist())
+            tensions.append((CalcTendonTensions(scene, plant_context) - tensions0).tolist())
+            changes.append(1e3 * (angles(joints) - joints0))
+            contacts.append(CalcContactSlip(plant, scene.scene_graph, plant_context))
+            if name == "step" and abs(mark - _GRASP_WINDOW) < 1e-9:
+                window = float(np.linalg.norm(poms[-1]))
+        if name == "step":
+            at_end = float(np.linalg.norm(poms[-1]))
+    changes = np.array(changes)
+    return StepTrace(
+        object=object_name, motor=motor, step_rad=step, phase=phase, times_s=times,
+        pom_mm=poms, motor_mrad=motors, tendon_tension_n=tensions,
+        joints_mrad={joint.name(): changes[:, k].tolist() for k, joint in enumerate(joints)},
+        contacts=contacts,
+        step_at_window_mm=window, step_at_end_mm=at_end,
+        return_error_mm=float(np.linalg.norm(poms[-1])))
+
+
+def FormatTrace(trace: StepTrace, *, num_joints: int = 4) -> str:
+    """A Markdown table of the trace: the POM, the stepped motor and its
+    tendon, the ``num_joints`` joints that moved most, and the largest slip
+    and tangential-to-normal force ratio of the object's contacts."""
+    motor = FINGER_NAMES.index(trace.motor)
+    moved = sorted(trace.joints_mrad,
+                   key=lambda name: -max(abs(v) for v in trace.joints_mrad[name]))[:num_joints]
+    names = [name.removesuffix("_joint") for name in moved]
+    header = (["phase", "t s", "POM mm", "POM x, y, z mm", f"{trace.motor} motor mrad",
+               f"{trace.motor} tendon N"] + [f"{name} mrad" for name in names]
+              + ["object slip mm/s (max)", "ft/fn (max)"])
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for k, t in enumerate(trace.times_s):
+        p = np.array(trace.pom_mm[k])
+        cells = [trace.phase[k], f"{t:g}", f"{np.linalg.norm(p):.4f}",
+                 ", ".join(f"{v:+.4f}" for v in p), f"{trace.motor_mrad[k][motor]:+.3f}",
+                 f"{trace.tendon_tension_n[k][motor]:+.3f}"]
+        cells += [f"{trace.joints_mrad[name][k]:+.3f}" for name in moved]
+        held = [c for c in trace.contacts[k] if trace.object in c["bodies"]]
+        cells += ([f"{max(c['slip_mm_per_s'] for c in held):.4f}",
+                   f"{max(c['tangential_ratio'] for c in held):.3f}"] if held else ["-", "-"])
+        lines.append("| " + " | ".join(cells) + " |")
+    window = ("-" if trace.step_at_window_mm is None else f"{trace.step_at_window_mm:.4f}")
+    lines.append("")
+    lines.append(f"{trace.object}, {trace.motor} {trace.step_rad:+g} rad: POM {window} mm at "
+                 f"{_GRASP_WINDOW:g} s, {trace.step_at_end_mm:.4f} mm at the end of the step; "
+                 f"return error {trace.return_error_mm:.4f} mm")
+    return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The command's options."""
+    parser.add_argument("--object", default="yellow_cylinder",
+                        help=f"one of {', '.join(OBJECT_NAMES)}")
+    parser.add_argument("--motor", default="thumb", help="right, left or thumb (default thumb)")
+    parser.add_argument("--step", type=float, default=0.02,
+                        help="goal step (rad, default 0.02)")
+    parser.add_argument("--duration", type=float, default=1.6,
+                        help="seconds the step is held, and then the return (default 1.6)")
+    parser.add_argument("--settle", type=float, default=1.0,
+                        help="seconds at the settled goals before the step (default 1)")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    defaults = HandSimulationConfig()
+    parser.add_argument("--time_step", type=float, default=defaults.time_step,
+                        help=f"plant time step (s, default {defaults.time_step})")
+    parser.add_argument("--contact_model", default=defaults.contact_model,
+                        help=f"plant contact model (default {defaults.contact_model})")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Runs the trace; returns 0."""
+    if args.object not in OBJECT_NAMES:
+        raise SystemExit(f"ijpf sim step: unknown object {args.object!r}; expected one of "
+                         f"{list(OBJECT_NAMES)}")
+    try:
+        CheckStepOptions(motor=args.motor, step=args.step, duration=args.duration,
+                         settle=args.settle)
+        config = HandSimulationConfig(time_step=args.time_step, contact_model=args.contact_model)
+        trace = TraceMotorStep(args.object, motor=args.motor, step=args.step,
+                               duration=args.duration, settle=args.settle, config=config)
+    except ValueError as error:
+        raise SystemExit(f"ijpf sim step: {error}") from None
+    print(json.dumps(dataclasses.asdict(trace), indent=2) if args.json else FormatTrace(trace))
+    return 0
