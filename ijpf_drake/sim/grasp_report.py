@@ -226,11 +226,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--step_time", type=float, default=0.4,
                         help="seconds each step and each return is held (default 0.4); "
                              "settling time and return error are measured within it")
+    AddPlantArguments(parser)
+
+
+def AddPlantArguments(parser: argparse.ArgumentParser) -> None:
+    """The plant options shared by the ``ijpf sim`` commands: ``--time_step``
+    and ``--contact_model`` (read back by :func:`PlantConfigFromArguments`)."""
     defaults = HandSimulationConfig()
     parser.add_argument("--time_step", type=float, default=defaults.time_step,
                         help=f"plant time step (s, default {defaults.time_step})")
     parser.add_argument("--contact_model", default=defaults.contact_model,
                         help=f"plant contact model (default {defaults.contact_model})")
+
+
+def PlantConfigFromArguments(args: argparse.Namespace) -> HandSimulationConfig:
+    """The :class:`HandSimulationConfig` of :func:`AddPlantArguments`' options."""
+    return HandSimulationConfig(time_step=args.time_step, contact_model=args.contact_model)
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -242,7 +253,7 @@ def run_cli(args: argparse.Namespace) -> int:
     else:
         raise SystemExit(f"unknown object {args.object!r}; expected one of "
                          f"{list(OBJECT_NAMES) + ['all']}")
-    config = HandSimulationConfig(time_step=args.time_step, contact_model=args.contact_model)
+    config = PlantConfigFromArguments(args)
     try:
         CheckMeasurementTimes(hold_time=args.hold_time, step=args.step,
                               step_time=args.step_time)

@@ -34,6 +34,7 @@ import json
 import numpy as np
 
 from ijpf_drake.sim.grasp import BuildGraspedScene, FindMotorGoalPort, FixMotorGoal
+from ijpf_drake.sim.grasp_report import AddPlantArguments, PlantConfigFromArguments
 from ijpf_drake.sim.objects import OBJECT_NAMES
 from ijpf_drake.sim.pom import CalcPomPoseInCamera
 from ijpf_drake.sim.scene import (
@@ -256,11 +257,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--settle", type=float, default=1.0,
                         help="seconds at the settled goals before the step (default 1)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    defaults = HandSimulationConfig()
-    parser.add_argument("--time_step", type=float, default=defaults.time_step,
-                        help=f"plant time step (s, default {defaults.time_step})")
-    parser.add_argument("--contact_model", default=defaults.contact_model,
-                        help=f"plant contact model (default {defaults.contact_model})")
+    AddPlantArguments(parser)
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -271,7 +268,7 @@ def run_cli(args: argparse.Namespace) -> int:
     try:
         CheckStepOptions(motor=args.motor, step=args.step, duration=args.duration,
                          settle=args.settle)
-        config = HandSimulationConfig(time_step=args.time_step, contact_model=args.contact_model)
+        config = PlantConfigFromArguments(args)
         trace = TraceMotorStep(args.object, motor=args.motor, step=args.step,
                                duration=args.duration, settle=args.settle, config=config)
     except ValueError as error:
