@@ -71,7 +71,8 @@ class GraspQuality:
     release_displacement_mm: float
 
 
-def _position_mm(scene, context) -> np.ndarray:
+def CalcPomPositionMm(scene, context) -> np.ndarray:
+    """The POM's position in the camera frame (mm) at the root ``context``."""
     return 1e3 * CalcPomPoseInCamera(scene, context)[:3]
 
 
@@ -79,12 +80,12 @@ def _run_step(simulator, scene, port, context, goals, duration):
     """Holds ``goals`` for ``duration``; returns (times, POM positions in mm)."""
     FixMotorGoal(port, context, scene, goals)
     start = context.get_time()
-    times, positions = [0.0], [_position_mm(scene, context)]
+    times, positions = [0.0], [CalcPomPositionMm(scene, context)]
     steps = int(round(duration / _SAMPLE_PERIOD))
     for k in range(1, steps + 1):
         simulator.AdvanceTo(start + k * _SAMPLE_PERIOD)
         times.append(k * _SAMPLE_PERIOD)
-        positions.append(_position_mm(scene, context))
+        positions.append(CalcPomPositionMm(scene, context))
     return np.array(times), np.array(positions)
 
 
@@ -145,11 +146,11 @@ def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None
     tag_error = None if seen is None else 1e3 * float(np.linalg.norm(seen[:3] - truth[:3]))
 
     # Hold at constant goals.
-    start = _position_mm(scene, context)
+    start = CalcPomPositionMm(scene, context)
     wall = time.perf_counter()
     simulator.AdvanceTo(context.get_time() + hold_time)
     wall = time.perf_counter() - wall
-    end = _position_mm(scene, context)
+    end = CalcPomPositionMm(scene, context)
     drift = float(np.linalg.norm(end - start)) / hold_time
     plant_context = scene.plant.GetMyContextFromRoot(context)
     holds = bool(np.linalg.norm(end - start) < hold_tolerance_mm
@@ -165,7 +166,7 @@ def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None
         delta[motor] = step
         ends = {}
         for sign in (+1.0, -1.0):
-            base = _position_mm(scene, context)
+            base = CalcPomPositionMm(scene, context)
             times, positions = _run_step(simulator, scene, port, context,
                                          goals + sign * delta, step_time)
             ends[sign] = positions[-1]

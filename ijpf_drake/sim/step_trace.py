@@ -34,9 +34,12 @@ import json
 import numpy as np
 
 from ijpf_drake.sim.grasp import BuildGraspedScene, FindMotorGoalPort, FixMotorGoal
-from ijpf_drake.sim.grasp_report import AddPlantArguments, PlantConfigFromArguments
+from ijpf_drake.sim.grasp_report import (
+    AddPlantArguments,
+    CalcPomPositionMm,
+    PlantConfigFromArguments,
+)
 from ijpf_drake.sim.objects import OBJECT_NAMES
-from ijpf_drake.sim.pom import CalcPomPoseInCamera
 from ijpf_drake.sim.scene import (
     FINGER_NAMES,
     CalcTendonTensions,
@@ -178,7 +181,7 @@ def TraceMotorStep(object_name: str, *, motor: str = "thumb", step: float = 0.02
     simulator.AdvanceTo(context.get_time() + settle)
 
     def pom():
-        return 1e3 * CalcPomPoseInCamera(scene, context)[:3]
+        return CalcPomPositionMm(scene, context)
 
     def angles(chosen):
         return np.array([joint.GetOnePosition(plant_context) for joint in chosen])
@@ -266,11 +269,9 @@ def run_cli(args: argparse.Namespace) -> int:
         raise SystemExit(f"ijpf sim step: unknown object {args.object!r}; expected one of "
                          f"{list(OBJECT_NAMES)}")
     try:
-        CheckStepOptions(motor=args.motor, step=args.step, duration=args.duration,
-                         settle=args.settle)
-        config = PlantConfigFromArguments(args)
         trace = TraceMotorStep(args.object, motor=args.motor, step=args.step,
-                               duration=args.duration, settle=args.settle, config=config)
+                               duration=args.duration, settle=args.settle,
+                               config=PlantConfigFromArguments(args))
     except ValueError as error:
         raise SystemExit(f"ijpf sim step: {error}") from None
     print(json.dumps(dataclasses.asdict(trace), indent=2) if args.json else FormatTrace(trace))
