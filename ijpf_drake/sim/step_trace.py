@@ -13,11 +13,16 @@ of each phase) records, relative to the start of the step:
 - ``tendon_tension_n``: the three tendon tensions' change (N);
 - ``joints_mrad``: the change of every other hand joint (finger flexion,
   lateral bending, swivel; mrad);
+- ``object_rotation_mrad``: the object's rotation since the step began, as
+  a rotation vector (axis times angle) in the camera frame (mrad);
 - ``contacts``: each contact between two bodies: its normal force (N), the
   ratio of its tangential to its normal force (sliding needs the friction
-  coefficient, 1 on the pads), and its slip, the bodies' relative
-  tangential speed (mm/s) averaged over the contact surface's faces (the
-  point's slip speed for a point contact).
+  coefficient, 1 on the pads), its slip, the bodies' relative tangential
+  speed (mm/s) averaged over the contact surface's faces (the point's slip
+  speed for a point contact), and the bodies' relative angular velocity
+  split into its spin about the contact normal and its rolling part across
+  it (mrad/s). A rotation of the object that pivots on a pad shows as spin
+  or roll at almost no slip.
 
 The summary gives the POM displacement at 0.4 s (the window of
 ``ijpf sim grasp``) and at the end of the step, and the return error at the
@@ -67,8 +72,11 @@ class StepTrace:
         motor_mrad: per sample, the spool angles' change (mrad), [right, left, thumb].
         tendon_tension_n: per sample, the tendon tensions' change (N).
         joints_mrad: joint name to its per-sample change (mrad).
+        object_rotation_mrad: per sample, the object's rotation vector since
+            the step began, in the camera frame (mrad).
         contacts: per sample, the contacts (dicts with ``bodies``,
-            ``normal_force_n``, ``tangential_ratio``, ``slip_mm_per_s``).
+            ``normal_force_n``, ``tangential_ratio``, ``slip_mm_per_s``,
+            ``spin_mrad_per_s``, ``roll_mrad_per_s``).
         step_at_window_mm: ``|pom|`` at 0.4 s into the step (None when the
             step is shorter).
         step_at_end_mm: ``|pom|`` at the end of the step.
@@ -84,6 +92,7 @@ class StepTrace:
     motor_mrad: list
     tendon_tension_n: list
     joints_mrad: dict
+    object_rotation_mrad: list
     contacts: list
     step_at_window_mm: float | None
     step_at_end_mm: float
@@ -99,6 +108,25 @@ def _point_velocity(body, plant_context, point) -> np.ndarray:
 def _split(force, normal) -> tuple[float, float]:
     normal_part = float(np.dot(force, normal))
     return abs(normal_part), float(np.linalg.norm(force - normal_part * normal))
+
+
+def _spin_and_roll(body_m, body_n, plant_context, normal) -> tuple[float, float]:
+    """|spin| and |roll| (mrad/s) of ``body_n`` relative to ``body_m`` about
+    the unit contact ``normal``."""
+    w = (body_n.EvalSpatialVelocityInWorld(plant_context).rotational()
+         - body_m.EvalSpatialVelocityInWorld(plant_context).rotational())
+    spin, roll = _split(w, normal)
+    return 1e3 * spin, 1e3 * roll
+
+
+def CalcObjectRotationMrad(scene, plant_context, R_CO_start) -> np.ndarray:
+    """The object's rotation since its camera-frame orientation was
+    ``R_CO_start`` (a ``RotationMatrix``), as a rotation vector in the
+    camera frame (mrad)."""
+    R_CO = scene.plant.CalcRelativeRotationMatrix(plant_context, scene.camera_frame,
+                                                  scene.object_body.body_frame())
+    change = R_CO.multiply(R_CO_start.inverse()).ToAngleAxis()
+    return 1e3 * change.angle() * change.axis()
 
 
 def CalcContactSlip(plant, scene_graph, plant_context) -> list[dict]:
@@ -120,21 +148,25 @@ def CalcContactSlip(plant, scene_graph, plant_context) -> list[dict]:
             slips.append(np.linalg.norm(v - np.dot(v, normal) * normal))
             normals.append(normal * surface.area(face))
         normal = np.sum(normals, axis=0)
-        normal_force, tangential_force = _split(info.F_Ac_W().translational(),
-                                                normal / np.linalg.norm(normal))
+        normal /= np.linalg.norm(normal)
+        normal_force, tangential_force = _split(info.F_Ac_W().translational(), normal)
+        spin, roll = _spin_and_roll(body_m, body_n, plant_context, normal)
         contacts.append(dict(bodies=[body_m.name(), body_n.name()],
                              normal_force_n=normal_force,
                              tangential_ratio=tangential_force / normal_force,
-                             slip_mm_per_s=1e3 * float(np.mean(slips))))
+                             slip_mm_per_s=1e3 * float(np.mean(slips)),
+                             spin_mrad_per_s=spin, roll_mrad_per_s=roll))
     for i in range(results.num_point_pair_contacts()):
         info = results.point_pair_contact_info(i)
         normal_force, tangential_force = _split(info.contact_force(),
                                                 info.point_pair().nhat_BA_W)
-        contacts.append(dict(bodies=[plant.get_body(info.bodyA_index()).name(),
-                                     plant.get_body(info.bodyB_index()).name()],
+        body_a, body_b = plant.get_body(info.bodyA_index()), plant.get_body(info.bodyB_index())
+        spin, roll = _spin_and_roll(body_a, body_b, plant_context, info.point_pair().nhat_BA_W)
+        contacts.append(dict(bodies=[body_a.name(), body_b.name()],
                              normal_force_n=normal_force,
                              tangential_ratio=tangential_force / max(normal_force, 1e-12),
-                             slip_mm_per_s=1e3 * float(info.slip_speed())))
+                             slip_mm_per_s=1e3 * float(info.slip_speed()),
+                             spin_mrad_per_s=spin, roll_mrad_per_s=roll))
     return contacts
 
 
@@ -188,7 +220,10 @@ def TraceMotorStep(object_name: str, *, motor: str = "thumb", step: float = 0.02
 
     pom0, motors0, joints0 = pom(), angles(scene.motor_joints), angles(joints)
     tensions0 = CalcTendonTensions(scene, plant_context)
+    R_CO0 = plant.CalcRelativeRotationMatrix(plant_context, scene.camera_frame,
+                                             scene.object_body.body_frame())
     phase, times, poms, motors, tensions, changes, contacts = [], [], [], [], [], [], []
+    rotations = []
     delta = np.zeros(len(FINGER_NAMES))
     delta[FINGER_NAMES.index(motor)] = step
     window = None
@@ -203,6 +238,7 @@ def TraceMotorStep(object_name: str, *, motor: str = "thumb", step: float = 0.02
             motors.append((1e3 * (angles(scene.motor_joints) - motors0)).tolist())
             tensions.append((CalcTendonTensions(scene, plant_context) - tensions0).tolist())
             changes.append(1e3 * (angles(joints) - joints0))
+            rotations.append(CalcObjectRotationMrad(scene, plant_context, R_CO0).tolist())
             contacts.append(CalcContactSlip(plant, scene.scene_graph, plant_context))
             if name == "step" and abs(mark - _GRASP_WINDOW) < 1e-9:
                 window = float(np.linalg.norm(poms[-1]))
@@ -213,38 +249,44 @@ def TraceMotorStep(object_name: str, *, motor: str = "thumb", step: float = 0.02
         object=object_name, motor=motor, step_rad=step, phase=phase, times_s=times,
         pom_mm=poms, motor_mrad=motors, tendon_tension_n=tensions,
         joints_mrad={joint.name(): changes[:, k].tolist() for k, joint in enumerate(joints)},
-        contacts=contacts,
+        object_rotation_mrad=rotations, contacts=contacts,
         step_at_window_mm=window, step_at_end_mm=at_end,
         return_error_mm=float(np.linalg.norm(poms[-1])))
 
 
 def FormatTrace(trace: StepTrace, *, num_joints: int = 4) -> str:
-    """A Markdown table of the trace: the POM, the stepped motor and its
-    tendon, the ``num_joints`` joints that moved most, and the largest slip
-    and tangential-to-normal force ratio of the object's contacts."""
+    """A Markdown table of the trace: the POM, the object's rotation, the
+    stepped motor and its tendon, the ``num_joints`` joints that moved most,
+    and the largest slip, spin and tangential-to-normal force ratio of the
+    object's contacts."""
     motor = FINGER_NAMES.index(trace.motor)
     moved = sorted(trace.joints_mrad,
                    key=lambda name: -max(abs(v) for v in trace.joints_mrad[name]))[:num_joints]
     names = [name.removesuffix("_joint") for name in moved]
-    header = (["phase", "t s", "POM mm", "POM x, y, z mm", f"{trace.motor} motor mrad",
-               f"{trace.motor} tendon N"] + [f"{name} mrad" for name in names]
-              + ["object slip mm/s (max)", "ft/fn (max)"])
+    header = (["phase", "t s", "POM mm", "POM x, y, z mm", "object rotation mrad",
+               f"{trace.motor} motor mrad", f"{trace.motor} tendon N"]
+              + [f"{name} mrad" for name in names]
+              + ["object slip mm/s (max)", "spin mrad/s (max)", "ft/fn (max)"])
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for k, t in enumerate(trace.times_s):
         p = np.array(trace.pom_mm[k])
         cells = [trace.phase[k], f"{t:g}", f"{np.linalg.norm(p):.4f}",
-                 ", ".join(f"{v:+.4f}" for v in p), f"{trace.motor_mrad[k][motor]:+.3f}",
-                 f"{trace.tendon_tension_n[k][motor]:+.3f}"]
+                 ", ".join(f"{v:+.4f}" for v in p),
+                 f"{np.linalg.norm(trace.object_rotation_mrad[k]):.3f}",
+                 f"{trace.motor_mrad[k][motor]:+.3f}", f"{trace.tendon_tension_n[k][motor]:+.3f}"]
         cells += [f"{trace.joints_mrad[name][k]:+.3f}" for name in moved]
         held = [c for c in trace.contacts[k] if trace.object in c["bodies"]]
         cells += ([f"{max(c['slip_mm_per_s'] for c in held):.4f}",
-                   f"{max(c['tangential_ratio'] for c in held):.3f}"] if held else ["-", "-"])
+                   f"{max(c['spin_mrad_per_s'] for c in held):.3f}",
+                   f"{max(c['tangential_ratio'] for c in held):.3f}"] if held else ["-"] * 3)
         lines.append("| " + " | ".join(cells) + " |")
     window = ("-" if trace.step_at_window_mm is None else f"{trace.step_at_window_mm:.4f}")
+    last_step = trace.phase.index("return") - 1
     lines.append("")
     lines.append(f"{trace.object}, {trace.motor} {trace.step_rad:+g} rad: POM {window} mm at "
                  f"{_GRASP_WINDOW:g} s, {trace.step_at_end_mm:.4f} mm at the end of the step; "
-                 f"return error {trace.return_error_mm:.4f} mm")
+                 f"return error {trace.return_error_mm:.4f} mm; the object turned "
+                 f"{np.linalg.norm(trace.object_rotation_mrad[last_step]):.3f} mrad in the step")
     return "\n".join(lines)
 
 

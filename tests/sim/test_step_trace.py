@@ -7,8 +7,12 @@ import json
 import numpy as np
 import pytest
 
+from pydrake.math import RollPitchYaw, RotationMatrix
+from pydrake.systems.framework import DiagramBuilder
+
 from ijpf_drake import cli
-from ijpf_drake.sim.step_trace import FormatTrace, TraceMotorStep
+from ijpf_drake.sim.scene import AddModelOScene, HandSimulationConfig
+from ijpf_drake.sim.step_trace import CalcObjectRotationMrad, FormatTrace, TraceMotorStep
 
 
 def test_the_cuboid_settles_from_a_thumb_step_and_returns(capsys):
@@ -51,6 +55,55 @@ def test_the_cuboid_settles_from_a_thumb_step_and_returns(capsys):
             assert contact["normal_force_n"] > 1.0
             assert 0.0 <= contact["tangential_ratio"] < 1.0
             assert 0.0 <= contact["slip_mm_per_s"] < 1.0
+            assert 0.0 <= contact["spin_mrad_per_s"] < 20.0
+            assert 0.0 <= contact["roll_mrad_per_s"] < 200.0
+    # The cuboid turns a little with the push and then holds its attitude.
+    rotation = np.linalg.norm(trace["object_rotation_mrad"], axis=1)
+    assert rotation.shape == (16,)
+    assert 0.5 < rotation[6] < 10.0
+    assert abs(rotation[7] - rotation[6]) < 0.2
+
+
+def test_the_hexagon_creeps_by_turning_on_its_pads_at_little_slip():
+    # README, "The simulated grasps": after a thumb step the hexagon keeps
+    # turning (and its POM keeps moving) long after the 0.4 s window, while
+    # its pads slip at a hundredth of the POM's speed: it pivots on them.
+    trace = TraceMotorStep("red_hexagon", motor="thumb", duration=0.8, settle=0.2)
+    rotation = np.linalg.norm(trace.object_rotation_mrad, axis=1)
+    window, end = trace.times_s.index(0.4), trace.times_s.index(0.8)
+    assert rotation[end] > 1.3 * rotation[window] > 0.5
+    pom_speed = (trace.step_at_end_mm - trace.step_at_window_mm) / 0.4
+    assert pom_speed > 0.1
+    held = [c for c in trace.contacts[end] if "red_hexagon" in c["bodies"]]
+    assert len(held) == 3
+    assert max(c["slip_mm_per_s"] for c in held) < 0.2 * pom_speed
+    assert max(c["spin_mrad_per_s"] for c in held) > 1.0
+
+
+def test_object_rotation_is_the_camera_frame_rotation_vector():
+    builder = DiagramBuilder()
+    scene = AddModelOScene(builder, config=HandSimulationConfig(object_name="green_cube",
+                                                                camera_enabled=False))
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant = scene.plant
+    plant_context = plant.GetMyContextFromRoot(context)
+    R_WC = scene.camera_frame.CalcRotationMatrixInWorld(plant_context)
+    X_WO = scene.object_body.EvalPoseInWorld(plant_context)
+    # Start from an attitude far from the camera's axes, so that a rotation
+    # vector in the object's frame would differ from one in the camera's.
+    X_WO.set_rotation(R_WC.multiply(RotationMatrix(RollPitchYaw(0.3, -0.5, 0.8))))
+    plant.SetFreeBodyPose(plant_context, scene.object_body, X_WO)
+    R_CO0 = plant.CalcRelativeRotationMatrix(plant_context, scene.camera_frame,
+                                             scene.object_body.body_frame())
+    assert np.allclose(CalcObjectRotationMrad(scene, plant_context, R_CO0), 0.0)
+    # Turn the object by 2 mrad about the camera's x and 1 mrad about its z.
+    turn_C = RotationMatrix(RollPitchYaw(0.002, 0.0, 0.0)).multiply(
+        RotationMatrix(RollPitchYaw(0.0, 0.0, 0.001)))
+    X_WO.set_rotation(R_WC.multiply(turn_C).multiply(R_WC.inverse()).multiply(X_WO.rotation()))
+    plant.SetFreeBodyPose(plant_context, scene.object_body, X_WO)
+    rotation = CalcObjectRotationMrad(scene, plant_context, R_CO0)
+    assert rotation == pytest.approx([2.0, 0.0, 1.0], abs=2e-3)
 
 
 def test_the_table_names_the_stepped_motor_and_summarises():
@@ -60,6 +113,8 @@ def test_the_table_names_the_stepped_motor_and_summarises():
     table = FormatTrace(trace)
     assert "right motor mrad" in table and "right tendon N" in table
     assert "white_cuboid, right +0.02 rad: POM - mm at 0.4 s" in table
+    assert "object rotation mrad" in table and "spin mrad/s (max)" in table
+    assert "the object turned" in table
     assert len(table.splitlines()) == 2 + 6 + 2
 
 
