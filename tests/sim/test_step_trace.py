@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-
 from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder
 
