@@ -56,7 +56,10 @@ pads are compliant-hydroelastic half-ellipsoids at an 8 mm hint (curved
 rigid objects at a 3 mm hint), the step is 2 ms, and the grasp sequence
 (:mod:`ijpf_drake.sim.grasp`) removes what made the creep large: the
 tangential forces that the pads lock in when they slide over a held object.
-Measured rates per object are in ``ijpf sim grasp --object all``.
+Measured rates per object are in ``ijpf sim grasp --object all``. The
+creep after a motor step, by which six of the objects turn on their pads
+for a second or more, does not follow this estimate: it hardly changes with
+the time step or the bodies' masses (README, "The simulated grasps").
 
 Ports. ``motor_goal_input`` (``hand.position`` when exported): motor goal
 angles in rad, ``[right, left, thumb]`` (the real hand's motor order without
