@@ -207,6 +207,8 @@ def AcquireGrasp(simulator: Simulator, scene: ModelOScene, *,
     port = FindMotorGoalPort(simulator, scene)
     plant.SetConstraintActiveStatus(plant_context, scene.support_constraint, True)
     scene.support_force.SetSupport(support_context, fraction=1.0)
+    if scene.stiction is not None:
+        scene.stiction.SetEnabled(scene.stiction.GetMyMutableContextFromRoot(root_context), False)
     goals = np.array([joint.get_angle(plant_context) for joint in scene.motor_joints])
     scene.servo.SetSetpoint(servo_context, goals)
     FixMotorGoal(port, root_context, scene, goals)
@@ -230,6 +232,9 @@ def AcquireGrasp(simulator: Simulator, scene: ModelOScene, *,
                                    rate=1.0 / config.support_ramp_time)
     simulator.AdvanceTo(root_context.get_time() + config.support_ramp_time + config.settle_time)
     settled = CalcPomPoseInCamera(scene, root_context)
+    if scene.stiction is not None:
+        # The pads stick where the settled grasp holds the object.
+        scene.stiction.SetEnabled(scene.stiction.GetMyMutableContextFromRoot(root_context), True)
     return GraspReport(
         motor_goals=goals.copy(),
         tendon_tensions=CalcTendonTensions(scene, plant_context),

@@ -238,11 +238,15 @@ def AddPlantArguments(parser: argparse.ArgumentParser) -> None:
                         help=f"plant time step (s, default {defaults.time_step})")
     parser.add_argument("--contact_model", default=defaults.contact_model,
                         help=f"plant contact model (default {defaults.contact_model})")
+    parser.add_argument("--pad_stiction", action="store_true",
+                        help="add stiction springs between the pads and the object once "
+                             "the grasp has settled (ijpf_drake.sim.stiction; default off)")
 
 
 def PlantConfigFromArguments(args: argparse.Namespace) -> HandSimulationConfig:
     """The :class:`HandSimulationConfig` of :func:`AddPlantArguments`' options."""
-    return HandSimulationConfig(time_step=args.time_step, contact_model=args.contact_model)
+    return HandSimulationConfig(time_step=args.time_step, contact_model=args.contact_model,
+                                pad_stiction=args.pad_stiction)
 
 
 def run_cli(args: argparse.Namespace) -> int:

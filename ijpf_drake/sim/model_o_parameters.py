@@ -179,6 +179,14 @@ class ContactParameters:
             the curved objects (cylinder, pear spheres) (assumed: 3 mm).
         pad_friction: (assumed: 1.0, rubber on printed plastic).
         link_friction: bare printed finger links and palm (assumed: 0.4).
+        stiction_torsional_stiffness, stiction_torsional_damping: the
+            optional pad stiction springs about the contact normal
+            (:mod:`ijpf_drake.sim.stiction`, ``HandSimulationConfig.pad_stiction``;
+            assumed: 10 N m/rad and 0.01 N m s/rad, as stiff as the 2 ms
+            explicit update holds steadily; a stick state, not the pad's
+            rubber compliance).
+        stiction_tangential_stiffness, stiction_tangential_damping: the same
+            in the tangent plane (assumed: 2000 N/m and 1 N s/m).
     """
 
     pad_hydroelastic_modulus: float = 1.0e6
@@ -188,6 +196,10 @@ class ContactParameters:
     object_mesh_resolution: float = 0.003
     pad_friction: float = 1.0
     link_friction: float = 0.4
+    stiction_torsional_stiffness: float = 10.0
+    stiction_torsional_damping: float = 0.01
+    stiction_tangential_stiffness: float = 2.0e3
+    stiction_tangential_damping: float = 1.0
 
 
 @dataclasses.dataclass(frozen=True)

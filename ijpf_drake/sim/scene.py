@@ -128,6 +128,7 @@ from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
 from ijpf_drake.sim.model_o_parameters import FINGER_NAMES, MODEL_O
 from ijpf_drake.sim.objects import MODELS_DIR, ObjectSpec, get_object
+from ijpf_drake.sim.stiction import PadStiction
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,6 +191,10 @@ class HandSimulationConfig:
             anti-gravity support is ramped down (s).
         support_ramp_time: duration of that ramp (s).
         settle_time: time after the release for the grasp to settle (s).
+        pad_stiction: add :class:`ijpf_drake.sim.stiction.PadStiction`, stiction
+            springs between the pads and the object, enabled by
+            :func:`ijpf_drake.sim.grasp.AcquireGrasp` once the grasp has
+            settled (off by default; README, "The simulated grasps").
     """
 
     object_name: str = "white_cuboid"
@@ -209,6 +214,7 @@ class HandSimulationConfig:
     support_hold_time: float = 0.3
     support_ramp_time: float = 0.5
     settle_time: float = 1.0
+    pad_stiction: bool = False
 
 
 @dataclasses.dataclass
@@ -223,7 +229,8 @@ class ModelOScene:
         servo: the :class:`MotorServo`.
         support_force: the :class:`ObjectSupportForce` (its
             ``extra_spatial_forces`` input reaches the plant's
-            applied-spatial-force input, which it occupies).
+            applied-spatial-force input, which it occupies; with
+            ``config.pad_stiction`` the stiction springs occupy it).
         camera: the palm ``RgbdSensor`` (None when disabled).
         motor_goal_input: the servo's goal input (3, rad).
         motor_measured_output: measured spool angles (3, rad).
@@ -236,6 +243,8 @@ class ModelOScene:
         support_constraint: the temporary palm-object weld constraint.
         motor_joints: the three spool joints, [right, left, thumb].
         finger_joints: {finger: (proximal joint, distal joint)}.
+        stiction: the :class:`ijpf_drake.sim.stiction.PadStiction` (None
+            unless ``config.pad_stiction``).
     """
 
     config: HandSimulationConfig
@@ -259,6 +268,7 @@ class ModelOScene:
     support_constraint: MultibodyConstraintId
     motor_joints: tuple
     finger_joints: dict
+    stiction: LeafSystem | None = None
 
 
 class MotorServo(LeafSystem):
@@ -512,6 +522,12 @@ def AddModelOScene(builder: DiagramBuilder, *, config: HandSimulationConfig,
     support_force.set_name("object_support_force")
     builder.Connect(support_force.get_output_port(),
                     plant.get_applied_spatial_force_input_port())
+    stiction = None
+    if config.pad_stiction:
+        stiction = _add_stiction(builder, plant, object_body, spec, hand_instance,
+                                 config.time_step)
+        builder.Connect(stiction.get_output_port(),
+                        support_force.GetInputPort("extra_spatial_forces"))
 
     camera_frame = plant.GetFrameByName("camera_optical", hand_instance)
     camera = None
@@ -544,7 +560,34 @@ def AddModelOScene(builder: DiagramBuilder, *, config: HandSimulationConfig,
         support_constraint=support,
         motor_joints=motor_joints,
         finger_joints=finger_joints,
+        stiction=stiction,
     )
+
+
+def _add_stiction(builder: DiagramBuilder, plant: MultibodyPlant, object_body: RigidBody,
+                  spec: ObjectSpec, hand_instance: ModelInstanceIndex,
+                  time_step: float) -> PadStiction:
+    contact = MODEL_O.contact
+    # Drake combines two friction coefficients as 2 a b / (a + b).
+    friction = spec.parameters.friction
+    mu = 2.0 * contact.pad_friction * friction / (contact.pad_friction + friction)
+    stiction = builder.AddSystem(PadStiction(
+        plant=plant, object_body=object_body,
+        pad_bodies=[plant.GetBodyByName(f"{name}_distal", hand_instance)
+                    for name in FINGER_NAMES],
+        friction=mu,
+        torsional_stiffness=contact.stiction_torsional_stiffness,
+        torsional_damping=contact.stiction_torsional_damping,
+        tangential_stiffness=contact.stiction_tangential_stiffness,
+        tangential_damping=contact.stiction_tangential_damping,
+        time_step=time_step))
+    stiction.set_name("pad_stiction")
+    builder.Connect(plant.get_body_poses_output_port(), stiction.GetInputPort("body_poses"))
+    builder.Connect(plant.get_body_spatial_velocities_output_port(),
+                    stiction.GetInputPort("body_spatial_velocities"))
+    builder.Connect(plant.get_contact_results_output_port(),
+                    stiction.GetInputPort("contact_results"))
+    return stiction
 
 
 def ExportModelOScenePorts(builder: DiagramBuilder, scene: ModelOScene) -> None:
