@@ -59,7 +59,10 @@ tangential forces that the pads lock in when they slide over a held object.
 Measured rates per object are in ``ijpf sim grasp --object all``. The
 creep after a motor step, by which six of the objects turn on their pads
 for a second or more, does not follow this estimate: it hardly changes with
-the time step or the bodies' masses (README, "The simulated grasps").
+the time step or the bodies' masses (README, "The simulated grasps"). The
+optional stiction springs (``HandSimulationConfig.pad_stiction``,
+:mod:`ijpf_drake.sim.stiction`) hold the pads where they stuck and remove
+most of it.
 
 Ports. ``motor_goal_input`` (``hand.position`` when exported): motor goal
 angles in rad, ``[right, left, thumb]`` (the real hand's motor order without
