@@ -231,8 +231,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def AddPlantArguments(parser: argparse.ArgumentParser) -> None:
-    """The plant options shared by the ``ijpf sim`` commands: ``--time_step``
-    and ``--contact_model`` (read back by :func:`PlantConfigFromArguments`)."""
+    """The plant options shared by the ``ijpf sim`` commands: ``--time_step``,
+    ``--contact_model`` and ``--pad_stiction`` (read back by
+    :func:`PlantConfigFromArguments`)."""
     defaults = HandSimulationConfig()
     parser.add_argument("--time_step", type=float, default=defaults.time_step,
                         help=f"plant time step (s, default {defaults.time_step})")

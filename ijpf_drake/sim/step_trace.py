@@ -50,6 +50,7 @@ from ijpf_drake.sim.scene import (
     CalcTendonTensions,
     HandSimulationConfig,
 )
+from ijpf_drake.sim.stiction import CalcMeanContactNormal
 
 #: The sample times of each phase (s), kept up to its duration.
 _MARKS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.8, 1.6, 3.2, 6.4, 12.8)
@@ -140,15 +141,13 @@ def CalcContactSlip(plant, scene_graph, plant_context) -> list[dict]:
         surface = info.contact_surface()
         body_m = plant.GetBodyFromFrameId(inspector.GetFrameId(surface.id_M()))
         body_n = plant.GetBodyFromFrameId(inspector.GetFrameId(surface.id_N()))
-        slips, normals = [], []
+        slips = []
         for face in range(surface.num_faces()):
             point, normal = surface.centroid(face), surface.face_normal(face)
             v = (_point_velocity(body_n, plant_context, point)
                  - _point_velocity(body_m, plant_context, point))
             slips.append(np.linalg.norm(v - np.dot(v, normal) * normal))
-            normals.append(normal * surface.area(face))
-        normal = np.sum(normals, axis=0)
-        normal /= np.linalg.norm(normal)
+        normal = CalcMeanContactNormal(surface)
         normal_force, tangential_force = _split(info.F_Ac_W().translational(), normal)
         spin, roll = _spin_and_roll(body_m, body_n, plant_context, normal)
         contacts.append(dict(bodies=[body_m.name(), body_n.name()],

@@ -59,6 +59,13 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      a[0] * b[1] - a[1] * b[0]])
 
 
+def CalcMeanContactNormal(surface) -> np.ndarray:
+    """The area-weighted unit normal of a hydroelastic ``ContactSurface`` (W)."""
+    normal = np.sum([surface.face_normal(f) * surface.area(f)
+                     for f in range(surface.num_faces())], axis=0)
+    return normal / np.linalg.norm(normal)
+
+
 def _rotation_about(axis: np.ndarray, angle: float) -> RotationMatrix:
     return RotationMatrix(AngleAxis(angle, axis))
 
@@ -140,12 +147,13 @@ class PadStiction(LeafSystem):
 
     @staticmethod
     def _unpack(block: np.ndarray):
-        return (block[0] > 0.5, RotationMatrix(block[1:10].reshape(3, 3)), block[10:13],
+        """(anchored, R_PO0 as a 3 x 3 array, p_OC, p_PC0, n_P, fn, rho) of one pad's block."""
+        return (block[0] > 0.5, block[1:10].reshape(3, 3), block[10:13],
                 block[13:16], block[16:19], block[19], block[20])
 
     @staticmethod
-    def _pack(R_PO0: RotationMatrix, p_OC, p_PC0, n_P, fn: float, rho: float) -> np.ndarray:
-        return np.concatenate([[1.0], R_PO0.matrix().reshape(9), p_OC, p_PC0, n_P, [fn, rho]])
+    def _pack(R_PO0: np.ndarray, p_OC, p_PC0, n_P, fn: float, rho: float) -> np.ndarray:
+        return np.concatenate([[1.0], R_PO0.reshape(9), p_OC, p_PC0, n_P, [fn, rho]])
 
     def SetEnabled(self, context: Context, enabled: bool) -> None:
         """Turns the springs on (anchoring at the next update) or off (releasing every anchor)."""
@@ -196,13 +204,6 @@ class PadStiction(LeafSystem):
                 found[other] = (info, float(surface.total_area()))
         return found
 
-    @staticmethod
-    def _mean_normal(surface) -> np.ndarray:
-        """The area-weighted unit normal of a contact surface (W)."""
-        normal = np.sum([surface.face_normal(f) * surface.area(f)
-                         for f in range(surface.num_faces())], axis=0)
-        return normal / np.linalg.norm(normal)
-
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         state = context.get_discrete_state_vector().value().copy()
         if state[0] < 0.5:
@@ -222,9 +223,9 @@ class PadStiction(LeafSystem):
             force = info.F_Ac_W().translational()
             if not anchored:
                 surface = info.contact_surface()
-                normal_W, centroid_W = self._mean_normal(surface), np.asarray(surface.centroid())
+                normal_W, centroid_W = CalcMeanContactNormal(surface), np.asarray(surface.centroid())
                 state[block] = self._pack(
-                    X_WP.rotation().inverse().multiply(X_WO.rotation()),
+                    X_WP.rotation().inverse().multiply(X_WO.rotation()).matrix(),
                     X_WO.inverse().multiply(centroid_W), X_WP.inverse().multiply(centroid_W),
                     X_WP.rotation().inverse().multiply(normal_W),
                     abs(float(force @ normal_W)), rho)
@@ -233,11 +234,12 @@ class PadStiction(LeafSystem):
             # Keep the anchor, slid back to the Coulomb caps when a spring passed them.
             spin, delta = self._spring(X_WP.rotation().matrix(), X_WP.translation(),
                                        X_WO.rotation().matrix(), X_WO.translation(),
-                                       R_PO0.matrix(), p_OC, p_PC0, n_P)
+                                       R_PO0, p_OC, p_PC0, n_P)
             spin_cap = self._cap(self._mu * fn * rho, self._k_torsion)
             if abs(spin) > spin_cap:
                 R_PO0 = RotationMatrix.ProjectToRotationMatrix(
-                    _rotation_about(n_P, spin - np.sign(spin) * spin_cap).multiply(R_PO0).matrix())
+                    _rotation_about(n_P, spin - np.sign(spin) * spin_cap).multiply(
+                        RotationMatrix(R_PO0)).matrix()).matrix()
             slide_cap = self._cap(self._mu * fn, self._k_tangent)
             size = float(np.linalg.norm(delta))
             if size > slide_cap:
@@ -259,12 +261,10 @@ class PadStiction(LeafSystem):
             R_WO, p_WO = X_WO.rotation().matrix(), X_WO.translation()
             w_O, v_O = V_WO.rotational(), V_WO.translational()
             for k, pad in enumerate(self._pads):
-                block = state[1 + _PAD_STATE * k:1 + _PAD_STATE * (k + 1)]
-                if block[0] < 0.5:
+                anchored, R_PO0, p_OC, p_PC0, n_P, fn, rho = self._unpack(
+                    state[1 + _PAD_STATE * k:1 + _PAD_STATE * (k + 1)])
+                if not anchored:
                     continue
-                R_PO0, p_OC, p_PC0, n_P = (block[1:10].reshape(3, 3), block[10:13],
-                                           block[13:16], block[16:19])
-                fn, rho = block[19], block[20]
                 X_WP, V_WP = poses[int(pad)], velocities[int(pad)]
                 R_WP, p_WP = X_WP.rotation().matrix(), X_WP.translation()
                 spin, delta = self._spring(R_WP, p_WP, R_WO, p_WO, R_PO0, p_OC, p_PC0, n_P)
