@@ -38,6 +38,7 @@ import time
 import numpy as np
 
 from ijpf_drake.sim.grasp import BuildGraspedScene, FindMotorGoalPort, FixMotorGoal
+from ijpf_drake.sim.model_o_parameters import MODEL_O
 from ijpf_drake.sim.objects import OBJECT_NAMES
 from ijpf_drake.sim.pom import CalcPomPoseInCamera, DetectTagPose, ProjectTagCorners
 from ijpf_drake.sim.scene import (
@@ -240,8 +241,10 @@ def AddPlantArguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--contact_model", default=defaults.contact_model,
                         help=f"plant contact model (default {defaults.contact_model})")
     parser.add_argument("--pad_stiction", action="store_true",
-                        help="add stiction springs between the pads and the object once "
-                             "the grasp has settled (ijpf_drake.sim.stiction; default off)")
+                        help="the stiction contact model: stiction springs between the pads "
+                             "and the object once the grasp has settled, and SAP's relaxation "
+                             f"time {MODEL_O.contact.stiction_relaxation_time:g} s "
+                             "(ijpf_drake.sim.stiction; default off)")
 
 
 def PlantConfigFromArguments(args: argparse.Namespace) -> HandSimulationConfig:

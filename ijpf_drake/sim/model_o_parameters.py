@@ -182,11 +182,24 @@ class ContactParameters:
         stiction_torsional_stiffness, stiction_torsional_damping: the
             optional pad stiction springs about the contact normal
             (:mod:`ijpf_drake.sim.stiction`, ``HandSimulationConfig.pad_stiction``;
-            assumed: 10 N m/rad and 0.01 N m s/rad, as stiff as the 2 ms
-            explicit update holds steadily; a stick state, not the pad's
-            rubber compliance).
+            assumed: 40 N m/rad and 0.01 N m s/rad; a stick state, not the
+            pad's rubber compliance). SAP's friction acts as a damper in
+            parallel with them, so their stiffness sets how fast a step
+            settles: with 10 N m/rad and 2000 N/m the yellow cylinder's
+            thumb step went on moving for over a second (0.081 mm at 0.4
+            s, 0.112 mm at 1.6 s); with 40 and 8000 it stops within 0.3 s
+            (0.041, 0.043); with 100 and 20000 the steps shrink towards
+            the issue's 0.02 mm floor (0.024 mm) and the red hexagon's
+            springs slip (``ijpf sim step --object NAME --motor thumb
+            --pad_stiction``).
         stiction_tangential_stiffness, stiction_tangential_damping: the same
-            in the tangent plane (assumed: 2000 N/m and 1 N s/m).
+            in the tangent plane (assumed: 8000 N/m, about a 4 mm rubber
+            layer's shear stiffness over a 50 mm^2 patch, and 1 N s/m).
+        stiction_relaxation_time: SAP's relaxation time on every contact
+            geometry of the hand and the object with the stiction springs
+            (assumed: 0.01 s). With the pads held by the springs, 0.1 s
+            damps the fingers rolling on the object: the brush's thumb step
+            took 0.8 s to reach 0.75 mm with 0.1 and 0.05 s with 0.01.
     """
 
     pad_hydroelastic_modulus: float = 1.0e6
@@ -196,10 +209,11 @@ class ContactParameters:
     object_mesh_resolution: float = 0.003
     pad_friction: float = 1.0
     link_friction: float = 0.4
-    stiction_torsional_stiffness: float = 10.0
+    stiction_torsional_stiffness: float = 40.0
     stiction_torsional_damping: float = 0.01
-    stiction_tangential_stiffness: float = 2.0e3
+    stiction_tangential_stiffness: float = 8.0e3
     stiction_tangential_damping: float = 1.0
+    stiction_relaxation_time: float = 0.01
 
 
 @dataclasses.dataclass(frozen=True)

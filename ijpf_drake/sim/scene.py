@@ -60,9 +60,13 @@ Measured rates per object are in ``ijpf sim grasp --object all``. The
 creep after a motor step, by which six of the objects turn on their pads
 for a second or more, does not follow this estimate: it hardly changes with
 the time step or the bodies' masses (README, "The simulated grasps"). The
-optional stiction springs (``HandSimulationConfig.pad_stiction``,
-:mod:`ijpf_drake.sim.stiction`) hold the pads where they stuck and remove
-most of it.
+optional stiction contact model (``HandSimulationConfig.pad_stiction``:
+the springs of :mod:`ijpf_drake.sim.stiction`, which hold the pads where
+they stuck, and SAP's dissipation cut from
+:attr:`ContactParameters.relaxation_time` to
+:attr:`ContactParameters.stiction_relaxation_time` on every contact
+geometry) removes it: every object's steps then settle within 0.3 s and
+return within 0.02 mm.
 
 Ports. ``motor_goal_input`` (``hand.position`` when exported): motor goal
 angles in rad, ``[right, left, thumb]`` (the real hand's motor order without
@@ -99,8 +103,10 @@ from pydrake.geometry import (
     DepthRange,
     DepthRenderCamera,
     MakeRenderEngineVtk,
+    ProximityProperties,
     RenderCameraCore,
     RenderEngineVtkParams,
+    RoleAssign,
     SceneGraph,
 )
 from pydrake.math import RigidTransform, RollPitchYaw
@@ -194,10 +200,15 @@ class HandSimulationConfig:
             anti-gravity support is ramped down (s).
         support_ramp_time: duration of that ramp (s).
         settle_time: time after the release for the grasp to settle (s).
-        pad_stiction: add :class:`ijpf_drake.sim.stiction.PadStiction`, stiction
-            springs between the pads and the object, enabled by
+        pad_stiction: the stiction contact model: add
+            :class:`ijpf_drake.sim.stiction.PadStiction`, stiction springs
+            between the pads and the object, enabled by
             :func:`ijpf_drake.sim.grasp.AcquireGrasp` once the grasp has
-            settled (off by default; README, "The simulated grasps").
+            settled, and give every contact geometry of the hand and the
+            object SAP's relaxation time
+            ``ContactParameters.stiction_relaxation_time`` instead of the
+            models' ``relaxation_time`` (off by default; README, "The
+            simulated grasps").
     """
 
     object_name: str = "white_cuboid"
@@ -480,6 +491,9 @@ def AddModelOScene(builder: DiagramBuilder, *, config: HandSimulationConfig,
     X_WH = HandPoseInWorld(config)
     plant.WeldFrames(plant.world_frame(), palm.body_frame(), X_WH)
     X_HO = ObjectGraspPoseInPalm(spec)
+    if config.pad_stiction:
+        _set_relaxation_time(plant, scene_graph, [hand_instance, object_instance],
+                             MODEL_O.contact.stiction_relaxation_time)
     # The temporary support: a weld to the palm (a weld to the world body
     # crashed on the first step in pydrake 1.51), deactivated by AcquireGrasp.
     support = plant.AddWeldConstraint(body_A=palm, X_AP=X_HO, body_B=object_body,
@@ -565,6 +579,19 @@ def AddModelOScene(builder: DiagramBuilder, *, config: HandSimulationConfig,
         finger_joints=finger_joints,
         stiction=stiction,
     )
+
+
+def _set_relaxation_time(plant: MultibodyPlant, scene_graph: SceneGraph,
+                         instances: list[ModelInstanceIndex], relaxation_time: float) -> None:
+    """Replaces SAP's relaxation time on every collision geometry of ``instances``."""
+    inspector = scene_graph.model_inspector()
+    for instance in instances:
+        for body_index in plant.GetBodyIndices(instance):
+            for geometry in plant.GetCollisionGeometriesForBody(plant.get_body(body_index)):
+                properties = ProximityProperties(inspector.GetProximityProperties(geometry))
+                properties.UpdateProperty("material", "relaxation_time", relaxation_time)
+                scene_graph.AssignRole(plant.get_source_id(), geometry, properties,
+                                       RoleAssign.kReplace)
 
 
 def _add_stiction(builder: DiagramBuilder, plant: MultibodyPlant, object_body: RigidBody,

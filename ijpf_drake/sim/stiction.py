@@ -10,36 +10,48 @@ pads, where only their torsional friction holds it; with point contact,
 which has none, it turns 16 times as far). Real static friction remembers
 where the surfaces stuck.
 
-What. :class:`PadStiction` anchors each pad to the object where they
-touch (the object's pose in the pad's frame, the contact centroid and
-normal) and applies, between the two bodies, a torsional spring-damper on
-their relative rotation about the contact normal and a tangential
-spring-damper on the tangential displacement of the object's material
-point at the anchored centroid. The springs obey Coulomb: the torsional
-torque is capped at ``mu fn rho`` (``rho`` = 2/3 of the patch's equivalent
-radius, a uniform-pressure disc) and the tangential force at ``mu fn``;
-when a spring reaches its cap the anchor slides with it, so a pad that
-slips re-sticks where it stops. No force acts along the normal, which the
-hydroelastic contact keeps. The springs are explicit forces through the
-plant's applied-spatial-force input (updated every plant step), in
-parallel with SAP's own friction, which still carries fast loads.
+What. :class:`PadStiction` gives each pad touching the object two
+springs, a tangential one and a torsional one about the contact normal,
+whose stretch and twist integrate the slip of the object on the pad: the
+object's velocity relative to the pad's at the contact centroid, in the
+tangent plane, and their relative angular velocity about the normal
+(:func:`CalcSlipAtContact`). A pad that rolls on the object, so that the
+touching points have the same velocity, does not load them; a pad that
+slips or spins does. The springs obey Coulomb, in parallel with SAP's own
+friction: the tangential force is capped at ``mu fn`` and the torsional
+torque at ``mu fn rho`` (``rho`` = 2/3 of the patch's equivalent radius, a
+uniform-pressure disc), less what SAP's friction carries at that pad, so
+that the two together never pass the friction limit; a spring at its cap
+slips with the pad (its stretch is clipped) and holds again where the pad
+stops. No force acts along the normal, which the hydroelastic contact
+keeps. The springs are explicit forces through the plant's
+applied-spatial-force input (evaluated every plant step).
 
-The anchors are discrete state, updated every ``time_step`` from the
-plant's contact results: a pad in contact with the object and not yet
-anchored is anchored; one that has lost contact is released. The springs
-act only while enabled (:meth:`PadStiction.SetEnabled`);
+With the springs, SAP's friction acts as a damper in parallel with them:
+a step of the load moves the object towards the springs' equilibrium with
+a time constant of (SAP's creep resistance) / (spring stiffness), so
+stiffer springs settle faster but leave less of a motor step to the
+object (README, "The simulated grasps").
+
+The springs are discrete state, updated every ``time_step`` from the
+plant's contact results: a pad that touches the object gets unstretched
+springs; one that has lost contact loses them. They act only while
+enabled (:meth:`PadStiction.SetEnabled`);
 :func:`ijpf_drake.sim.grasp.AcquireGrasp` enables them once the grasp has
 settled when ``HandSimulationConfig.pad_stiction`` is set, so that the
-grasp itself is acquired by the same contact model either way.
+fingers close and the object settles without them. (That option also
+lowers SAP's relaxation time, for the whole run, in
+:func:`ijpf_drake.sim.scene.AddModelOScene`.)
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
-from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.multibody.math import SpatialForce
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialForce, SpatialVelocity
 from pydrake.multibody.plant import (
     ContactResults,
     ExternallyAppliedSpatialForce,
@@ -48,9 +60,17 @@ from pydrake.multibody.plant import (
 from pydrake.multibody.tree import RigidBody
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
-#: Per pad: anchored flag, R_PO0 (9, row-major), p_OC (3), p_PC0 (3), n_P (3),
-#: normal force (N), torsional lever rho (m).
-_PAD_STATE = 1 + 9 + 3 + 3 + 3 + 1 + 1
+#: Per pad: in-contact flag, p_OC (3, the contact centroid in the object's
+#: frame), n_P (3, the contact normal in the pad's frame), p_PN (3, the
+#: centroid in the pad's frame where that normal was computed), s_P (3, the
+#: tangential spring's stretch in the pad's frame, m), the torsional spring's
+#: twist (rad), the tangential force cap (N) and the torsional torque cap (N m).
+_PAD_STATE = 1 + 3 + 3 + 3 + 3 + 1 + 1 + 1
+
+#: The contact normal (an area-weighted mean over the patch's faces, the
+#: update's largest cost) is recomputed once the centroid has moved this far
+#: on the pad (m) since it was last computed.
+_NORMAL_REFRESH_DISTANCE = 5.0e-4
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -66,8 +86,42 @@ def CalcMeanContactNormal(surface) -> np.ndarray:
     return normal / np.linalg.norm(normal)
 
 
-def _rotation_about(axis: np.ndarray, angle: float) -> RotationMatrix:
-    return RotationMatrix(AngleAxis(angle, axis))
+def CalcSlipAtContact(X_WO: RigidTransform, V_WO: SpatialVelocity, X_WP: RigidTransform,
+                      V_WP: SpatialVelocity, p_WC: np.ndarray,
+                      n_W: np.ndarray) -> tuple[np.ndarray, float]:
+    """The slip of the object O on the pad P at the contact point ``p_WC``
+    with unit normal ``n_W``: O's material point's velocity there less P's,
+    in the tangent plane (W, m/s), and O's angular velocity less P's about
+    ``n_W`` (rad/s)."""
+    p_WO, p_WP = X_WO.translation(), X_WP.translation()
+    w_O, w_P = V_WO.rotational(), V_WP.rotational()
+    v = (V_WO.translational() + _cross(w_O, p_WC - p_WO)
+         - V_WP.translational() - _cross(w_P, p_WC - p_WP))
+    return v - (v @ n_W) * n_W, float((w_O - w_P) @ n_W)
+
+
+def _clip(vector: np.ndarray, limit: float) -> np.ndarray:
+    size = float(np.linalg.norm(vector))
+    return vector * (limit / size) if size > limit else vector
+
+
+@dataclasses.dataclass(frozen=True)
+class PadSpring:
+    """One pad's stiction springs (:meth:`PadStiction.GetPadSpring`).
+
+    Args:
+        normal_W: the contact normal (W).
+        stretch_W: the tangential spring's stretch (W, m): the slip it holds.
+        twist: the torsional spring's twist (rad).
+        force_cap, torque_cap: the springs' Coulomb caps (N, N m): ``mu fn``
+            and ``mu fn rho`` less what SAP's friction carries at the pad.
+    """
+
+    normal_W: np.ndarray
+    stretch_W: np.ndarray
+    twist: float
+    force_cap: float
+    torque_cap: float
 
 
 class PadStiction(LeafSystem):
@@ -99,7 +153,7 @@ class PadStiction(LeafSystem):
             (N m/rad, N m s/rad).
         tangential_stiffness, tangential_damping: in the tangent plane (N/m,
             N s/m).
-        time_step: the anchors' update period (s), the plant's step.
+        time_step: the springs' update period (s), the plant's step.
     """
 
     def __init__(self, *, plant: MultibodyPlant, object_body: RigidBody,
@@ -124,6 +178,7 @@ class PadStiction(LeafSystem):
         self._pads = [body.index() for body in pad_bodies]
         self._pad_names = [body.name() for body in pad_bodies]
         self._mu = friction
+        self._time_step = time_step
         self._k_torsion, self._c_torsion = torsional_stiffness, torsional_damping
         self._k_tangent, self._c_tangent = tangential_stiffness, tangential_damping
         self._geometry_bodies = {
@@ -147,16 +202,19 @@ class PadStiction(LeafSystem):
 
     @staticmethod
     def _unpack(block: np.ndarray):
-        """(anchored, R_PO0 as a 3 x 3 array, p_OC, p_PC0, n_P, fn, rho) of one pad's block."""
-        return (block[0] > 0.5, block[1:10].reshape(3, 3), block[10:13],
-                block[13:16], block[16:19], block[19], block[20])
+        """(in contact, p_OC, n_P, p_PN, s_P, twist, force cap, torque cap) of
+        one pad's block."""
+        return (block[0] > 0.5, block[1:4], block[4:7], block[7:10], block[10:13],
+                block[13], block[14], block[15])
 
     @staticmethod
-    def _pack(R_PO0: np.ndarray, p_OC, p_PC0, n_P, fn: float, rho: float) -> np.ndarray:
-        return np.concatenate([[1.0], R_PO0.reshape(9), p_OC, p_PC0, n_P, [fn, rho]])
+    def _pack(p_OC, n_P, p_PN, s_P, twist: float, force_cap: float,
+              torque_cap: float) -> np.ndarray:
+        return np.concatenate([[1.0], p_OC, n_P, p_PN, s_P, [twist, force_cap, torque_cap]])
 
     def SetEnabled(self, context: Context, enabled: bool) -> None:
-        """Turns the springs on (anchoring at the next update) or off (releasing every anchor)."""
+        """Turns the springs on (from the next update, unstretched) or off
+        (releasing every pad)."""
         context.SetDiscreteState(np.concatenate(
             [[1.0 if enabled else 0.0], np.zeros(_PAD_STATE * len(self._pads))]))
 
@@ -164,28 +222,43 @@ class PadStiction(LeafSystem):
         """Whether the springs are on."""
         return bool(context.get_discrete_state_vector().value()[0] > 0.5)
 
-    def GetAnchoredPads(self, context: Context) -> list[str]:
-        """The names of the pad bodies anchored to the object now."""
+    def GetActivePads(self, context: Context) -> list[str]:
+        """The names of the pad bodies whose springs act on the object now."""
         state = context.get_discrete_state_vector().value()
         return [name for k, name in enumerate(self._pad_names)
                 if state[1 + _PAD_STATE * k] > 0.5]
 
+    def GetPadSpring(self, context: Context, pad_name: str) -> PadSpring:
+        """One pad's springs as of the last update (all zero when it is not
+        touching the object or the springs are off)."""
+        if pad_name not in self._pad_names:
+            raise ValueError(f"PadStiction: unknown pad {pad_name!r}; expected one of "
+                             f"{self._pad_names!r}")
+        k = self._pad_names.index(pad_name)
+        _, _, n_P, _, s_P, twist, force_cap, torque_cap = self._unpack(
+            context.get_discrete_state_vector().value()[
+                1 + _PAD_STATE * k:1 + _PAD_STATE * (k + 1)])
+        R_WP = self._poses.Eval(context)[int(self._pads[k])].rotation()
+        return PadSpring(normal_W=R_WP.multiply(n_P), stretch_W=R_WP.multiply(s_P),
+                         twist=float(twist), force_cap=float(force_cap),
+                         torque_cap=float(torque_cap))
+
     # -- kinematics shared by the update and the output ------------------
 
-    @staticmethod
-    def _spring(R_WP: np.ndarray, p_WP: np.ndarray, R_WO: np.ndarray, p_WO: np.ndarray,
-                R_PO0: np.ndarray, p_OC, p_PC0, n_P):
-        """The spin angle about n_P (rad) and the tangential displacement
-        (in P, m) of the anchored material point (numpy rotation matrices)."""
-        turn = R_WP.T @ R_WO @ R_PO0.T
-        skew = np.array([turn[2, 1] - turn[1, 2], turn[0, 2] - turn[2, 0],
-                         turn[1, 0] - turn[0, 1]])
-        sine = 0.5 * np.linalg.norm(skew)
-        angle = float(np.arctan2(sine, 0.5 * (np.trace(turn) - 1.0)))
-        scale = 0.5 if sine < 1e-12 else 0.5 * angle / sine
-        spin = float(scale * skew @ n_P)
-        delta = R_WP.T @ (R_WO @ p_OC + p_WO - p_WP) - p_PC0
-        return spin, delta - (delta @ n_P) * n_P
+    def _slip(self, poses, velocities, pad, p_OC, n_W):
+        """:func:`CalcSlipAtContact` at the centroid ``p_OC`` (in O), and that
+        point in W."""
+        X_WO = poses[int(self._object)]
+        p_WC = X_WO.multiply(p_OC)
+        slip, spin = CalcSlipAtContact(X_WO, velocities[int(self._object)], poses[int(pad)],
+                                       velocities[int(pad)], p_WC, n_W)
+        return slip, spin, p_WC
+
+    def _stretched(self, R_WP: np.ndarray, s_P, twist: float, n_W, slip, spin):
+        """The stretch and twist after one more step of slip, the stretch
+        kept in the tangent plane (W)."""
+        stretch = R_WP @ s_P + slip * self._time_step
+        return stretch - (stretch @ n_W) * n_W, twist + spin * self._time_step
 
     def _pad_contacts(self, context: Context) -> dict:
         """Pad body index -> (its contact's hydroelastic info, contact area in
@@ -209,43 +282,48 @@ class PadStiction(LeafSystem):
         if state[0] < 0.5:
             return
         poses = self._poses.Eval(context)
+        velocities = self._velocities.Eval(context)
         contacts = self._pad_contacts(context)
         X_WO = poses[int(self._object)]
         for k, pad in enumerate(self._pads):
             block = slice(1 + _PAD_STATE * k, 1 + _PAD_STATE * (k + 1))
-            X_WP = poses[int(pad)]
             if pad not in contacts:
                 state[block] = 0.0
                 continue
+            X_WP = poses[int(pad)]
+            R_WP = X_WP.rotation()
             info, area = contacts[pad]
-            rho = (2.0 / 3.0) * np.sqrt(area / np.pi)
-            anchored, R_PO0, p_OC, p_PC0, n_P, _, _ = self._unpack(state[block])
-            force = info.F_Ac_W().translational()
-            if not anchored:
-                surface = info.contact_surface()
-                normal_W, centroid_W = CalcMeanContactNormal(surface), np.asarray(surface.centroid())
-                state[block] = self._pack(
-                    X_WP.rotation().inverse().multiply(X_WO.rotation()).matrix(),
-                    X_WO.inverse().multiply(centroid_W), X_WP.inverse().multiply(centroid_W),
-                    X_WP.rotation().inverse().multiply(normal_W),
-                    abs(float(force @ normal_W)), rho)
-                continue
-            fn = abs(float(force @ X_WP.rotation().multiply(n_P)))
-            # Keep the anchor, slid back to the Coulomb caps when a spring passed them.
-            spin, delta = self._spring(X_WP.rotation().matrix(), X_WP.translation(),
-                                       X_WO.rotation().matrix(), X_WO.translation(),
-                                       R_PO0, p_OC, p_PC0, n_P)
-            spin_cap = self._cap(self._mu * fn * rho, self._k_torsion)
-            if abs(spin) > spin_cap:
-                R_PO0 = RotationMatrix.ProjectToRotationMatrix(
-                    _rotation_about(n_P, spin - np.sign(spin) * spin_cap).multiply(
-                        RotationMatrix(R_PO0)).matrix()).matrix()
-            slide_cap = self._cap(self._mu * fn, self._k_tangent)
-            size = float(np.linalg.norm(delta))
-            if size > slide_cap:
-                p_PC0 = p_PC0 + delta * (1.0 - slide_cap / size)
-            state[block] = self._pack(R_PO0, p_OC, p_PC0, n_P, fn, rho)
+            surface = info.contact_surface()
+            centroid_W = np.asarray(surface.centroid())
+            p_OC, p_PC = X_WO.inverse().multiply(centroid_W), X_WP.inverse().multiply(centroid_W)
+            touching, _, n_P, p_PN, s_P, twist, _, _ = self._unpack(state[block])
+            if not touching or np.linalg.norm(p_PC - p_PN) > _NORMAL_REFRESH_DISTANCE:
+                n_P, p_PN = R_WP.inverse().multiply(CalcMeanContactNormal(surface)), p_PC
+            n_W = R_WP.multiply(n_P)
+            if touching:
+                slip, spin, _ = self._slip(poses, velocities, pad, p_OC, n_W)
+                stretch, twist = self._stretched(R_WP.matrix(), s_P, twist, n_W, slip, spin)
+            else:
+                stretch, twist = np.zeros(3), 0.0
+            force_cap, torque_cap = self._caps(info, n_W, (2.0 / 3.0) * np.sqrt(area / np.pi))
+            # A spring past its Coulomb cap slips back to it.
+            stretch = _clip(stretch, self._cap(force_cap, self._k_tangent))
+            twist_cap = self._cap(torque_cap, self._k_torsion)
+            twist = float(np.clip(twist, -twist_cap, twist_cap))
+            state[block] = self._pack(p_OC, n_P, p_PN, R_WP.inverse().multiply(stretch), twist,
+                                      force_cap, torque_cap)
         discrete_state.set_value(state)
+
+    def _caps(self, info, n_W: np.ndarray, rho: float) -> tuple[float, float]:
+        """The springs' share of the Coulomb limits (N, N m): ``mu fn`` and
+        ``mu fn rho`` less the tangential force and the torsion about the
+        normal that SAP's own friction carries at this pad."""
+        force, moment = info.F_Ac_W().translational(), info.F_Ac_W().rotational()
+        normal = float(force @ n_W)
+        friction = float(np.linalg.norm(force - normal * n_W))
+        torsion = abs(float(moment @ n_W))
+        limit = self._mu * abs(normal)
+        return max(0.0, limit - friction), max(0.0, limit * rho - torsion)
 
     @staticmethod
     def _cap(limit: float, stiffness: float) -> float:
@@ -257,38 +335,26 @@ class PadStiction(LeafSystem):
         if state[0] > 0.5:
             poses = self._poses.Eval(context)
             velocities = self._velocities.Eval(context)
-            X_WO, V_WO = poses[int(self._object)], velocities[int(self._object)]
-            R_WO, p_WO = X_WO.rotation().matrix(), X_WO.translation()
-            w_O, v_O = V_WO.rotational(), V_WO.translational()
             for k, pad in enumerate(self._pads):
-                anchored, R_PO0, p_OC, p_PC0, n_P, fn, rho = self._unpack(
+                touching, p_OC, n_P, _, s_P, twist, force_cap, torque_cap = self._unpack(
                     state[1 + _PAD_STATE * k:1 + _PAD_STATE * (k + 1)])
-                if not anchored:
+                if not touching:
                     continue
-                X_WP, V_WP = poses[int(pad)], velocities[int(pad)]
-                R_WP, p_WP = X_WP.rotation().matrix(), X_WP.translation()
-                spin, delta = self._spring(R_WP, p_WP, R_WO, p_WO, R_PO0, p_OC, p_PC0, n_P)
+                X_WP = poses[int(pad)]
+                R_WP = X_WP.rotation().matrix()
                 n_W = R_WP @ n_P
-                p_WC = R_WO @ p_OC + p_WO
-                w_P = V_WP.rotational()
-                spin_rate = float((w_O - w_P) @ n_W)
-                v = (v_O + _cross(w_O, p_WC - p_WO)
-                     - V_WP.translational() - _cross(w_P, p_WC - p_WP))
-                v_t = v - (v @ n_W) * n_W
-                torque_cap, force_cap = self._mu * fn * rho, self._mu * fn
-                torque = -self._k_torsion * spin - self._c_torsion * spin_rate
+                slip, spin, p_WC = self._slip(poses, velocities, pad, p_OC, n_W)
+                stretch, twist = self._stretched(R_WP, s_P, twist, n_W, slip, spin)
+                torque = -self._k_torsion * twist - self._c_torsion * spin
                 torque = min(max(torque, -torque_cap), torque_cap)
-                force = -self._k_tangent * (R_WP @ delta) - self._c_tangent * v_t
-                size = float(np.linalg.norm(force))
-                if size > force_cap:
-                    force *= force_cap / size
+                force = _clip(-self._k_tangent * stretch - self._c_tangent * slip, force_cap)
                 on_object = ExternallyAppliedSpatialForce()
                 on_object.body_index = self._object
                 on_object.p_BoBq_B = p_OC
                 on_object.F_Bq_W = SpatialForce(torque * n_W, force)
                 on_pad = ExternallyAppliedSpatialForce()
                 on_pad.body_index = pad
-                on_pad.p_BoBq_B = R_WP.T @ (p_WC - p_WP)
+                on_pad.p_BoBq_B = R_WP.T @ (p_WC - X_WP.translation())
                 on_pad.F_Bq_W = SpatialForce(-torque * n_W, -force)
                 forces += [on_object, on_pad]
         output.set_value(forces)

@@ -6,15 +6,16 @@ import json
 
 import numpy as np
 import pytest
-from pydrake.common.eigen_geometry import AngleAxis
-from pydrake.math import RotationMatrix
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialVelocity
 
 from ijpf_drake import cli
 from ijpf_drake.sim.grasp import BuildGraspedScene
+from ijpf_drake.sim.model_o_parameters import MODEL_O
 from ijpf_drake.sim.scene import HandSimulationConfig
-from ijpf_drake.sim.stiction import PadStiction
+from ijpf_drake.sim.stiction import CalcSlipAtContact, PadStiction
 
-_PAD_STATE = 21
+_PAD_STATE = 16
 
 
 @pytest.fixture(scope="module")
@@ -26,63 +27,123 @@ def grasped_cube():
     return grasped
 
 
-def test_the_springs_are_off_unless_configured():
+def _relaxation_times(scene) -> set:
+    inspector = scene.scene_graph.model_inspector()
+    plant = scene.plant
+    return {inspector.GetProximityProperties(geometry).GetProperty("material", "relaxation_time")
+            for instance in (scene.hand_instance, scene.object_instance)
+            for body in plant.GetBodyIndices(instance)
+            for geometry in plant.GetCollisionGeometriesForBody(plant.get_body(body))}
+
+
+def test_the_springs_are_off_unless_configured(grasped_cube):
     grasped = BuildGraspedScene(HandSimulationConfig(object_name="green_cube",
                                                      camera_enabled=False))
     assert grasped.scene.stiction is None
+    # The stiction contact model also lowers SAP's relaxation time on every
+    # contact geometry of the hand and the object.
+    assert _relaxation_times(grasped.scene) == {MODEL_O.contact.relaxation_time}
+    assert _relaxation_times(grasped_cube.scene) == {MODEL_O.contact.stiction_relaxation_time}
 
 
-def test_the_settled_grasp_anchors_all_three_pads(grasped_cube):
+def test_the_settled_grasp_gives_all_three_pads_springs(grasped_cube):
     scene = grasped_cube.scene
     context = scene.stiction.GetMyContextFromRoot(grasped_cube.simulator.get_context())
     assert scene.stiction.IsEnabled(context)
-    assert scene.stiction.GetAnchoredPads(context) == [
+    assert scene.stiction.GetActivePads(context) == [
         "right_distal", "left_distal", "thumb_distal"]
+    with pytest.raises(ValueError, match="unknown pad 'palm'.*'thumb_distal'"):
+        scene.stiction.GetPadSpring(context, "palm")
 
 
-def test_the_springs_obey_coulomb_and_the_anchor_slides(grasped_cube):
+def test_rolling_does_not_slip_but_sliding_and_spinning_do():
+    # A pad of 10 mm radius centred at the origin touches a still object at
+    # p_WC, 10 mm below, with the normal along z.
+    X_WO, X_WP = RigidTransform([0.0, 0.0, -0.03]), RigidTransform()
+    still = SpatialVelocity(np.zeros(3), np.zeros(3))
+    p_WC, n_W = np.array([0.0, 0.0, -0.01]), np.array([0.0, 0.0, 1.0])
+    rolling = SpatialVelocity([1.0, 0.0, 0.0], [0.0, -0.01, 0.0])
+    slip, spin = CalcSlipAtContact(X_WO, still, X_WP, rolling, p_WC, n_W)
+    np.testing.assert_allclose(slip, 0.0, atol=1e-15)
+    assert spin == 0.0
+    sliding = SpatialVelocity([0.0, 0.0, 0.0], [0.002, 0.0, 0.003])
+    slip, spin = CalcSlipAtContact(X_WO, still, X_WP, sliding, p_WC, n_W)
+    np.testing.assert_allclose(slip, [-0.002, 0.0, 0.0], atol=1e-15)
+    spinning = SpatialVelocity([0.0, 0.0, 0.5], [0.0, 0.0, 0.0])
+    slip, spin = CalcSlipAtContact(X_WO, still, X_WP, spinning, p_WC, n_W)
+    np.testing.assert_allclose(slip, 0.0, atol=1e-15)
+    assert spin == -0.5
+
+
+def _thumb_contact(scene, plant_context):
+    results = scene.plant.get_contact_results_output_port().Eval(plant_context)
+    thumb = scene.plant.GetBodyByName("thumb_distal")
+    inspector = scene.scene_graph.model_inspector()
+    for i in range(results.num_hydroelastic_contacts()):
+        info = results.hydroelastic_contact_info(i)
+        surface = info.contact_surface()
+        bodies = {scene.plant.GetBodyFromFrameId(inspector.GetFrameId(g)).index()
+                  for g in (surface.id_M(), surface.id_N())}
+        if bodies == {thumb.index(), scene.object_body.index()}:
+            return info
+    raise AssertionError("the thumb does not touch the cube")
+
+
+def test_the_springs_obey_coulomb_less_what_sap_friction_carries(grasped_cube):
     scene, simulator = grasped_cube.scene, grasped_cube.simulator
-    stiction = scene.stiction
-    context = stiction.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    stiction, contact = scene.stiction, MODEL_O.contact
+    root = simulator.get_context().Clone()
+    context = stiction.GetMyMutableContextFromRoot(root)
+    plant_context = scene.plant.GetMyContextFromRoot(root)
+    before = stiction.GetPadSpring(context, "thumb_distal")
+    n_W = before.normal_W
+    # Twist the thumb's spring half a radian and stretch it 0.1 m across the
+    # normal: far past what friction can hold.
     state = context.get_discrete_state_vector().value().copy()
-    # Twist the thumb pad's anchor half a radian about its contact normal:
-    # far past what friction can hold.
     block = slice(1 + 2 * _PAD_STATE, 1 + 3 * _PAD_STATE)
-    pad = state[block]
-    n_P, fn, rho = pad[16:19], pad[19], pad[20]
-    R_PO0 = RotationMatrix(pad[1:10].reshape(3, 3))
-    pad[1:10] = RotationMatrix(AngleAxis(0.5, n_P)).multiply(R_PO0).matrix().reshape(9)
-    state[block] = pad
+    R_WP = scene.plant.GetBodyByName("thumb_distal").body_frame().CalcPoseInWorld(
+        plant_context).rotation()
+    across = np.cross(n_W, [1.0, 0.0, 0.0])
+    state[block][10:13] = R_WP.inverse().multiply(0.1 * across / np.linalg.norm(across))
+    state[block][13] = 0.5
     context.SetDiscreteState(state)
+    spring = stiction.GetPadSpring(context, "thumb_distal")
+    assert spring.force_cap > 0.1 and 1e-4 < spring.torque_cap < 0.1
     forces = stiction.get_output_port().Eval(context)
     thumb = scene.plant.GetBodyByName("thumb_distal").index()
     (on_thumb,) = [f for f in forces if f.body_index == thumb]
+    assert np.linalg.norm(on_thumb.F_Bq_W.rotational()) == pytest.approx(spring.torque_cap,
+                                                                          rel=1e-9)
+    assert np.linalg.norm(on_thumb.F_Bq_W.translational()) == pytest.approx(spring.force_cap,
+                                                                            rel=1e-9)
+    # One update clips the springs to the caps, which are Coulomb's less the
+    # friction that SAP carries at the thumb (from the same contact results).
+    info = _thumb_contact(scene, plant_context)
+    force, moment = info.F_Ac_W().translational(), info.F_Ac_W().rotational()
+    normal = abs(force @ n_W)
+    friction = np.linalg.norm(force - (force @ n_W) * n_W)
+    rho = (2.0 / 3.0) * np.sqrt(info.contact_surface().total_area() / np.pi)
     mu = 2.0 * 1.0 * 0.6 / 1.6
-    torque = np.linalg.norm(on_thumb.F_Bq_W.rotational())
-    assert fn > 1.0 and 0.001 < rho < 0.01
-    assert torque == pytest.approx(mu * fn * rho, rel=1e-6)
-    assert np.linalg.norm(on_thumb.F_Bq_W.translational()) <= mu * fn * (1 + 1e-9)
-    # One update slides the anchor back to the cap: the spring then holds
-    # exactly the friction limit (the contact force may change a little).
-    updated = stiction.EvalUniquePeriodicDiscreteUpdate(context).value()
-    context.SetDiscreteState(updated)
-    forces = stiction.get_output_port().Eval(context)
-    (on_thumb,) = [f for f in forces if f.body_index == thumb]
-    fn = updated[block][19]
-    rho = updated[block][20]
-    assert np.linalg.norm(on_thumb.F_Bq_W.rotational()) == pytest.approx(mu * fn * rho, rel=0.05)
-    twist = RotationMatrix(updated[block][1:10].reshape(3, 3)).multiply(R_PO0.inverse())
-    assert twist.ToAngleAxis().angle() < 0.01
+    updated = stiction.EvalUniquePeriodicDiscreteUpdate(context).value()[block]
+    force_cap, torque_cap = updated[14], updated[15]
+    assert normal > 1.0 and friction > 0.01
+    assert force_cap == pytest.approx(mu * normal - friction, rel=1e-9)
+    assert torque_cap == pytest.approx(mu * normal * rho - abs(moment @ n_W), rel=1e-9)
+    assert updated[13] == pytest.approx(torque_cap / contact.stiction_torsional_stiffness,
+                                        rel=1e-9)
+    assert np.linalg.norm(updated[10:13]) == pytest.approx(
+        force_cap / contact.stiction_tangential_stiffness, rel=1e-9)
 
 
-def test_disabling_releases_every_anchor(grasped_cube):
+def test_disabling_releases_every_pad(grasped_cube):
     stiction = grasped_cube.scene.stiction
     root = grasped_cube.simulator.get_context().Clone()
     context = stiction.GetMyMutableContextFromRoot(root)
     stiction.SetEnabled(context, False)
     assert not stiction.IsEnabled(context)
-    assert stiction.GetAnchoredPads(context) == []
+    assert stiction.GetActivePads(context) == []
     assert stiction.get_output_port().Eval(context) == []
+    assert stiction.GetPadSpring(context, "thumb_distal").force_cap == 0.0
 
 
 def test_the_hexagon_stops_turning_on_its_pads(capsys):
