@@ -186,12 +186,12 @@ class ContactParameters:
             pad's rubber compliance). SAP's friction acts as a damper in
             parallel with them, so their stiffness sets how fast a step
             settles: with 10 N m/rad and 2000 N/m the yellow cylinder's
-            thumb step went on moving for over a second (0.081 mm at 0.4
+            thumb step goes on moving for over a second (0.085 mm at 0.4
             s, 0.112 mm at 1.6 s); with 40 and 8000 it stops within 0.3 s
-            (0.041, 0.043); with 100 and 20000 the steps shrink towards
-            the issue's 0.02 mm floor (0.024 mm) and the red hexagon's
-            springs slip (``ijpf sim step --object NAME --motor thumb
-            --pad_stiction``).
+            (0.042, 0.043); with 100 and 20000 the step shrinks towards
+            the issue's 0.02 mm floor (0.024 mm) (``ijpf sim step --object
+            yellow_cylinder --motor thumb --pad_stiction``; README, "The
+            simulated grasps").
         stiction_tangential_stiffness, stiction_tangential_damping: the same
             in the tangent plane (assumed: 8000 N/m, about a 4 mm rubber
             layer's shear stiffness over a 50 mm^2 patch, and 1 N s/m).
