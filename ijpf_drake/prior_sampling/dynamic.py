@@ -93,12 +93,15 @@ class DynamicSamplerConfig:
         settle_time: simulated time after each step before the POM is sampled (s).
         exploration_settle_time: simulated time after each exploratory move (s).
         time_step: the plant's step (s); None keeps the scene's default.
+        pad_stiction: measure with the stiction contact model
+            (``HandSimulationConfig.pad_stiction``; default off).
     """
 
     perturbation: float = 0.005
     settle_time: float = 0.3
     exploration_settle_time: float = 0.5
     time_step: float | None = None
+    pad_stiction: bool = False
 
     def __post_init__(self) -> None:
         from ijpf_drake.prior_sampling.quasi_static import check_perturbation
@@ -156,7 +159,7 @@ def measure_dynamic_jacobian(grasp: DynamicGrasp, *,
     )
 
     settings = {"object_name": grasp.object_name, "camera_enabled": False,
-                "close_speed": grasp.close_speed}
+                "close_speed": grasp.close_speed, "pad_stiction": config.pad_stiction}
     defaults = HandSimulationConfig()
     # The scene's grasp tension field(s), scaled (it follows the scene's tuning).
     for name in ("grasp_tensions", "grasp_tension"):

@@ -132,6 +132,7 @@ def canonical_command(args: argparse.Namespace, task_space: str) -> str:
         options += (f" --calibration-grasps {args.calibration_grasps} "
                     f"--grasp-seed {args.grasp_seed}")
         options += _objects_option(args)
+        options += " --pad-stiction" if args.pad_stiction else ""
     return (f"ijpf prior sample --task-space {task_space} --samples {args.samples} "
             f"--seed {args.seed} --perturbation {args.perturbation!r} "
             f"--derivative {args.derivative} --contact-model {args.contact_model} "
@@ -168,6 +169,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="contact_simulation (and quasi_static's calibration): load the "
                              "measurements from this .npz if it exists, else measure and "
                              "write them there")
+    parser.add_argument("--pad-stiction", "--pad_stiction", dest="pad_stiction",
+                        action="store_true",
+                        help="contact_simulation (and quasi_static's calibration): measure "
+                             "with the stiction contact model (HandSimulationConfig."
+                             "pad_stiction; default off)")
     parser.add_argument("--calibration-grasps", type=int, default=0,
                         help="quasi_static: draw the joint angles, tensions and POM within "
                              "the ranges of this many contact-simulation grasps (seed "
@@ -198,12 +204,17 @@ def default_measurements(args: argparse.Namespace, grasps: int | None = None) ->
     from ijpf_drake.sim import HandSimulationConfig
     from ijpf_drake.sim.model_o_parameters import MODEL_O, OBJECTS
 
-    text = repr((MODEL_O, OBJECTS, HandSimulationConfig(), DynamicSamplerConfig()))
+    text = repr((MODEL_O, OBJECTS, HandSimulationConfig(), _sampler_config(args)))
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
     grasps = args.grasps if grasps is None else grasps
     objects = "" if _objects(args) is None else "_" + "-".join(_objects(args))
     name = f"contact_simulation_{grasps}_{args.grasp_seed}{objects}_{digest}.npz"
     return pathlib.Path(tempfile.gettempdir()) / "ijpf_prior_chunks" / name
+
+
+def _sampler_config(args: argparse.Namespace) -> DynamicSamplerConfig:
+    """The contact simulation's measurement settings of ``--pad-stiction``."""
+    return DynamicSamplerConfig(pad_stiction=args.pad_stiction)
 
 
 def _objects(args: argparse.Namespace) -> tuple[str, ...] | None:
@@ -228,6 +239,7 @@ def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str):
     from ijpf_drake.prior_sampling.validation import (
         load_measurements,
         measure_grasps,
+        measured_with_pad_stiction,
         save_measurements,
     )
 
@@ -245,12 +257,17 @@ def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str):
             raise ValueError(f"{path} holds measurements of {others!r}, objects that "
                              f"--objects {args.objects} leaves out; remove it or pass "
                              "--measurements")
+        if measured_with_pad_stiction(path) != args.pad_stiction:
+            raise ValueError(
+                f"{path} was measured {'with' if measured_with_pad_stiction(path) else 'without'}"
+                f" the stiction contact model, --pad-stiction asks for "
+                f"{'it' if args.pad_stiction else 'none'}; remove it or pass --measurements")
         return measurements, path, f"loaded {path}"
     measurements = measure_grasps(wanted,
-                                  config=DynamicSamplerConfig(), workers=args.workers,
+                                  config=_sampler_config(args), workers=args.workers,
                                   progress=not args.no_progress)
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_measurements(path, measurements)
+    save_measurements(path, measurements, pad_stiction=args.pad_stiction)
     return measurements, path, f"measured into {path}"
 
 
@@ -259,13 +276,14 @@ def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path) -> int:
 
     if isinstance(args.grasps, bool) or args.grasps < 2:
         raise ValueError(f"--grasps must be an integer >= 2, got {args.grasps!r}")
-    config = DynamicSamplerConfig()
+    config = _sampler_config(args)
     start = time.perf_counter()
     measurements, path, how = _grasp_measurements(args, args.grasps, "--grasps")
     seconds = time.perf_counter() - start
     command = (f"ijpf prior sample --task-space {args.task_space} --source contact_simulation "
                f"--grasps {args.grasps} --grasp-seed {args.grasp_seed} "
-               f"--statistic {args.statistic}{_objects_option(args)}")
+               f"--statistic {args.statistic}{_objects_option(args)}"
+               f"{' --pad-stiction' if args.pad_stiction else ''}")
     prior = prior_from_measurements(measurements, task_space=args.task_space, config=config,
                                     seed=args.grasp_seed, statistic=args.statistic,
                                     command=command)

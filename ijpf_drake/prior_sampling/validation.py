@@ -214,11 +214,15 @@ def calibrate_quasi_static(measurements: list[DynamicMeasurement], *, model: Han
         pom_box=(nested(positions.min(axis=0)), nested(positions.max(axis=0))))
 
 
-def save_measurements(path, measurements: list[DynamicMeasurement]) -> None:
-    """Stores the measured Jacobians and their grasps as ``.npz`` (for re-scoring)."""
+def save_measurements(path, measurements: list[DynamicMeasurement], *,
+                      pad_stiction: bool = False) -> None:
+    """Stores the measured Jacobians and their grasps as ``.npz`` (for
+    re-scoring), and whether they were measured with the stiction contact
+    model (:func:`measured_with_pad_stiction`)."""
     grasps = [m.grasp for m in measurements]
     np.savez(
         path,
+        pad_stiction=np.array(bool(pad_stiction)),
         jacobians=np.stack([m.jacobian for m in measurements]),
         pom_poses=np.stack([m.pom_pose for m in measurements]),
         motor_goals=np.stack([m.motor_goals for m in measurements]),
@@ -232,6 +236,13 @@ def save_measurements(path, measurements: list[DynamicMeasurement]) -> None:
         close_speeds=np.array([g.close_speed for g in grasps]),
         explorations=np.array([repr(g.exploration) for g in grasps]),
     )
+
+
+def measured_with_pad_stiction(path) -> bool:
+    """Whether the measurements in ``path`` were taken with the stiction
+    contact model (files written before it was recorded: no)."""
+    with np.load(path) as data:
+        return bool(data["pad_stiction"]) if "pad_stiction" in data.files else False
 
 
 def load_measurements(path) -> list[DynamicMeasurement]:

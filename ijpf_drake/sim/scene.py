@@ -65,8 +65,10 @@ the springs of :mod:`ijpf_drake.sim.stiction`, which hold the pads where
 they stuck, and SAP's dissipation cut from
 :attr:`ContactParameters.relaxation_time` to
 :attr:`ContactParameters.stiction_relaxation_time` on every contact
-geometry) removes it: every object's steps then settle within 0.3 s and
-return within 0.02 mm.
+geometry) cuts it: in ``ijpf sim grasp`` every object's 0.02 rad steps
+then settle within 0.3 s and come back within 0.02 mm, though the red
+hexagon still creeps about 0.015 mm/s over a longer hold (``ijpf sim
+step``).
 
 Ports. ``motor_goal_input`` (``hand.position`` when exported): motor goal
 angles in rad, ``[right, left, thumb]`` (the real hand's motor order without

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 
@@ -16,7 +17,11 @@ from ijpf_drake.prior_sampling.dynamic import (
     measure_dynamic_jacobian,
     random_grasps,
 )
-from ijpf_drake.prior_sampling.sample_cli import default_output
+from ijpf_drake.prior_sampling.sample_cli import (
+    add_arguments,
+    default_measurements,
+    default_output,
+)
 from ijpf_drake.prior_sampling.validation import (
     load_measurements,
     prior_from_measurements,
@@ -106,10 +111,39 @@ def test_prior_sample_from_the_contact_simulation(tmp_path, capsys):
     with pytest.raises(ValueError, match=r"measurements of \['white_cuboid', "
                                          r"'yellow_cylinder'\], objects that --objects brush"):
         main(arguments + ["--out", str(out), "--objects", "brush"])
+    # And so is one measured without the stiction contact model for a prior
+    # that asks for it.
+    with pytest.raises(ValueError, match="measured without the stiction contact model, "
+                                         "--pad-stiction asks for it"):
+        main(arguments + ["--out", str(out), "--pad-stiction"])
     # --objects selects grasps, which the plain quasi-static model has none of.
     with pytest.raises(ValueError, match="--objects selects the contact simulation's"):
         main(["prior", "sample", "--source", "quasi_static", "--objects", "brush",
               "--samples", "10", "--out", str(out)])
+
+
+def test_the_stiction_contact_model_reaches_the_measured_scene(monkeypatch):
+    import ijpf_drake.sim
+
+    seen = []
+
+    def record(config):
+        seen.append(config)
+        raise RuntimeError("recorded")
+
+    monkeypatch.setattr(ijpf_drake.sim, "BuildGraspedScene", record)
+    for pad_stiction in (False, True):
+        with pytest.raises(RuntimeError, match="recorded"):
+            measure_dynamic_jacobian(DynamicGrasp(object_name="brush"),
+                                     config=DynamicSamplerConfig(pad_stiction=pad_stiction))
+    assert [config.pad_stiction for config in seen] == [False, True]
+    assert {config.object_name for config in seen} == {"brush"}
+    # Its measurements have their own default file (the settings' hash).
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    plain, stiction = (default_measurements(parser.parse_args(extra))
+                       for extra in ([], ["--pad-stiction"]))
+    assert plain != stiction and plain.parent == stiction.parent
 
 
 def test_prior_from_measurements_needs_two_usable_grasps(tmp_path):
