@@ -257,11 +257,12 @@ def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str):
             raise ValueError(f"{path} holds measurements of {others!r}, objects that "
                              f"--objects {args.objects} leaves out; remove it or pass "
                              "--measurements")
-        if measured_with_pad_stiction(path) != args.pad_stiction:
+        measured = measured_with_pad_stiction(path)
+        if measured != args.pad_stiction:
             raise ValueError(
-                f"{path} was measured {'with' if measured_with_pad_stiction(path) else 'without'}"
-                f" the stiction contact model, --pad-stiction asks for "
-                f"{'it' if args.pad_stiction else 'none'}; remove it or pass --measurements")
+                f"{path} was measured {'with' if measured else 'without'} the stiction "
+                f"contact model, this run is {'with' if args.pad_stiction else 'without'} "
+                "it (--pad-stiction); remove it or pass --measurements")
         return measurements, path, f"loaded {path}"
     measurements = measure_grasps(wanted,
                                   config=_sampler_config(args), workers=args.workers,

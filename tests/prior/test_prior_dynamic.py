@@ -114,7 +114,7 @@ def test_prior_sample_from_the_contact_simulation(tmp_path, capsys):
     # And so is one measured without the stiction contact model for a prior
     # that asks for it.
     with pytest.raises(ValueError, match="measured without the stiction contact model, "
-                                         "--pad-stiction asks for it"):
+                                         r"this run is with it \(--pad-stiction\)"):
         main(arguments + ["--out", str(out), "--pad-stiction"])
     # --objects selects grasps, which the plain quasi-static model has none of.
     with pytest.raises(ValueError, match="--objects selects the contact simulation's"):
