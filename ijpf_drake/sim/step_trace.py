@@ -50,7 +50,7 @@ from ijpf_drake.sim.scene import (
     CalcTendonTensions,
     HandSimulationConfig,
 )
-from ijpf_drake.sim.stiction import CalcMeanContactNormal
+from ijpf_drake.sim.stiction import CalcMeanContactNormal, SplitAlongNormal
 
 #: The sample times of each phase (s), kept up to its duration.
 _MARKS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.8, 1.6, 3.2, 6.4, 12.8)
@@ -106,17 +106,12 @@ def _point_velocity(body, plant_context, point) -> np.ndarray:
     return V_WB.translational() + np.cross(V_WB.rotational(), point - X_WB.translation())
 
 
-def _split(force, normal) -> tuple[float, float]:
-    normal_part = float(np.dot(force, normal))
-    return abs(normal_part), float(np.linalg.norm(force - normal_part * normal))
-
-
 def _spin_and_roll(body_m, body_n, plant_context, normal) -> tuple[float, float]:
     """|spin| and |roll| (mrad/s) of ``body_n`` relative to ``body_m`` about
     the unit contact ``normal``."""
     w = (body_n.EvalSpatialVelocityInWorld(plant_context).rotational()
          - body_m.EvalSpatialVelocityInWorld(plant_context).rotational())
-    spin, roll = _split(w, normal)
+    spin, roll = SplitAlongNormal(w, normal)
     return 1e3 * spin, 1e3 * roll
 
 
@@ -148,7 +143,7 @@ def CalcContactSlip(plant, scene_graph, plant_context) -> list[dict]:
                  - _point_velocity(body_m, plant_context, point))
             slips.append(np.linalg.norm(v - np.dot(v, normal) * normal))
         normal = CalcMeanContactNormal(surface)
-        normal_force, tangential_force = _split(info.F_Ac_W().translational(), normal)
+        normal_force, tangential_force = SplitAlongNormal(info.F_Ac_W().translational(), normal)
         spin, roll = _spin_and_roll(body_m, body_n, plant_context, normal)
         contacts.append(dict(bodies=[body_m.name(), body_n.name()],
                              normal_force_n=normal_force,
@@ -157,7 +152,7 @@ def CalcContactSlip(plant, scene_graph, plant_context) -> list[dict]:
                              spin_mrad_per_s=spin, roll_mrad_per_s=roll))
     for i in range(results.num_point_pair_contacts()):
         info = results.point_pair_contact_info(i)
-        normal_force, tangential_force = _split(info.contact_force(),
+        normal_force, tangential_force = SplitAlongNormal(info.contact_force(),
                                                 info.point_pair().nhat_BA_W)
         body_a, body_b = plant.get_body(info.bodyA_index()), plant.get_body(info.bodyB_index())
         spin, roll = _spin_and_roll(body_a, body_b, plant_context, info.point_pair().nhat_BA_W)

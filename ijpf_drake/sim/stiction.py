@@ -86,6 +86,18 @@ def CalcMeanContactNormal(surface) -> np.ndarray:
     return normal / np.linalg.norm(normal)
 
 
+def SplitAlongNormal(vector: np.ndarray, normal: np.ndarray) -> tuple[float, float]:
+    """The size of ``vector``'s part along the unit ``normal`` and of its
+    part across it."""
+    along = float(np.dot(vector, normal))
+    return abs(along), float(np.linalg.norm(vector - along * normal))
+
+
+def _block(k: int) -> slice:
+    """Pad ``k``'s slice of the state vector (after the enabled flag)."""
+    return slice(1 + _PAD_STATE * k, 1 + _PAD_STATE * (k + 1))
+
+
 def CalcSlipAtContact(X_WO: RigidTransform, V_WO: SpatialVelocity, X_WP: RigidTransform,
                       V_WP: SpatialVelocity, p_WC: np.ndarray,
                       n_W: np.ndarray) -> tuple[np.ndarray, float]:
@@ -226,7 +238,7 @@ class PadStiction(LeafSystem):
         """The names of the pad bodies whose springs act on the object now."""
         state = context.get_discrete_state_vector().value()
         return [name for k, name in enumerate(self._pad_names)
-                if state[1 + _PAD_STATE * k] > 0.5]
+                if state[_block(k)][0] > 0.5]
 
     def GetPadSpring(self, context: Context, pad_name: str) -> PadSpring:
         """One pad's springs as of the last update (all zero when it is not
@@ -236,8 +248,7 @@ class PadStiction(LeafSystem):
                              f"{self._pad_names!r}")
         k = self._pad_names.index(pad_name)
         _, _, n_P, _, s_P, twist, force_cap, torque_cap = self._unpack(
-            context.get_discrete_state_vector().value()[
-                1 + _PAD_STATE * k:1 + _PAD_STATE * (k + 1)])
+            context.get_discrete_state_vector().value()[_block(k)])
         R_WP = self._poses.Eval(context)[int(self._pads[k])].rotation()
         return PadSpring(normal_W=R_WP.multiply(n_P), stretch_W=R_WP.multiply(s_P),
                          twist=float(twist), force_cap=float(force_cap),
@@ -261,8 +272,8 @@ class PadStiction(LeafSystem):
         return stretch - (stretch @ n_W) * n_W, twist + spin * self._time_step
 
     def _pad_contacts(self, context: Context) -> dict:
-        """Pad body index -> (its contact's hydroelastic info, contact area in
-        m^2) for each pad touching the object."""
+        """Pad body index -> its contact's hydroelastic info, for each pad
+        touching the object."""
         results = self._contacts.Eval(context)
         found = {}
         for i in range(results.num_hydroelastic_contacts()):
@@ -274,7 +285,7 @@ class PadStiction(LeafSystem):
                 continue
             other = bodies[0] if bodies[1] == self._object else bodies[1]
             if other in self._pads:
-                found[other] = (info, float(surface.total_area()))
+                found[other] = info
         return found
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
@@ -284,33 +295,34 @@ class PadStiction(LeafSystem):
         poses = self._poses.Eval(context)
         velocities = self._velocities.Eval(context)
         contacts = self._pad_contacts(context)
-        X_WO = poses[int(self._object)]
+        X_OW = poses[int(self._object)].inverse()
         for k, pad in enumerate(self._pads):
-            block = slice(1 + _PAD_STATE * k, 1 + _PAD_STATE * (k + 1))
+            block = _block(k)
             if pad not in contacts:
                 state[block] = 0.0
                 continue
-            X_WP = poses[int(pad)]
-            R_WP = X_WP.rotation()
-            info, area = contacts[pad]
+            X_PW = poses[int(pad)].inverse()
+            R_WP = X_PW.rotation().inverse()
+            info = contacts[pad]
             surface = info.contact_surface()
             centroid_W = np.asarray(surface.centroid())
-            p_OC, p_PC = X_WO.inverse().multiply(centroid_W), X_WP.inverse().multiply(centroid_W)
+            p_OC, p_PC = X_OW.multiply(centroid_W), X_PW.multiply(centroid_W)
             touching, _, n_P, p_PN, s_P, twist, _, _ = self._unpack(state[block])
             if not touching or np.linalg.norm(p_PC - p_PN) > _NORMAL_REFRESH_DISTANCE:
-                n_P, p_PN = R_WP.inverse().multiply(CalcMeanContactNormal(surface)), p_PC
+                n_P, p_PN = X_PW.rotation().multiply(CalcMeanContactNormal(surface)), p_PC
             n_W = R_WP.multiply(n_P)
             if touching:
                 slip, spin, _ = self._slip(poses, velocities, pad, p_OC, n_W)
                 stretch, twist = self._stretched(R_WP.matrix(), s_P, twist, n_W, slip, spin)
             else:
                 stretch, twist = np.zeros(3), 0.0
-            force_cap, torque_cap = self._caps(info, n_W, (2.0 / 3.0) * np.sqrt(area / np.pi))
+            rho = (2.0 / 3.0) * np.sqrt(surface.total_area() / np.pi)
+            force_cap, torque_cap = self._caps(info, n_W, rho)
             # A spring past its Coulomb cap slips back to it.
             stretch = _clip(stretch, self._cap(force_cap, self._k_tangent))
             twist_cap = self._cap(torque_cap, self._k_torsion)
             twist = float(np.clip(twist, -twist_cap, twist_cap))
-            state[block] = self._pack(p_OC, n_P, p_PN, R_WP.inverse().multiply(stretch), twist,
+            state[block] = self._pack(p_OC, n_P, p_PN, X_PW.rotation().multiply(stretch), twist,
                                       force_cap, torque_cap)
         discrete_state.set_value(state)
 
@@ -319,10 +331,9 @@ class PadStiction(LeafSystem):
         ``mu fn rho`` less the tangential force and the torsion about the
         normal that SAP's own friction carries at this pad."""
         force, moment = info.F_Ac_W().translational(), info.F_Ac_W().rotational()
-        normal = float(force @ n_W)
-        friction = float(np.linalg.norm(force - normal * n_W))
+        normal, friction = SplitAlongNormal(force, n_W)
         torsion = abs(float(moment @ n_W))
-        limit = self._mu * abs(normal)
+        limit = self._mu * normal
         return max(0.0, limit - friction), max(0.0, limit * rho - torsion)
 
     @staticmethod
@@ -337,7 +348,7 @@ class PadStiction(LeafSystem):
             velocities = self._velocities.Eval(context)
             for k, pad in enumerate(self._pads):
                 touching, p_OC, n_P, _, s_P, twist, force_cap, torque_cap = self._unpack(
-                    state[1 + _PAD_STATE * k:1 + _PAD_STATE * (k + 1)])
+                    state[_block(k)])
                 if not touching:
                     continue
                 X_WP = poses[int(pad)]
