@@ -15,6 +15,7 @@ from ijpf_drake.prior_sampling.quasi_static import QuasiStaticConfig
 from ijpf_drake.prior_sampling.validation import (
     CALIBRATION_JOINT_MARGIN,
     calibrate_quasi_static,
+    measured_with_pad_stiction,
     save_measurements,
 )
 
@@ -67,7 +68,7 @@ def test_calibration_needs_two_usable_grasps_and_a_margin(model):
 
 def test_prior_sample_calibrated_on_saved_grasps(tmp_path, capsys):
     measurements = tmp_path / "grasps.npz"
-    save_measurements(measurements, [STRAIGHT, BENT])
+    save_measurements(measurements, [STRAIGHT, BENT], pad_stiction=False)
     out = tmp_path / "prior.npz"
     arguments = ["prior", "sample", "--source", "quasi_static", "--samples", "200",
                  "--calibration-grasps", "2", "--grasp-seed", "5",
@@ -100,3 +101,23 @@ def test_bad_calibration_options_are_rejected(tmp_path, arguments, match):
     with pytest.raises(ValueError, match=match):
         main(["prior", "sample", *arguments, "--out", str(tmp_path / "p.npz"),
               "--measurements", str(tmp_path / "none.npz"), "--no-progress"])
+
+
+@pytest.mark.parametrize("extra, stiction", [([], False), (["--pad-stiction"], True)])
+def test_prior_validate_measures_and_records_the_contact_model(tmp_path, monkeypatch, capsys,
+                                                               extra, stiction):
+    import ijpf_drake.prior_sampling.validate_cli as validate_cli
+
+    seen = []
+
+    def measure(grasps, *, config, workers, progress):
+        seen.append(config)
+        return [STRAIGHT, BENT]
+
+    monkeypatch.setattr(validate_cli, "measure_grasps", measure)
+    saved = tmp_path / "m.npz"
+    assert main(["prior", "validate", "--grasps", "2", "--save-measurements", str(saved),
+                 "--no-progress", "--json", *extra]) == 0
+    assert json.loads(capsys.readouterr().out)["grasps"] == 2
+    assert [config.pad_stiction for config in seen] == [stiction]
+    assert measured_with_pad_stiction(saved) is stiction

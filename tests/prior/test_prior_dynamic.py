@@ -151,7 +151,7 @@ def test_prior_from_measurements_needs_two_usable_grasps(tmp_path):
                                            config=DynamicSamplerConfig())
     dropped = dataclasses.replace(measurement, held=False)
     path = tmp_path / "m.npz"
-    save_measurements(path, [measurement, dropped])
+    save_measurements(path, [measurement, dropped], pad_stiction=False)
     with pytest.raises(ValueError, match="at least 2 grasps that closed and held.*1 of the 2"):
         prior_from_measurements(load_measurements(path), task_space="position",
                                 config=DynamicSamplerConfig(), seed=0)
