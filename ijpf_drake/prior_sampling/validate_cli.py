@@ -3,7 +3,8 @@
 Usage::
 
     ijpf prior validate [--prior FILE [FILE ...]] [--grasps N] [--seed S] [--json]
-                        [--workers K] [--save-measurements FILE] [--measurements FILE]
+                        [--workers K] [--pad-stiction] [--save-measurements FILE]
+                        [--measurements FILE]
 
 Measures ``--grasps`` grasps (:func:`ijpf_drake.prior_sampling.dynamic.random_grasps`,
 cycling through the eight objects) in the full contact simulation, takes each
@@ -11,7 +12,9 @@ grasp's ``J+ = pinv(J)`` in the task space of each prior, and scores the
 prior (:func:`ijpf_drake.prior_sampling.validation.score_prior`): keys
 ``grasps``, ``coverage_2std``, ``mean_relative_error`` and more. With one
 prior ``--json`` prints one object; with several, a list. The measurements
-can be saved and re-scored later (``--measurements``) without simulating.
+can be saved and re-scored later (``--measurements``) without simulating;
+``--pad-stiction`` measures them with the stiction contact model
+(``HandSimulationConfig.pad_stiction``), which the saved file records.
 Default prior: the shipped ``models/priors/model_o_position.npz``.
 """
 
