@@ -132,7 +132,7 @@ def canonical_command(args: argparse.Namespace, task_space: str) -> str:
         options += (f" --calibration-grasps {args.calibration_grasps} "
                     f"--grasp-seed {args.grasp_seed}")
         options += _objects_option(args)
-        options += " --pad-stiction" if args.pad_stiction else ""
+        options += _pad_stiction_option(args)
     return (f"ijpf prior sample --task-space {task_space} --samples {args.samples} "
             f"--seed {args.seed} --perturbation {args.perturbation!r} "
             f"--derivative {args.derivative} --contact-model {args.contact_model} "
@@ -228,6 +228,11 @@ def _objects_option(args: argparse.Namespace) -> str:
     return "" if _objects(args) is None else f" --objects {','.join(_objects(args))}"
 
 
+def _pad_stiction_option(args: argparse.Namespace) -> str:
+    """``--pad-stiction`` as the recorded commands write it ("" without it)."""
+    return " --pad-stiction" if args.pad_stiction else ""
+
+
 def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str):
     """``grasps`` contact-simulation measurements of ``random_grasps(grasps,
     seed=--grasp-seed, objects=--objects)``: loaded from ``--measurements`` (or
@@ -284,7 +289,7 @@ def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path) -> int:
     command = (f"ijpf prior sample --task-space {args.task_space} --source contact_simulation "
                f"--grasps {args.grasps} --grasp-seed {args.grasp_seed} "
                f"--statistic {args.statistic}{_objects_option(args)}"
-               f"{' --pad-stiction' if args.pad_stiction else ''}")
+               f"{_pad_stiction_option(args)}")
     prior = prior_from_measurements(measurements, task_space=args.task_space, config=config,
                                     seed=args.grasp_seed, statistic=args.statistic,
                                     command=command)

@@ -50,7 +50,7 @@ from ijpf_drake.sim.scene import (
     CalcTendonTensions,
     HandSimulationConfig,
 )
-from ijpf_drake.sim.stiction import CalcMeanContactNormal, SplitAlongNormal
+from ijpf_drake.sim.stiction import CalcMeanContactNormal, CalcSlipAtContact, SplitAlongNormal
 
 #: The sample times of each phase (s), kept up to its duration.
 _MARKS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.8, 1.6, 3.2, 6.4, 12.8)
@@ -100,12 +100,6 @@ class StepTrace:
     return_error_mm: float
 
 
-def _point_velocity(body, plant_context, point) -> np.ndarray:
-    X_WB = body.EvalPoseInWorld(plant_context)
-    V_WB = body.EvalSpatialVelocityInWorld(plant_context)
-    return V_WB.translational() + np.cross(V_WB.rotational(), point - X_WB.translation())
-
-
 def _spin_and_roll(body_m, body_n, plant_context, normal) -> tuple[float, float]:
     """|spin| and |roll| (mrad/s) of ``body_n`` relative to ``body_m`` about
     the unit contact ``normal``."""
@@ -136,12 +130,13 @@ def CalcContactSlip(plant, scene_graph, plant_context) -> list[dict]:
         surface = info.contact_surface()
         body_m = plant.GetBodyFromFrameId(inspector.GetFrameId(surface.id_M()))
         body_n = plant.GetBodyFromFrameId(inspector.GetFrameId(surface.id_N()))
-        slips = []
-        for face in range(surface.num_faces()):
-            point, normal = surface.centroid(face), surface.face_normal(face)
-            v = (_point_velocity(body_n, plant_context, point)
-                 - _point_velocity(body_m, plant_context, point))
-            slips.append(np.linalg.norm(v - np.dot(v, normal) * normal))
+        motion_n = (body_n.EvalPoseInWorld(plant_context),
+                    body_n.EvalSpatialVelocityInWorld(plant_context))
+        motion_m = (body_m.EvalPoseInWorld(plant_context),
+                    body_m.EvalSpatialVelocityInWorld(plant_context))
+        slips = [np.linalg.norm(CalcSlipAtContact(*motion_n, *motion_m, surface.centroid(face),
+                                                  surface.face_normal(face))[0])
+                 for face in range(surface.num_faces())]
         normal = CalcMeanContactNormal(surface)
         normal_force, tangential_force = SplitAlongNormal(info.F_Ac_W().translational(), normal)
         spin, roll = _spin_and_roll(body_m, body_n, plant_context, normal)
@@ -153,7 +148,7 @@ def CalcContactSlip(plant, scene_graph, plant_context) -> list[dict]:
     for i in range(results.num_point_pair_contacts()):
         info = results.point_pair_contact_info(i)
         normal_force, tangential_force = SplitAlongNormal(info.contact_force(),
-                                                info.point_pair().nhat_BA_W)
+                                                          info.point_pair().nhat_BA_W)
         body_a, body_b = plant.get_body(info.bodyA_index()), plant.get_body(info.bodyB_index())
         spin, roll = _spin_and_roll(body_a, body_b, plant_context, info.point_pair().nhat_BA_W)
         contacts.append(dict(bodies=[body_a.name(), body_b.name()],

@@ -301,8 +301,8 @@ class PadStiction(LeafSystem):
             if pad not in contacts:
                 state[block] = 0.0
                 continue
-            X_PW = poses[int(pad)].inverse()
-            R_WP = X_PW.rotation().inverse()
+            X_WP = poses[int(pad)]
+            X_PW, R_WP = X_WP.inverse(), X_WP.rotation()
             info = contacts[pad]
             surface = info.contact_surface()
             centroid_W = np.asarray(surface.centroid())
