@@ -125,7 +125,7 @@ class TendonParameters:
     motor_spool_radius: float = 0.006
     proximal_pulley_radius: float = 0.010
     distal_pulley_radius: float = 0.005
-    stiffness: float = 2.0e4
+    stiffness: float = 3.0e4
     damping: float = 20.0
 
 
@@ -285,7 +285,7 @@ class HandParameters:
     abduction_stiffness: float = 2.0
     abduction_damping: float = 0.01
     abduction_play: float = 0.2
-    lateral_stiffness: float = 3.0
+    lateral_stiffness: float = 10.0
     lateral_damping: float = 0.01
     lateral_play: float = 0.2
     spool_offset: float = -0.030
@@ -395,7 +395,7 @@ OBJECTS: tuple[ObjectParameters, ...] = (
         color=(0.20, 0.40, 0.90, 1.0), tag_id=6, tag_size=0.014,
         tag_face_z=-0.020, grasp_height=0.104, grasp_y=0.004),
     ObjectParameters(
-        name="brush", shape="brush", size=(0.030, 0.024, 0.070, 0.045, 0.036, 0.016),
+        name="brush", shape="brush", size=(0.030, 0.030, 0.070, 0.045, 0.036, 0.016),
         mass=0.055, color=(0.45, 0.28, 0.12, 1.0), tag_id=7, tag_size=0.016,
-        tag_face_z=-0.035, grasp_height=0.089, grasp_y=0.007, friction=0.5),
+        tag_face_z=-0.035, grasp_height=0.089, grasp_y=0.009, friction=0.5),
 )
