@@ -94,14 +94,15 @@ class DynamicSamplerConfig:
         exploration_settle_time: simulated time after each exploratory move (s).
         time_step: the plant's step (s); None keeps the scene's default.
         pad_stiction: measure with the stiction contact model
-            (``HandSimulationConfig.pad_stiction``; default off).
+            (``HandSimulationConfig.pad_stiction``; default on, as the
+            scene's).
     """
 
     perturbation: float = 0.005
     settle_time: float = 0.3
     exploration_settle_time: float = 0.5
     time_step: float | None = None
-    pad_stiction: bool = False
+    pad_stiction: bool = True
 
     def __post_init__(self) -> None:
         from ijpf_drake.prior_sampling.quasi_static import check_perturbation

@@ -132,7 +132,7 @@ def canonical_command(args: argparse.Namespace, task_space: str) -> str:
         options += (f" --calibration-grasps {args.calibration_grasps} "
                     f"--grasp-seed {args.grasp_seed}")
         options += _objects_option(args)
-        options += " --pad-stiction" if args.pad_stiction else ""
+        options += "" if args.pad_stiction else " --no-pad-stiction"
     return (f"ijpf prior sample --task-space {task_space} --samples {args.samples} "
             f"--seed {args.seed} --perturbation {args.perturbation!r} "
             f"--derivative {args.derivative} --contact-model {args.contact_model} "
@@ -170,10 +170,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "measurements from this .npz if it exists, else measure and "
                              "write them there")
     parser.add_argument("--pad-stiction", "--pad_stiction", dest="pad_stiction",
-                        action="store_true",
+                        action=argparse.BooleanOptionalAction,
+                        default=DynamicSamplerConfig().pad_stiction,
                         help="contact_simulation (and quasi_static's calibration): measure "
                              "with the stiction contact model (HandSimulationConfig."
-                             "pad_stiction; default off)")
+                             "pad_stiction; default on, --no-pad-stiction without it)")
     parser.add_argument("--calibration-grasps", type=int, default=0,
                         help="quasi_static: draw the joint angles, tensions and POM within "
                              "the ranges of this many contact-simulation grasps (seed "
@@ -262,7 +263,8 @@ def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str):
             raise ValueError(
                 f"{path} was measured {'with' if measured else 'without'} the stiction "
                 f"contact model, this run is {'with' if args.pad_stiction else 'without'} "
-                "it (--pad-stiction); remove it or pass --measurements")
+                f"it ({'--pad-stiction' if args.pad_stiction else '--no-pad-stiction'}); "
+                "remove it or pass --measurements")
         return measurements, path, f"loaded {path}"
     measurements = measure_grasps(wanted,
                                   config=_sampler_config(args), workers=args.workers,
@@ -284,7 +286,7 @@ def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path) -> int:
     command = (f"ijpf prior sample --task-space {args.task_space} --source contact_simulation "
                f"--grasps {args.grasps} --grasp-seed {args.grasp_seed} "
                f"--statistic {args.statistic}{_objects_option(args)}"
-               f"{' --pad-stiction' if args.pad_stiction else ''}")
+               f"{'' if args.pad_stiction else ' --no-pad-stiction'}")
     prior = prior_from_measurements(measurements, task_space=args.task_space, config=config,
                                     seed=args.grasp_seed, statistic=args.statistic,
                                     command=command)

@@ -45,6 +45,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"motor step in the simulation, rad (default {defaults.perturbation})")
     parser.add_argument("--settle-time", type=float, default=defaults.settle_time,
                         help=f"settling after each step, s (default {defaults.settle_time})")
+    parser.add_argument("--pad-stiction", "--pad_stiction", dest="pad_stiction",
+                        action=argparse.BooleanOptionalAction, default=defaults.pad_stiction,
+                        help="measure with the stiction contact model (HandSimulationConfig."
+                             "pad_stiction; default on, --no-pad-stiction without it)")
     parser.add_argument("--save-measurements", type=pathlib.Path, default=None,
                         help="also write the measured Jacobians to this .npz")
     parser.add_argument("--measurements", type=pathlib.Path, default=None,
@@ -67,12 +71,14 @@ def run_cli(args: argparse.Namespace) -> int:
         measurements = load_measurements(args.measurements)
     else:
         config = DynamicSamplerConfig(perturbation=args.perturbation,
-                                      settle_time=args.settle_time)
+                                      settle_time=args.settle_time,
+                                      pad_stiction=args.pad_stiction)
         measurements = measure_grasps(random_grasps(args.grasps, seed=args.seed),
                                       config=config, workers=args.workers,
                                       progress=not args.no_progress)
         if args.save_measurements is not None:
-            save_measurements(args.save_measurements, measurements)
+            save_measurements(args.save_measurements, measurements,
+                              pad_stiction=config.pad_stiction)
     seconds = time.perf_counter() - start
     reports = []
     for path, prior in zip(paths, priors):

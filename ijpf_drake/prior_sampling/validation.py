@@ -215,7 +215,7 @@ def calibrate_quasi_static(measurements: list[DynamicMeasurement], *, model: Han
 
 
 def save_measurements(path, measurements: list[DynamicMeasurement], *,
-                      pad_stiction: bool = False) -> None:
+                      pad_stiction: bool) -> None:
     """Stores the measured Jacobians and their grasps as ``.npz`` (for
     re-scoring), and whether they were measured with the stiction contact
     model (:func:`measured_with_pad_stiction`)."""

@@ -240,11 +240,13 @@ def AddPlantArguments(parser: argparse.ArgumentParser) -> None:
                         help=f"plant time step (s, default {defaults.time_step})")
     parser.add_argument("--contact_model", default=defaults.contact_model,
                         help=f"plant contact model (default {defaults.contact_model})")
-    parser.add_argument("--pad_stiction", action="store_true",
+    parser.add_argument("--pad_stiction", action=argparse.BooleanOptionalAction,
+                        default=defaults.pad_stiction,
                         help="the stiction contact model: stiction springs between the pads "
                              "and the object once the grasp has settled, and SAP's relaxation "
                              f"time {MODEL_O.contact.stiction_relaxation_time:g} s "
-                             "(ijpf_drake.sim.stiction; default off)")
+                             "(ijpf_drake.sim.stiction; default on; --no-pad_stiction leaves "
+                             "SAP's regularised friction alone)")
 
 
 def PlantConfigFromArguments(args: argparse.Namespace) -> HandSimulationConfig:

@@ -117,8 +117,17 @@ class TendonParameters:
         proximal_pulley_radius: r_1 (assumed: 10 mm).
         distal_pulley_radius: r_2 (assumed: 5 mm; r_1 / r_2 = 2, the
             prototype's ratio for clean fingertip grasps).
-        stiffness: tendon stiffness k (assumed: 2e4 N/m, a braided line plus
-            spool and routing compliance).
+        stiffness: tendon stiffness k (assumed: 3e4 N/m, a braided line plus
+            spool and routing compliance). It sets how much of a motor move
+            reaches the fingertips against the pads' compliance, and so the
+            small singular values of the motor-to-POM Jacobian. With the
+            stiction contact model (``ijpf sim grasp --object NAME``, this
+            value edited and written out with ``scripts/generate_models.py``):
+            at 2e4 (and a lateral stiffness of 3) the white cuboid's
+            condition number is 31.5 and the green cube's 25.6; at 4e4 (lateral
+            10) the yellow cylinder comes back 0.022 mm short of a step; 3e4
+            meets the issue's targets on all eight objects (README, "The
+            simulated grasps").
         damping: tendon damping (assumed: 20 N s/m).
     """
 
@@ -180,7 +189,7 @@ class ContactParameters:
         pad_friction: (assumed: 1.0, rubber on printed plastic).
         link_friction: bare printed finger links and palm (assumed: 0.4).
         stiction_torsional_stiffness, stiction_torsional_damping: the
-            optional pad stiction springs about the contact normal
+            pad stiction springs about the contact normal
             (:mod:`ijpf_drake.sim.stiction`, ``HandSimulationConfig.pad_stiction``;
             assumed: 40 N m/rad and 0.01 N m s/rad; a stick state, not the
             pad's rubber compliance). SAP's friction acts as a damper in
@@ -264,12 +273,19 @@ class HandParameters:
             +/-0.2 rad, never reached in a grasp).
         lateral_stiffness: how stiffly each finger resists bending across
             its flexion plane, as a rotational spring at the proximal pivot
-            about the closing direction (assumed: 3 N m/rad, about 250 N/m at
+            about the closing direction (assumed: 10 N m/rad, about 800 N/m at
             the fingertip: the printed links' pin joints have play and the
             soft pads shear). This compliance matters: without it the thumb
             is rigid along its joint axes and the two swivelling fingers can
             only move their tips along their closing directions, so that a
             move of the object across the thumb (x) is locked by stiction.
+            Too much of it makes a flat-faced object easy to shift between
+            the thumb and the fingers (at 45 degrees abduction the two
+            fingers bend sideways as they give way), the largest singular
+            value of the Jacobian: with the stiction contact model and a
+            2e4 N/m tendon the white cuboid's condition number is 31.5 at 3
+            N m/rad, 20.0 at 10 and 17.4 at 30, where it creeps 0.026 mm/s
+            (``ijpf sim grasp --object white_cuboid``, edited as above).
         lateral_damping: (assumed: 0.01 N m s/rad).
         lateral_play: range of that bending (assumed: +/-0.2 rad, never
             reached in a grasp).
@@ -394,6 +410,13 @@ OBJECTS: tuple[ObjectParameters, ...] = (
         name="blue_prism", shape="triangle_prism", size=(0.046, 0.040), mass=0.030,
         color=(0.20, 0.40, 0.90, 1.0), tag_id=6, tag_size=0.014,
         tag_face_z=-0.020, grasp_height=0.104, grasp_y=0.004),
+    # The brush's handle is square (30 x 30 mm), so that the swivelling
+    # fingers' pads meet its two edges, as on the round objects. On a 30 x 24
+    # mm handle they met its flat face and the thumb shifted the brush 1.2 mm
+    # per 0.02 rad step, twenty times its moves along x and z (condition
+    # number 25.8, drift 0.021 mm/s with the stiction contact model:
+    # ``ijpf sim grasp --object brush`` with size (0.030, 0.024, ...) and
+    # grasp_y 0.007).
     ObjectParameters(
         name="brush", shape="brush", size=(0.030, 0.030, 0.070, 0.045, 0.036, 0.016),
         mass=0.055, color=(0.45, 0.28, 0.12, 1.0), tag_id=7, tag_size=0.016,

@@ -60,7 +60,7 @@ Measured rates per object are in ``ijpf sim grasp --object all``. The
 creep after a motor step, by which six of the objects turn on their pads
 for a second or more, does not follow this estimate: it hardly changes with
 the time step or the bodies' masses (README, "The simulated grasps"). The
-optional stiction contact model (``HandSimulationConfig.pad_stiction``:
+stiction contact model, the default (``HandSimulationConfig.pad_stiction``:
 the springs of :mod:`ijpf_drake.sim.stiction`, which hold the pads where
 they stuck, and SAP's dissipation cut from
 :attr:`ContactParameters.relaxation_time` to
@@ -209,8 +209,9 @@ class HandSimulationConfig:
             settled, and give every contact geometry of the hand and the
             object SAP's relaxation time
             ``ContactParameters.stiction_relaxation_time`` instead of the
-            models' ``relaxation_time`` (off by default; README, "The
-            simulated grasps").
+            models' ``relaxation_time`` (the default; ``False`` leaves SAP's
+            regularised friction alone, a faster simulation whose objects
+            creep on after a motor step: README, "The simulated grasps").
     """
 
     object_name: str = "white_cuboid"
@@ -230,7 +231,7 @@ class HandSimulationConfig:
     support_hold_time: float = 0.3
     support_ramp_time: float = 0.5
     settle_time: float = 1.0
-    pad_stiction: bool = False
+    pad_stiction: bool = True
 
 
 @dataclasses.dataclass

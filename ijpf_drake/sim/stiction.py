@@ -38,7 +38,7 @@ plant's contact results: a pad that touches the object gets unstretched
 springs; one that has lost contact loses them. They act only while
 enabled (:meth:`PadStiction.SetEnabled`);
 :func:`ijpf_drake.sim.grasp.AcquireGrasp` enables them once the grasp has
-settled when ``HandSimulationConfig.pad_stiction`` is set, so that the
+settled when ``HandSimulationConfig.pad_stiction`` is set (the default), so that the
 fingers close and the object settles without them. (That option also
 lowers SAP's relaxation time, for the whole run, in
 :func:`ijpf_drake.sim.scene.AddModelOScene`.)

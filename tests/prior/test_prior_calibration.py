@@ -67,7 +67,7 @@ def test_calibration_needs_two_usable_grasps_and_a_margin(model):
 
 def test_prior_sample_calibrated_on_saved_grasps(tmp_path, capsys):
     measurements = tmp_path / "grasps.npz"
-    save_measurements(measurements, [STRAIGHT, BENT])
+    save_measurements(measurements, [STRAIGHT, BENT], pad_stiction=True)
     out = tmp_path / "prior.npz"
     arguments = ["prior", "sample", "--source", "quasi_static", "--samples", "200",
                  "--calibration-grasps", "2", "--grasp-seed", "5",

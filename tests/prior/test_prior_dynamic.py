@@ -111,11 +111,11 @@ def test_prior_sample_from_the_contact_simulation(tmp_path, capsys):
     with pytest.raises(ValueError, match=r"measurements of \['white_cuboid', "
                                          r"'yellow_cylinder'\], objects that --objects brush"):
         main(arguments + ["--out", str(out), "--objects", "brush"])
-    # And so is one measured without the stiction contact model for a prior
-    # that asks for it.
-    with pytest.raises(ValueError, match="measured without the stiction contact model, "
-                                         r"this run is with it \(--pad-stiction\)"):
-        main(arguments + ["--out", str(out), "--pad-stiction"])
+    # And so is one measured with the stiction contact model (the default)
+    # for a prior that asks for none.
+    with pytest.raises(ValueError, match="measured with the stiction contact model, "
+                                         r"this run is without it \(--no-pad-stiction\)"):
+        main(arguments + ["--out", str(out), "--no-pad-stiction"])
     # --objects selects grasps, which the plain quasi-static model has none of.
     with pytest.raises(ValueError, match="--objects selects the contact simulation's"):
         main(["prior", "sample", "--source", "quasi_static", "--objects", "brush",
@@ -141,9 +141,10 @@ def test_the_stiction_contact_model_reaches_the_measured_scene(monkeypatch):
     # Its measurements have their own default file (the settings' hash).
     parser = argparse.ArgumentParser()
     add_arguments(parser)
-    plain, stiction = (default_measurements(parser.parse_args(extra))
-                       for extra in ([], ["--pad-stiction"]))
+    plain, stiction, default = (default_measurements(parser.parse_args(extra))
+                                for extra in (["--no-pad-stiction"], ["--pad-stiction"], []))
     assert plain != stiction and plain.parent == stiction.parent
+    assert default == stiction
 
 
 def test_prior_from_measurements_needs_two_usable_grasps(tmp_path):
@@ -151,7 +152,7 @@ def test_prior_from_measurements_needs_two_usable_grasps(tmp_path):
                                            config=DynamicSamplerConfig())
     dropped = dataclasses.replace(measurement, held=False)
     path = tmp_path / "m.npz"
-    save_measurements(path, [measurement, dropped])
+    save_measurements(path, [measurement, dropped], pad_stiction=True)
     with pytest.raises(ValueError, match="at least 2 grasps that closed and held.*1 of the 2"):
         prior_from_measurements(load_measurements(path), task_space="position",
                                 config=DynamicSamplerConfig(), seed=0)

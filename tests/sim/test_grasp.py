@@ -82,13 +82,13 @@ def test_grasp_quality_of_the_green_cube():
     jacobian = np.array(quality.jacobian_mm_per_rad)
     assert jacobian.shape == (3, 3)
     assert np.linalg.matrix_rank(jacobian, tol=1e-3 * np.abs(jacobian).max()) == 3
-    # The target is a condition number below 20; the cube's is about
-    # 21 (README, "Known limits").
-    assert quality.condition_number < 30.0
+    # The targets.
+    assert quality.condition_number < 20.0
     assert quality.return_error_mm < 0.02
+    assert quality.settling_time_s < 0.3
     assert quality.tag_detected and quality.tag_in_view
     assert quality.tag_error_mm < 0.5
-    assert all(0.01 < step < 2.0 for step in quality.step_response_mm)
+    assert all(0.02 < step < 2.0 for step in quality.step_response_mm)
 
 
 def test_cli_rejects_an_unknown_object():
@@ -109,14 +109,12 @@ def test_cli_full_report_of_all_objects(capsys):
     results = json.loads(capsys.readouterr().out)
     assert [r["object"] for r in results] == list(OBJECT_NAMES)
     for r in results:
+        # The targets, on every object.
         assert r["holds"], r["object"]
-        # The target is 0.02 mm/s; the blue prism creeps 0.0204.
-        assert r["drift_mm_per_s"] < 0.025, r["object"]
+        assert r["drift_mm_per_s"] < 0.02, r["object"]
         assert r["tag_error_mm"] is not None and r["tag_error_mm"] < 0.5, r["object"]
         assert r["tag_in_view"], r["object"]
-        assert all(0.01 < step < 2.0 for step in r["step_response_mm"]), r["object"]
-        # The target is 20; the cuboid (27), green cube (21) and brush
-        # (31) miss it: their palm-normal (z) row is 1.3-3.4 mm/rad, a tenth of
-        # the thumb's y entry (README, "Known limits").
-        assert r["condition_number"] < 40.0, r["object"]
-        assert r["return_error_mm"] < 0.15, r["object"]
+        assert all(0.02 < step < 2.0 for step in r["step_response_mm"]), r["object"]
+        assert r["condition_number"] < 20.0, r["object"]
+        assert r["return_error_mm"] < 0.02, r["object"]
+        assert r["settling_time_s"] < 0.3, r["object"]

@@ -91,9 +91,9 @@ def test_configuration_loads_from_yaml():
     config = yaml_load_typed(
         schema=HandSimulationConfig,
         data="object_name: brush\ntime_step: 0.001\ngrasp_tensions: [30.0, 30.0, 40.0]\n"
-             "pad_stiction: true\n")
+             "pad_stiction: false\n")
     assert config.object_name == "brush"
-    assert config.pad_stiction is True and HandSimulationConfig().pad_stiction is False
+    assert config.pad_stiction is False and HandSimulationConfig().pad_stiction is True
     assert config.time_step == 0.001
     assert config.grasp_tensions == [30.0, 30.0, 40.0]
     assert config.contact_model == HandSimulationConfig().contact_model

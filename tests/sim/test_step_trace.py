@@ -64,10 +64,12 @@ def test_the_cuboid_settles_from_a_thumb_step_and_returns(capsys):
 
 
 def test_the_hexagon_creeps_by_turning_on_its_pads_at_little_slip():
-    # README, "The simulated grasps": after a thumb step the hexagon keeps
-    # turning (and its POM keeps moving) long after the 0.4 s window, while
-    # its pads slip at a hundredth of the POM's speed: it pivots on them.
-    trace = TraceMotorStep("red_hexagon", motor="thumb", duration=0.8, settle=0.2)
+    # README, "The simulated grasps": without the stiction contact model,
+    # after a thumb step the hexagon keeps turning (and its POM keeps moving)
+    # long after the 0.4 s window, while its pads slip at a hundredth of the
+    # POM's speed: it pivots on them.
+    trace = TraceMotorStep("red_hexagon", motor="thumb", duration=0.8, settle=0.2,
+                           config=HandSimulationConfig(pad_stiction=False))
     rotation = np.linalg.norm(trace.object_rotation_mrad, axis=1)
     window, end = trace.times_s.index(0.4), trace.times_s.index(0.8)
     assert rotation[end] > 1.15 * rotation[window] > 0.5

@@ -1,4 +1,4 @@
-"""The optional stiction springs between the pads and the object."""
+"""The stiction springs between the pads and the object (the default contact model)."""
 
 from __future__ import annotations
 
@@ -36,9 +36,9 @@ def _relaxation_times(scene) -> set:
             for geometry in plant.GetCollisionGeometriesForBody(plant.get_body(body))}
 
 
-def test_the_springs_are_off_unless_configured(grasped_cube):
+def test_the_springs_are_off_when_configured_off(grasped_cube):
     grasped = BuildGraspedScene(HandSimulationConfig(object_name="green_cube",
-                                                     camera_enabled=False))
+                                                     camera_enabled=False, pad_stiction=False))
     assert grasped.scene.stiction is None
     # The stiction contact model also lowers SAP's relaxation time on every
     # contact geometry of the hand and the object.
