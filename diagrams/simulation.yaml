@@ -5,19 +5,29 @@
 # (the first scenario is the default). The schema is ijpf_drake/scenario.py:
 # keys left out keep their defaults there. Units: m, rad, s.
 
-# The main job: the white cuboid writes the letter I, POM from the true tag
-# pose plus 0.05 mm of noise.
-write_I_cuboid_truth:
+# The main job: the yellow cylinder writes the letter I (the paper's Fig. 4
+# writes its I with the cylinder), POM from the true tag pose plus 0.05 mm
+# of noise.
+write_I_cylinder_truth:
   random_seed: 1
-  simulation: {object_name: white_cuboid}
+  simulation: {object_name: yellow_cylinder}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_I, size: 0.01}
 
 # The same through the rendered palm camera and AprilTag detection (slower).
-write_I_cuboid_camera:
+write_I_cylinder_camera:
+  random_seed: 1
+  simulation: {object_name: yellow_cylinder}
+  pom: !CameraPom {period: 0.0333333}
+  path: {name: letter_I, size: 0.01}
+
+# The white cuboid writes the letter I (the main job until the hand of
+# 2026-12-17; on that hand it reaches only the I's first 8 or 9 waypoints,
+# see README "The white cuboid and the blue oval").
+write_I_cuboid_truth:
   random_seed: 1
   simulation: {object_name: white_cuboid}
-  pom: !CameraPom {period: 0.0333333}
+  pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_I, size: 0.01}
 
 # The blue oval traces a 10 mm square.

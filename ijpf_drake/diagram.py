@@ -6,7 +6,7 @@ Recommended use::
     from ijpf_drake.diagram import BuildHandDiagram
 
     scenario = LoadScenario(filename="diagrams/simulation.yaml",
-                            scenario_name="write_I_cuboid_truth")
+                            scenario_name="write_I_cylinder_truth")
     handles = BuildHandDiagram(scenario)          # hardware=True for the real hand
     simulator = Simulator(handles.diagram)
 

@@ -1,12 +1,12 @@
 """Run a scenario: grasp, self-identify, write the path; log, plot and summarise.
 
-``ijpf run diagrams/simulation.yaml --scenario write_I_cuboid_truth --out out/I`` or,
+``ijpf run diagrams/simulation.yaml --scenario write_I_cylinder_truth --out out/I`` or,
 from Python::
 
     from ijpf_drake.run import run
     from ijpf_drake.scenario import LoadScenario
     result = run(scenario=LoadScenario(filename="diagrams/simulation.yaml",
-                                       scenario_name="write_I_cuboid_truth"),
+                                       scenario_name="write_I_cylinder_truth"),
                  out_dir="out/I")
     print(result.summary["waypoint_error_mm_mean"])
 

@@ -4,9 +4,9 @@ One :class:`Scenario` holds everything a run needs; the YAML schema *is* the
 dataclasses below (unknown keys are errors). Files in ``diagrams/`` hold named
 scenarios as top-level keys::
 
-    write_I_cuboid_truth:
+    write_I_cylinder_truth:
       random_seed: 1
-      simulation: {object_name: white_cuboid}
+      simulation: {object_name: yellow_cylinder}
       pom: !GroundTruthPom {position_noise: 5.0e-5}
       path: {name: letter_I, size: 0.01}
 
@@ -15,7 +15,7 @@ top, as Drake's hardware_sim example does)::
 
     from ijpf_drake.scenario import LoadScenario
     scenario = LoadScenario(filename="diagrams/simulation.yaml",
-                            scenario_name="write_I_cuboid_truth",
+                            scenario_name="write_I_cylinder_truth",
                             scenario_text="{filter: {n_particles: 2000}}")
 
 Units are SI: metres, radians, seconds.
@@ -85,8 +85,13 @@ class ExplorationConfig:
     settle_threshold: float = 2e-5
     max_wait: float = 1.0
     max_iterations: int = 40
-    # POM samples averaged for each pose the filter sees (1: the paper's one).
-    average_samples: int = 1
+    # POM samples averaged for each pose the filter sees (1: the paper's
+    # one). 10: an exploratory move shifts the simulated POM across the
+    # fingers and along the palm normal by about as much as 0.05 mm of noise
+    # on single samples, and the filter then settles on whichever particle
+    # fits that noise (the yellow cylinder's letter I, seed 1: dropped with 1
+    # sample, written with 10; README, "The main job").
+    average_samples: int = 10
 
 
 @dataclasses.dataclass

@@ -27,7 +27,7 @@ def test_every_simulation_scenario_builds_and_simulates_briefly(name):
 
 
 def test_station_exports_the_station_ports():
-    scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_cuboid_truth")
+    scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_cylinder_truth")
     handles = BuildHandDiagram(scenario, initial_goals=np.zeros(3))
     sizes = StationPortSizes(handles.station)
     assert sizes["inputs"] == STATION_PORTS["inputs"]
@@ -48,7 +48,7 @@ def test_station_exports_the_station_ports():
     ("{controller: {relaxed_tolerance: 1.0e-4}}", ValueError, "relaxed_tolerance"),
 ])
 def test_bad_scenarios_fail_at_build_time(override, error, message):
-    scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_cuboid_truth",
+    scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_cylinder_truth",
                             scenario_text=override)
     with pytest.raises(error, match=message):
         BuildHandDiagram(scenario, initial_goals=np.zeros(3))
@@ -59,32 +59,31 @@ def test_a_prior_of_the_wrong_shape_fails_at_build_time(tmp_path):
                              n_samples=0, perturbation_rad=0.0, method="test")
     path = tmp_path / "pose_prior.npz"
     InverseJacobianPrior(mean=np.ones((3, 6)), std=np.ones((3, 6)), metadata=metadata).save(path)
-    scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_cuboid_truth",
+    scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_cylinder_truth",
                             scenario_text=f"{{prior_file: {path}}}")
     with pytest.raises(ValueError, match=r"\(3, 6\)"):
         BuildHandDiagram(scenario, initial_goals=np.zeros(3))
 
 
 def test_unknown_scenario_name_and_yaml_errors_are_clear(tmp_path):
-    with pytest.raises(ValueError, match="write_I_cuboid_truth"):
+    with pytest.raises(ValueError, match="write_I_cylinder_truth"):
         LoadScenario(filename=SIMULATION, scenario_name="no_such_scenario")
     with pytest.raises(ValueError, match="schema"):
-        LoadScenario(filename=SIMULATION, scenario_name="write_I_cuboid_truth",
+        LoadScenario(filename=SIMULATION, scenario_name="write_I_cylinder_truth",
                      scenario_text="{filter: {particles: 3}}")
     with pytest.raises(FileNotFoundError):
         LoadScenario(filename=tmp_path / "missing.yaml")
 
 
 # The main job (README's first command) runs in the default suite (about 100 s);
-# the other pairs of the white cuboid and the blue oval with the 10 mm square and
-# the letter I, and the letter through the rendered camera and AprilTag
-# detection, with `pytest -m slow tests/test_diagram.py`.
+# the blue oval's 10 mm square and letter I, and the main job's letter through
+# the rendered camera and AprilTag detection, with
+# `pytest -m slow tests/test_diagram.py`.
 @pytest.mark.parametrize("name", [
-    "write_I_cuboid_truth",
-    pytest.param("square_cuboid_truth", marks=pytest.mark.slow),
+    "write_I_cylinder_truth",
     pytest.param("square_oval_truth", marks=pytest.mark.slow),
     pytest.param("write_I_oval_truth", marks=pytest.mark.slow),
-    pytest.param("write_I_cuboid_camera", marks=pytest.mark.slow)])
+    pytest.param("write_I_cylinder_camera", marks=pytest.mark.slow)])
 def test_end_to_end_identifies_and_writes(name, tmp_path):
     scenario = LoadScenario(filename=SIMULATION, scenario_name=name)
     result = run(scenario=scenario, out_dir=tmp_path, progress=False)
@@ -98,8 +97,7 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     assert summary["completed"] and summary["fault"] is None
     assert 0 <= summary["waypoints_relaxed"] <= summary["waypoints_reached"]
     # A servo lags its goal under its tendon's pull and never leads it; a
-    # smallest lag near 0 means that tendon went slack on the way (the
-    # cuboid's square takes a finger there and back).
+    # smallest lag near 0 means that tendon went slack on the way.
     assert len(summary["following_error_min_rad"]) == 3
     assert all(-1e-3 < lag < 0.2 for lag in summary["following_error_min_rad"])
     # Every waypoint is reached within the controller's 0.3 mm tolerance; the
@@ -121,7 +119,7 @@ def test_diagram_command_writes_graphviz(tmp_path):
     from ijpf_drake.cli import main
 
     out = tmp_path / "diagram.dot"
-    assert main(["diagram", SIMULATION, "--scenario", "write_I_cuboid_truth",
+    assert main(["diagram", SIMULATION, "--scenario", "write_I_cylinder_truth",
                  "--out", str(out)]) == 0
     text = out.read_text()
     for name in ("station", "pom", "ijpf", "controller"):

@@ -39,10 +39,10 @@ import numpy as np
 SIMULATION_SCENARIOS = Path(__file__).resolve().parents[2] / "diagrams" / "simulation.yaml"
 
 #: The scenario of :data:`SIMULATION_SCENARIOS` a pair that is not the paper's starts from.
-DEFAULT_BASE_SCENARIO = "write_I_cuboid_truth"
+DEFAULT_BASE_SCENARIO = "write_I_cylinder_truth"
 
-#: The object that writes a path the paper did not write.
-DEFAULT_OBJECT = "white_cuboid"
+#: The object that writes a path the paper did not write (the main job's).
+DEFAULT_OBJECT = "yellow_cylinder"
 
 #: The paper's iterations to converge, mean and std (Section IV-A).
 PAPER_ITERATIONS = (5.43, 2.77)

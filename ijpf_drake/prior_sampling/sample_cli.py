@@ -170,10 +170,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "measurements from this .npz if it exists, else measure and "
                              "write them there")
     parser.add_argument("--pad-stiction", "--pad_stiction", dest="pad_stiction",
-                        action="store_true",
+                        action=argparse.BooleanOptionalAction,
+                        default=DynamicSamplerConfig().pad_stiction,
                         help="contact_simulation (and quasi_static's calibration): measure "
                              "with the stiction contact model (HandSimulationConfig."
-                             "pad_stiction; default off)")
+                             "pad_stiction; default on, --no-pad-stiction without it)")
     parser.add_argument("--calibration-grasps", type=int, default=0,
                         help="quasi_static: draw the joint angles, tensions and POM within "
                              "the ranges of this many contact-simulation grasps (seed "
@@ -229,8 +230,9 @@ def _objects_option(args: argparse.Namespace) -> str:
 
 
 def _pad_stiction_option(args: argparse.Namespace) -> str:
-    """``--pad-stiction`` as the recorded commands write it ("" without it)."""
-    return " --pad-stiction" if args.pad_stiction else ""
+    """The stiction option as the recorded commands write it: "" for the
+    default (on), ``--no-pad-stiction`` without it."""
+    return "" if args.pad_stiction else " --no-pad-stiction"
 
 
 def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str):
@@ -267,7 +269,8 @@ def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str):
             raise ValueError(
                 f"{path} was measured {'with' if measured else 'without'} the stiction "
                 f"contact model, this run is {'with' if args.pad_stiction else 'without'} "
-                "it (--pad-stiction); remove it or pass --measurements")
+                f"it ({'--pad-stiction' if args.pad_stiction else '--no-pad-stiction'}); "
+                "remove it or pass --measurements")
         return measurements, path, f"loaded {path}"
     measurements = measure_grasps(wanted,
                                   config=_sampler_config(args), workers=args.workers,

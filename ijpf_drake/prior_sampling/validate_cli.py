@@ -49,9 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--settle-time", type=float, default=defaults.settle_time,
                         help=f"settling after each step, s (default {defaults.settle_time})")
     parser.add_argument("--pad-stiction", "--pad_stiction", dest="pad_stiction",
-                        action="store_true",
+                        action=argparse.BooleanOptionalAction, default=defaults.pad_stiction,
                         help="measure with the stiction contact model (HandSimulationConfig."
-                             "pad_stiction; default off)")
+                             "pad_stiction; default on, --no-pad-stiction without it)")
     parser.add_argument("--save-measurements", type=pathlib.Path, default=None,
                         help="also write the measured Jacobians to this .npz")
     parser.add_argument("--measurements", type=pathlib.Path, default=None,

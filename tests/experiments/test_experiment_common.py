@@ -21,7 +21,7 @@ def test_default_pairs_are_the_papers_eight():
 
 @pytest.mark.parametrize("objects, paths, cross, expected", [
     (None, "letter_C", False, [("blue_oval", "letter_C")]),
-    (None, "square", False, [("white_cuboid", "square")]),
+    (None, "square", False, [("yellow_cylinder", "square")]),
     ("blue_prism", None, False, [("blue_prism", "heart_small"), ("blue_prism", "heart_big")]),
     ("white_cuboid,blue_oval", "letter_I,square", False,
      [("white_cuboid", "letter_I"), ("blue_oval", "square")]),

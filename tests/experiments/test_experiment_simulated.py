@@ -1,8 +1,8 @@
 """Reduced writing and convergence experiments on the simulated Model O.
 
-One object (the white cuboid), a short letter I, one seed, 2,000 particles,
-in this process (``workers=1``: the settled grasp is acquired once and
-cached). Where the default prior (``models/priors/model_o_position.npz``) is
+One object (the yellow cylinder, the main job's), a short letter I, one
+seed, 2,000 particles, in this process (``workers=1``: the settled grasp is
+acquired once and cached). Where the default prior (``models/priors/model_o_position.npz``) is
 not there, the test makes one around the plant's own central-difference
 inverse Jacobian of this grasp (mean 20 % off, std covering it).
 """
@@ -20,7 +20,7 @@ from ijpf_drake.experiments.convergence import true_inverse_jacobian
 from ijpf_drake.experiments.writing import format_tables
 from ijpf_drake.scenario import Scenario
 
-OBJECT, PATH, SEED = "white_cuboid", "letter_I", 0
+OBJECT, PATH, SEED = "yellow_cylinder", "letter_I", 0
 # The paper's 1 mm waypoint tolerance: 2,000 particles identify less closely
 # than the default 10,000, for which the scenarios use 0.3 mm.
 REDUCED = ("{filter: {n_particles: 2000}, exploration: {max_iterations: 12}, "

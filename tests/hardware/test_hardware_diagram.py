@@ -32,7 +32,8 @@ def rendered(tmp_path_factory):
     """A short lossless video of the simulated palm camera, its truth and calibration."""
     folder = tmp_path_factory.mktemp("rendered")
     scenario = LoadScenario(filename="diagrams/simulation.yaml",
-                            scenario_name="write_I_cuboid_camera")
+                            scenario_name="write_I_cylinder_camera",
+                            scenario_text="{simulation: {object_name: white_cuboid}}")
     station = MakeHandStation(scenario)
     simulator = Simulator(station)
     context = simulator.get_mutable_context()
@@ -100,7 +101,7 @@ def test_hardware_diagram_runs_against_the_emulator_with_the_station_ports(rende
             assert sizes["inputs"] == STATION_PORTS["inputs"]
             assert sizes["outputs"] == STATION_PORTS["outputs"]
             sim_scenario = LoadScenario(filename="diagrams/simulation.yaml",
-                                        scenario_name="write_I_cuboid_truth")
+                                        scenario_name="write_I_cylinder_truth")
             sim_sizes = StationPortSizes(MakeHandStation(sim_scenario))
             for key in ("inputs", "outputs"):
                 common = {name: size for name, size in sim_sizes[key].items()

@@ -68,7 +68,7 @@ def test_calibration_needs_two_usable_grasps_and_a_margin(model):
 
 def test_prior_sample_calibrated_on_saved_grasps(tmp_path, capsys):
     measurements = tmp_path / "grasps.npz"
-    save_measurements(measurements, [STRAIGHT, BENT], pad_stiction=False)
+    save_measurements(measurements, [STRAIGHT, BENT], pad_stiction=True)
     out = tmp_path / "prior.npz"
     arguments = ["prior", "sample", "--source", "quasi_static", "--samples", "200",
                  "--calibration-grasps", "2", "--grasp-seed", "5",
@@ -103,7 +103,8 @@ def test_bad_calibration_options_are_rejected(tmp_path, arguments, match):
               "--measurements", str(tmp_path / "none.npz"), "--no-progress"])
 
 
-@pytest.mark.parametrize("extra, stiction", [([], False), (["--pad-stiction"], True)])
+@pytest.mark.parametrize("extra, stiction", [([], True), (["--pad-stiction"], True),
+                                             (["--no-pad-stiction"], False)])
 def test_prior_validate_measures_and_records_the_contact_model(tmp_path, monkeypatch, capsys,
                                                                extra, stiction):
     import ijpf_drake.prior_sampling.validate_cli as validate_cli

@@ -35,7 +35,10 @@ def test_the_cuboid_settles_from_a_thumb_step_and_returns(capsys):
     assert trace["step_at_end_mm"] == pytest.approx(np.linalg.norm(pom[7]))
     assert abs(trace["step_at_end_mm"] - trace["step_at_window_mm"]) < 0.02
     assert trace["return_error_mm"] == pytest.approx(np.linalg.norm(pom[-1]))
-    assert trace["return_error_mm"] < 0.02
+    # Back within issue 3's 0.02 mm of a step cycle, plus what its drift
+    # target (0.02 mm/s) allows over the 1.6 s the step and return take here
+    # (`ijpf sim grasp` returns after 0.8 s, past a 10 s hold).
+    assert trace["return_error_mm"] < 0.02 + 0.02 * 1.6
     # The tendon tension rises with the step and falls back with the return.
     tensions = np.array(trace["tendon_tension_n"])
     assert tensions[0, 2] > 0.5 and abs(tensions[-1, 2]) < 0.2
@@ -64,10 +67,12 @@ def test_the_cuboid_settles_from_a_thumb_step_and_returns(capsys):
 
 
 def test_the_hexagon_creeps_by_turning_on_its_pads_at_little_slip():
-    # README, "The simulated grasps": after a thumb step the hexagon keeps
-    # turning (and its POM keeps moving) long after the 0.4 s window, while
-    # its pads slip at a hundredth of the POM's speed: it pivots on them.
-    trace = TraceMotorStep("red_hexagon", motor="thumb", duration=0.8, settle=0.2)
+    # README, "The simulated grasps": without the stiction contact model,
+    # after a thumb step the hexagon keeps turning (and its POM keeps moving)
+    # long after the 0.4 s window, while its pads slip at a hundredth of the
+    # POM's speed: it pivots on them.
+    trace = TraceMotorStep("red_hexagon", motor="thumb", duration=0.8, settle=0.2,
+                           config=HandSimulationConfig(pad_stiction=False))
     rotation = np.linalg.norm(trace.object_rotation_mrad, axis=1)
     window, end = trace.times_s.index(0.4), trace.times_s.index(0.8)
     assert rotation[end] > 1.15 * rotation[window] > 0.5
