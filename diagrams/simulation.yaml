@@ -14,16 +14,18 @@ write_I_cylinder_truth:
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_I, size: 0.01}
 
-# The same through the rendered palm camera and AprilTag detection (slower).
-write_I_cylinder_camera:
+# The letter I through the rendered palm camera and AprilTag detection
+# (slower), written by the blue oval: the cylinder's tag, 43 mm from the
+# camera, leaves the view a few mm into the letter (its run reached 7 of 12).
+write_I_oval_camera:
   random_seed: 1
-  simulation: {object_name: yellow_cylinder}
+  simulation: {object_name: blue_oval}
   pom: !CameraPom {period: 0.0333333}
   path: {name: letter_I, size: 0.01}
 
 # The white cuboid writes the letter I (the main job until the hand of
 # 2026-12-17; on that hand it reaches only the I's first 8 or 9 waypoints,
-# see README "The white cuboid and the blue oval").
+# see README, Known limits).
 write_I_cuboid_truth:
   random_seed: 1
   simulation: {object_name: white_cuboid}

@@ -44,6 +44,7 @@ from ijpf_drake.sim.pom import CalcPomPoseInCamera, DetectTagPose, ProjectTagCor
 from ijpf_drake.sim.scene import (
     CAMERA_INTRINSICS,
     CalcTendonTensions,
+    CheckHandSimulationConfig,
     HandSimulationConfig,
 )
 
@@ -233,8 +234,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def AddPlantArguments(parser: argparse.ArgumentParser) -> None:
     """The plant options shared by the ``ijpf sim`` commands: ``--time_step``,
-    ``--contact_model`` and ``--pad_stiction`` (read back by
-    :func:`PlantConfigFromArguments`)."""
+    ``--contact_model``, ``--pad_stiction`` and ``--grasp_tensions`` (read back
+    by :func:`PlantConfigFromArguments`)."""
     defaults = HandSimulationConfig()
     parser.add_argument("--time_step", type=float, default=defaults.time_step,
                         help=f"plant time step (s, default {defaults.time_step})")
@@ -247,12 +248,18 @@ def AddPlantArguments(parser: argparse.ArgumentParser) -> None:
                              f"time {MODEL_O.contact.stiction_relaxation_time:g} s "
                              "(ijpf_drake.sim.stiction; default on; --no-pad_stiction leaves "
                              "SAP's regularised friction alone)")
+    parser.add_argument("--grasp_tensions", type=float, nargs=3, metavar=("RIGHT", "LEFT", "THUMB"),
+                        default=list(defaults.grasp_tensions),
+                        help="tendon tensions the fingers close to (N; the thumb's goal "
+                             "centres the object instead, its entry is not used; default "
+                             f"{' '.join(f'{t:g}' for t in defaults.grasp_tensions)})")
 
 
 def PlantConfigFromArguments(args: argparse.Namespace) -> HandSimulationConfig:
     """The :class:`HandSimulationConfig` of :func:`AddPlantArguments`' options."""
     return HandSimulationConfig(time_step=args.time_step, contact_model=args.contact_model,
-                                pad_stiction=args.pad_stiction)
+                                pad_stiction=args.pad_stiction,
+                                grasp_tensions=list(args.grasp_tensions))
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -266,6 +273,7 @@ def run_cli(args: argparse.Namespace) -> int:
                          f"{list(OBJECT_NAMES) + ['all']}")
     config = PlantConfigFromArguments(args)
     try:
+        CheckHandSimulationConfig(config)
         CheckMeasurementTimes(hold_time=args.hold_time, step=args.step,
                               step_time=args.step_time)
     except ValueError as error:

@@ -423,7 +423,8 @@ def ConfigureParser(parser: Parser) -> None:
         package_map.Add("ijpf_drake", str(MODELS_DIR))
 
 
-def _check_config(config: HandSimulationConfig) -> None:
+def CheckHandSimulationConfig(config: HandSimulationConfig) -> None:
+    """Raises ValueError naming the first bad option of ``config``."""
     if config.contact_model not in _CONTACT_MODELS:
         raise ValueError(
             f"contact_model {config.contact_model!r} is not one of {list(_CONTACT_MODELS)}")
@@ -433,6 +434,10 @@ def _check_config(config: HandSimulationConfig) -> None:
             f"is not one of {list(_APPROXIMATIONS)}")
     if not config.time_step > 0.0:
         raise ValueError(f"time_step {config.time_step!r} must be positive (a discrete plant)")
+    tensions = np.asarray(config.grasp_tensions, dtype=float)
+    if tensions.shape != (3,) or not (np.isfinite(tensions).all() and (tensions > 0.0).all()):
+        raise ValueError(f"grasp_tensions {config.grasp_tensions!r} must be three finite "
+                         "tensions > 0 (N), one per finger: right, left, thumb")
 
 
 def HandPoseInWorld(config: HandSimulationConfig) -> RigidTransform:
@@ -477,7 +482,7 @@ def AddModelOScene(builder: DiagramBuilder, *, config: HandSimulationConfig,
     :func:`ijpf_drake.sim.grasp.AcquireGrasp` before anything else. Pass a
     ``pydrake.geometry.Meshcat`` as ``meshcat`` to visualise (optional).
     """
-    _check_config(config)
+    CheckHandSimulationConfig(config)
     spec = get_object(config.object_name)
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(

@@ -32,7 +32,7 @@ def rendered(tmp_path_factory):
     """A short lossless video of the simulated palm camera, its truth and calibration."""
     folder = tmp_path_factory.mktemp("rendered")
     scenario = LoadScenario(filename="diagrams/simulation.yaml",
-                            scenario_name="write_I_cylinder_camera",
+                            scenario_name="write_I_oval_camera",
                             scenario_text="{simulation: {object_name: white_cuboid}}")
     station = MakeHandStation(scenario)
     simulator = Simulator(station)

@@ -108,6 +108,19 @@ def test_cli_rejects_a_measurement_time_or_step_that_is_not_positive(option, val
         cli.main(["sim", "grasp", "--object", "green_cube", option, value])
 
 
+@pytest.mark.parametrize("tensions", [["80", "-1", "160"], ["80", "nan", "160"]])
+def test_cli_rejects_a_grasp_tension_that_is_not_positive(tensions):
+    with pytest.raises(SystemExit, match=r"grasp_tensions \[80.0, .*must be three finite"):
+        cli.main(["sim", "grasp", "--object", "green_cube", "--grasp_tensions", *tensions])
+
+
+def test_grasp_tensions_reach_the_grasp():
+    config = HandSimulationConfig(object_name="green_cube", grasp_tensions=[60.0, 60.0, 160.0])
+    report = BuildGraspedScene(config).report
+    assert np.allclose(report.tendon_tensions[:2], 60.0, rtol=0.15)
+    assert report.tendon_tensions[0] < 0.85 * 80.0
+
+
 @pytest.mark.slow
 def test_cli_full_report_of_all_objects(capsys):
     assert cli.main(["sim", "grasp", "--object", "all", "--json"]) == 0
