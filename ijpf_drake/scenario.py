@@ -59,6 +59,10 @@ class FilterConfig:
     # those data, wrote far less of the writing experiment (6 of 24 runs
     # complete against joint's 16). See the Known limits in README.md.
     weighting: str = "joint"
+    # The std (m) of the noise on each entry of a POM delta, propagated
+    # through every particle into its likelihood (core filter's chi_noise);
+    # 0 leaves Eq. 8 as printed.
+    chi_noise: float = 0.0
 
 
 @dataclasses.dataclass

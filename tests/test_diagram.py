@@ -40,6 +40,7 @@ def test_station_exports_the_station_ports():
     ("{path: {name: spiral}}", ValueError, "spiral"),
     ("{task_space: orientation}", ValueError, "orientation"),
     ("{filter: {resampling: lottery}}", ValueError, "lottery"),
+    ("{filter: {chi_noise: -1.0e-5}}", ValueError, "chi_noise"),
     ("{controller: {refine: newton}}", ValueError, "newton"),
     ("{controller: {refine: rls, refine_options: {forgetting: 2.0}}}", ValueError,
      "forgetting"),

@@ -184,14 +184,18 @@ def exp_nonpositive(x):
 
 
 @njit(parallel=True, fastmath=True, **_JIT)
-def weigh(particles, u, chi, log_scale, squared, loglik, wloc, cdfloc, chunk_max, chunk_sums,
-          chunk_moments):
+def weigh(particles, u, chi, log_scale, squared, noise_ratio, loglik, wloc, cdfloc, chunk_max,
+          chunk_sums, chunk_moments):
     """Pass 1 over the particles; see the module docstring.
 
     ``particles`` is the entry-major (m*d, N) cloud: row ``k * d + c`` holds
     entry ``(k, c)`` of every particle, so every inner loop runs over
     particles contiguously and vectorises. ``log_scale`` is ``-1 / (2 sigma^2)``; ``squared`` picks the squared norm
-    (Gaussian) or the norm (the paper's Eq. 8). Writes ``loglik`` (N,),
+    (Gaussian) or the norm (the paper's Eq. 8). ``noise_ratio`` (d,) is
+    ``(chi_noise / sigma)^2`` per entry of ``chi``: where any is non-zero
+    (Gaussian only) each motor's squared error is divided by
+    ``f_k = 1 + sum_c noise_ratio_c rho_kc^2`` and ``-log(f_k) / 2`` is added,
+    the POM noise propagated through the particle. Writes ``loglik`` (N,),
     ``wloc`` (N,) the weights ``exp(l_i - M_c)`` (it holds the prediction
     errors in between), ``cdfloc`` (N,), ``chunk_max`` (C,), ``chunk_sums``
     (C, 3 + 2m) holding sum w, sum w^2, sum w |u - u_pred|, then for each
@@ -215,6 +219,10 @@ def weigh(particles, u, chi, log_scale, squared, loglik, wloc, cdfloc, chunk_max
         cdf = cdfloc[start:stop]
         r2 = np.zeros(size)
         err = np.empty((m, size))
+        propagate = squared and np.any(noise_ratio > 0.0)
+        scaled = np.zeros(size)
+        log_factor = np.zeros(size)
+        factor = np.empty(size)
         for k in range(m):
             acc = err[k]
             acc[:] = u[k]
@@ -225,11 +233,25 @@ def weigh(particles, u, chi, log_scale, squared, loglik, wloc, cdfloc, chunk_max
                     acc[i] -= np.float64(row[i]) * x
             for i in range(size):
                 r2[i] += acc[i] * acc[i]
+            if propagate:
+                factor[:] = 1.0
+                for col in range(d):
+                    row = particles[k * d + col, start:stop]
+                    ratio = noise_ratio[col]
+                    for i in range(size):
+                        x = np.float64(row[i])
+                        factor[i] += ratio * x * x
+                for i in range(size):
+                    scaled[i] += acc[i] * acc[i] / factor[i]
+                    log_factor[i] += np.log(factor[i])
         top = -np.inf
         heaviest = 0
         for i in range(size):
             r = np.sqrt(r2[i])
-            value = log_scale * (r2[i] if squared else r)
+            if propagate:
+                value = log_scale * scaled[i] - 0.5 * log_factor[i]
+            else:
+                value = log_scale * (r2[i] if squared else r)
             lik[i] = value
             weight[i] = r
             if value > top:
@@ -392,12 +414,14 @@ def resample_move(particles, out, below, mode, ancestors, seed_normals, shrink, 
 
 
 @njit(parallel=True, fastmath=True, **_JIT)
-def weigh_rows(particles, u, chi, log_scale, loglik, wloc, cdfloc, chunk_max, chunk_sums,
-               chunk_moments):
+def weigh_rows(particles, u, chi, log_scale, noise_ratio, loglik, wloc, cdfloc, chunk_max,
+               chunk_sums, chunk_moments):
     """Pass 1 of the per-motor update.
 
     For each chunk ``c`` and motor ``k``: ``e_i = u_k - rho_{k,i} @ chi``, the
-    log likelihood ``log_scale * e_i^2`` (into ``loglik[k]``), the chunk's
+    log likelihood ``log_scale * e_i^2`` (into ``loglik[k]``; with a non-zero
+    ``noise_ratio`` (d,) ``log_scale * e_i^2 / f_i - log(f_i) / 2`` with
+    ``f_i = 1 + sum_c noise_ratio_c rho_{k,i,c}^2``, as in :func:`weigh`), the chunk's
     maximum ``chunk_max[k, c]``, the local weights and CDF (``wloc[k]``,
     ``cdfloc[k]``); ``chunk_sums[c, k]`` holds sum w, sum w^2, sum w e and
     sum w e^2; ``chunk_moments[c, k]`` (length d (d + 2)) holds sum w delta_a
@@ -415,6 +439,8 @@ def weigh_rows(particles, u, chi, log_scale, loglik, wloc, cdfloc, chunk_max, ch
         err = np.empty(size)
         weighted = np.empty(size)
         delta = np.empty((d, size))
+        propagate = np.any(noise_ratio > 0.0)
+        factor = np.empty(size)
         for k in range(m):
             lik = loglik[k, start:stop]
             weight = wloc[k, start:stop]
@@ -425,10 +451,21 @@ def weigh_rows(particles, u, chi, log_scale, loglik, wloc, cdfloc, chunk_max, ch
                 x = chi[col]
                 for i in range(size):
                     err[i] -= np.float64(row[i]) * x
+            if propagate:
+                factor[:] = 1.0
+                for col in range(d):
+                    row = particles[k * d + col, start:stop]
+                    ratio = noise_ratio[col]
+                    for i in range(size):
+                        x = np.float64(row[i])
+                        factor[i] += ratio * x * x
             top = -np.inf
             heaviest = 0
             for i in range(size):
-                value = log_scale * err[i] * err[i]
+                if propagate:
+                    value = log_scale * err[i] * err[i] / factor[i] - 0.5 * np.log(factor[i])
+                else:
+                    value = log_scale * err[i] * err[i]
                 lik[i] = value
                 if value > top:
                     top = value

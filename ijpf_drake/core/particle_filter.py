@@ -36,6 +36,22 @@ lines 7-9, with ``weighting="joint"``; the default is described below):
    Gaussian is the default: it is the correct likelihood for Gaussian noise,
    and it converges far better in the study below; the printed norm form is
    much more peaked for the same ``sigma`` and collapses the cloud.
+   **The POM noise through the particle** (``chi_noise``, default 0: off).
+   Eq. 8 treats ``chi_delta`` as exact, but it is the difference of two noisy
+   POM measurements, so ``u_k - rho_k @ chi_delta`` has the extra variance
+   ``sum_c rho_kc^2 chi_noise_c^2`` (``chi_noise_c`` the std of entry ``c``
+   of the delta's noise, about sqrt(2) times the POM's). Where that is
+   larger than ``sigma^2`` -- the simulated Model O: ``rho`` entries of about
+   400 rad/m times 0.07 mm give 0.03 rad, against a ``sigma`` of 0.002 -- the
+   plain likelihood prefers particles with small entries whatever the data
+   (the errors-in-variables bias), and the weights collapse on whichever
+   such particle fits the noise. With ``chi_noise`` set, each motor's term
+   is the Gaussian of that particle's own variance, ``-(u_k -
+   rho_k chi)^2 / (2 s_k^2) - log(s_k)`` with ``s_k^2 = sigma^2 + sum_c
+   rho_kc^2 chi_noise_c^2``; ``sigma`` is then the motors' own noise
+   (unmodelled motion). The cross-motor correlation of the propagated noise
+   is ignored (each motor's term on its own, as the per-motor weighting
+   needs). Gaussian likelihood only.
 3. **Normalise** by log-sum-exp: the weights never underflow all at once and
    never become NaN, however far every particle is from the data.
 4. **Resample** with any scheme of :mod:`ijpf_drake.core.resampling`
@@ -316,6 +332,12 @@ class InverseJacobianParticleFilter:
         backend: ``"numba"`` or ``"numpy"``.
         jitter_bandwidth: the kernel bandwidth ``h`` of
             ``jitter="roughened"``, in (0, 1].
+        weighting: ``"per_motor"`` or ``"joint"``; None picks
+            ``"per_motor"`` for the Gaussian, ``"joint"`` for the norm.
+        chi_noise: the std of the noise on each entry of ``chi_delta``
+            (chi's units), a number or ``d`` numbers, >= 0; 0 (the default)
+            leaves Eq. 8 as it is, otherwise it is propagated through each
+            particle (see the module docstring). Gaussian likelihood only.
 
     Raises:
         ValueError: any bad option (the message shows it).
@@ -338,6 +360,7 @@ class InverseJacobianParticleFilter:
         backend: str = "numba",
         jitter_bandwidth: float = DEFAULT_JITTER_BANDWIDTH,
         weighting: str | None = None,
+        chi_noise=0.0,
     ) -> None:
         if not isinstance(prior, InverseJacobianPrior):
             raise ValueError(f"prior must be an InverseJacobianPrior, got {prior!r}")
@@ -358,6 +381,12 @@ class InverseJacobianParticleFilter:
         if epsilon is None:
             epsilon = PAPER_EPSILON if self._jitter == "paper" else DEFAULT_RELATIVE_EPSILON
         self._epsilon = _positive_number(epsilon, name="epsilon")
+        self._chi_noise = _chi_noise(chi_noise, prior.shape[1])
+        if self._chi_noise.any() and self._likelihood != "gaussian":
+            raise ValueError(
+                f"chi_noise needs likelihood='gaussian' (the noise is propagated into "
+                f"its variance), got likelihood={likelihood!r} with chi_noise="
+                f"{self._chi_noise.tolist()!r}")
         self._patience = _positive_integer(patience, name="patience")
         self._scheme = _resampling_scheme(resampling)
         self._min_jitter_relative = _positive_number(
@@ -386,6 +415,7 @@ class InverseJacobianParticleFilter:
         self._m, self._d = prior.shape
         md = self._m * self._d
         self._log_scale = -1.0 / (2.0 * self._sigma**2)
+        self._noise_ratio = (self._chi_noise / self._sigma) ** 2
         self._prior_std_flat = np.ascontiguousarray(prior.std, dtype=np.float64).reshape(md)
         self._floor_flat = self._min_jitter_relative * self._prior_std_flat
         self._estimate = np.empty(md)
@@ -482,6 +512,11 @@ class InverseJacobianParticleFilter:
     def sigma(self) -> float:
         """``sigma`` of Eq. 8 (rad)."""
         return self._sigma
+
+    @property
+    def chi_noise(self) -> np.ndarray:
+        """The std of the POM-delta noise per entry of ``chi_delta`` (``(d,)``)."""
+        return self._chi_noise.copy()
 
     @property
     def epsilon(self) -> float:
@@ -668,8 +703,9 @@ class InverseJacobianParticleFilter:
     def _update_numba_per_motor(self, u: np.ndarray, chi: np.ndarray) -> tuple[float, float, float]:
         from ijpf_drake.core import _filter_kernels as kernels
 
-        kernels.weigh_rows(self._cloud, u, chi, self._log_scale, self._loglik, self._wloc,
-                           self._cdfloc, self._chunk_max, self._chunk_sums, self._chunk_moments)
+        kernels.weigh_rows(self._cloud, u, chi, self._log_scale, self._noise_ratio, self._loglik,
+                           self._wloc, self._cdfloc, self._chunk_max, self._chunk_sums,
+                           self._chunk_moments)
         ess, mean_error, prediction_std = kernels.combine_rows(
             self._chunk_max, self._chunk_sums, self._chunk_moments, self._factor, self._offset,
             self._totals, self._estimate, self._cov, self._std)
@@ -696,9 +732,12 @@ class InverseJacobianParticleFilter:
         cloud = self._cloud.astype(np.float64)
         n, m = self._n, self._m
         residuals = u - cloud @ chi
+        factors = 1.0 + (cloud**2) @ self._noise_ratio
         weights = np.empty((m, n))
         for k in range(m):
-            weights[k], _ = resampling.normalise_log_weights(self._log_scale * residuals[:, k] ** 2)
+            weights[k], _ = resampling.normalise_log_weights(
+                self._log_scale * residuals[:, k] ** 2 / factors[:, k]
+                - 0.5 * np.log(factors[:, k]))
         mean = np.einsum("kn,nkd->kd", weights, cloud)
         centred = cloud - mean
         self._cov[...] = np.einsum("kn,nka,nkb->kab", weights, centred, centred)
@@ -730,6 +769,7 @@ class InverseJacobianParticleFilter:
             chi,
             self._log_scale,
             self._likelihood == "gaussian",
+            self._noise_ratio,
             self._loglik,
             self._wloc,
             self._cdfloc,
@@ -770,7 +810,12 @@ class InverseJacobianParticleFilter:
         n, md = self._n, self._m * self._d
         residuals = u - cloud @ chi
         errors = np.linalg.norm(residuals, axis=1)
-        log_weights = self._log_scale * (errors**2 if self._likelihood == "gaussian" else errors)
+        if self._likelihood == "gaussian":
+            factors = 1.0 + (cloud.astype(np.float64) ** 2) @ self._noise_ratio
+            log_weights = (self._log_scale * (residuals**2 / factors).sum(axis=1)
+                           - 0.5 * np.log(factors).sum(axis=1))
+        else:
+            log_weights = self._log_scale * errors
         weights, _ = resampling.normalise_log_weights(log_weights)
         flat = cloud.reshape(n, md)
         mean = weights @ flat
@@ -788,6 +833,18 @@ class InverseJacobianParticleFilter:
         moved = moved + self._jitter_scale() * self._rng.standard_normal((n, md))
         self._cloud = moved.astype(self._dtype).reshape(n, self._m, self._d)
         return ess, mean_error, prediction_std
+
+
+def _chi_noise(value, d: int) -> np.ndarray:
+    try:
+        noise = np.broadcast_to(np.asarray(value, dtype=np.float64), (d,)).copy()
+    except (TypeError, ValueError) as error:
+        raise ValueError(
+            f"chi_noise must be a number or {d} numbers (one per entry of chi_delta), "
+            f"got {value!r}") from error
+    if not (np.isfinite(noise).all() and (noise >= 0.0).all()):
+        raise ValueError(f"chi_noise must be finite and >= 0, got {value!r}")
+    return noise
 
 
 def _resampling_scheme(name) -> str:

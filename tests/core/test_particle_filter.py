@@ -149,7 +149,7 @@ def test_kernel_ancestors_are_the_inverse_cdf_of_its_uniforms():
     buffers = dict(loglik=np.empty(n), wloc=np.empty(n), cdfloc=np.empty(n),
                    chunk_max=np.empty(n_chunks), chunk_sums=np.empty((n_chunks, 9)),
                    chunk_moments=np.empty((n_chunks, 3, md)))
-    kernels.weigh(cloud, u, chi, -0.5, True, buffers["loglik"], buffers["wloc"],
+    kernels.weigh(cloud, u, chi, -0.5, True, np.zeros(chi.size), buffers["loglik"], buffers["wloc"],
                   buffers["cdfloc"], buffers["chunk_max"], buffers["chunk_sums"],
                   buffers["chunk_moments"])
     factor, offset = np.empty(n_chunks), np.empty(n_chunks)
@@ -254,7 +254,7 @@ def test_per_motor_kernels_resample_each_row_by_its_own_weights():
     loglik, wloc, cdf = np.empty((m, n)), np.empty((m, n)), np.empty((m, n))
     chunk_max, chunk_sums = np.empty((m, n_chunks)), np.empty((n_chunks, m, 4))
     chunk_moments = np.empty((n_chunks, m, d * (d + 2)))
-    kernels.weigh_rows(cloud, u, chi, -0.5, loglik, wloc, cdf, chunk_max, chunk_sums,
+    kernels.weigh_rows(cloud, u, chi, -0.5, np.zeros(chi.size), loglik, wloc, cdf, chunk_max, chunk_sums,
                        chunk_moments)
     factor, offset, totals = np.empty((m, n_chunks)), np.empty((m, n_chunks)), np.empty(m)
     mean, std, cov = np.empty(md), np.empty(md), np.empty((m, d, d))
@@ -598,3 +598,87 @@ def test_uninformative_updates_never_count_towards_convergence():
         record = collapsed.update(*problem.explore(rng))
         assert record.effective_sample_size < 2.0
     assert not collapsed.converged
+
+
+# ------------------------------------------------ the POM noise in the likelihood
+
+
+def _expected_estimate(cloud, u, chi, sigma, chi_noise, weighting):
+    """The weighted mean of ``cloud`` under the noise-propagating Gaussian, by loops."""
+    n, m, d = cloud.shape
+    log_weights = np.zeros((m, n)) if weighting == "per_motor" else np.zeros(n)
+    for i in range(n):
+        for k in range(m):
+            variance = sigma**2 + sum(cloud[i, k, c] ** 2 * chi_noise**2 for c in range(d))
+            error = u[k] - cloud[i, k] @ chi
+            term = -error**2 / (2.0 * variance) - 0.5 * math.log(variance / sigma**2)
+            if weighting == "per_motor":
+                log_weights[k, i] = term
+            else:
+                log_weights[i] += term
+    if weighting == "per_motor":
+        weights = np.exp(log_weights - log_weights.max(axis=1, keepdims=True))
+        weights /= weights.sum(axis=1, keepdims=True)
+        return np.einsum("kn,nkd->kd", weights, cloud)
+    weights = np.exp(log_weights - log_weights.max())
+    return np.einsum("n,nkd->kd", weights / weights.sum(), cloud)
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+@pytest.mark.parametrize("weighting", ["per_motor", "joint"])
+def test_chi_noise_weighs_each_particle_by_its_own_variance(backend, weighting):
+    problem = _problem("position", 5.0, seed=4)
+    sigma, chi_noise = 2e-3, 7e-5
+    pf = InverseJacobianParticleFilter(problem.prior, n_particles=1500, dtype=np.float64,
+                                       rng=np.random.default_rng(5), backend=backend,
+                                       weighting=weighting, sigma=sigma, chi_noise=chi_noise)
+    cloud = np.array(pf.particles)
+    u, chi = problem.explore(np.random.default_rng(6))
+    pf.update(u, chi)
+    expected = _expected_estimate(cloud, u, chi, sigma, chi_noise, weighting)
+    np.testing.assert_allclose(pf.estimate(), expected, rtol=1e-9, atol=1e-9)
+    # Without it the weights differ: the propagated noise changes the estimate.
+    plain = _expected_estimate(cloud, u, chi, sigma, 0.0, weighting)
+    assert np.abs(pf.estimate() - plain).max() > 1e-3 * np.abs(plain).max()
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_zero_chi_noise_is_the_plain_likelihood(backend):
+    problem = _problem("position", 5.0, seed=7)
+    runs = [_run(problem, seed=1, updates=5, n_particles=2000, backend=backend, **options)[0]
+            for options in ({}, {"chi_noise": 0.0}, {"chi_noise": [0.0, 0.0, 0.0]})]
+    for pf in runs[1:]:
+        np.testing.assert_array_equal(pf.estimate(), runs[0].estimate())
+        np.testing.assert_array_equal(pf.chi_noise, np.zeros(3))
+
+
+def test_chi_noise_lessens_the_bias_of_noisy_deltas():
+    # A weak direction drowned in the noise (one noise std per typical move):
+    # the plain likelihood prefers particles with small entries whatever the
+    # data; propagating the noise through each particle does not.
+    errors = {0.0: [], 1.0: []}
+    for seed in range(10):
+        problem = make_problem(condition_number=20, weakest_signal_to_noise=1.0,
+                               rng=np.random.default_rng([21, seed]))
+        for scale in errors:
+            rng = np.random.default_rng([22, seed])
+            pf = InverseJacobianParticleFilter(
+                problem.prior, n_particles=4000, rng=np.random.default_rng([23, seed]),
+                weighting="joint", chi_noise=scale * problem.noise_std)
+            for _ in range(20):
+                pf.update(*problem.explore(rng))
+            errors[scale].append(problem.relative_error(pf.estimate()))
+    assert np.median(errors[1.0]) < 0.8 * np.median(errors[0.0])
+    assert max(errors[1.0]) < max(errors[0.0])
+
+
+@pytest.mark.parametrize(("options", "message"), [
+    ({"chi_noise": -1e-5}, "chi_noise must be finite and >= 0"),
+    ({"chi_noise": float("nan")}, "chi_noise must be finite and >= 0"),
+    ({"chi_noise": [1e-5, 1e-5]}, "chi_noise must be a number or 3 numbers"),
+    ({"chi_noise": "loud"}, "chi_noise must be a number or 3 numbers"),
+    ({"chi_noise": 1e-5, "likelihood": "paper_norm"}, "chi_noise needs likelihood='gaussian'"),
+])
+def test_bad_chi_noise_raises(options, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        InverseJacobianParticleFilter(_prior(), rng=np.random.default_rng(0), **options)
