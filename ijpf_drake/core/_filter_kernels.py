@@ -183,6 +183,21 @@ def exp_nonpositive(x):
     return p * np.int64((np.int64(n) + 1023) << 52).view(np.float64)
 
 
+@njit(fastmath=True, **_JIT)
+def noise_factor(particles, k, start, stop, noise_ratio, factor):
+    """``factor_i = 1 + sum_c noise_ratio_c rho_{k,i,c}^2`` for the particles
+    ``start:stop`` of motor ``k``'s row: the POM noise's variance through the
+    particle, over ``sigma^2``, plus one (see :func:`weigh`)."""
+    d = noise_ratio.shape[0]
+    factor[:] = 1.0
+    for col in range(d):
+        row = particles[k * d + col, start:stop]
+        ratio = noise_ratio[col]
+        for i in range(stop - start):
+            x = np.float64(row[i])
+            factor[i] += ratio * x * x
+
+
 @njit(parallel=True, fastmath=True, **_JIT)
 def weigh(particles, u, chi, log_scale, squared, noise_ratio, loglik, wloc, cdfloc, chunk_max,
           chunk_sums, chunk_moments):
@@ -234,13 +249,7 @@ def weigh(particles, u, chi, log_scale, squared, noise_ratio, loglik, wloc, cdfl
             for i in range(size):
                 r2[i] += acc[i] * acc[i]
             if propagate:
-                factor[:] = 1.0
-                for col in range(d):
-                    row = particles[k * d + col, start:stop]
-                    ratio = noise_ratio[col]
-                    for i in range(size):
-                        x = np.float64(row[i])
-                        factor[i] += ratio * x * x
+                noise_factor(particles, k, start, stop, noise_ratio, factor)
                 for i in range(size):
                     scaled[i] += acc[i] * acc[i] / factor[i]
                     log_factor[i] += np.log(factor[i])
@@ -452,13 +461,7 @@ def weigh_rows(particles, u, chi, log_scale, noise_ratio, loglik, wloc, cdfloc, 
                 for i in range(size):
                     err[i] -= np.float64(row[i]) * x
             if propagate:
-                factor[:] = 1.0
-                for col in range(d):
-                    row = particles[k * d + col, start:stop]
-                    ratio = noise_ratio[col]
-                    for i in range(size):
-                        x = np.float64(row[i])
-                        factor[i] += ratio * x * x
+                noise_factor(particles, k, start, stop, noise_ratio, factor)
             top = -np.inf
             heaviest = 0
             for i in range(size):
