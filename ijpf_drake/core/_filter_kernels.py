@@ -235,9 +235,10 @@ def weigh(particles, u, chi, log_scale, squared, noise_ratio, loglik, wloc, cdfl
         r2 = np.zeros(size)
         err = np.empty((m, size))
         propagate = squared and np.any(noise_ratio > 0.0)
-        scaled = np.zeros(size)
-        log_factor = np.zeros(size)
-        factor = np.empty(size)
+        extra = size if propagate else 0  # the noise's buffers, only when it is on
+        scaled = np.zeros(extra)
+        log_factor = np.zeros(extra)
+        factor = np.empty(extra)
         for k in range(m):
             acc = err[k]
             acc[:] = u[k]
@@ -449,7 +450,7 @@ def weigh_rows(particles, u, chi, log_scale, noise_ratio, loglik, wloc, cdfloc, 
         weighted = np.empty(size)
         delta = np.empty((d, size))
         propagate = np.any(noise_ratio > 0.0)
-        factor = np.empty(size)
+        factor = np.empty(size if propagate else 0)
         for k in range(m):
             lik = loglik[k, start:stop]
             weight = wloc[k, start:stop]

@@ -732,12 +732,13 @@ class InverseJacobianParticleFilter:
         cloud = self._cloud.astype(np.float64)
         n, m = self._n, self._m
         residuals = u - cloud @ chi
-        factors = 1.0 + (cloud**2) @ self._noise_ratio
+        log_likelihood = self._log_scale * residuals**2
+        if self._noise_ratio.any():
+            factors = 1.0 + (cloud**2) @ self._noise_ratio
+            log_likelihood = log_likelihood / factors - 0.5 * np.log(factors)
         weights = np.empty((m, n))
         for k in range(m):
-            weights[k], _ = resampling.normalise_log_weights(
-                self._log_scale * residuals[:, k] ** 2 / factors[:, k]
-                - 0.5 * np.log(factors[:, k]))
+            weights[k], _ = resampling.normalise_log_weights(log_likelihood[:, k])
         mean = np.einsum("kn,nkd->kd", weights, cloud)
         centred = cloud - mean
         self._cov[...] = np.einsum("kn,nka,nkb->kab", weights, centred, centred)
@@ -810,12 +811,13 @@ class InverseJacobianParticleFilter:
         n, md = self._n, self._m * self._d
         residuals = u - cloud @ chi
         errors = np.linalg.norm(residuals, axis=1)
-        if self._likelihood == "gaussian":
+        if self._noise_ratio.any():
             factors = 1.0 + (cloud.astype(np.float64) ** 2) @ self._noise_ratio
             log_weights = (self._log_scale * (residuals**2 / factors).sum(axis=1)
                            - 0.5 * np.log(factors).sum(axis=1))
         else:
-            log_weights = self._log_scale * errors
+            log_weights = self._log_scale * (errors**2 if self._likelihood == "gaussian"
+                                             else errors)
         weights, _ = resampling.normalise_log_weights(log_weights)
         flat = cloud.reshape(n, md)
         mean = weights @ flat
