@@ -185,7 +185,13 @@ class ContactParameters:
         pad_mesh_resolution: hydroelastic mesh resolution hint of the pads
             (assumed: 8 mm, about the pad's width; a coarse pad mesh).
         object_mesh_resolution: rigid-hydroelastic mesh resolution hint of
-            the curved objects (cylinder, pear spheres) (assumed: 3 mm).
+            the objects (assumed: 4 mm; facets of a 25 mm cylinder or the
+            pear's 19 mm sphere then stand off the curve by at most 0.1 mm).
+            With 3 mm Drake refines the pear's sphere one level further
+            (edges under 2 mm), which doubles its contact patches' polygons
+            (339 against 180 over the three pads) and made the pear's
+            simulation the slowest, 0.70 against 1.14 times real time
+            (4 ms step, the grasp's first seconds of hold).
         pad_friction: (assumed: 1.0, rubber on printed plastic).
         link_friction: bare printed finger links and palm (assumed: 0.4).
         stiction_torsional_stiffness, stiction_torsional_damping: the
@@ -215,7 +221,7 @@ class ContactParameters:
     pad_hunt_crossley_dissipation: float = 5.0
     relaxation_time: float = 0.1
     pad_mesh_resolution: float = 0.008
-    object_mesh_resolution: float = 0.003
+    object_mesh_resolution: float = 0.004
     pad_friction: float = 1.0
     link_friction: float = 0.4
     stiction_torsional_stiffness: float = 40.0
@@ -416,9 +422,11 @@ OBJECTS: tuple[ObjectParameters, ...] = (
     # per 0.02 rad step, twenty times its moves along x and z (condition
     # number 25.8, drift 0.021 mm/s with the stiction contact model:
     # ``ijpf sim grasp --object brush`` with size (0.030, 0.024, ...) and
-    # grasp_y 0.007).
+    # grasp_y 0.007). Its tag is 14 mm: the settled brush sits 10-11 mm
+    # off the camera's axis at 50 mm, where a 16 mm tag's edge came within
+    # 7 px of the image's (at the 4 ms plant step).
     ObjectParameters(
         name="brush", shape="brush", size=(0.030, 0.030, 0.070, 0.045, 0.036, 0.016),
-        mass=0.055, color=(0.45, 0.28, 0.12, 1.0), tag_id=7, tag_size=0.016,
+        mass=0.055, color=(0.45, 0.28, 0.12, 1.0), tag_id=7, tag_size=0.014,
         tag_face_z=-0.035, grasp_height=0.089, grasp_y=0.009, friction=0.5),
 )

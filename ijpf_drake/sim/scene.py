@@ -43,32 +43,31 @@ state (setpoint and its rate).
 
 Contact and time step (defaults of :class:`HandSimulationConfig`): SAP with
 hydroelastic contact (point contact only where no hydroelastic pair exists)
-at a 2 ms step. The trap is creep: SAP regularises friction, so a contact
+at a 4 ms step. The trap is creep: SAP regularises friction, so a contact
 that carries a tangential force f slips at about sigma w f dt / N (sigma =
 1e-3 fixed inside SAP, w the contact's inverse effective mass, N the number
 of contact points sharing f). Measured on this model (white cuboid, 2 ms,
-before the grasp sequence below): box pads (a few hydroelastic points)
-crept 0.022 mm/s; ellipsoid pads at a 8 mm mesh hint (about 20 points a
-contact) 0.012 mm/s at about 2x real time; a 1.5 mm hint (hundreds of
-points) 0.0001 mm/s at 0.05x real time; a 1 ms step halved the creep at
-twice the cost; "lagged" and "similar" crept 5x more than "sap". So the
-pads are compliant-hydroelastic half-ellipsoids at an 8 mm hint (curved
-rigid objects at a 3 mm hint), the step is 2 ms, and the grasp sequence
+before the grasp sequence below and the stiction springs): box pads (a few
+hydroelastic points) crept 0.022 mm/s; ellipsoid pads at a 8 mm mesh hint
+(about 20 points a contact) 0.012 mm/s at about 2x real time; a 1.5 mm hint
+(hundreds of points) 0.0001 mm/s at 0.05x real time; a 1 ms step halved
+the creep at twice the cost; "lagged" and "similar" crept 5x more than
+"sap". So the pads are compliant-hydroelastic half-ellipsoids at an 8 mm
+hint (rigid objects at a 4 mm hint), and the grasp sequence
 (:mod:`ijpf_drake.sim.grasp`) removes what made the creep large: the
 tangential forces that the pads lock in when they slide over a held object.
-Measured rates per object are in ``ijpf sim grasp --object all``. The
-creep after a motor step, by which six of the objects turn on their pads
-for a second or more, does not follow this estimate: it hardly changes with
-the time step or the bodies' masses (README, "The simulated grasps"). The
-stiction contact model, the default (``HandSimulationConfig.pad_stiction``:
+The stiction contact model, the default (``HandSimulationConfig.pad_stiction``:
 the springs of :mod:`ijpf_drake.sim.stiction`, which hold the pads where
-they stuck, and SAP's dissipation cut from
-:attr:`ContactParameters.relaxation_time` to
+they stuck and take over the friction that SAP carries when they stick,
+and SAP's dissipation cut from :attr:`ContactParameters.relaxation_time` to
 :attr:`ContactParameters.stiction_relaxation_time` on every contact
-geometry) cuts it: in ``ijpf sim grasp`` every object's 0.02 rad steps
-then settle within 0.3 s and come back within 0.02 mm, though the red
-hexagon still creeps about 0.015 mm/s over a longer hold (``ijpf sim
-step``).
+geometry) removes the rest: the creep at constant goals, and the creep
+after a motor step by which six of the objects turned on their pads for a
+second or more (README, "The simulated grasps"). With the springs holding
+the loads the step no longer sets the creep, so it is 4 ms, twice the 2 ms
+that SAP's creep asked for without them: the simulation then runs faster
+than real time (``ijpf sim grasp --object all`` reports each object's
+creep, steps and real-time rate).
 
 Ports. ``motor_goal_input`` (``hand.position`` when exported): motor goal
 angles in rad, ``[right, left, thumb]`` (the real hand's motor order without
@@ -215,7 +214,7 @@ class HandSimulationConfig:
     """
 
     object_name: str = "white_cuboid"
-    time_step: float = 0.002
+    time_step: float = 0.004
     contact_model: str = "hydroelastic_with_fallback"
     discrete_contact_approximation: str = "sap"
     camera_enabled: bool = True

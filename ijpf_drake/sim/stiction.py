@@ -33,9 +33,22 @@ a time constant of (SAP's creep resistance) / (spring stiffness), so
 stiffer springs settle faster but leave less of a motor step to the
 object (README, "The simulated grasps").
 
+A pad that sticks (touches the object with no springs yet) gets springs
+already stretched to carry what SAP's friction holds on the object there at
+that moment, its tangential force and its torsion (within ``mu fn`` and
+``mu fn rho``). Without that, the loads of the settled grasp stayed on
+SAP's friction and crept until the springs had stretched to take them over:
+the white cuboid's POM crept 0.0161 mm/s over a 10 s hold at a 2 ms step and
+0.0246 mm/s at 4 ms (commit 8040517, ``ijpf sim grasp --object white_cuboid
+--time_step 0.002`` or ``0.004``); with it, less than 0.00005 mm/s at
+either (the same command now). Since SAP's friction
+has no memory of where the pad stuck, handing its load to the springs
+leaves it nothing to creep under.
+
 The springs are discrete state, updated every ``time_step`` from the
-plant's contact results: a pad that touches the object gets unstretched
-springs; one that has lost contact loses them. They act only while
+plant's contact results; a pad that has lost contact loses them. The
+arithmetic is in numba kernels (:mod:`ijpf_drake.sim._stiction_kernels`):
+with NumPy on 3-vectors it cost about a third of each plant step. They act only while
 enabled (:meth:`PadStiction.SetEnabled`);
 :func:`ijpf_drake.sim.grasp.AcquireGrasp` enables them once the grasp has
 settled when ``HandSimulationConfig.pad_stiction`` is set (the default), so that the
@@ -47,6 +60,7 @@ lowers SAP's relaxation time, for the whole run, in
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -58,25 +72,21 @@ from pydrake.multibody.plant import (
     MultibodyPlant,
 )
 from pydrake.multibody.tree import RigidBody
-from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
+from pydrake.systems.framework import Context, DiscreteValues, LeafSystem, ValueProducer
+
+from ijpf_drake.sim import _stiction_kernels as _kernels
 
 #: Per pad: in-contact flag, p_OC (3, the contact centroid in the object's
 #: frame), n_P (3, the contact normal in the pad's frame), p_PN (3, the
 #: centroid in the pad's frame where that normal was computed), s_P (3, the
 #: tangential spring's stretch in the pad's frame, m), the torsional spring's
 #: twist (rad), the tangential force cap (N) and the torsional torque cap (N m).
-_PAD_STATE = 1 + 3 + 3 + 3 + 3 + 1 + 1 + 1
+_PAD_STATE = _kernels.PAD_STATE
 
 #: The contact normal (an area-weighted mean over the patch's faces, the
 #: update's largest cost) is recomputed once the centroid has moved this far
 #: on the pad (m) since it was last computed.
 _NORMAL_REFRESH_DISTANCE = 5.0e-4
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # np.cross costs ten times as much on 3-vectors, every plant step.
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
 
 
 def CalcMeanContactNormal(surface) -> np.ndarray:
@@ -93,11 +103,6 @@ def SplitAlongNormal(vector: np.ndarray, normal: np.ndarray) -> tuple[float, flo
     return abs(along), float(np.linalg.norm(vector - along * normal))
 
 
-def _block(k: int) -> slice:
-    """Pad ``k``'s slice of the state vector (after the enabled flag)."""
-    return slice(1 + _PAD_STATE * k, 1 + _PAD_STATE * (k + 1))
-
-
 def CalcSlipAtContact(X_WO: RigidTransform, V_WO: SpatialVelocity, X_WP: RigidTransform,
                       V_WP: SpatialVelocity, p_WC: np.ndarray,
                       n_W: np.ndarray) -> tuple[np.ndarray, float]:
@@ -105,16 +110,37 @@ def CalcSlipAtContact(X_WO: RigidTransform, V_WO: SpatialVelocity, X_WP: RigidTr
     with unit normal ``n_W``: O's material point's velocity there less P's,
     in the tangent plane (W, m/s), and O's angular velocity less P's about
     ``n_W`` (rad/s)."""
-    p_WO, p_WP = X_WO.translation(), X_WP.translation()
-    w_O, w_P = V_WO.rotational(), V_WP.rotational()
-    v = (V_WO.translational() + _cross(w_O, p_WC - p_WO)
-         - V_WP.translational() - _cross(w_P, p_WC - p_WP))
-    return v - (v @ n_W) * n_W, float((w_O - w_P) @ n_W)
+    body, pad = _Motions.Of([X_WO], [V_WO]), _Motions.Of([X_WP], [V_WP])
+    slip, spin = _kernels.slip_at(body.R_WB[0], body.p_WB[0], body.w_WB[0], body.v_WB[0],
+                                  pad.p_WB[0], pad.w_WB[0], pad.v_WB[0],
+                                  np.asarray(p_WC, dtype=float), np.asarray(n_W, dtype=float))
+    return slip, float(spin)
 
 
-def _clip(vector: np.ndarray, limit: float) -> np.ndarray:
-    size = float(np.linalg.norm(vector))
-    return vector * (limit / size) if size > limit else vector
+class _Motions(NamedTuple):
+    """Bodies' poses and spatial velocities in W as stacked NumPy arrays:
+    ``R_WB`` (m, 3, 3), ``p_WB``, ``w_WB`` and ``v_WB`` (m, 3)."""
+
+    R_WB: np.ndarray
+    p_WB: np.ndarray
+    w_WB: np.ndarray
+    v_WB: np.ndarray
+
+    @staticmethod
+    def Of(poses, velocities) -> _Motions:
+        """From lists of ``RigidTransform`` and ``SpatialVelocity``."""
+        X = np.array([pose.GetAsMatrix34() for pose in poses])
+        V = np.array([velocity.get_coeffs() for velocity in velocities])
+        return _Motions(np.ascontiguousarray(X[:, :, :3]), np.ascontiguousarray(X[:, :, 3]),
+                        np.ascontiguousarray(V[:, :3]), np.ascontiguousarray(V[:, 3:]))
+
+    def Row(self, row: int) -> tuple:
+        """One body's (R_WB, p_WB, w_WB, v_WB)."""
+        return self.R_WB[row], self.p_WB[row], self.w_WB[row], self.v_WB[row]
+
+    def Rows(self, rows: np.ndarray) -> tuple:
+        """Those bodies' stacked (R_WB, p_WB, w_WB, v_WB)."""
+        return self.R_WB[rows], self.p_WB[rows], self.w_WB[rows], self.v_WB[rows]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,6 +212,7 @@ class PadStiction(LeafSystem):
             raise ValueError(f"PadStiction: time_step must be positive, got {time_step!r}")
         if not pad_bodies:
             raise ValueError("PadStiction: pad_bodies is empty; expected the pad bodies")
+        _kernels.WarmUp()
         self._object = object_body.index()
         self._pads = [body.index() for body in pad_bodies]
         self._pad_names = [body.name() for body in pad_bodies]
@@ -204,6 +231,14 @@ class PadStiction(LeafSystem):
         self._contacts = self.DeclareAbstractInputPort(
             "contact_results", AbstractValue.Make(ContactResults()))
         self._state = self.DeclareDiscreteState(np.zeros(1 + _PAD_STATE * len(self._pads)))
+        # The update and the output read the same poses and velocities each
+        # step: convert them once.
+        self._motions = self.DeclareCacheEntry(
+            "object and pad motions",
+            ValueProducer(allocate=lambda: AbstractValue.Make(object()),
+                          calc=lambda context, value: value.set_value(
+                              self._CalcMotions(context))),
+            {self._poses.ticket(), self._velocities.ticket()})
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
         self.DeclareAbstractOutputPort(
             "spatial_forces", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
@@ -212,17 +247,10 @@ class PadStiction(LeafSystem):
 
     # -- state access -----------------------------------------------------
 
-    @staticmethod
-    def _unpack(block: np.ndarray):
-        """(in contact, p_OC, n_P, p_PN, s_P, twist, force cap, torque cap) of
-        one pad's block."""
-        return (block[0] > 0.5, block[1:4], block[4:7], block[7:10], block[10:13],
-                block[13], block[14], block[15])
-
-    @staticmethod
-    def _pack(p_OC, n_P, p_PN, s_P, twist: float, force_cap: float,
-              torque_cap: float) -> np.ndarray:
-        return np.concatenate([[1.0], p_OC, n_P, p_PN, s_P, [twist, force_cap, torque_cap]])
+    def _blocks(self, state: np.ndarray) -> np.ndarray:
+        """The pads' blocks of ``state`` as an (n, 16) view: in-contact flag,
+        p_OC, n_P, p_PN, s_P, twist, force cap, torque cap."""
+        return state[1:].reshape(len(self._pads), _PAD_STATE)
 
     def SetEnabled(self, context: Context, enabled: bool) -> None:
         """Turns the springs on (from the next update, unstretched) or off
@@ -236,9 +264,8 @@ class PadStiction(LeafSystem):
 
     def GetActivePads(self, context: Context) -> list[str]:
         """The names of the pad bodies whose springs act on the object now."""
-        state = context.get_discrete_state_vector().value()
-        return [name for k, name in enumerate(self._pad_names)
-                if state[_block(k)][0] > 0.5]
+        blocks = self._blocks(context.get_discrete_state_vector().value())
+        return [name for k, name in enumerate(self._pad_names) if blocks[k, 0] > 0.5]
 
     def GetPadSpring(self, context: Context, pad_name: str) -> PadSpring:
         """One pad's springs as of the last update (all zero when it is not
@@ -247,125 +274,96 @@ class PadStiction(LeafSystem):
             raise ValueError(f"PadStiction: unknown pad {pad_name!r}; expected one of "
                              f"{self._pad_names!r}")
         k = self._pad_names.index(pad_name)
-        _, _, n_P, _, s_P, twist, force_cap, torque_cap = self._unpack(
-            context.get_discrete_state_vector().value()[_block(k)])
+        block = self._blocks(context.get_discrete_state_vector().value())[k]
         R_WP = self._poses.Eval(context)[int(self._pads[k])].rotation()
-        return PadSpring(normal_W=R_WP.multiply(n_P), stretch_W=R_WP.multiply(s_P),
-                         twist=float(twist), force_cap=float(force_cap),
-                         torque_cap=float(torque_cap))
+        return PadSpring(normal_W=R_WP.multiply(block[4:7]), stretch_W=R_WP.multiply(block[10:13]),
+                         twist=float(block[13]), force_cap=float(block[14]),
+                         torque_cap=float(block[15]))
 
-    # -- kinematics shared by the update and the output ------------------
+    # -- the update and the output ----------------------------------------
 
-    def _slip(self, poses, velocities, pad, p_OC, n_W):
-        """:func:`CalcSlipAtContact` at the centroid ``p_OC`` (in O), and that
-        point in W."""
-        X_WO = poses[int(self._object)]
-        p_WC = X_WO.multiply(p_OC)
-        slip, spin = CalcSlipAtContact(X_WO, velocities[int(self._object)], poses[int(pad)],
-                                       velocities[int(pad)], p_WC, n_W)
-        return slip, spin, p_WC
-
-    def _stretched(self, R_WP: np.ndarray, s_P, twist: float, n_W, slip, spin):
-        """The stretch and twist after one more step of slip, the stretch
-        kept in the tangent plane (W)."""
-        stretch = R_WP @ s_P + slip * self._time_step
-        return stretch - (stretch @ n_W) * n_W, twist + spin * self._time_step
+    def _CalcMotions(self, context: Context) -> _Motions:
+        """The :class:`_Motions` of the object (row 0) and the pads (rows 1...)."""
+        poses = self._poses.Eval(context)
+        velocities = self._velocities.Eval(context)
+        bodies = [int(self._object)] + [int(pad) for pad in self._pads]
+        return _Motions.Of([poses[b] for b in bodies], [velocities[b] for b in bodies])
 
     def _pad_contacts(self, context: Context) -> dict:
-        """Pad body index -> its contact's hydroelastic info, for each pad
-        touching the object."""
+        """Pad number -> (its contact's hydroelastic info, +1 or -1: the sign
+        that turns the info's force on body A into the force on the object),
+        for each pad touching the object."""
         results = self._contacts.Eval(context)
         found = {}
         for i in range(results.num_hydroelastic_contacts()):
             info = results.hydroelastic_contact_info(i)
             surface = info.contact_surface()
-            bodies = (self._geometry_bodies.get(surface.id_M()),
-                      self._geometry_bodies.get(surface.id_N()))
-            if self._object not in bodies:
-                continue
-            other = bodies[0] if bodies[1] == self._object else bodies[1]
-            if other in self._pads:
-                found[other] = info
+            body_a = self._geometry_bodies.get(surface.id_M())
+            body_b = self._geometry_bodies.get(surface.id_N())
+            if body_a == self._object and body_b in self._pads:
+                found[self._pads.index(body_b)] = (info, 1.0)
+            elif body_b == self._object and body_a in self._pads:
+                found[self._pads.index(body_a)] = (info, -1.0)
         return found
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         state = context.get_discrete_state_vector().value().copy()
         if state[0] < 0.5:
             return
-        poses = self._poses.Eval(context)
-        velocities = self._velocities.Eval(context)
+        blocks = self._blocks(state)
         contacts = self._pad_contacts(context)
-        X_OW = poses[int(self._object)].inverse()
-        for k, pad in enumerate(self._pads):
-            block = _block(k)
-            if pad not in contacts:
-                state[block] = 0.0
-                continue
-            X_WP = poses[int(pad)]
-            X_PW, R_WP = X_WP.inverse(), X_WP.rotation()
-            info = contacts[pad]
-            surface = info.contact_surface()
-            centroid_W = np.asarray(surface.centroid())
-            p_OC, p_PC = X_OW.multiply(centroid_W), X_PW.multiply(centroid_W)
-            touching, _, n_P, p_PN, s_P, twist, _, _ = self._unpack(state[block])
-            if not touching or np.linalg.norm(p_PC - p_PN) > _NORMAL_REFRESH_DISTANCE:
-                n_P, p_PN = X_PW.rotation().multiply(CalcMeanContactNormal(surface)), p_PC
-            n_W = R_WP.multiply(n_P)
-            if touching:
-                slip, spin, _ = self._slip(poses, velocities, pad, p_OC, n_W)
-                stretch, twist = self._stretched(R_WP.matrix(), s_P, twist, n_W, slip, spin)
-            else:
-                stretch, twist = np.zeros(3), 0.0
-            rho = (2.0 / 3.0) * np.sqrt(surface.total_area() / np.pi)
-            force_cap, torque_cap = self._caps(info, n_W, rho)
-            # A spring past its Coulomb cap slips back to it.
-            stretch = _clip(stretch, self._cap(force_cap, self._k_tangent))
-            twist_cap = self._cap(torque_cap, self._k_torsion)
-            twist = float(np.clip(twist, -twist_cap, twist_cap))
-            state[block] = self._pack(p_OC, n_P, p_PN, X_PW.rotation().multiply(stretch), twist,
-                                      force_cap, torque_cap)
+        blocks[[k for k in range(len(self._pads)) if k not in contacts]] = 0.0
+        if contacts:
+            rows = np.array(sorted(contacts))
+            blocks[rows] = self._updated_blocks(self._motions.Eval(context), blocks[rows],
+                                                [contacts[k] for k in rows], rows)
         discrete_state.set_value(state)
 
-    def _caps(self, info, n_W: np.ndarray, rho: float) -> tuple[float, float]:
-        """The springs' share of the Coulomb limits (N, N m): ``mu fn`` and
-        ``mu fn rho`` less the tangential force and the torsion about the
-        normal that SAP's own friction carries at this pad."""
-        force, moment = info.F_Ac_W().translational(), info.F_Ac_W().rotational()
-        normal, friction = SplitAlongNormal(force, n_W)
-        torsion = abs(float(moment @ n_W))
-        limit = self._mu * normal
-        return max(0.0, limit - friction), max(0.0, limit * rho - torsion)
-
-    @staticmethod
-    def _cap(limit: float, stiffness: float) -> float:
-        return limit / stiffness if stiffness > 0.0 else np.inf
+    def _updated_blocks(self, motions: _Motions, blocks: np.ndarray, contacts: list,
+                        rows: np.ndarray) -> np.ndarray:
+        """The new state blocks of the touching pads ``rows``, from their
+        current ``blocks`` and ``contacts`` ((info, sign) each)."""
+        R_WO, p_WO = motions.R_WB[0], motions.p_WB[0]
+        count = len(rows)
+        p_OC, n_P, p_PN = np.empty((count, 3)), np.empty((count, 3)), np.empty((count, 3))
+        force, moment, area = np.empty((count, 3)), np.empty((count, 3)), np.empty(count)
+        for j, (k, (info, sign)) in enumerate(zip(rows, contacts)):
+            surface = info.contact_surface()
+            centroid_W = np.asarray(surface.centroid())
+            R_WP, p_WP = motions.R_WB[k + 1], motions.p_WB[k + 1]
+            p_OC[j] = (centroid_W - p_WO) @ R_WO
+            p_PC = (centroid_W - p_WP) @ R_WP
+            offset = p_PC - blocks[j, 7:10]
+            if blocks[j, 0] < 0.5 or offset @ offset > _NORMAL_REFRESH_DISTANCE ** 2:
+                n_P[j], p_PN[j] = CalcMeanContactNormal(surface) @ R_WP, p_PC
+            else:
+                n_P[j], p_PN[j] = blocks[j, 4:7], blocks[j, 7:10]
+            spatial_force = info.F_Ac_W()
+            force[j] = sign * spatial_force.translational()
+            moment[j] = sign * spatial_force.rotational()
+            area[j] = surface.total_area()
+        return _kernels.update_blocks(
+            *motions.Row(0), *motions.Rows(rows + 1), blocks, p_OC, n_P, p_PN, force, moment,
+            area, self._mu, self._k_tangent, self._k_torsion, self._time_step)
 
     def _calc(self, context: Context, output) -> None:
         state = context.get_discrete_state_vector().value()
+        blocks = self._blocks(state)
+        rows = np.flatnonzero(blocks[:, 0] > 0.5)
         forces = []
-        if state[0] > 0.5:
-            poses = self._poses.Eval(context)
-            velocities = self._velocities.Eval(context)
-            for k, pad in enumerate(self._pads):
-                touching, p_OC, n_P, _, s_P, twist, force_cap, torque_cap = self._unpack(
-                    state[_block(k)])
-                if not touching:
-                    continue
-                X_WP = poses[int(pad)]
-                R_WP = X_WP.rotation().matrix()
-                n_W = R_WP @ n_P
-                slip, spin, p_WC = self._slip(poses, velocities, pad, p_OC, n_W)
-                stretch, twist = self._stretched(R_WP, s_P, twist, n_W, slip, spin)
-                torque = -self._k_torsion * twist - self._c_torsion * spin
-                torque = min(max(torque, -torque_cap), torque_cap)
-                force = _clip(-self._k_tangent * stretch - self._c_tangent * slip, force_cap)
+        if state[0] > 0.5 and rows.size:
+            motions = self._motions.Eval(context)
+            springs = _kernels.spring_forces(
+                *motions.Row(0), *motions.Rows(rows + 1), blocks[rows], self._k_tangent,
+                self._c_tangent, self._k_torsion, self._c_torsion, self._time_step)
+            for k, spring in zip(rows, springs):
                 on_object = ExternallyAppliedSpatialForce()
                 on_object.body_index = self._object
-                on_object.p_BoBq_B = p_OC
-                on_object.F_Bq_W = SpatialForce(torque * n_W, force)
+                on_object.p_BoBq_B = spring[9:12]
+                on_object.F_Bq_W = SpatialForce(spring[3:6], spring[6:9])
                 on_pad = ExternallyAppliedSpatialForce()
-                on_pad.body_index = pad
-                on_pad.p_BoBq_B = R_WP.T @ (p_WC - X_WP.translation())
-                on_pad.F_Bq_W = SpatialForce(-torque * n_W, -force)
+                on_pad.body_index = self._pads[k]
+                on_pad.p_BoBq_B = spring[0:3]
+                on_pad.F_Bq_W = SpatialForce(-spring[3:6], -spring[6:9])
                 forces += [on_object, on_pad]
         output.set_value(forces)

@@ -77,11 +77,11 @@ def test_the_hexagon_creeps_by_turning_on_its_pads_at_little_slip():
     window, end = trace.times_s.index(0.4), trace.times_s.index(0.8)
     assert rotation[end] > 1.15 * rotation[window] > 0.5
     pom_speed = (trace.step_at_end_mm - trace.step_at_window_mm) / 0.4
-    assert pom_speed > 0.1
+    assert pom_speed > 0.05
     held = [c for c in trace.contacts[end] if "red_hexagon" in c["bodies"]]
     assert len(held) == 3
     assert max(c["slip_mm_per_s"] for c in held) < 0.2 * pom_speed
-    assert max(c["spin_mrad_per_s"] for c in held) > 1.0
+    assert max(c["spin_mrad_per_s"] for c in held) > 0.5
 
 
 def test_object_rotation_is_the_camera_frame_rotation_vector():

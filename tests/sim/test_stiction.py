@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialVelocity
+from pydrake.systems.analysis import Simulator
 
 from ijpf_drake import cli
 from ijpf_drake.sim.grasp import BuildGraspedScene
@@ -89,14 +90,69 @@ def _thumb_contact(scene, plant_context):
     raise AssertionError("the thumb does not touch the cube")
 
 
-def test_the_springs_obey_coulomb_less_what_sap_friction_carries(grasped_cube):
-    scene, simulator = grasped_cube.scene, grasped_cube.simulator
-    stiction, contact = scene.stiction, MODEL_O.contact
-    root = simulator.get_context().Clone()
+def _friction_on_cube(scene, plant_context, info, n_W):
+    """SAP's tangential force and torsion on the cube at the thumb's contact."""
+    inspector = scene.scene_graph.model_inspector()
+    on_a = scene.plant.GetBodyFromFrameId(inspector.GetFrameId(
+        info.contact_surface().id_M())).index() == scene.object_body.index()
+    sign = 1.0 if on_a else -1.0
+    force, moment = sign * info.F_Ac_W().translational(), sign * info.F_Ac_W().rotational()
+    return force - (force @ n_W) * n_W, float(moment @ n_W), abs(float(force @ n_W))
+
+
+@pytest.fixture(scope="module")
+def sap_loaded_cube(grasped_cube):
+    """The grasped cube after 0.05 s with the springs off: SAP's friction
+    holds the tangential loads. Returns (root context, simulator)."""
+    root = grasped_cube.simulator.get_context().Clone()
+    grasped_cube.scene.stiction.SetEnabled(
+        grasped_cube.scene.stiction.GetMyMutableContextFromRoot(root), False)
+    simulator = Simulator(grasped_cube.diagram, root)
+    simulator.AdvanceTo(root.get_time() + 0.05)
+    return root, simulator
+
+
+def test_a_pad_that_sticks_takes_over_what_sap_friction_holds(grasped_cube, sap_loaded_cube):
+    scene, contact = grasped_cube.scene, MODEL_O.contact
+    stiction = scene.stiction
+    root = sap_loaded_cube[0].Clone()
     context = stiction.GetMyMutableContextFromRoot(root)
     plant_context = scene.plant.GetMyContextFromRoot(root)
-    before = stiction.GetPadSpring(context, "thumb_distal")
-    n_W = before.normal_W
+    info = _thumb_contact(scene, plant_context)
+    stiction.SetEnabled(context, True)
+    block = slice(1 + 2 * _PAD_STATE, 1 + 3 * _PAD_STATE)
+    updated = stiction.EvalUniquePeriodicDiscreteUpdate(context).value()
+    context.SetDiscreteState(updated)
+    spring = stiction.GetPadSpring(context, "thumb_distal")
+    friction, torsion, normal = _friction_on_cube(scene, plant_context, info, spring.normal_W)
+    assert np.linalg.norm(friction) > 0.05
+    # The springs pull the cube with SAP's friction (within their caps: the
+    # whole Coulomb limits, SAP's share passing to them).
+    np.testing.assert_allclose(-contact.stiction_tangential_stiffness * spring.stretch_W,
+                               friction, rtol=1e-9, atol=1e-12)
+    assert -contact.stiction_torsional_stiffness * spring.twist == pytest.approx(
+        torsion, rel=1e-9, abs=1e-12)
+    mu = 2.0 * 1.0 * 0.6 / 1.6
+    assert updated[block][14] == pytest.approx(mu * normal, rel=1e-9)
+    # Then SAP's friction is left (almost) nothing to hold.
+    simulator = Simulator(grasped_cube.diagram, root)
+    simulator.AdvanceTo(root.get_time() + 0.05)
+    info = _thumb_contact(scene, plant_context)
+    after, _, _ = _friction_on_cube(scene, plant_context, info, spring.normal_W)
+    assert np.linalg.norm(after) < 0.1 * np.linalg.norm(friction)
+
+
+def test_the_springs_obey_coulomb_less_what_sap_friction_carries(grasped_cube, sap_loaded_cube):
+    scene = grasped_cube.scene
+    stiction, contact = scene.stiction, MODEL_O.contact
+    root = sap_loaded_cube[0].Clone()
+    context = stiction.GetMyMutableContextFromRoot(root)
+    plant_context = scene.plant.GetMyContextFromRoot(root)
+    # Springs on every pad (one update), while SAP's friction still holds
+    # the loads (the contact results are those of the springless steps).
+    stiction.SetEnabled(context, True)
+    context.SetDiscreteState(stiction.EvalUniquePeriodicDiscreteUpdate(context).value())
+    n_W = stiction.GetPadSpring(context, "thumb_distal").normal_W
     # Twist the thumb's spring half a radian and stretch it 0.1 m across the
     # normal: far past what friction can hold.
     state = context.get_discrete_state_vector().value().copy()
@@ -119,16 +175,14 @@ def test_the_springs_obey_coulomb_less_what_sap_friction_carries(grasped_cube):
     # One update clips the springs to the caps, which are Coulomb's less the
     # friction that SAP carries at the thumb (from the same contact results).
     info = _thumb_contact(scene, plant_context)
-    force, moment = info.F_Ac_W().translational(), info.F_Ac_W().rotational()
-    normal = abs(force @ n_W)
-    friction = np.linalg.norm(force - (force @ n_W) * n_W)
+    friction, torsion, normal = _friction_on_cube(scene, plant_context, info, n_W)
     rho = (2.0 / 3.0) * np.sqrt(info.contact_surface().total_area() / np.pi)
     mu = 2.0 * 1.0 * 0.6 / 1.6
     updated = stiction.EvalUniquePeriodicDiscreteUpdate(context).value()[block]
     force_cap, torque_cap = updated[14], updated[15]
-    assert normal > 1.0 and friction > 0.01
-    assert force_cap == pytest.approx(mu * normal - friction, rel=1e-9)
-    assert torque_cap == pytest.approx(mu * normal * rho - abs(moment @ n_W), rel=1e-9)
+    assert normal > 1.0 and np.linalg.norm(friction) > 0.05
+    assert force_cap == pytest.approx(mu * normal - np.linalg.norm(friction), rel=1e-9)
+    assert torque_cap == pytest.approx(mu * normal * rho - abs(torsion), rel=1e-9)
     assert updated[13] == pytest.approx(torque_cap / contact.stiction_torsional_stiffness,
                                         rel=1e-9)
     assert np.linalg.norm(updated[10:13]) == pytest.approx(
