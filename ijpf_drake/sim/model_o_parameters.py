@@ -188,10 +188,11 @@ class ContactParameters:
             the objects (assumed: 4 mm; facets of a 25 mm cylinder or the
             pear's 19 mm sphere then stand off the curve by at most 0.1 mm).
             With 3 mm Drake refines the pear's sphere one level further
-            (edges under 2 mm), which doubles its contact patches' polygons
-            (339 against 180 over the three pads) and made the pear's
-            simulation the slowest, 0.70 against 1.14 times real time
-            (4 ms step, the grasp's first seconds of hold).
+            (edges under 2 mm), which about doubles its contact patches'
+            polygons and made the pear's simulation the slowest: 0.83
+            against 1.31 times real time (``ijpf sim grasp --object
+            yellow_pear`` with this hint edited to 3 mm and the models
+            regenerated, against the shipped files).
         pad_friction: (assumed: 1.0, rubber on printed plastic).
         link_friction: bare printed finger links and palm (assumed: 0.4).
         stiction_torsional_stiffness, stiction_torsional_damping: the
