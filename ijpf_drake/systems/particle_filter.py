@@ -75,7 +75,9 @@ class SelfIdentificationState:
     pose_before: np.ndarray | None = None
     last_pose: np.ndarray | None = None
     move: np.ndarray | None = None
-    phase_start_time: float = 0.0
+    # When the current phase began (s); None until the first tick, so that a
+    # Diagram that starts late (after a grasp) times its first phase from then.
+    phase_start_time: float | None = None
     iterations: int = 0
     estimate: np.ndarray | None = None
     # One dict per filter update (time, move, chi_delta, record), never changed.
@@ -321,6 +323,8 @@ class SelfIdentificationSystem(LeafSystem):
         state: SelfIdentificationState = (
             next_state.get_mutable_abstract_state(self._state_index).get_mutable_value())
         time = context.get_time()
+        if state.phase_start_time is None:
+            state.phase_start_time = time
         if state.goals is None:
             state.goals = self._held_goals(state, context).copy()
             state.origin = state.goals.copy()

@@ -132,6 +132,22 @@ def test_averaged_samples_cut_the_noise_on_the_pom_deltas():
     assert 0.3 < ratio < 0.75
 
 
+def test_the_first_pose_is_averaged_when_the_diagram_starts_late():
+    # The simulated hand's Diagram starts where its grasp left off (about 3 s
+    # in, past max_wait): the pose before the first move is still the average
+    # of average_samples distinct POM samples (10 ms apart), not the first one.
+    handles = build(seed=1, average_samples=4)
+    simulator = handles["simulator"]
+    context = simulator.get_mutable_context()
+    context.SetTime(5.0)
+    simulator.Initialize()
+    simulator.AdvanceTo(5.3)
+    goals_log = handles["logs"][0].FindLog(context)
+    times, goals = goals_log.sample_times(), goals_log.data().T
+    moved = times[np.any(goals != goals[0], axis=1)]
+    assert moved.size > 0 and moved[0] >= 5.0 + 0.03 - 1e-9
+
+
 def test_average_poses():
     q = np.array([np.cos(0.05), np.sin(0.05), 0.0, 0.0])
     poses = np.array([[0.0, 0.0, 0.1, *q], [0.002, 0.0, 0.1, *(-q)]])
