@@ -152,7 +152,8 @@ class PadSpring:
         stretch_W: the tangential spring's stretch (W, m): the slip it holds.
         twist: the torsional spring's twist (rad).
         force_cap, torque_cap: the springs' Coulomb caps (N, N m): ``mu fn``
-            and ``mu fn rho`` less what SAP's friction carries at the pad.
+            and ``mu fn rho`` less what SAP's friction carries at the pad
+            (the whole limits in the update where the pad stuck).
     """
 
     normal_W: np.ndarray
