@@ -79,9 +79,9 @@ def test_unknown_scenario_name_and_yaml_errors_are_clear(tmp_path):
 # The main job (README's first command) runs in the default suite (about 100 s);
 # the blue oval's letter I through the rendered camera and AprilTag detection
 # with `pytest -m slow tests/test_diagram.py`. (On this hand the oval's 10 mm
-# square reaches 19 of its 21 waypoints, and its letter I with the
-# ground-truth POM, seed 3, drops the oval: README, "The white cuboid and the
-# blue oval".)
+# square reaches 15 of its 21 waypoints, and the camera scenario's seeds 1
+# and 2 reach 11 and 0 of the I's 12: README, "The white cuboid and the blue
+# oval".)
 @pytest.mark.parametrize("name", [
     "write_I_cylinder_truth",
     pytest.param("write_I_oval_camera", marks=pytest.mark.slow)])
