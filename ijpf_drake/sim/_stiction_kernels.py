@@ -1,8 +1,8 @@
 """Numba kernels of the pad stiction springs (:mod:`ijpf_drake.sim.stiction`).
 
 The springs run every plant step on two or three pads, where NumPy's
-per-call cost on 3-vectors (about a microsecond an operation) made them
-a third of the simulation's time. These kernels do the same arithmetic in
+per-call cost on 3-vectors (microseconds an operation) made them a
+large share of the simulation's time. These kernels do the same arithmetic in
 compiled loops; :class:`ijpf_drake.sim.stiction.PadStiction` gathers their
 inputs from Drake and builds the forces from their outputs.
 

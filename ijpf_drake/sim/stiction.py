@@ -48,7 +48,8 @@ leaves it nothing to creep under.
 The springs are discrete state, updated every ``time_step`` from the
 plant's contact results; a pad that has lost contact loses them. The
 arithmetic is in numba kernels (:mod:`ijpf_drake.sim._stiction_kernels`):
-with NumPy on 3-vectors it cost about a third of each plant step. They act only while
+NumPy's per-call cost on 3-vectors, every plant step, made the springs a
+large share of the simulation's time. They act only while
 enabled (:meth:`PadStiction.SetEnabled`);
 :func:`ijpf_drake.sim.grasp.AcquireGrasp` enables them once the grasp has
 settled when ``HandSimulationConfig.pad_stiction`` is set (the default), so that the
