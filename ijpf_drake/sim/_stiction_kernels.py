@@ -51,15 +51,20 @@ def _unrotate(R, x):
 
 
 @njit(**_JIT)
-def slip_at(R_WO, p_WO, w_O, v_O, p_WP, w_P, v_P, p_WC, n_W):
+def _tangential(x, n):
+    """The part of ``x`` across the unit normal ``n``."""
+    return x - _dot(x, n) * n
+
+
+@njit(**_JIT)
+def slip_at(p_WO, w_O, v_O, p_WP, w_P, v_P, p_WC, n_W):
     """The object's slip on the pad at ``p_WC`` (normal ``n_W``): the
     velocity of the object's material point there less the pad's, in the
     tangent plane, and their angular velocities' difference about ``n_W``."""
     r_O = p_WC - p_WO
     r_P = p_WC - p_WP
     v = (v_O + _cross(w_O, r_O)) - (v_P + _cross(w_P, r_P))
-    slip = v - _dot(v, n_W) * n_W
-    return slip, _dot(w_O - w_P, n_W)
+    return _tangential(v, n_W), _dot(w_O - w_P, n_W)
 
 
 @njit(**_JIT)
@@ -76,7 +81,7 @@ def _cap(limit, stiffness):
 @njit(**_JIT)
 def _stretched(R_WP, s_P, twist, n_W, slip, spin, dt):
     stretch = _rotate(R_WP, s_P) + slip * dt
-    return stretch - _dot(stretch, n_W) * n_W, twist + spin * dt
+    return _tangential(stretch, n_W), twist + spin * dt
 
 
 @njit(**_JIT)
@@ -103,14 +108,14 @@ def update_blocks(R_WO, p_WO, w_O, v_O, R_WP, p_WP, w_P, v_P, blocks, p_OC, n_P,
         n_W = _rotate(R, n_P[j])
         f = force_on_object[j]
         normal = abs(_dot(f, n_W))
-        friction = f - _dot(f, n_W) * n_W
+        friction = _tangential(f, n_W)
         torsion = _dot(moment_on_object[j], n_W)
         rho = (2.0 / 3.0) * np.sqrt(area[j] / np.pi)
         force_cap = mu * normal
         torque_cap = mu * normal * rho
         if blocks[j, 0] > 0.5:
             p_WC = _rotate(R_WO, p_OC[j]) + p_WO
-            slip, spin = slip_at(R_WO, p_WO, w_O, v_O, p_WP[j], w_P[j], v_P[j], p_WC, n_W)
+            slip, spin = slip_at(p_WO, w_O, v_O, p_WP[j], w_P[j], v_P[j], p_WC, n_W)
             stretch, twist = _stretched(R, blocks[j, 10:13], blocks[j, 13], n_W, slip, spin, dt)
             force_cap = max(0.0, force_cap - np.sqrt(_dot(friction, friction)))
             torque_cap = max(0.0, torque_cap - abs(torsion))
@@ -146,7 +151,7 @@ def spring_forces(R_WO, p_WO, w_O, v_O, R_WP, p_WP, w_P, v_P, blocks, k_tangent,
         p_OC = blocks[j, 1:4]
         n_W = _rotate(R, blocks[j, 4:7])
         p_WC = _rotate(R_WO, p_OC) + p_WO
-        slip, spin = slip_at(R_WO, p_WO, w_O, v_O, p_WP[j], w_P[j], v_P[j], p_WC, n_W)
+        slip, spin = slip_at(p_WO, w_O, v_O, p_WP[j], w_P[j], v_P[j], p_WC, n_W)
         stretch, twist = _stretched(R, blocks[j, 10:13], blocks[j, 13], n_W, slip, spin, dt)
         torque_cap = blocks[j, 15]
         torque = min(max(-k_torsion * twist - c_torsion * spin, -torque_cap), torque_cap)

@@ -77,11 +77,8 @@ from pydrake.systems.framework import Context, DiscreteValues, LeafSystem, Value
 
 from ijpf_drake.sim import _stiction_kernels as _kernels
 
-#: Per pad: in-contact flag, p_OC (3, the contact centroid in the object's
-#: frame), n_P (3, the contact normal in the pad's frame), p_PN (3, the
-#: centroid in the pad's frame where that normal was computed), s_P (3, the
-#: tangential spring's stretch in the pad's frame, m), the torsional spring's
-#: twist (rad), the tangential force cap (N) and the torsional torque cap (N m).
+#: Values per pad in the state after the enabled flag (their layout:
+#: :mod:`ijpf_drake.sim._stiction_kernels`).
 _PAD_STATE = _kernels.PAD_STATE
 
 #: The contact normal (an area-weighted mean over the patch's faces, the
@@ -112,7 +109,7 @@ def CalcSlipAtContact(X_WO: RigidTransform, V_WO: SpatialVelocity, X_WP: RigidTr
     in the tangent plane (W, m/s), and O's angular velocity less P's about
     ``n_W`` (rad/s)."""
     body, pad = _Motions.Of([X_WO], [V_WO]), _Motions.Of([X_WP], [V_WP])
-    slip, spin = _kernels.slip_at(body.R_WB[0], body.p_WB[0], body.w_WB[0], body.v_WB[0],
+    slip, spin = _kernels.slip_at(body.p_WB[0], body.w_WB[0], body.v_WB[0],
                                   pad.p_WB[0], pad.w_WB[0], pad.v_WB[0],
                                   np.asarray(p_WC, dtype=float), np.asarray(n_W, dtype=float))
     return slip, float(spin)
