@@ -30,6 +30,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "ijpf_drake.experiments.bench_filter",
         "particle-filter iterations per second against a filterpy reference",
     ),
+    ("bench", "identification"): (
+        "ijpf_drake.experiments.bench_identification",
+        "every estimator against the exact posterior on 240 synthetic stress problems",
+    ),
     ("experiment", "writing"): (
         "ijpf_drake.experiments.writing",
         "the paper's writing tests in simulation: Table II, waypoint error, iterations, Fig. 4/5",
@@ -37,6 +41,15 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("experiment", "convergence"): (
         "ijpf_drake.experiments.convergence",
         "particle filter against Broyden, RLS and Kalman on the same grasps",
+    ),
+    ("experiment", "residuals"): (
+        "ijpf_drake.experiments.residuals",
+        "exploratory moves against the central-difference and secant Jacobians: residuals, bias, "
+        "history",
+    ),
+    ("experiment", "identification"): (
+        "ijpf_drake.experiments.identification_replay",
+        "every estimator on recorded exploration of the simulated hand, against both truths",
     ),
     ("experiment", "frequency"): (
         "ijpf_drake.experiments.frequency",

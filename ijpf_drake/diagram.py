@@ -39,7 +39,13 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from ijpf_drake.core.paths import make_path
 from ijpf_drake.core.pose import task_space_dimension
 from ijpf_drake.core.prior import InverseJacobianPrior
-from ijpf_drake.scenario import CameraPom, GroundTruthPom, Scenario
+from ijpf_drake.scenario import (
+    CameraPom,
+    GroundTruthPom,
+    Scenario,
+    derived_chi_noise,
+    filter_options,
+)
 from ijpf_drake.station import HandStation, MakeHandStation
 from ijpf_drake.systems.controller import InverseJacobianController
 from ijpf_drake.systems.particle_filter import SelfIdentificationSystem
@@ -144,15 +150,17 @@ def ApplyPomConfig(scenario: Scenario, builder: DiagramBuilder, station: HandSta
 def ApplySelfIdentificationConfig(scenario: Scenario, builder: DiagramBuilder,
                                   station: HandStation, prior: InverseJacobianPrior,
                                   initial_goals) -> SelfIdentificationSystem:
-    config = scenario.filter
-    options = dataclasses.asdict(config)
-    options["dtype"] = {"float32": np.float32, "float64": np.float64}.get(config.dtype)
-    if options["dtype"] is None:
-        raise ValueError(f"filter.dtype must be 'float32' or 'float64', got {config.dtype!r}")
+    options = filter_options(scenario)
     exploration = dataclasses.asdict(scenario.exploration)
+    # A baseline estimator shares the filter's noise model unless its options set one.
+    chi_noise = scenario.filter.chi_noise
+    estimator_options = {
+        "sigma": scenario.filter.sigma,
+        "chi_noise": derived_chi_noise(scenario) if chi_noise is None else chi_noise,
+        **scenario.estimator.options}
     return builder.AddNamedSystem("ijpf", SelfIdentificationSystem(
         prior=prior, filter_options=options, estimator=scenario.estimator.name,
-        estimator_options=dict(scenario.estimator.options), motor_lower=station.motor_lower,
+        estimator_options=estimator_options, motor_lower=station.motor_lower,
         motor_upper=station.motor_upper, initial_goals=initial_goals,
         random_seed=scenario.random_seed, **exploration))
 

@@ -18,7 +18,11 @@ measured motor angles.
 
 What the output folder receives:
 
-- ``summary.json``: ``converged``, ``iterations``, ``waypoints_reached``,
+- ``summary.json``: ``converged``, ``iterations``, the last update's
+  ``posterior_relative_spread``, ``posterior_predictive`` and
+  ``posterior_step_motor_std_rad`` (the posterior std of the motor error of a
+  1 mm step; :mod:`ijpf_drake.core.convergence`; null for an estimator that
+  does not compute them), ``min_effective_sample_size``, ``waypoints_reached``,
   ``waypoints_total``, ``waypoint_error_mm_mean`` / ``_std``,
   ``step_error_mm_mean`` / ``_std`` (x, y, z), ``sim_seconds``,
   ``wall_seconds``, and more (see :func:`summarise`);
@@ -246,6 +250,7 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
         "iterations": int(identification.iterations),
         "identification_seconds": (None if converged_time is None
                                    else float(converged_time - start_time)),
+        **_last_posterior(identification),
         "waypoints_reached": len(control.waypoints),
         "waypoints_total": len(handles.waypoints),
         "waypoints_relaxed": int(sum(result.relaxed for result in control.waypoints)),
@@ -269,6 +274,33 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
         "sim_seconds": float(sim_seconds),
         "wall_seconds": float(wall_seconds),
         "realtime_rate": float(sim_seconds / wall_seconds) if wall_seconds > 0 else None,
+    }
+
+
+_POSTERIOR_COLUMNS = ("relative_spread", "predictive", "step_motor_std_rad", "stages",
+                      "acceptance")
+"""Columns of ``filter.csv`` from the shared convergence test and the tempering (empty
+where the estimator does not compute them)."""
+
+
+def _posterior_values(record) -> list:
+    values = [getattr(record, name, None) for name in _POSTERIOR_COLUMNS]
+    return ["" if value is None else value for value in values]
+
+
+def _last_posterior(identification) -> dict:
+    """The last update's posterior numbers for ``summary.json`` (null where not computed)."""
+    record = identification.history[-1]["record"] if identification.history else None
+    names = ("relative_spread", "predictive", "step_motor_std_rad")
+    values = {name: getattr(record, name, None) for name in names}
+    ess = [getattr(entry["record"], "effective_sample_size", None)
+           for entry in identification.history]
+    ess = [value for value in ess if value is not None]
+    return {
+        "posterior_relative_spread": values["relative_spread"],
+        "posterior_predictive": values["predictive"],
+        "posterior_step_motor_std_rad": values["step_motor_std_rad"],
+        "min_effective_sample_size": float(min(ess)) if ess else None,
     }
 
 
@@ -305,12 +337,14 @@ def write_outputs(handles: HandDiagram, context, summary: dict, out: Path) -> No
     n_task = handles.prior.n_task
     _write_csv(out / "filter.csv",
                ["time", "iteration", "effective_sample_size", "spread", "prediction_error"]
+               + list(_POSTERIOR_COLUMNS)
                + [f"u_{i}" for i in range(handles.prior.n_motors)]
                + [f"chi_delta_{i}" for i in range(n_task)],
                ([entry["time"], entry["record"].iteration,
                  # Baseline estimators have no particles, hence no sample size.
                  getattr(entry["record"], "effective_sample_size", float("nan")),
-                 entry["record"].spread, entry["record"].prediction_error, *entry["move"],
+                 entry["record"].spread, entry["record"].prediction_error,
+                 *_posterior_values(entry["record"]), *entry["move"],
                  *entry["chi_delta"]] for entry in identification.history))
     (out / "estimate.json").write_text(json.dumps({
         "inverse_jacobian": np.asarray(identification.estimate).tolist(),

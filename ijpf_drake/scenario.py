@@ -36,33 +36,61 @@ from ijpf_drake.sim import HandSimulationConfig
 
 @dataclasses.dataclass
 class FilterConfig:
-    """Options of the core particle filter (see ``core/particle_filter.py``)."""
+    """Options of the self-identification filter (``core/filters.py``).
 
+    ``variant`` picks the filter: ``"classic"`` (the default: Algorithm 1's
+    filter with the options below, one weight per particle and the roughened
+    jitter; the variant that writes the main job and the writing experiment
+    on this hand), ``"tempered"`` (``core/tempered_filter.py``: tempered
+    resample-move on the forward model with the POM noise, learnt noise
+    scales, a defensive prior and the shared convergence test; closer to the
+    truth on recorded exploration of the simulated hand, but its posterior
+    stays wider than ``tolerance`` after 40 moves of 0.02 rad, so it does not
+    hand over to the controller: README, Known limits) or ``"paper"``
+    (Algorithm 1 as printed). An option that the variant does not take must
+    stay at its default (the Diagram refuses it otherwise).
+    """
+
+    variant: str = "classic"
     n_particles: int = 10_000
+    # The motors' own noise (rad).
     sigma: float = 0.002
-    # None: the filter's default for the jitter mode (9e-15, the paper's, for
-    # jitter "paper"; a relative spread for "roughened").
-    epsilon: float | None = None
+    # The std (m; rad for rotation entries) of the noise on each entry of a
+    # POM delta, propagated through every particle into its likelihood.
+    # None: derived from the POM source (its per-sample noise, or
+    # CAMERA_POM_NOISE for the camera) and exploration.average_samples,
+    # sqrt(2 / k) times one sample's, for "tempered"; 0 (Eq. 8 as printed)
+    # for "classic". 0 turns it off.
+    chi_noise: float | None = None
+    # "tempered": the ESS each tempering stage keeps (over N), Metropolis
+    # steps per resampling, the defensive prior mixture (weight and std of
+    # its wide part), and the shared convergence test (relative motion
+    # spread tolerance, predictive-check quantile; patience below).
+    ess_fraction: float = 0.5
+    move_steps: int = 3
+    defensive_fraction: float = 0.1
+    defensive_scale: float = 5.0
+    tolerance: float = 0.1
+    quantile: float = 0.99
     patience: int = 3
+    # "classic" and "paper": None is the filter's default for the jitter
+    # mode (9e-15, the paper's, for jitter "paper"; a relative spread for
+    # "roughened").
+    epsilon: float | None = None
     resampling: str = "stratified"
+    dtype: str = "float32"
+    backend: str = "numba"
+    # "classic" only.
     likelihood: str = "gaussian"
     jitter: str = "roughened"
     min_jitter_relative: float = 1e-3
-    dtype: str = "float32"
-    backend: str = "numba"
-    # "joint": one weight per particle, Algorithm 1 as printed (the
-    # Diagram's default); "per_motor": each motor's row of the inverse
-    # Jacobian weighed and resampled on its own (the core filter's default,
-    # far more accurate on the synthetic problems). On the simulated hand an
-    # exploratory move shifts the POM across the fingers and along the palm
-    # normal by about as much as the POM noise, and per_motor, which follows
-    # those data, wrote far less of the writing experiment (6 of 24 runs
-    # complete against joint's 16). See the Known limits in README.md.
+    # "joint": one weight per particle, Algorithm 1 as printed; "per_motor":
+    # each motor's row weighed and resampled on its own.
     weighting: str = "joint"
-    # The std (m) of the noise on each entry of a POM delta, propagated
-    # through every particle into its likelihood (core filter's chi_noise);
-    # 0 leaves Eq. 8 as printed.
-    chi_noise: float = 0.0
+
+
+CAMERA_POM_NOISE = (5e-5, 1e-3)
+"""Per-sample noise of an AprilTag POM (m, rad) when ``filter.chi_noise`` is derived."""
 
 
 @dataclasses.dataclass
@@ -97,6 +125,13 @@ class ExplorationConfig:
     # sample, written with 10, on the hand of commit 8040517; README, "How
     # the main job came to write").
     average_samples: int = 10
+    # How each exploratory move is chosen (core/exploration.py): "random"
+    # (the paper's, uniform within the amplitude) or "information" (of
+    # `candidates` moves at full amplitude, the one with the largest expected
+    # information gain for the estimator's posterior; needs an estimator with
+    # row_covariance() and noise_variance()).
+    strategy: str = "random"
+    candidates: int = 32
 
 
 @dataclasses.dataclass
@@ -226,6 +261,56 @@ class Scenario:
                                                 publish_every_time_step=False))
     # Longest simulated time of a run (s); the run also stops when the path is done.
     duration: float = 150.0
+
+
+def filter_options(scenario: Scenario) -> dict:
+    """The keyword options of ``core.filters.make_filter`` for ``scenario.filter``, with
+    its ``variant``: the options that variant takes, ``dtype`` as a NumPy type, and
+    ``chi_noise`` derived where it is None (see :class:`FilterConfig`).
+
+    Raises:
+        ValueError: an unknown variant, a bad dtype, or an option set away from
+            its default that the variant does not take (the message names it).
+    """
+    import numpy as np
+
+    from ijpf_drake.core.filters import VARIANT_OPTIONS, check_variant
+
+    config = scenario.filter
+    variant = check_variant(config.variant)
+    values = dataclasses.asdict(config)
+    defaults = dataclasses.asdict(FilterConfig())
+    taken = VARIANT_OPTIONS[variant]
+    ignored = sorted(name for name, value in values.items()
+                     if name != "variant" and name not in taken and value != defaults[name])
+    if ignored:
+        raise ValueError(f"filter options {ignored!r} do not apply to filter.variant "
+                         f"{variant!r} (it takes {list(taken)!r})")
+    options = {name: values[name] for name in taken if name in values}
+    if "dtype" in options:
+        dtype = {"float32": np.float32, "float64": np.float64}.get(config.dtype)
+        if dtype is None:
+            raise ValueError(f"filter.dtype must be 'float32' or 'float64', got {config.dtype!r}")
+        options["dtype"] = dtype
+    if "chi_noise" in options and options["chi_noise"] is None:
+        options["chi_noise"] = derived_chi_noise(scenario) if variant == "tempered" else 0.0
+    return {"variant": variant, **options}
+
+
+def derived_chi_noise(scenario: Scenario):
+    """The std of a POM delta's noise per entry: ``sqrt(2 / k)`` times one POM sample's
+    (``k`` = ``exploration.average_samples``), 3 numbers (position) or 6 (pose)."""
+    import math
+
+    if isinstance(scenario.pom, GroundTruthPom):
+        position, rotation = scenario.pom.position_noise, scenario.pom.rotation_noise
+    else:
+        position, rotation = CAMERA_POM_NOISE
+    factor = math.sqrt(2.0 / scenario.exploration.average_samples)
+    values = [factor * position] * 3
+    if scenario.task_space == "pose":
+        values += [factor * rotation] * 3
+    return values
 
 
 def LoadScenario(*, filename: "str | os.PathLike | None" = None,

@@ -276,6 +276,18 @@ class FilterUpdate:
         mean_particle_error: the weighted mean of ``||u - rho_i @ chi_delta||``
             over the particles (rad).
         converged: :attr:`InverseJacobianParticleFilter.converged` after it.
+        relative_spread: the posterior's relative motion spread of the shared
+            convergence test (:mod:`ijpf_drake.core.convergence`); None where
+            the filter does not compute it (Algorithm 1's filter).
+        predictive: the one-step-ahead predictive check's statistic over its
+            window, per degree of freedom (about 1 when the moves are
+            predicted within their noise); None where not computed.
+        step_motor_std_rad: the posterior std of the motor error of a 1 mm
+            POM step (rad); None where not computed.
+        stages: tempering stages (each a resampling and a move) this update
+            needed; None for filters without tempering.
+        acceptance: the Metropolis-Hastings acceptance rate of those moves
+            (None when there was none).
     """
 
     iteration: int
@@ -284,6 +296,11 @@ class FilterUpdate:
     prediction_error: float
     mean_particle_error: float
     converged: bool
+    relative_spread: float | None = None
+    predictive: float | None = None
+    step_motor_std_rad: float | None = None
+    stages: int | None = None
+    acceptance: float | None = None
 
 
 def _positive_integer(value, *, name: str) -> int:

@@ -367,7 +367,10 @@ def gaussian_posterior_mean(prior, u_moves, chi_moves, sigma: float) -> np.ndarr
         prior: an :class:`~ijpf_drake.core.prior.InverseJacobianPrior`.
         u_moves: ``(n, m)`` motor moves.
         chi_moves: ``(n, d)`` POM deltas.
-        sigma: the likelihood's std in motor radians, > 0.
+        sigma: the likelihood's std in motor radians, > 0: one number, or
+            ``m`` numbers (one per motor's row, e.g. with the POM noise
+            propagated through the truth, ``sqrt(sigma^2 + truth_k^2 @
+            noise^2)``).
 
     Raises:
         ValueError: shapes that do not match the prior, or ``sigma <= 0``.
@@ -382,11 +385,17 @@ def gaussian_posterior_mean(prior, u_moves, chi_moves, sigma: float) -> np.ndarr
             f"u_moves and chi_moves must have shapes (n, {m}) and (n, {d}), got "
             f"{u_moves.shape!r} and {chi_moves.shape!r}"
         )
-    sigma = _check_number(sigma, name="sigma", minimum=0.0, inclusive=False)
-    gram = chi_moves.T @ chi_moves / sigma**2
+    try:
+        sigmas = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (m,))
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"sigma must be a number or {m} numbers (one per motor), "
+                         f"got {sigma!r}") from error
+    if not (np.isfinite(sigmas).all() and (sigmas > 0).all()):
+        raise ValueError(f"sigma must be finite and > 0, got {sigma!r}")
     out = np.empty((m, d))
     for k in range(m):
+        gram = chi_moves.T @ chi_moves / sigmas[k] ** 2
         precision = np.diag(1.0 / std[k] ** 2)
         out[k] = np.linalg.solve(precision + gram,
-                                 precision @ mean[k] + chi_moves.T @ u_moves[:, k] / sigma**2)
+                                 precision @ mean[k] + chi_moves.T @ u_moves[:, k] / sigmas[k]**2)
     return out

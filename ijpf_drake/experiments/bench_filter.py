@@ -59,6 +59,7 @@ from ijpf_drake.core.particle_filter import (
 )
 from ijpf_drake.core.reference_filter import ReferenceParticleFilter
 from ijpf_drake.core.synthetic import gaussian_posterior_mean, make_move_sequence, make_problem
+from ijpf_drake.core.tempered_filter import TemperedInverseJacobianFilter
 
 _TASK_SPACE = {3: "position", 6: "pose"}
 
@@ -78,6 +79,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: 500, 20 for N = 100000)")
     parser.add_argument("--reference-repeats", type=int, default=None,
                         help="timed runs of the reference (default: --repeats)")
+    parser.add_argument("--variant", choices=["tempered", "classic"], default="tempered",
+                        help="the fast filter: tempered (the Diagram's default, "
+                             "core/tempered_filter.py) or classic (Algorithm 1's filter with "
+                             "--weighting, --dtype, --backend); default tempered")
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32",
                         help="particle storage of the fast filter (default: float32)")
     parser.add_argument("--backend", choices=["numba", "numpy"], default="numba",
@@ -116,18 +121,30 @@ def _threads() -> int:
 
 
 def time_fast(problem, moves, *, n_particles: int, dtype, backend: str, seed: int,
-              weighting: str = "per_motor") -> float:
-    """Seconds from before the initial particles are drawn to the last update."""
+              weighting: str = "per_motor", variant: str = "classic") -> float:
+    """Seconds from before the initial particles are drawn to the last update.
+
+    ``variant="tempered"`` times the default filter of the Diagram
+    (:class:`~ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter`,
+    float64 numba, told the problem's POM noise; ``dtype``, ``backend`` and
+    ``weighting`` do not apply to it); ``"classic"`` the filter of
+    Algorithm 1 with those options.
+    """
     u_moves, chi_moves = moves
     start = time.perf_counter()
-    pf = InverseJacobianParticleFilter(
-        problem.prior,
-        n_particles=n_particles,
-        dtype=dtype,
-        backend=backend,
-        weighting=weighting,
-        rng=np.random.default_rng(seed),
-    )
+    if variant == "tempered":
+        pf = TemperedInverseJacobianFilter(problem.prior, n_particles=n_particles,
+                                           chi_noise=problem.noise_std,
+                                           rng=np.random.default_rng(seed))
+    else:
+        pf = InverseJacobianParticleFilter(
+            problem.prior,
+            n_particles=n_particles,
+            dtype=dtype,
+            backend=backend,
+            weighting=weighting,
+            rng=np.random.default_rng(seed),
+        )
     update = pf.update
     for k in range(u_moves.shape[0]):
         update(u_moves[k], chi_moves[k])
@@ -165,6 +182,11 @@ def _rates(iterations: int, seconds: list[float]) -> dict[str, float]:
 def _warm_up(problem, dtype, backend: str, weighting: str = "per_motor") -> None:
     """Compile (or load from the cache) the kernels outside every timed region."""
     u, chi = make_move_sequence(problem, 3, np.random.default_rng(1))
+    tempered = TemperedInverseJacobianFilter(problem.prior, n_particles=600,
+                                             chi_noise=problem.noise_std,
+                                             rng=np.random.default_rng(1))
+    for k in range(3):
+        tempered.update(u[k], chi[k])
     for scheme in ("stratified",):
         pf = InverseJacobianParticleFilter(
             problem.prior, n_particles=600, dtype=dtype, backend=backend,
@@ -212,7 +234,7 @@ def benchmark(args: argparse.Namespace) -> list[dict]:
             for r in range(args.repeats):
                 fast.append(time_fast(problem, moves, n_particles=n, dtype=dtype,
                                       backend=args.backend, seed=args.seed + r,
-                                      weighting=args.weighting))
+                                      weighting=args.weighting, variant=args.variant))
                 bar.update(1)
             slow = []
             for r in range(reference_repeats):
@@ -228,6 +250,7 @@ def benchmark(args: argparse.Namespace) -> list[dict]:
                 "particles": n,
                 "dims": d,
                 "dtype": dtype.name,
+                "variant": args.variant,
                 "backend": args.backend,
                 "weighting": args.weighting,
                 "threads": _threads() if args.backend == "numba" else 1,
@@ -257,9 +280,11 @@ def format_table(records: list[dict]) -> str:
         f"ijpf bench filter: iterations/s, median [min, max] over {first['repeats']} runs "
         f"({first['reference_repeats']} for the reference), clock from before the initial "
         "particles to the last update",
-        f"fast = InverseJacobianParticleFilter(backend={first['backend']!r}, "
-        f"weighting={first['weighting']!r}, "
-        f"dtype={first['dtype']}, {first['threads']} threads); reference = NumPy float64 + "
+        (f"fast = TemperedInverseJacobianFilter (float64, {first['threads']} threads); "
+         if first.get("variant") == "tempered" else
+         f"fast = InverseJacobianParticleFilter(backend={first['backend']!r}, "
+         f"weighting={first['weighting']!r}, "
+         f"dtype={first['dtype']}, {first['threads']} threads); ") + "reference = NumPy float64 + "
         f"{first['reference_resampler']} stratified_resample; 'its' = updates per run",
         "",
         f"{'N':>7} {'d':>2} | {'its':>6} {'fast Hz':>9} {'[min, max]':>21} | {'its':>4} "

@@ -13,17 +13,38 @@ or from Python::
                               out="out/convergence")
     print(results.tables)
 
-A *grasp* is an ``(object, path, seed)``: the seed fixes the settled grasp
-(the object and the simulation), the exploratory moves (the
+A *grasp* is an ``(object, path, seed)``: the object (its simulation
+config) fixes the settled grasp, the seed the exploratory moves (the
 self-identification system draws them from its own generator, whatever the
-estimator) and the POM noise. For every grasp:
+estimator) and the POM noise. Grasps of one seed therefore share their
+moves and their noise sequence: their errors are not independent draws.
+For every grasp:
 
-1. **Truth.** :func:`true_inverse_jacobian` perturbs each motor goal by
-   ``+/- truth_step`` from the settled grasp (each from a copy of the
-   settled state), holds it for ``truth_settle_time`` (default: the control
-   period, the time a control step has to land), reads the
-   POM's true pose (``sim.pom_true_pose``) and takes central differences:
-   the Jacobian ``J`` (d, m) and the true inverse Jacobian ``pinv(J)``.
+1. **Truth, defined twice.** ``central`` (:func:`true_inverse_jacobian`):
+   each motor goal perturbed by ``+/- truth_step`` (the paper's 0.00025 rad,
+   :data:`PAPER_TRUTH_STEP`) from the settled grasp (each from a copy of the
+   settled state), held for ``truth_settle_time`` (default: the control
+   period, the time a control step has to land), the POM's true pose read
+   (``sim.pom_true_pose``), central differences. ``secant``
+   (:func:`secant_inverse_jacobian`): each motor moved by ``+/-`` the
+   exploration amplitude from a copy of the settled grasp, settled as
+   exploration settles (the dwell, then the true pose averaged over
+   ``exploration.average_samples`` POM periods), central differences; the
+   moves back give ``return_jacobian`` and ``return_offsets`` (hysteresis).
+   Both are computed and reported (``grasps.json``: ``truths``;
+   ``summary.json`` and ``curves.csv``: ``..._central``, ``..._secant``);
+   ``truth`` (``--truth``) picks the one the targets use
+   (``relative_error_curve``, ``relative_error_final``, ``moves_to_threshold``,
+   the sweep and the tables): ``secant`` by default (:data:`DEFAULT_TRUTH`),
+   because it is the response to a move of the size the estimators see, read
+   the way they read it, and the plant's Jacobian depends on that size: on
+   the eight grasps of docs/results/residuals.md the two differ by 0.0-6.5 %
+   at the default 0.02 rad, but on the yellow cylinder at 0.04 rad by 110 %
+   (the grasp slips). What makes the recorded moves differ from either is the
+   POM noise (as modelled) and, on six of the eight grasps, the plant's
+   history (moves that continue the previous one land 1.3-1.6 times further
+   than the truth along x and y, and a drift of up to 42 µm per move along
+   y), which no truth of a settled grasp has and no longer dwell removes.
 2. **Recording.** One run whose particle filter is told never to converge
    (``epsilon`` 1e-300, ``patience`` 1e9) explores for ``record_moves`` moves; its
    ``(u, chi_delta)`` sequence is the grasp's exploration data.
@@ -57,10 +78,13 @@ What ``out`` receives: ``summary.json`` (one record per grasp and estimator:
 ``completed``, ``waypoints_reached``, ``waypoints_total``,
 ``waypoint_error_mm_mean`` / ``_std``, ``step_error_mm_mean`` / ``_std``,
 ``relative_error_final`` (closed loop), ``relative_error_curve`` and
-``motion_error_curve`` (replay, index k = after k moves), ``moves_to_threshold``,
+``motion_error_curve`` (replay, index k = after k moves; against the truth
+``truth`` names), the same against each truth (``relative_error_final_central``,
+``relative_error_curve_secant``, ...), ``moves_to_threshold``,
 ``replay_converged_at``, ``exploration_matches_recording``, ``error``);
-``grasps.json`` (per grasp: Jacobian, true inverse Jacobian, its condition
-number, the recorded exploration); ``curves.csv`` (the replay curves, long
+``grasps.json`` (per grasp: the targets' Jacobian, true inverse Jacobian, its
+condition number, ``truth`` (its kind), ``truths`` (both, with the secant's
+return), the recorded exploration); ``curves.csv`` (the replay curves, long
 format); ``runs.csv``; ``tables.md``; ``figures/convergence.png`` (relative
 and motion error against moves, every grasp, every estimator) and one path
 PNG per closed-loop run; ``runs/<run>/`` (each run's own outputs); with a
@@ -92,9 +116,19 @@ ESTIMATOR_LABELS = {"particle_filter": "particle filter (paper)", "broyden": "Br
                     "rls": "recursive least squares", "kalman": "Kalman filter"}
 
 
+#: The kinds of truth (module docstring, "Truth, defined twice").
+TRUTH_KINDS = ("central", "secant")
+
+#: The paper's central-difference motor step (rad).
+PAPER_TRUTH_STEP = 0.00025
+
+#: The truth the targets use (``relative_error_curve``); the module docstring says why.
+DEFAULT_TRUTH = "secant"
+
+
 @dataclasses.dataclass(frozen=True)
 class TrueJacobian:
-    """The simulation's Jacobian around the settled grasp, by central differences.
+    """A Jacobian of the simulated grasp around its settled state, and its inverse.
 
     Attributes:
         jacobian: (d, m), task-space change per motor radian (m/rad for position rows).
@@ -102,6 +136,16 @@ class TrueJacobian:
         motor_goals: the settled grasp's goals (rad) the steps were taken from.
         step: the +/- goal step per motor (rad).
         settle_time: how long each step was held before the pose was read (s).
+        kind: ``"central"`` (:func:`true_inverse_jacobian`) or ``"secant"``
+            (:func:`secant_inverse_jacobian`).
+        average_samples: true-pose samples averaged for each pose read (1 for
+            ``"central"``).
+        return_jacobian: ``"secant"`` only: the same central difference of
+            the moves back to the settled goals (d, m); equal to ``jacobian``
+            for a hand without hysteresis.
+        return_offsets: ``"secant"`` only: (m, 2, d), the pose after moving
+            motor ``i`` by ``+step`` (``[i, 0]``) or ``-step`` (``[i, 1]``)
+            and back, less the pose before (m for position entries).
     """
 
     jacobian: np.ndarray
@@ -109,14 +153,70 @@ class TrueJacobian:
     motor_goals: np.ndarray
     step: float
     settle_time: float
+    kind: str = "central"
+    average_samples: int = 1
+    return_jacobian: np.ndarray | None = None
+    return_offsets: np.ndarray | None = None
 
     @property
     def condition_number(self) -> float:
         """2-norm condition number of the Jacobian."""
         return float(np.linalg.cond(self.jacobian))
 
+    def as_record(self) -> dict:
+        """The JSON record of ``grasps.json`` (arrays as arrays)."""
+        record = {"kind": self.kind, "jacobian": self.jacobian,
+                  "inverse_jacobian": self.inverse_jacobian,
+                  "condition_number": self.condition_number, "motor_goals": self.motor_goals,
+                  "step": self.step, "settle_time": self.settle_time,
+                  "average_samples": self.average_samples}
+        if self.return_jacobian is not None:
+            record.update(return_jacobian=self.return_jacobian,
+                          return_offsets=self.return_offsets)
+        return record
 
-def true_inverse_jacobian(scenario, *, step: float = 0.01,
+
+def _settled_branch(scenario):
+    """(station, goals, a function that starts a simulator from a copy of the settled grasp)."""
+    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+
+    from ijpf_drake.run import AcquireSettledGrasp
+
+    station, grasp_simulator, report = AcquireSettledGrasp(scenario)
+    goals = np.asarray(report.motor_goals, dtype=float)
+
+    def branch():
+        simulator = Simulator(station, grasp_simulator.get_context().Clone())
+        ApplySimulatorConfig(scenario.simulator_config, simulator)
+        return simulator
+
+    return station, goals, branch
+
+
+def _check_steps(station, goals, step):
+    lower, upper = np.asarray(station.motor_lower), np.asarray(station.motor_upper)
+    if np.any(goals - step < lower) or np.any(goals + step > upper):
+        raise ValueError(f"goals {goals!r} +/- step {step!r} leave the motor limits "
+                         f"[{lower!r}, {upper!r}]")
+
+
+def _hold_and_read(station, simulator, goals, *, hold: float, samples: int = 1,
+                   period: float = 0.0) -> np.ndarray:
+    """Holds ``goals`` for ``hold`` s, then averages ``samples`` true POM poses ``period`` apart."""
+    from ijpf_drake.systems.particle_filter import average_poses
+
+    context = simulator.get_mutable_context()
+    station.GetInputPort("hand.position").FixValue(context, np.asarray(goals, dtype=float))
+    pose_port = station.GetOutputPort("sim.pom_true_pose")
+    start = context.get_time() + hold
+    poses = []
+    for sample in range(samples):
+        simulator.AdvanceTo(start + sample * period)
+        poses.append(np.array(pose_port.Eval(context), dtype=float))
+    return poses[0] if samples == 1 else average_poses(np.array(poses))
+
+
+def true_inverse_jacobian(scenario, *, step: float = PAPER_TRUTH_STEP,
                           settle_time: float | None = None) -> TrueJacobian:
     """Central differences of the POM's true pose around ``scenario``'s settled grasp.
 
@@ -126,6 +226,7 @@ def true_inverse_jacobian(scenario, *, step: float = 0.01,
     ``hand.position`` for ``settle_time`` and reads ``sim.pom_true_pose``;
     column ``i`` is ``pose_delta(p(-), p(+)) / (2 step)`` in the scenario's
     task space. A drift common to both steps cancels in the difference.
+    The default step is the paper's, :data:`PAPER_TRUTH_STEP`.
 
     ``settle_time=None`` takes the scenario's control period
     (``controller.period``): the time one control step has to land, i.e. the
@@ -137,10 +238,7 @@ def true_inverse_jacobian(scenario, *, step: float = 0.01,
         ValueError: ``step`` or ``settle_time`` not positive, or a step that
             leaves the motor goal limits.
     """
-    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
-
     from ijpf_drake.core.pose import pose_delta
-    from ijpf_drake.run import AcquireSettledGrasp
 
     if not (math.isfinite(step) and step > 0):
         raise ValueError(f"step must be a positive angle in radians, got {step!r}")
@@ -148,27 +246,15 @@ def true_inverse_jacobian(scenario, *, step: float = 0.01,
         settle_time = float(scenario.controller.period)
     if not (math.isfinite(settle_time) and settle_time > 0):
         raise ValueError(f"settle_time must be positive seconds, got {settle_time!r}")
-    station, grasp_simulator, report = AcquireSettledGrasp(scenario)
-    goals = np.asarray(report.motor_goals, dtype=float)
-    lower, upper = np.asarray(station.motor_lower), np.asarray(station.motor_upper)
-    if np.any(goals - step < lower) or np.any(goals + step > upper):
-        raise ValueError(f"goals {goals!r} +/- step {step!r} leave the motor limits "
-                         f"[{lower!r}, {upper!r}]")
-    goal_port = station.GetInputPort("hand.position")
-    pose_port = station.GetOutputPort("sim.pom_true_pose")
+    station, goals, branch = _settled_branch(scenario)
+    _check_steps(station, goals, step)
     columns = []
     for motor in range(goals.size):
         poses = {}
         for sign in (+1.0, -1.0):
-            context = grasp_simulator.get_context().Clone()
-            simulator = Simulator(station, context)
-            ApplySimulatorConfig(scenario.simulator_config, simulator)
-            context = simulator.get_mutable_context()
             moved = goals.copy()
             moved[motor] += sign * step
-            goal_port.FixValue(context, moved)
-            simulator.AdvanceTo(context.get_time() + settle_time)
-            poses[sign] = np.array(pose_port.Eval(context), dtype=float)
+            poses[sign] = _hold_and_read(station, branch(), moved, hold=settle_time)
         columns.append(pose_delta(poses[-1.0], poses[+1.0], task_space=scenario.task_space)
                        / (2.0 * step))
     jacobian = np.stack(columns, axis=1)
@@ -176,10 +262,102 @@ def true_inverse_jacobian(scenario, *, step: float = 0.01,
                         motor_goals=goals, step=float(step), settle_time=float(settle_time))
 
 
+def secant_inverse_jacobian(scenario, *, amplitude: float | None = None,
+                            dwell: float | None = None,
+                            average_samples: int | None = None) -> TrueJacobian:
+    """The secant Jacobian at the exploration amplitude, settled as exploration settles.
+
+    For each motor ``i`` and sign ``s``, from a copy of the settled grasp
+    (:func:`ijpf_drake.run.AcquireSettledGrasp`): the POM's true pose is
+    averaged over ``average_samples`` samples one POM period apart at the
+    settled goals (``p0``); motor ``i``'s goal moves by ``s * amplitude``,
+    is held ``dwell`` s, and the pose is averaged again (``p1``); the goal
+    returns to the settled one for another ``dwell`` and average (``p2``).
+    Column ``i`` of ``jacobian`` is ``(delta(p0, p1 | +) - delta(p0, p1 | -))
+    / (2 amplitude)``, of ``return_jacobian`` the same of the moves back
+    (``delta(p1, p2)``, a move of ``-s * amplitude``), and
+    ``return_offsets[i]`` holds ``delta(p0, p2)`` for both signs: where the
+    POM is after moving and back (zero without hysteresis or creep).
+
+    This is what one exploratory move of that size sees (the
+    self-identification system waits ``exploration.dwell``, then averages
+    ``exploration.average_samples`` POM samples), without the POM noise.
+    The defaults are the scenario's: ``exploration.amplitude``,
+    ``exploration.dwell``, ``exploration.average_samples`` and the POM's
+    ``period``.
+
+    Raises:
+        ValueError: a non-positive amplitude, a negative dwell, fewer than one
+            sample, or moves that leave the motor goal limits.
+    """
+    from ijpf_drake.core.pose import pose_delta
+
+    exploration = scenario.exploration
+    amplitude = float(exploration.amplitude if amplitude is None else amplitude)
+    dwell = float(exploration.dwell if dwell is None else dwell)
+    if average_samples is None:
+        average_samples = exploration.average_samples
+    if not (math.isfinite(amplitude) and amplitude > 0):
+        raise ValueError(f"amplitude must be a positive angle in radians, got {amplitude!r}")
+    if not (math.isfinite(dwell) and dwell >= 0):
+        raise ValueError(f"dwell must be non-negative seconds, got {dwell!r}")
+    if isinstance(average_samples, bool) or int(average_samples) != average_samples or (
+            average_samples < 1):
+        raise ValueError(f"average_samples must be an integer >= 1, got {average_samples!r}")
+    average_samples = int(average_samples)
+    period = float(getattr(scenario.pom, "period", 1.0 / 30.0))
+    station, goals, branch = _settled_branch(scenario)
+    _check_steps(station, goals, amplitude)
+    task_space = scenario.task_space
+    columns, back_columns, offsets = [], [], []
+    for motor in range(goals.size):
+        out, back, offset = {}, {}, []
+        for sign in (+1.0, -1.0):
+            simulator = branch()
+            read = {"hold": dwell, "samples": average_samples, "period": period}
+            before = _hold_and_read(station, simulator, goals, **{**read, "hold": 0.0})
+            moved = goals.copy()
+            moved[motor] += sign * amplitude
+            after = _hold_and_read(station, simulator, moved, **read)
+            returned = _hold_and_read(station, simulator, goals, **read)
+            out[sign] = pose_delta(before, after, task_space=task_space)
+            back[sign] = pose_delta(after, returned, task_space=task_space)
+            offset.append(pose_delta(before, returned, task_space=task_space))
+        columns.append((out[+1.0] - out[-1.0]) / (2.0 * amplitude))
+        back_columns.append((back[-1.0] - back[+1.0]) / (2.0 * amplitude))
+        offsets.append(offset)
+    jacobian = np.stack(columns, axis=1)
+    return TrueJacobian(jacobian=jacobian, inverse_jacobian=np.linalg.pinv(jacobian),
+                        motor_goals=goals, step=amplitude, settle_time=dwell, kind="secant",
+                        average_samples=average_samples,
+                        return_jacobian=np.stack(back_columns, axis=1),
+                        return_offsets=np.array(offsets))
+
+
+def make_truth(kind: str, scenario, *, step: float = PAPER_TRUTH_STEP,
+               settle_time: float | None = None) -> TrueJacobian:
+    """The truth ``kind`` of :data:`TRUTH_KINDS` (``step``, ``settle_time``: the central one's)."""
+    if kind == "central":
+        return true_inverse_jacobian(scenario, step=step, settle_time=settle_time)
+    if kind == "secant":
+        return secant_inverse_jacobian(scenario)
+    raise ValueError(f"unknown truth {kind!r}; expected one of {list(TRUTH_KINDS)!r}")
+
+
 def motion_error(estimate, jacobian) -> float:
     """``||estimate @ jacobian - I||_F / sqrt(m)``: 0 when a control step lands exactly."""
     product = np.asarray(estimate, dtype=float) @ np.asarray(jacobian, dtype=float)
     return float(np.linalg.norm(product - np.eye(product.shape[0])) / math.sqrt(product.shape[0]))
+
+
+def _never_converge(job) -> dict:
+    """Filter overrides that keep the recording's filter from ever converging."""
+    scenario = common.build_scenario(object_name=job.object_name, path_name=job.path_name,
+                                     seed=job.seed, scenario_file=job.scenario_file,
+                                     scenario_text=job.scenario_text)
+    if scenario.filter.variant == "tempered":
+        return {"tolerance": 1e-300, "patience": 1_000_000_000}
+    return {"epsilon": 1e-300, "patience": 1_000_000_000}
 
 
 def make_replay_estimator(name: str, scenario, prior, options: dict | None = None):
@@ -191,22 +369,33 @@ def make_replay_estimator(name: str, scenario, prior, options: dict | None = Non
     :func:`ijpf_drake.core.estimators.make_estimator` with ``options``.
     """
     from ijpf_drake.core.estimators import ESTIMATORS, make_estimator
-    from ijpf_drake.core.particle_filter import InverseJacobianParticleFilter
+    from ijpf_drake.core.filters import make_filter
+    from ijpf_drake.scenario import derived_chi_noise, filter_options
 
     if name == "particle_filter":
-        filter_options = dataclasses.asdict(scenario.filter)
-        filter_options["dtype"] = {"float32": np.float32, "float64": np.float64}[
-            scenario.filter.dtype]
+        options = filter_options(scenario)
+        variant = options.pop("variant")
         filter_seed, _ = np.random.SeedSequence(int(scenario.random_seed)).spawn(2)
-        return InverseJacobianParticleFilter(prior, rng=np.random.default_rng(filter_seed),
-                                             **filter_options)
+        return make_filter(variant, prior, rng=np.random.default_rng(filter_seed), **options)
     if name in ESTIMATORS:
-        return make_estimator(name, prior, **dict(options or {}))
+        # The filter's noise model, unless the options say otherwise: a fair comparison.
+        options = dict(options or {})
+        options.setdefault("sigma", scenario.filter.sigma)
+        chi_noise = scenario.filter.chi_noise
+        options.setdefault("chi_noise", derived_chi_noise(scenario) if chi_noise is None
+                           else chi_noise)
+        return make_estimator(name, prior, **options)
     raise ValueError(f"unknown estimator {name!r}; expected one of {list(ESTIMATOR_NAMES)!r}")
 
 
-def replay(estimator, moves: np.ndarray, chi_deltas: np.ndarray, truth: TrueJacobian) -> dict:
-    """Feeds the moves one by one; the error curves (index k: after k moves) and more."""
+def replay(estimator, moves: np.ndarray, chi_deltas: np.ndarray, truth: TrueJacobian,
+           *, truths: dict | None = None) -> dict:
+    """Feeds the moves one by one; the error curves (index k: after k moves) and more.
+
+    ``relative_error_curve`` and ``motion_error_curve`` are against ``truth``;
+    ``truths`` (``{kind: TrueJacobian}``) adds ``relative_error_curve_<kind>``
+    and ``motion_error_curve_<kind>`` for each.
+    """
     from ijpf_drake.core import metrics
 
     estimates = [estimator.estimate()]
@@ -225,7 +414,22 @@ def replay(estimator, moves: np.ndarray, chi_deltas: np.ndarray, truth: TrueJaco
         "spread_curve": spreads,
         "replay_converged_at": converged_at,
         "estimates": estimates,
+        **error_curves(estimates, truths or {}),
     }
+
+
+def error_curves(estimates: Sequence[np.ndarray], truths: dict) -> dict:
+    """``relative_error_curve_<kind>`` and ``motion_error_curve_<kind>`` of the estimates
+    against each truth of ``truths`` (``{kind: TrueJacobian}``)."""
+    from ijpf_drake.core import metrics
+
+    curves = {}
+    for kind, truth in truths.items():
+        curves[f"relative_error_curve_{kind}"] = [
+            metrics.relative_error(e, truth.inverse_jacobian) for e in estimates]
+        curves[f"motion_error_curve_{kind}"] = [motion_error(e, truth.jacobian)
+                                                for e in estimates]
+    return curves
 
 
 def moves_to_threshold(curve: Sequence[float], threshold: float) -> int | None:
@@ -251,6 +455,7 @@ class RecordJob:
     scenario_file: str | None = None
     scenario_text: str = "{}"
     run_dir: str | None = None
+    truth: str = DEFAULT_TRUTH
 
 
 def record_grasp(job: RecordJob) -> dict:
@@ -263,19 +468,20 @@ def record_grasp(job: RecordJob) -> dict:
         scenario = common.build_scenario(
             object_name=job.object_name, path_name=job.path_name, seed=job.seed,
             scenario_file=job.scenario_file, scenario_text=job.scenario_text)
-        truth = true_inverse_jacobian(scenario, step=job.truth_step,
-                                      settle_time=job.truth_settle_time)
+        truths = {kind: make_truth(kind, scenario, step=job.truth_step,
+                                   settle_time=job.truth_settle_time) for kind in TRUTH_KINDS}
     except Exception as error:
         result.update(error=f"truth: {type(error).__name__}: {error}",
                       traceback=traceback.format_exc(limit=8))
         return result
-    result["truth"] = truth
+    result["truths"] = truths
+    result["truth"] = truths[job.truth]
     recording = execute_run(RunJob(
         object_name=job.object_name, path_name=job.path_name, seed=job.seed,
         scenario_file=job.scenario_file, scenario_text=job.scenario_text,
         # Never converge: an exactly zero spread (a cloud collapsed onto one
         # particle) is below any epsilon, so patience is what rules it out.
-        late_overrides={"filter": {"epsilon": 1e-300, "patience": 1_000_000_000},
+        late_overrides={"filter": _never_converge(job),
                         "exploration": {"max_iterations": int(job.record_moves)}},
         run_dir=job.run_dir, tag="recording"))
     if recording["record"]["error"]:
@@ -344,15 +550,23 @@ def _aggregate(records: list[dict], estimators: Sequence[str], checkpoints: Sequ
             "motion_error_at": {k: common.mean_std_or_nan([c[k] for c in motion if len(c) > k])
                                 for k in checkpoints},
         }
+        for kind in TRUTH_KINDS:
+            for name in ("relative_error", "motion_error"):
+                other = [r[f"{name}_curve_{kind}"] for r in mine
+                         if r.get(f"{name}_curve_{kind}")]
+                row[f"{name}_at_{kind}"] = {
+                    k: common.mean_std_or_nan([c[k] for c in other if len(c) > k])
+                    for k in checkpoints}
         rows.append(row)
     return rows
 
 
 def format_tables(stats: list[dict], grasps: list[dict], *, command: str,
                   checkpoints: Sequence[int], threshold: float,
-                  failures: Sequence[dict] = (), sweep: Sequence[dict] = ()) -> str:
+                  failures: Sequence[dict] = (), sweep: Sequence[dict] = (),
+                  truth: str = DEFAULT_TRUTH) -> str:
     """The Markdown of ``tables.md`` (``failures``: run records that raised; ``sweep``:
-    the sweep's statistics)."""
+    the sweep's statistics; ``truth``: the kind the targets use)."""
     lines = ["# Convergence: particle filter against Broyden, RLS and Kalman (simulated)", "",
              f"Command: `{command}`", "",
              f"{len(grasps)} grasps: "
@@ -364,7 +578,7 @@ def format_tables(stats: list[dict], grasps: list[dict], *, command: str,
              "Iterations: exploratory moves until the estimator declared convergence "
              "(converged runs). Step error: per-step absolute error per axis, mean over runs "
              "of each run's mean. Relative error: `||B - J+||_F / ||J+||_F` of the estimate "
-             "the controller used, against the plant's central-difference inverse Jacobian.",
+             f"the controller used, against the {_TRUTH_TEXT[truth]}.",
              ""]
     rows = []
     for row in stats:
@@ -396,6 +610,17 @@ def format_tables(stats: list[dict], grasps: list[dict], *, command: str,
             + [common.format_pm(*row["motion_error_at"][k]) for k in checkpoints]
             for row in stats]
     lines.append(common.markdown_table(["estimator"] + [f"k = {k}" for k in checkpoints], rows))
+    for kind in TRUTH_KINDS:
+        rows = [[ESTIMATOR_LABELS.get(row["estimator"], row["estimator"])]
+                + [f"{common.format_pm(*row[f'relative_error_at_{kind}'][k])} / "
+                   f"{common.format_pm(*row[f'motion_error_at_{kind}'][k])}"
+                   for k in checkpoints]
+                for row in stats if f"relative_error_at_{kind}" in row]
+        if rows:
+            lines += ["", f"Against the {_TRUTH_TEXT[kind]}: relative error / motion error "
+                      "after k moves (mean ± std):", ""]
+            lines.append(common.markdown_table(
+                ["estimator"] + [f"k = {k}" for k in checkpoints], rows))
     if sweep:
         moves = sorted({k for row in sweep for k in row["by_moves"]})
         lines += ["", "## Sweep: the controller with the estimate after k recorded moves", "",
@@ -421,6 +646,15 @@ def format_tables(stats: list[dict], grasps: list[dict], *, command: str,
             ["object", "path", "seed", "estimator", "error"],
             [[r["object"], r["path"], r["seed"], r["estimator"], r["error"]] for r in failures]))
     return "\n".join(lines) + "\n"
+
+
+#: How the tables name each truth.
+_TRUTH_TEXT = {
+    "central": "plant's central-difference inverse Jacobian (`truth_step`, held one control "
+               "period)",
+    "secant": "plant's secant inverse Jacobian at the exploration amplitude (settled as "
+              "exploration settles)",
+}
 
 
 def _plot_curves(records: list[dict], estimators: Sequence[str], filename: Path,
@@ -458,7 +692,8 @@ def _plot_curves(records: list[dict], estimators: Sequence[str], filename: Path,
 def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int | None = None,
                     estimators: Sequence[str] | str = ESTIMATOR_NAMES,
                     estimator_options: dict | None = None, record_moves: int = 20,
-                    truth_step: float = 0.01, truth_settle_time: float | None = None,
+                    truth: str = DEFAULT_TRUTH, truth_step: float = PAPER_TRUTH_STEP,
+                    truth_settle_time: float | None = None,
                     error_threshold: float = 0.2, checkpoints: Sequence[int] = (1, 3, 5, 10, 20),
                     sweep_moves: Sequence[int] = (),
                     cross: bool = False, scenario_file=None, scenario_text: str = "{}",
@@ -476,6 +711,9 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
         estimator_options: ``{name: {option: value}}`` for the baselines
             (numbers only, as the scenario's ``estimator.options``).
         record_moves: length of the recorded exploration (>= 1).
+        truth: the truth the targets use (``relative_error_curve``,
+            ``relative_error_final``, the tables), one of :data:`TRUTH_KINDS`;
+            both are computed and reported (``..._central``, ``..._secant``).
         truth_step, truth_settle_time: the central differences of
             :func:`true_inverse_jacobian` (settle time None: the control period).
         error_threshold: the relative error of "moves to threshold", in (0, 1].
@@ -502,6 +740,9 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
                              "filter's options are the scenario's filter: section)")
     if isinstance(record_moves, bool) or not isinstance(record_moves, int) or record_moves < 1:
         raise ValueError(f"record_moves must be an integer >= 1, got {record_moves!r}")
+    if truth not in TRUTH_KINDS:
+        raise ValueError(f"unknown truth {truth!r}; expected one of {list(TRUTH_KINDS)!r}")
+    truth_kind = truth
     if not (0 < error_threshold <= 1):
         raise ValueError(f"error_threshold must be in (0, 1], got {error_threshold!r}")
     checkpoints = sorted({int(k) for k in checkpoints if 0 <= int(k) <= record_moves})
@@ -524,6 +765,7 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
 
     record_jobs = [RecordJob(object_name=n, path_name=p, seed=s, record_moves=record_moves,
                              truth_step=truth_step, truth_settle_time=truth_settle_time,
+                             truth=truth_kind,
                              scenario_file=file, scenario_text=scenario_text,
                              run_dir=run_dir(n, p, s, "recording"))
                    for n, p, s in grasp_keys]
@@ -553,6 +795,11 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
                 record["relative_error_final"] = metrics.relative_error(
                     run["estimate"], truth.inverse_jacobian)
                 record["motion_error_final"] = motion_error(run["estimate"], truth.jacobian)
+                for kind, other in grasp["truths"].items():
+                    record[f"relative_error_final_{kind}"] = metrics.relative_error(
+                        run["estimate"], other.inverse_jacobian)
+                    record[f"motion_error_final_{kind}"] = motion_error(run["estimate"],
+                                                                        other.jacobian)
         if "moves" in grasp:
             scenario = common.build_scenario(
                 object_name=record["object"], path_name=record["path"], seed=record["seed"],
@@ -560,11 +807,15 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
             prior = _load_prior(scenario)
             estimator = make_replay_estimator(record["estimator"], scenario, prior,
                                               estimator_options.get(record["estimator"]))
-            curves = replay(estimator, grasp["moves"], grasp["chi_deltas"], grasp["truth"])
+            curves = replay(estimator, grasp["moves"], grasp["chi_deltas"], grasp["truth"],
+                            truths=grasp["truths"])
             replay_estimates[(index // len(estimators), record["estimator"])] = \
                 curves["estimates"]
+            record["truth"] = truth_kind
             for key in ("relative_error_curve", "motion_error_curve", "spread_curve",
-                        "replay_converged_at"):
+                        "replay_converged_at") + tuple(
+                    f"{name}_curve_{kind}" for kind in grasp["truths"]
+                    for name in ("relative_error", "motion_error")):
                 record[key] = curves[key]
             record["moves_to_threshold"] = moves_to_threshold(curves["relative_error_curve"],
                                                               error_threshold)
@@ -581,7 +832,9 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
             truth = grasp["truth"]
             entry.update(jacobian=truth.jacobian, inverse_jacobian=truth.inverse_jacobian,
                          condition_number=truth.condition_number, motor_goals=truth.motor_goals,
-                         truth_step=truth.step, truth_settle_time=truth.settle_time)
+                         truth_step=truth.step, truth_settle_time=truth.settle_time,
+                         truth=truth_kind,
+                         truths={kind: t.as_record() for kind, t in grasp["truths"].items()})
         if "moves" in grasp:
             entry.update(moves=grasp["moves"], chi_deltas=grasp["chi_deltas"])
         grasp_records.append(entry)
@@ -594,7 +847,7 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
     tables = format_tables(stats, grasp_records, command=command, checkpoints=checkpoints,
                            threshold=error_threshold,
                            failures=[r for r in records + sweep_records if r.get("error")],
-                           sweep=sweep_stats)
+                           sweep=sweep_stats, truth=truth_kind)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         common.write_json(out / "summary.json", records)
@@ -602,12 +855,16 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
         common.write_json(out / "aggregate.json", {"estimators": stats, "sweep": sweep_stats})
         if sweep_records:
             common.write_json(out / "sweep.json", sweep_records)
-        common.write_csv(out / "curves.csv", ["object", "path", "seed", "estimator", "moves",
-                                              "relative_error", "motion_error"],
-                         ([r["object"], r["path"], r["seed"], r["estimator"], k, rel, mot]
+        columns = ["relative_error", "motion_error"] + [
+            f"{name}_{kind}" for kind in TRUTH_KINDS for name in ("relative_error",
+                                                                   "motion_error")]
+        common.write_csv(out / "curves.csv", ["object", "path", "seed", "estimator", "moves"]
+                         + columns,
+                         ([r["object"], r["path"], r["seed"], r["estimator"], k]
+                          + [r.get(f"{column.replace('_error', '_error_curve', 1)}",
+                                   [float("nan")] * (k + 1))[k] for column in columns]
                           for r in records if r.get("relative_error_curve")
-                          for k, (rel, mot) in enumerate(zip(r["relative_error_curve"],
-                                                             r["motion_error_curve"]))))
+                          for k in range(len(r["relative_error_curve"]))))
         common.write_csv(out / "runs.csv",
                          ["object", "path", "seed", "estimator", "converged", "iterations",
                           "completed", "waypoints_reached", "waypoints_total",
@@ -675,7 +932,8 @@ def _run_sweep(*, sweep_moves, grasp_keys, grasps, estimators, replay_estimates,
                     tag=tag, late_overrides={
                         "prior_file": str(prior_path),
                         "estimator": {"name": "particle_filter"},
-                        "filter": {"n_particles": 100, "epsilon": 1e300, "patience": 1}}))
+                        "filter": {"variant": "classic", "n_particles": 100,
+                                   "epsilon": 1e300, "patience": 1}}))
                 keys.append((grasp_index, estimator, k, estimates[k]))
     runs = common.run_jobs(execute_run, jobs, workers=workers, progress=progress,
                            description="convergence sweep")
@@ -748,8 +1006,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '\'{"rls": {"forgetting": 0.99}}\'')
     parser.add_argument("--record-moves", type=int, default=20,
                         help="length of the recorded exploration (default: 20)")
-    parser.add_argument("--truth-step", type=float, default=0.01,
-                        help="central-difference motor step, rad (default: 0.01)")
+    parser.add_argument("--truth", choices=TRUTH_KINDS, default=DEFAULT_TRUTH,
+                        help=f"the truth the targets use (default: {DEFAULT_TRUTH}; both are "
+                             "reported)")
+    parser.add_argument("--truth-step", type=float, default=PAPER_TRUTH_STEP,
+                        help=f"central-difference motor step, rad (default: the paper's "
+                             f"{PAPER_TRUTH_STEP})")
     parser.add_argument("--truth-settle-time", type=float, default=None,
                         help="hold time of each step, s (default: the scenario's control period)")
     parser.add_argument("--error-threshold", type=float, default=0.2,
@@ -778,7 +1040,7 @@ def run_cli(args: argparse.Namespace) -> int:
     results = run_convergence(
         objects=args.objects, paths=args.paths, seeds=args.seeds, out=args.out,
         workers=args.workers, estimators=args.estimators, estimator_options=options,
-        record_moves=args.record_moves, truth_step=args.truth_step,
+        record_moves=args.record_moves, truth=args.truth, truth_step=args.truth_step,
         truth_settle_time=args.truth_settle_time, error_threshold=args.error_threshold,
         sweep_moves=[int(k) for k in args.sweep.split(",") if k.strip()],
         cross=args.cross, scenario_file=args.scenario_file, scenario_text=args.scenario_text,

@@ -78,6 +78,7 @@ AT_LIMIT = ("redistribute", "clip")
 
 REFINE_DEFAULTS: dict[str, dict[str, float]] = {
     "rls": dict(forgetting=0.9, initial_covariance=1.0, max_covariance=10.0),
+    "kalman": dict(measurement_noise=3e-4),
 }
 """Options of the refining estimator that ``refine_options`` are merged over.
 

@@ -1,11 +1,13 @@
 """Self-identification of the inverse Jacobian as a Drake LeafSystem.
 
 The system runs the paper's Algorithm 1 against the hand: it samples the POM,
-commands a small random exploratory move of the finger motors, waits until
+commands a small exploratory move of the finger motors (random, as in the
+paper, or the most informative of a few candidates: ``strategy``), waits until
 the hand has settled, samples the POM again and feeds the pair to the core
-:class:`~ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`,
-until the filter has converged (Eq. 9). All numerics live in ``core/``; this
-module only sequences them.
+filter (:func:`ijpf_drake.core.filters.make_filter`: by default the tempered
+resample-move filter, or Algorithm 1 as printed), until the filter has
+converged by its own test. All numerics live in ``core/``; this module only
+sequences them.
 
 Recommended use (the Diagram of :mod:`ijpf_drake.diagram` does this)::
 
@@ -43,7 +45,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from ijpf_drake.core.estimators import ESTIMATORS, make_estimator
-from ijpf_drake.core.particle_filter import InverseJacobianParticleFilter
+from ijpf_drake.core.exploration import check_candidates, check_strategy, draw_move
+from ijpf_drake.core.filters import DEFAULT_VARIANT, make_filter
 from ijpf_drake.core.pose import pose_delta, task_space_dimension
 from ijpf_drake.core.prior import InverseJacobianPrior
 from ijpf_drake.systems._records import deepcopy_sharing_records, read_only
@@ -122,7 +125,7 @@ def average_poses(poses) -> np.ndarray:
 
 
 class SelfIdentificationSystem(LeafSystem):
-    """Explores with random motor moves and identifies the inverse Jacobian.
+    """Explores with small motor moves and identifies the inverse Jacobian.
 
     .. pydrake_system::
 
@@ -147,8 +150,10 @@ class SelfIdentificationSystem(LeafSystem):
     Args:
         prior: the :class:`InverseJacobianPrior` the particles are drawn from;
             it fixes m (motors) and d (task-space dimension).
-        filter_options: keyword arguments of the core particle filter
-            (``n_particles``, ``sigma``, ``epsilon``, ``patience``, ...).
+        filter_options: ``variant`` (a name of
+            :data:`ijpf_drake.core.filters.VARIANTS`, default ``"tempered"``)
+            and that variant's keyword arguments (``n_particles``, ``sigma``,
+            ``chi_noise``, ...; :data:`ijpf_drake.core.filters.VARIANT_OPTIONS`).
         estimator: ``"particle_filter"`` (the paper's, default) or one of the
             classic baselines of :mod:`ijpf_drake.core.estimators`
             (``"broyden"``, ``"rls"``, ``"kalman"``), started from the prior
@@ -159,7 +164,8 @@ class SelfIdentificationSystem(LeafSystem):
         initial_goals: the motor goals that hold the settled grasp (rad). If
             None they are latched from ``hand.position_measured`` at the first
             tick (the hardware path: the hand does not jump).
-        amplitude: half-width of the uniform exploratory move per motor (rad).
+        amplitude: half-width of the uniform exploratory move per motor (rad),
+            the largest ``|component|`` of an ``"information"`` one.
         max_excursion: exploration stays within this distance of the initial
             goals per motor (a component that would leave it is reflected).
         period: tick of the state machine (s).
@@ -179,6 +185,14 @@ class SelfIdentificationSystem(LeafSystem):
             sqrt(k). It stops collecting after ``max_wait`` with the samples
             it has (a POM source that repeats its value, such as a rendered
             camera of a scene at rest, gives fewer distinct ones).
+        strategy: how exploratory moves are chosen (:mod:`ijpf_drake.core.exploration`):
+            ``"random"`` (the paper's, default: uniform in
+            ``[-amplitude, amplitude]`` per motor) or ``"information"`` (of
+            ``candidates`` moves at full amplitude, the one the estimator's
+            posterior is least sure about relative to the noise: the largest
+            expected information gain). ``"information"`` needs an estimator
+            with ``row_covariance()`` and ``noise_variance()``.
+        candidates: moves scored per exploratory move by ``"information"``, >= 1.
     """
 
     def __init__(
@@ -200,6 +214,8 @@ class SelfIdentificationSystem(LeafSystem):
         max_iterations: int = 40,
         random_seed: int = 0,
         average_samples: int = 1,
+        strategy: str = "random",
+        candidates: int = 32,
     ):
         super().__init__()
         if not isinstance(prior, InverseJacobianPrior):
@@ -222,6 +238,8 @@ class SelfIdentificationSystem(LeafSystem):
                 average_samples < 1):
             raise ValueError(f"average_samples must be an integer >= 1, got {average_samples!r}")
         self._average_samples = int(average_samples)
+        self._strategy = check_strategy(strategy)
+        self._candidates = check_candidates(candidates)
         if initial_goals is not None:
             initial_goals = np.asarray(initial_goals, dtype=float).reshape(-1)
             if initial_goals.shape != (self._n_motors,):
@@ -242,13 +260,22 @@ class SelfIdentificationSystem(LeafSystem):
         filter_seed, explore_seed = seed_sequence.spawn(2)
         if estimator == "particle_filter":
             filter_options = dict(filter_options or {})
-            filter_options["rng"] = np.random.default_rng(filter_seed)
-            particle_filter = InverseJacobianParticleFilter(prior, **filter_options)
+            variant = filter_options.pop("variant", DEFAULT_VARIANT)
+            particle_filter = make_filter(variant, prior, rng=np.random.default_rng(filter_seed),
+                                          **filter_options)
         elif estimator in ESTIMATORS:
             particle_filter = make_estimator(estimator, prior, **dict(estimator_options or {}))
         else:
             raise ValueError(f"unknown estimator {estimator!r}; expected 'particle_filter' or "
                              f"one of {sorted(ESTIMATORS)!r}")
+        if self._strategy == "information":
+            missing = [name for name in ("estimate", "row_covariance", "noise_variance")
+                       if not callable(getattr(particle_filter, name, None))]
+            if missing:
+                raise ValueError(
+                    f"strategy 'information' needs an estimator with estimate(), "
+                    f"row_covariance() and noise_variance(); estimator {estimator!r} "
+                    f"({type(particle_filter).__name__}) lacks {missing!r}")
         initial_state = SelfIdentificationState(
             phase=Phase.EXPLORE,
             filter=particle_filter,
@@ -302,19 +329,39 @@ class SelfIdentificationSystem(LeafSystem):
         return np.clip(measured, self._lower, self._upper)
 
     def _draw_move(self, state: SelfIdentificationState) -> np.ndarray:
-        """A uniform random move that keeps the goals inside the excursion box and limits."""
-        move = state.rng.uniform(-self._amplitude, self._amplitude, size=self._n_motors)
+        """The strategy's move, kept with the goals inside the excursion box and limits.
+
+        ``"random"``: one uniform draw of ``state.rng`` (the paper's move);
+        ``"information"``: the most informative of ``candidates`` moves
+        (:func:`~ijpf_drake.core.exploration.choose_move`) for the filter's
+        current posterior, each candidate kept inside the same way.
+        """
         low = np.maximum(self._lower, state.origin - self._max_excursion)
         high = np.minimum(self._upper, state.origin + self._max_excursion)
-        target = state.goals + move
-        outside = (target < low) | (target > high)
-        move[outside] = -move[outside]  # reflect back towards the centre
-        target = state.goals + move
-        if np.any(target < low) or np.any(target > high):
-            clipped = np.clip(target, low, high)
-            _logger.info("exploratory move %r clipped to stay within %r..%r", move, low, high)
-            move = clipped - state.goals
-        return move
+
+        def keep_inside(move, log=True):
+            move = np.array(move, dtype=float)
+            target = state.goals + move
+            outside = (target < low) | (target > high)
+            move[outside] = -move[outside]  # reflect back towards the centre
+            target = state.goals + move
+            if np.any(target < low) or np.any(target > high):
+                clipped = np.clip(target, low, high)
+                if log:
+                    _logger.info("exploratory move %r clipped to stay within %r..%r",
+                                 move, low, high)
+                move = clipped - state.goals
+            return move
+
+        if self._strategy == "random":
+            return draw_move("random", amplitude=self._amplitude, n_motors=self._n_motors,
+                             rng=state.rng, feasible=keep_inside)
+        estimator = state.filter
+        return draw_move(
+            "information", amplitude=self._amplitude, n_motors=self._n_motors, rng=state.rng,
+            feasible=lambda move: keep_inside(move, log=False), estimate=estimator.estimate(),
+            row_covariance=estimator.row_covariance(),
+            noise_variance=estimator.noise_variance(), candidates=self._candidates)
 
     # -------------------------------------------------------------- the tick
     def _tick(self, context, next_state):

@@ -1,14 +1,21 @@
 """Tests of the baseline estimators in ijpf_drake.core.estimators.
 
 Recovery on synthetic problems, agreement with closed-form references (batch
-least squares, ridge regression, Bayesian linear regression), the convergence
-rule, and input validation.
+least squares, ridge regression, Bayesian linear regression, the exact
+Gaussian posterior from the prior), their covariances and noise model, the
+convergence rules (the shared posterior test by default), and input
+validation.
 """
+
+import math
 
 import numpy as np
 import pytest
 
+from ijpf_drake.core.convergence import motion_spread, predictive_statistic, step_motor_std
 from ijpf_drake.core.estimators import (
+    CONVERGENCE_RULES,
+    DEFAULT_SIGMA,
     ESTIMATORS,
     BroydenEstimator,
     EstimatorUpdate,
@@ -17,7 +24,7 @@ from ijpf_drake.core.estimators import (
     RecursiveLeastSquaresEstimator,
     make_estimator,
 )
-from ijpf_drake.core.synthetic import make_move_sequence, make_problem
+from ijpf_drake.core.synthetic import gaussian_posterior_mean, make_move_sequence, make_problem
 
 CONDITION_NUMBERS = [1.0, 5.0, 20.0, 50.0]
 
@@ -43,16 +50,31 @@ def test_position_recovery_within_30_updates(name, condition_number):
 @pytest.mark.parametrize("name", ["rls", "kalman"])
 @pytest.mark.parametrize("condition_number", CONDITION_NUMBERS)
 def test_pose_recovery_of_the_identifiable_part_within_60_updates(name, condition_number):
-    # For d = 6 only B @ J is identifiable (see ijpf_drake.core.synthetic); over
-    # seeds 0-19 the worst relative motion error after 60 updates is 0.045
-    # (RLS) / 0.086 (Kalman).
+    # For d = 6 only B @ J is identifiable (see ijpf_drake.core.synthetic).
+    # From the prior (make_estimator) both are the same Gaussian posterior
+    # (sigma 2 mrad), which holds B near the prior mean off the range of J and
+    # so does a little worse than plain least squares: over seeds 0-19 the
+    # worst relative motion error after 60 updates is 0.196 at condition
+    # number 1 (0.118 over seeds 0-2) and at most 0.113 beyond.
+    limit = 0.15 if condition_number == 1.0 else 0.10
     for seed in range(3):
         problem, estimator = run_estimator(name, "pose", condition_number, seed, 60)
+        assert problem.relative_motion_error(estimator.estimate()) < limit
+
+
+@pytest.mark.parametrize("condition_number", CONDITION_NUMBERS)
+def test_pose_recovery_of_classic_least_squares_within_60_updates(condition_number):
+    # The prior-free RLS (a huge shared initial covariance): over seeds 0-19
+    # the worst relative motion error after 60 updates is 0.045.
+    for seed in range(3):
+        problem, estimator = run_estimator(
+            "rls", "pose", condition_number, seed, 60, initial_covariance=1e8)
         assert problem.relative_motion_error(estimator.estimate()) < 0.10
 
 
 def test_pose_rls_tends_to_the_noise_weighted_inverse_not_the_pseudo_inverse():
-    problem, estimator = run_estimator("rls", "pose", 5.0, 0, 300)
+    # Classic least squares (no prior): the noise alone fixes B off the range of J.
+    problem, estimator = run_estimator("rls", "pose", 5.0, 0, 300, initial_covariance=1e8)
     estimate = estimator.estimate()
     weighted = problem.noise_weighted_inverse_jacobian
     assert np.linalg.norm(estimate - weighted) / np.linalg.norm(weighted) < 0.25
@@ -198,6 +220,205 @@ def test_kalman_process_noise_keeps_the_spread_open():
     assert fixed_record.spread == pytest.approx(np.linalg.norm(fixed.entry_std))
 
 
+def _exact_posterior(prior, u, chi_delta, sigma):
+    """Mean and row covariances of the Gaussian posterior (prior per entry, noise sigma)."""
+    mean = gaussian_posterior_mean(prior, u, chi_delta, sigma)
+    covariance = np.stack([
+        np.linalg.inv(np.diag(1.0 / prior.std[k] ** 2) + chi_delta.T @ chi_delta / sigma**2)
+        for k in range(prior.n_motors)])
+    return mean, covariance
+
+
+@pytest.mark.parametrize("task_space", ["position", "pose"])
+@pytest.mark.parametrize("name", ["rls", "kalman"])
+@pytest.mark.parametrize("sigma", [DEFAULT_SIGMA, 5e-4])
+def test_rls_and_kalman_from_the_prior_are_the_exact_gaussian_posterior(task_space, name, sigma):
+    rng = np.random.default_rng(31)
+    problem = make_problem(task_space=task_space, condition_number=20.0, rng=rng)
+    u, chi_delta = make_move_sequence(problem, 25, rng)
+    estimator = make_estimator(name, problem.prior, sigma=sigma, chi_noise=0.0)
+    for count, (move, delta) in enumerate(zip(u, chi_delta), start=1):
+        estimator.update(move, delta)
+        if count in (1, 5, 25):
+            mean, covariance = _exact_posterior(problem.prior, u[:count], chi_delta[:count], sigma)
+            np.testing.assert_allclose(estimator.estimate(), mean, rtol=1e-7,
+                                       atol=1e-9 * np.abs(mean).max())
+            np.testing.assert_allclose(estimator.row_covariance(), covariance, rtol=1e-6,
+                                       atol=1e-9 * np.abs(covariance).max())
+    np.testing.assert_allclose(estimator.noise_variance(), np.full(3, sigma**2))
+
+
+def test_every_estimator_starts_from_the_prior_covariance():
+    problem = make_problem(task_space="pose", rng=np.random.default_rng(32))
+    prior_covariance = np.stack([np.diag(row**2) for row in problem.prior.std])
+    for name in ESTIMATORS:
+        estimator = make_estimator(name, problem.prior, chi_noise=1e-4)
+        np.testing.assert_allclose(estimator.row_covariance(), prior_covariance, rtol=1e-12)
+        np.testing.assert_array_equal(estimator.estimate(), problem.prior.mean)
+
+
+@pytest.mark.parametrize("task_space", ["position", "pose"])
+@pytest.mark.parametrize("name", sorted(ESTIMATORS))
+def test_row_covariance_and_noise_variance(task_space, name):
+    rng = np.random.default_rng(33)
+    problem = make_problem(task_space=task_space, rng=rng)
+    m, d = problem.prior.shape
+    estimator = make_estimator(name, problem.prior, chi_noise=problem.noise_std)
+    for _ in range(20):
+        estimator.update(*problem.explore(rng))
+        covariance = estimator.row_covariance()
+        assert covariance.shape == (m, d, d) and covariance.dtype == np.float64
+        np.testing.assert_allclose(covariance, np.swapaxes(covariance, 1, 2), rtol=1e-12,
+                                   atol=1e-15 * np.abs(covariance).max())
+        assert np.linalg.eigvalsh(covariance).min() > 0
+    # noise_variance_k = sigma^2 + sum_c estimate_kc^2 chi_noise_c^2, at the current estimate.
+    variance = estimator.noise_variance()
+    assert variance.shape == (m,) and (variance > 0).all()
+    np.testing.assert_allclose(
+        variance, DEFAULT_SIGMA**2 + estimator.estimate() ** 2 @ problem.noise_std**2)
+    # A copy: changing it changes nothing.
+    covariance[...] = 0.0
+    assert np.abs(estimator.row_covariance()).max() > 0
+
+
+def test_the_shared_posterior_test_is_the_default():
+    problem = make_problem(rng=np.random.default_rng(34))
+    assert CONVERGENCE_RULES == ("posterior", "relative_change")
+    for name in ESTIMATORS:
+        assert make_estimator(name, problem.prior).convergence == "posterior"
+        assert make_estimator(name, problem.prior,
+                              convergence="relative_change").convergence == "relative_change"
+    assert BroydenEstimator(np.eye(3)).convergence == "posterior"
+
+
+@pytest.mark.parametrize("name", sorted(ESTIMATORS))
+def test_the_record_reports_the_shared_test(name):
+    rng = np.random.default_rng(35)
+    problem = make_problem(rng=rng)
+    estimator = make_estimator(name, problem.prior, chi_noise=problem.noise_std)
+    statistics = []
+    for _ in range(5):
+        u, chi_delta = problem.explore(rng)
+        before = dict(estimate=estimator.estimate(), noise_variance=estimator.noise_variance(),
+                      row_covariance=estimator.row_covariance())
+        record = estimator.update(u, chi_delta)
+        statistics.append(predictive_statistic(u=u, chi_delta=chi_delta, **before))
+        covariance = estimator.row_covariance()
+        assert record.relative_spread == pytest.approx(
+            motion_spread(estimator.estimate(), covariance))
+        assert record.step_motor_std_rad == pytest.approx(step_motor_std(covariance))
+        assert record.predictive == pytest.approx(np.mean(statistics[-3:]) / 3)
+        check = estimator.last_check
+        assert (check.relative_spread, check.predictive) == (
+            record.relative_spread, record.predictive)
+        assert estimator.converged == check.converged
+        for value in (record.relative_spread, record.predictive, record.step_motor_std_rad):
+            assert isinstance(value, float) and math.isfinite(value)
+
+
+def test_the_relative_change_rule_still_reports_the_shared_numbers():
+    problem = make_problem(rng=np.random.default_rng(36))
+    rng = np.random.default_rng(37)
+    moves = [problem.explore(rng) for _ in range(4)]
+    posterior = make_estimator("kalman", problem.prior)
+    relative = make_estimator("kalman", problem.prior, convergence="relative_change")
+    for move in moves:
+        first, second = posterior.update(*move), relative.update(*move)
+        assert first == second
+    # Its default tolerance is the older rule's, 1e-2 (on the relative change).
+    assert relative.tolerance == 1e-2 and posterior.tolerance == 0.1
+
+
+def test_kalman_measurement_noise_overrides_the_noise_model():
+    rng = np.random.default_rng(38)
+    problem = make_problem(rng=rng)
+    estimator = make_estimator("kalman", problem.prior, measurement_noise=3e-4, chi_noise=1e-4)
+    np.testing.assert_allclose(estimator.noise_variance(), np.full(3, 9e-8))
+    u, chi_delta = make_move_sequence(problem, 10, rng)
+    for move, delta in zip(u, chi_delta):
+        estimator.update(move, delta)
+    np.testing.assert_allclose(estimator.estimate(),
+                               gaussian_posterior_mean(problem.prior, u, chi_delta, 3e-4),
+                               rtol=1e-7)
+
+
+def test_kalman_with_chi_noise_uses_each_row_variance_at_the_estimate():
+    rng = np.random.default_rng(39)
+    problem = make_problem(rng=rng)
+    chi_noise = np.array([5e-5, 7e-5, 9e-5])
+    estimator = make_estimator("kalman", problem.prior, chi_noise=chi_noise)
+    u, chi_delta = problem.explore(rng)
+    mean, std = problem.prior.mean, problem.prior.std
+    estimator.update(u, chi_delta)
+    for k in range(3):
+        variance = DEFAULT_SIGMA**2 + mean[k] ** 2 @ chi_noise**2
+        prior_covariance = np.diag(std[k] ** 2)
+        gain = prior_covariance @ chi_delta / (chi_delta @ prior_covariance @ chi_delta + variance)
+        np.testing.assert_allclose(estimator.estimate()[k],
+                                   mean[k] + gain * (u[k] - mean[k] @ chi_delta))
+        np.testing.assert_allclose(
+            estimator.row_covariance()[k],
+            prior_covariance - np.outer(gain, chi_delta @ prior_covariance), rtol=1e-9,
+            atol=1e-12 * std[k].max() ** 2)
+
+
+@pytest.mark.parametrize("step", [1.0, 0.4])
+def test_broyden_covariance_is_the_joseph_form_of_its_gain(step):
+    rng = np.random.default_rng(40)
+    problem = make_problem(task_space="pose", rng=rng)
+    estimator = make_estimator("broyden", problem.prior, step=step, chi_noise=1e-4)
+    covariance = np.stack([np.diag(row**2) for row in problem.prior.std])
+    for _ in range(3):
+        u, chi_delta = problem.explore(rng)
+        variance = estimator.noise_variance()
+        gain = step * chi_delta / (chi_delta @ chi_delta)
+        reduction = np.eye(6) - np.outer(gain, chi_delta)
+        covariance = np.stack([reduction @ c @ reduction.T + v * np.outer(gain, gain)
+                               for c, v in zip(covariance, variance)])
+        estimator.update(u, chi_delta)
+        np.testing.assert_allclose(estimator.row_covariance(), covariance, rtol=1e-9,
+                                   atol=1e-12 * np.abs(covariance).max())
+    if step == 1.0:
+        # The classic step fits the latest move: along it only the noise is left.
+        np.testing.assert_allclose(
+            np.einsum("c,kcb,b->k", chi_delta, estimator.row_covariance(), chi_delta),
+            variance, rtol=1e-6)
+
+
+def test_broyden_without_a_prior_starts_vague():
+    initial = np.array([[3.0, 0.0], [0.0, 4.0]])
+    estimator = BroydenEstimator(initial)
+    np.testing.assert_allclose(estimator.row_covariance(),
+                               np.broadcast_to(6.25 * np.eye(2), (2, 2, 2)))  # rms 2.5
+    np.testing.assert_allclose(BroydenEstimator(np.zeros((2, 2))).row_covariance(),
+                               np.broadcast_to(np.eye(2), (2, 2, 2)))
+
+
+def test_rls_covariance_shared_or_per_row():
+    problem = make_problem(rng=np.random.default_rng(41))
+    classic = make_estimator("rls", problem.prior, initial_covariance=1e8)
+    assert classic.covariance.shape == (3, 3)
+    np.testing.assert_allclose(classic.row_covariance(),
+                               1e8 * DEFAULT_SIGMA**2 * np.broadcast_to(np.eye(3), (3, 3, 3)))
+    from_prior = make_estimator("rls", problem.prior)
+    assert from_prior.covariance.shape == (3, 3, 3)
+    np.testing.assert_allclose(from_prior.covariance,
+                               np.stack([np.diag(r**2) for r in problem.prior.std]) / 4e-6)
+    per_row = RecursiveLeastSquaresEstimator(
+        np.eye(3), initial_covariance=np.stack([np.eye(3), 2 * np.eye(3), 3 * np.eye(3)]))
+    assert per_row.covariance.shape == (3, 3, 3)
+    # A shared P and the same P given per row agree exactly.
+    shared = RecursiveLeastSquaresEstimator(np.eye(3), initial_covariance=2.0 * np.eye(3))
+    rows = RecursiveLeastSquaresEstimator(
+        np.eye(3), initial_covariance=np.broadcast_to(2.0 * np.eye(3), (3, 3, 3)))
+    move_rng = np.random.default_rng(42)
+    for _ in range(5):
+        move, delta = move_rng.normal(size=3), move_rng.normal(size=3)
+        assert shared.update(move, delta) == rows.update(move, delta)
+    np.testing.assert_array_equal(shared.estimate(), rows.estimate())
+    np.testing.assert_array_equal(shared.covariance, rows.covariance[0])
+
+
 @pytest.mark.parametrize("step", [1.0, 0.4])
 def test_broyden_secant_step(step):
     rng = np.random.default_rng(15)
@@ -235,26 +456,59 @@ def test_update_record_and_iterations():
             assert isinstance(record, EstimatorUpdate)
             assert record.iteration == iteration == estimator.iterations
             assert record.prediction_error >= 0 and record.spread >= 0
+            assert record.relative_spread >= 0 and record.predictive >= 0
+            assert record.step_motor_std_rad > 0
         with pytest.raises(AttributeError):
             record.iteration = 0
 
 
 @pytest.mark.parametrize("name", sorted(ESTIMATORS))
 def test_converges_on_noise_free_data(name):
+    # Noise-free data: the honest noise model is a small sigma. (At the
+    # default 2 mrad Broyden never concentrates: its covariance stays at about
+    # sigma^2 / |chi|^2 along the latest moves, a relative spread of 0.2-0.3,
+    # while RLS and the Kalman filter converge in 12-15 updates.)
     rng = np.random.default_rng(18)
     problem = make_problem(noise_position_m=0.0, rng=rng)
-    estimator = make_estimator(name, problem.prior, **({"step": 1.0} if name == "broyden" else {}))
+    estimator = make_estimator(name, problem.prior, sigma=1e-4,
+                               **({"step": 1.0} if name == "broyden" else {}))
     for _ in range(300):
         estimator.update(*problem.explore(rng))
         if estimator.converged:
             break
     assert estimator.converged
     assert estimator.iterations < 300
+    assert problem.relative_error(estimator.estimate()) < 0.05
+
+
+@pytest.mark.parametrize("name", sorted(ESTIMATORS))
+def test_converges_on_noisy_data_with_the_default_sigma_except_broyden_step_1(name):
+    # AprilTag-level noise, condition number 5: RLS and the Kalman filter
+    # converge in 12-17 updates (seeds 0-9) to a relative error below 0.07;
+    # Broyden with step 0.3 in 63-128; with step 1 it never does (module
+    # docstring), although its error is 0.03-0.2.
+    for seed in range(2):
+        rng = np.random.default_rng(seed)
+        problem = make_problem(condition_number=5.0, rng=rng)
+        options = {"step": 0.3} if name == "broyden" else {}
+        estimator = make_estimator(name, problem.prior, **options)
+        for _ in range(200):
+            estimator.update(*problem.explore(rng))
+            if estimator.converged:
+                break
+        assert estimator.converged
+        assert problem.relative_error(estimator.estimate()) < 0.1
+    step_1 = make_estimator("broyden", problem.prior, step=1.0)
+    for _ in range(100):
+        step_1.update(*problem.explore(rng))
+        assert not step_1.converged
 
 
 def test_convergence_rule_patience_and_reset_of_the_streak():
+    # The older rule, by name: relative change below tolerance.
     initial = np.eye(3)
-    estimator = RecursiveLeastSquaresEstimator(initial, tolerance=1e-3, patience=3)
+    estimator = RecursiveLeastSquaresEstimator(
+        initial, convergence="relative_change", tolerance=1e-3, patience=3)
     # Moves consistent with the initial estimate change nothing: small updates.
     for count in range(1, 4):
         estimator.update([0.01, 0.0, 0.0], [0.01, 0.0, 0.0])
@@ -307,6 +561,11 @@ def test_make_estimator():
     assert sorted(ESTIMATORS) == ["broyden", "kalman", "rls"]
     assert isinstance(make_estimator("broyden", problem.prior, step=0.5), BroydenEstimator)
     assert isinstance(make_estimator("rls", problem.prior), RecursiveLeastSquaresEstimator)
+    np.testing.assert_allclose(
+        make_estimator("rls", problem.prior, sigma=1e-3).covariance,
+        np.stack([np.diag(row**2) for row in problem.prior.std]) / 1e-6)
+    # An initial_covariance is the classic, prior-free RLS.
+    assert make_estimator("rls", problem.prior, initial_covariance=1e8).covariance.shape == (6, 6)
     kalman = make_estimator("kalman", problem.prior)
     assert isinstance(kalman, KalmanEstimator)
     np.testing.assert_allclose(kalman.entry_std, problem.prior.std)
@@ -389,6 +648,34 @@ def test_broyden_rejects_zero_chi_delta():
         (
             lambda: KalmanEstimator(np.eye(3), initial_std=1.0, measurement_noise=0.0),
             "measurement_noise",
+        ),
+        (lambda: BroydenEstimator(np.eye(3), sigma=0.0), r"sigma must be finite and in \(0.0"),
+        (lambda: BroydenEstimator(np.eye(3), sigma=-1.0), "sigma"),
+        (lambda: BroydenEstimator(np.eye(3), chi_noise=-1e-4), "chi_noise must be finite and >= 0"),
+        (
+            lambda: BroydenEstimator(np.eye(3), chi_noise=[1e-4, 1e-4]),
+            "chi_noise must be a number or 3",
+        ),
+        (lambda: BroydenEstimator(np.eye(3), convergence="spread"),
+         r"convergence must be one of \['posterior', 'relative_change'\], got 'spread'"),
+        (lambda: BroydenEstimator(np.eye(3), quantile=1.0), "quantile"),
+        (
+            lambda: BroydenEstimator(np.eye(3), initial_std=0.0),
+            "initial_std must be finite and > 0",
+        ),
+        (
+            lambda: RecursiveLeastSquaresEstimator(np.eye(3), initial_covariance=1.0,
+                                                   initial_std=1.0),
+            "give initial_covariance or initial_std, not both",
+        ),
+        (
+            lambda: RecursiveLeastSquaresEstimator(np.eye(3), initial_std=np.ones((3, 4))),
+            r"initial_std must be a number or a \(3, 3\)",
+        ),
+        (
+            lambda: RecursiveLeastSquaresEstimator(
+                np.eye(3), initial_covariance=np.ones((2, 3, 3))),
+            r"initial_covariance must be a number, a \(3, 3\) matrix or \(3, 3, 3\) matrices",
         ),
     ],
 )

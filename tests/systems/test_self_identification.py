@@ -251,3 +251,177 @@ def test_controller_stops_and_holds_when_the_pom_runs_away():
     with pytest.raises(ValueError, match="max_error must be a number of metres larger than"):
         InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
                                   motor_upper=UPPER, tolerance=1e-3, max_error=5e-4)
+
+
+# ------------------------------------------------------- exploration strategy
+class _FakeEstimator:
+    """Exact Bayesian linear regression per row, with the estimator interface the
+    "information" strategy needs (estimate, row_covariance, noise_variance)."""
+
+    def __init__(self, prior, *, pom_noise=2e-5, with_posterior=True):
+        self._mean = np.array(prior.mean, dtype=float)
+        self._covariance = np.array([np.diag(row ** 2) for row in np.asarray(prior.std)])
+        self._pom_noise = pom_noise
+        self.converged = False
+        if not with_posterior:
+            self.row_covariance = None  # not callable: as if the method were missing
+
+    def estimate(self):
+        return self._mean.copy()
+
+    def row_covariance(self):
+        return self._covariance.copy()
+
+    def noise_variance(self):
+        return np.sum(self._mean ** 2, axis=1) * self._pom_noise ** 2
+
+    def update(self, u, chi_delta):
+        noise_variance = self.noise_variance()
+        projected = self._covariance @ chi_delta
+        gain = projected / (projected @ chi_delta + noise_variance)[:, None]
+        self._mean = self._mean + gain * (u - self._mean @ chi_delta)[:, None]
+        self._covariance = self._covariance - gain[:, :, None] * projected[:, None, :]
+        return dict(innovation=u - self._mean @ chi_delta)
+
+
+# The moves SelfIdentificationSystem drew before exploration strategies existed
+# (seed 3; the second box is narrow, so moves are reflected and clipped).
+MOVES_BEFORE_STRATEGIES = {
+    (0.0, 2.0): [[-0.01598655885353601, 0.00530055546349931, 0.0011553392052194543],
+                 [0.0165515439261267, 0.011524590245841331, 0.00039123754255808094],
+                 [-0.015085071008304127, -0.008432274733971231, 0.0006936677032893766],
+                 [-0.01896977623734442, -0.004759294977232917, 0.018971238392195177]],
+    (0.99, 1.01): [[0.010000000000000009, 0.005300555463499279, 0.0011553392052194855],
+                   [-0.0165515439261267, -0.011524590245841331, 0.00039123754255808094],
+                   [0.015085071008304127, 0.008432274733971231, 0.0006936677032893766],
+                   [0.0014664729178226477, -0.004759294977232931, -0.012240244451066973]],
+}
+
+
+def _draw_moves(system, count, *, jacobian=None, seed=0):
+    """``count`` moves of ``system``'s exploration; the filter sees each if ``jacobian``."""
+    import copy
+
+    state = copy.deepcopy(system.get_state(system.CreateDefaultContext()))
+    noise = np.random.default_rng(seed)
+    moves = []
+    for _ in range(count):
+        move = system._draw_move(state)
+        state.goals = state.goals + move
+        moves.append(move)
+        if jacobian is not None:
+            state.filter.update(move, jacobian @ move + 2e-5 * noise.standard_normal(3))
+    return np.array(moves), state
+
+
+@pytest.mark.parametrize("box", sorted(MOVES_BEFORE_STRATEGIES))
+def test_random_strategy_draws_the_moves_it_drew_before(box):
+    problem = make_problem(task_space="position", condition_number=5.0,
+                           rng=np.random.default_rng(3))
+    for options in ({}, {"strategy": "random"}):
+        system = SelfIdentificationSystem(
+            prior=problem.prior, filter_options=dict(n_particles=100),
+            motor_lower=np.full(3, box[0]), motor_upper=np.full(3, box[1]),
+            initial_goals=START, random_seed=3, **options)
+        moves, _ = _draw_moves(system, 4)
+        np.testing.assert_array_equal(moves, MOVES_BEFORE_STRATEGIES[box])
+
+
+def _information_system(problem, *, estimator, lower, upper, seed=0, strategy="information"):
+    return SelfIdentificationSystem(
+        prior=problem.prior, estimator=estimator, motor_lower=lower, motor_upper=upper,
+        initial_goals=START, amplitude=0.02, max_excursion=0.05, dwell=0.15, max_wait=0.3,
+        random_seed=seed, strategy=strategy, candidates=16)
+
+
+def _check_information_moves(problem, estimator):
+    lower, upper = START - 0.04, START + np.array([0.04, 0.025, 0.04])
+    system = _information_system(problem, estimator=estimator, lower=lower, upper=upper)
+    moves, state = _draw_moves(system, 20, jacobian=problem.jacobian)
+    goals = START + np.cumsum(moves, axis=0)
+    assert np.abs(moves).max() <= 0.02 + 1e-15
+    assert np.all(goals >= lower - 1e-12) and np.all(goals <= upper + 1e-12)
+    assert np.all(np.abs(goals - START) <= 0.05 + 1e-12)
+    # Moves that were not reflected or clipped are at full amplitude.
+    assert np.sum(np.isclose(np.abs(moves).max(axis=1), 0.02, rtol=1e-12)) >= 10
+    random_system = _information_system(problem, estimator=estimator, lower=lower, upper=upper,
+                                        strategy="random")
+    random_moves, _ = _draw_moves(random_system, 20, jacobian=problem.jacobian)
+    assert not np.allclose(moves, random_moves)
+    assert np.mean(np.abs(moves)) > np.mean(np.abs(random_moves))
+    return state
+
+
+def test_information_moves_stay_within_amplitude_and_limits(monkeypatch):
+    import ijpf_drake.systems.particle_filter as module
+
+    problem = make_problem(task_space="position", condition_number=10.0,
+                           rng=np.random.default_rng(4))
+    monkeypatch.setattr(module, "make_estimator", lambda name, prior, **_: _FakeEstimator(prior))
+    state = _check_information_moves(problem, "kalman")
+    # The fake posterior has learnt from the 20 moves.
+    assert problem.relative_error(state.filter.estimate()) < 0.1
+
+
+def test_information_moves_with_the_kalman_estimator():
+    from ijpf_drake.core.estimators import KalmanEstimator
+
+    if not all(callable(getattr(KalmanEstimator, name, None))
+               for name in ("row_covariance", "noise_variance")):
+        pytest.skip("KalmanEstimator has no row_covariance()/noise_variance() yet")
+    problem = make_problem(task_space="position", condition_number=10.0,
+                           rng=np.random.default_rng(4))
+    _check_information_moves(problem, "kalman")
+
+
+def test_information_strategy_runs_in_a_diagram(monkeypatch):
+    import ijpf_drake.systems.particle_filter as module
+
+    problem = make_problem(task_space="position", condition_number=5.0,
+                           rng=np.random.default_rng(5))
+    monkeypatch.setattr(module, "make_estimator", lambda name, prior, **_: _FakeEstimator(prior))
+    lower, upper = START - 0.03, START + 0.03
+    builder = DiagramBuilder()
+    hand = builder.AddNamedSystem("hand", LinearHand(jacobian=problem.jacobian,
+                                                     initial_motors=START))
+    pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
+        position_noise=2e-5, period=0.01, random_seed=5))
+    self_id = builder.AddNamedSystem("ijpf", _information_system(
+        problem, estimator="kalman", lower=lower, upper=upper, seed=5))
+    builder.Connect(hand.GetOutputPort("pom.true_pose"), pom.GetInputPort("pom.true_pose"))
+    builder.Connect(pom.GetOutputPort("pom.pose"), self_id.GetInputPort("pom.pose"))
+    builder.Connect(pom.GetOutputPort("pom.valid"), self_id.GetInputPort("pom.valid"))
+    builder.Connect(hand.GetOutputPort("hand.position_measured"),
+                    self_id.GetInputPort("hand.position_measured"))
+    builder.Connect(self_id.GetOutputPort("ijpf.motor_goals"), hand.GetInputPort("hand.position"))
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(3.0)
+    state = self_id.get_state(self_id.GetMyContextFromRoot(simulator.get_context()))
+    assert state.iterations >= 5
+    moves = np.array([entry["move"] for entry in state.history])
+    goals = START + np.cumsum(moves, axis=0)
+    assert np.abs(moves).max() <= 0.02 + 1e-15
+    assert np.all(goals >= lower - 1e-12) and np.all(goals <= upper + 1e-12)
+    assert problem.relative_error(state.estimate) < 0.15
+
+
+def test_bad_exploration_strategy_is_rejected(monkeypatch):
+    import ijpf_drake.systems.particle_filter as module
+
+    problem = make_problem(task_space="position", rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match="unknown exploration strategy 'greedy'"):
+        SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
+                                 strategy="greedy")
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="candidates must be an integer >= 1"):
+            SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
+                                     strategy="information", candidates=bad)
+    monkeypatch.setattr(module, "make_estimator",
+                        lambda name, prior, **_: _FakeEstimator(prior, with_posterior=False))
+    with pytest.raises(ValueError, match=r"estimator 'kalman' \(_FakeEstimator\) lacks "
+                                         r"\['row_covariance'\]"):
+        SelfIdentificationSystem(prior=problem.prior, estimator="kalman", motor_lower=LOWER,
+                                 motor_upper=UPPER, strategy="information")
+    # The random strategy needs no posterior.
+    SelfIdentificationSystem(prior=problem.prior, estimator="kalman", motor_lower=LOWER,
+                             motor_upper=UPPER, strategy="random")

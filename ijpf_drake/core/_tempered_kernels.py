@@ -1,0 +1,619 @@
+"""Numba kernels behind :class:`ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter`.
+
+Private: use the filter. The functions are importable for the tests.
+
+A particle is a vector of ``D`` numbers: the ``m * d`` entries of an inverse
+Jacobian ``rho`` (row-major: entry ``(k, c)`` at ``k * d + c``), then, when the
+noise is learnt, the ``d`` logarithms ``log lambda_c`` of the noise scales.
+The cloud is a ``(D, N)`` float64 array ``x`` (entry-major, so that the passes
+over the particles vectorise).
+
+The model is the forward one, with the noise where it is, on the POM::
+
+    chi = J u + n,   J = pinv(rho) = rho^T (rho rho^T)^-1   (d, m),
+    n ~ N(0, diag(lambda_c * var_c))
+
+(``var_c`` the POM delta's noise variance per entry, ``lambda_c >= 1`` its
+scale: the plant's own unrepeatability on top of the camera's). The motor
+move ``u`` is the regressor, known exactly; ``J = rho^-1`` for ``d = m``. The
+log likelihood of every move seen, each weighted by ``t`` (1 for a move
+folded in, the tempering exponent for the one being folded in), depends on
+the data only through ``scc_c = sum t chi_c^2`` (d,), ``suc = sum t u chi^T``
+(m, d), ``suu = sum t u u^T`` (m, m) and ``st = sum t``::
+
+    R_c = scc_c - 2 J_c . suc[:, c] + J_c suu J_c^T
+    log L = sum_c -R_c / (2 lambda_c var_c) - st log(lambda_c) / 2
+
+which costs O(d m^2) per particle, whatever the number of moves.
+
+The prior of each row ``rho_k`` is a two-component scale mixture about the
+prior mean ``mu_k`` with per-entry std ``std_k``: weight ``1 - eps`` on
+``N(mu_k, std_k^2)`` and ``eps`` on ``N(mu_k, (c std_k)^2)`` (``eps = 0``: the
+plain Gaussian); ``log lambda_c`` is exponential with mean ``noise_prior_scale``,
+cut at ``log_lambda_max``.
+
+Random numbers come from the counter-based generator of
+:mod:`ijpf_drake.core._filter_kernels` (a pure function of a per-call key
+and the particle index), so results do not depend on the thread count.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from ijpf_drake.core._filter_kernels import exp_nonpositive, hash_seed, normal_pair, uniform53
+
+_JIT = {"cache": True, "error_model": "numpy"}
+
+CHUNK = 256
+"""Particles per parallel work item."""
+
+
+@njit(fastmath=True, inline="always", **_JIT)
+def fast_log(x):
+    """``log(x)`` for a positive normal float64 (relative error about 1e-12), vectorisable.
+
+    ``x = 2^e m`` with ``m`` in ``[sqrt(1/2), sqrt(2))``; ``log m = 2 atanh(s)``,
+    ``s = (m - 1) / (m + 1)``, by its series to ``s^15`` (``|s| <= 0.172``).
+    """
+    bits = np.float64(x).view(np.int64)
+    exponent = ((bits >> 52) & 0x7FF) - 1023
+    mantissa = np.int64((bits & 0x000FFFFFFFFFFFFF) | 0x3FF0000000000000).view(np.float64)
+    if mantissa > 1.4142135623730951:
+        mantissa *= 0.5
+        exponent += 1
+    s = (mantissa - 1.0) / (mantissa + 1.0)
+    s2 = s * s
+    series = 1.0 + s2 * (1.0 / 3 + s2 * (0.2 + s2 * (1.0 / 7 + s2 * (1.0 / 9 + s2 * (
+        1.0 / 11 + s2 * (1.0 / 13 + s2 * (1.0 / 15)))))))
+    return exponent * 0.6931471805599453 + 2.0 * s * series
+
+
+@njit(fastmath=True, inline="always", **_JIT)
+def forward_jacobian(values, m, d, jacobian, gram):
+    """``jacobian`` (d, m) = ``pinv(rho)`` of the particle ``values``; False if singular.
+
+    ``rho rho^T`` (m, m) is inverted in place in ``gram`` by Gauss-Jordan
+    elimination with partial pivoting.
+    """
+    for a in range(m):
+        for b in range(a + 1):
+            total = 0.0
+            for c in range(d):
+                total += values[a * d + c] * values[b * d + c]
+            gram[a, b] = total
+            gram[b, a] = total
+            gram[a, m + b] = 1.0 if a == b else 0.0
+            gram[b, m + a] = 1.0 if a == b else 0.0
+    scale = 0.0
+    for a in range(m):
+        scale = max(scale, abs(gram[a, a]))
+    for col in range(m):
+        pivot = col
+        for row in range(col + 1, m):
+            if abs(gram[row, col]) > abs(gram[pivot, col]):
+                pivot = row
+        if not abs(gram[pivot, col]) > 1e-14 * scale:
+            return False
+        if pivot != col:
+            for j in range(2 * m):
+                held = gram[col, j]
+                gram[col, j] = gram[pivot, j]
+                gram[pivot, j] = held
+        inverse_pivot = 1.0 / gram[col, col]
+        for j in range(2 * m):
+            gram[col, j] *= inverse_pivot
+        for row in range(m):
+            if row != col:
+                factor = gram[row, col]
+                if factor != 0.0:
+                    for j in range(2 * m):
+                        gram[row, j] -= factor * gram[col, j]
+    for c in range(d):
+        for j in range(m):
+            total = 0.0
+            for a in range(m):
+                total += values[a * d + c] * gram[a, m + j]
+            jacobian[c, j] = total
+    return True
+
+
+@njit(fastmath=True, inline="always", **_JIT)
+def _log_prior(values, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture, learn,
+               log_lambda_max, inv_noise_prior):
+    total = 0.0
+    for k in range(m):
+        quad = 0.0
+        for c in range(d):
+            diff = values[k * d + c] - mu[k * d + c]
+            quad += diff * diff * inv_var[k * d + c]
+        if mixture:
+            a = log_narrow - 0.5 * quad
+            b = log_wide - 0.5 * quad * inv_c2
+            top = a if a > b else b
+            low = b if a > b else a
+            total += top + fast_log(1.0 + exp_nonpositive(low - top))
+        else:
+            total += -0.5 * quad
+    if learn:
+        for c in range(d):
+            value = values[m * d + c]
+            if value < 0.0 or value > log_lambda_max:
+                return -np.inf
+            total -= value * inv_noise_prior
+    return total
+
+
+@njit(fastmath=True, inline="always", **_JIT)
+def _log_likelihood(values, m, d, learn, inv_var_noise, jacobian, scc, suc, suu, st):
+    total = 0.0
+    for c in range(d):
+        linear = 0.0
+        form = 0.0
+        for j in range(m):
+            linear += jacobian[c, j] * suc[j, c]
+            row = 0.0
+            for l in range(m):
+                row += suu[j, l] * jacobian[c, l]
+            form += jacobian[c, j] * row
+        residual = scc[c] - 2.0 * linear + form
+        if residual < 0.0:
+            residual = 0.0
+        if learn:
+            log_lambda = values[m * d + c]
+            total += (-0.5 * residual * inv_var_noise[c] * np.exp(-log_lambda)
+                      - 0.5 * st * log_lambda)
+        else:
+            total += -0.5 * residual * inv_var_noise[c]
+    return total
+
+
+@njit(fastmath=True, inline="always", **_JIT)
+def _log_target_one(values, m, d, jacobian, gram, mu, inv_var, log_narrow, log_wide, inv_c2,
+                    mixture, learn, log_lambda_max, inv_noise_prior, inv_var_noise, scc, suc,
+                    suu, st):
+    prior = _log_prior(values, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture, learn,
+                       log_lambda_max, inv_noise_prior)
+    if prior == -np.inf:
+        return -np.inf
+    if not forward_jacobian(values, m, d, jacobian, gram):
+        return -np.inf
+    return prior + _log_likelihood(values, m, d, learn, inv_var_noise, jacobian, scc, suc, suu,
+                                   st)
+
+
+@njit(parallel=True, fastmath=True, **_JIT)
+def increment(x, m, d, learn, inv_var_noise, u, chi, out):
+    """``out_i`` = the log likelihood of one move ``(u, chi)`` under particle ``i``
+    (``-inf`` for a particle whose ``rho`` is singular)."""
+    n = x.shape[1]
+    size = x.shape[0]
+    for chunk in prange((n + CHUNK - 1) // CHUNK):
+        values = np.empty(size)
+        jacobian = np.empty((d, m))
+        gram = np.empty((m, 2 * m))
+        for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
+            for e in range(size):
+                values[e] = x[e, i]
+            if not forward_jacobian(values, m, d, jacobian, gram):
+                out[i] = -np.inf
+                continue
+            total = 0.0
+            for c in range(d):
+                residual = chi[c]
+                for j in range(m):
+                    residual -= jacobian[c, j] * u[j]
+                if learn:
+                    log_lambda = values[m * d + c]
+                    total += (-0.5 * residual * residual * inv_var_noise[c] * np.exp(-log_lambda)
+                              - 0.5 * log_lambda)
+                else:
+                    total += -0.5 * residual * residual * inv_var_noise[c]
+            out[i] = total
+
+
+@njit(fastmath=True, **_JIT)
+def ess_after(log_weights, inc, delta):
+    """The effective sample size of ``log_weights + delta * inc`` (normalised), in [1, N]."""
+    n = log_weights.shape[0]
+    top = -np.inf
+    for i in range(n):
+        top = max(top, log_weights[i] + delta * inc[i])
+    first = 0.0
+    second = 0.0
+    for i in range(n):
+        w = exp_nonpositive(log_weights[i] + delta * inc[i] - top)
+        first += w
+        second += w * w
+    return first * first / second
+
+
+@njit(fastmath=True, **_JIT)
+def commit(x, log_weights, inc, delta, w, mean, blocks, d):
+    """``log_weights += delta * inc`` (shifted so that its largest is 0), ``w`` the
+    normalised weights, ``mean`` (D,) the weighted mean, ``blocks`` (m, d, d) the
+    weighted covariance of each row of ``rho`` (entries ``k d .. k d + d - 1``).
+
+    The moments are summed about the heaviest particle (a member of the cloud,
+    so the centred sums lose little to cancellation). Returns the ESS.
+    """
+    size, n = x.shape
+    m = blocks.shape[0]
+    for i in range(n):
+        log_weights[i] += delta * inc[i]
+    heaviest = np.argmax(log_weights)
+    top = log_weights[heaviest]
+    total = 0.0
+    for i in range(n):
+        log_weights[i] -= top
+        w[i] = exp_nonpositive(log_weights[i])
+        total += w[i]
+    squares = 0.0
+    scale = 1.0 / total
+    for i in range(n):
+        w[i] *= scale
+        squares += w[i] * w[i]
+    centred = np.empty((size, n))
+    first = np.empty(size)
+    for e in range(size):
+        pivot = x[e, heaviest]
+        row = x[e]
+        out = centred[e]
+        acc = 0.0
+        for i in range(n):
+            out[i] = row[i] - pivot
+            acc += w[i] * out[i]
+        first[e] = acc
+        mean[e] = pivot + acc
+    for k in range(m):
+        for a in range(d):
+            for b in range(a + 1):
+                left = centred[k * d + a]
+                right = centred[k * d + b]
+                acc = 0.0
+                for i in range(n):
+                    acc += w[i] * left[i] * right[i]
+                value = acc - first[k * d + a] * first[k * d + b]
+                blocks[k, a, b] = value
+                blocks[k, b, a] = value
+    return 1.0 / squares
+
+
+@njit(fastmath=True, **_JIT)
+def full_covariance(x, w, mean, cov):
+    """The weighted covariance (D, D) of the cloud about ``mean``."""
+    size, n = x.shape
+    centred = np.empty((size, n))
+    for e in range(size):
+        for i in range(n):
+            centred[e, i] = x[e, i] - mean[e]
+    for a in range(size):
+        for b in range(a + 1):
+            acc = 0.0
+            left = centred[a]
+            right = centred[b]
+            for i in range(n):
+                acc += w[i] * left[i] * right[i]
+            cov[a, b] = acc
+            cov[b, a] = acc
+
+
+@njit(fastmath=True, **_JIT)
+def predict(x, w, m, d, learn, var_noise, u, mean, cov, noise):
+    """The posterior predictive of the POM move of ``u``: ``mean`` (d,) and ``cov``
+    (d, d) of ``J_i u`` over the weighted particles, and ``noise`` (d,) the weighted
+    mean of each entry's noise variance ``lambda_c var_c``."""
+    size, n = x.shape
+    values = np.empty(size)
+    jacobian = np.empty((d, m))
+    gram = np.empty((m, 2 * m))
+    moves = np.zeros((d, n))
+    mean[:] = 0.0
+    noise[:] = 0.0
+    total = 0.0
+    for i in range(n):
+        for e in range(size):
+            values[e] = x[e, i]
+        if not forward_jacobian(values, m, d, jacobian, gram):
+            continue
+        total += w[i]
+        for c in range(d):
+            move = 0.0
+            for j in range(m):
+                move += jacobian[c, j] * u[j]
+            moves[c, i] = move
+            mean[c] += w[i] * move
+            scale = np.exp(values[m * d + c]) if learn else 1.0
+            noise[c] += w[i] * scale * var_noise[c]
+    if total <= 0.0:
+        return False
+    for c in range(d):
+        mean[c] /= total
+        noise[c] /= total
+    for a in range(d):
+        for b in range(a + 1):
+            acc = 0.0
+            for i in range(n):
+                acc += w[i] * (moves[a, i] - mean[a]) * (moves[b, i] - mean[b])
+            cov[a, b] = acc / total
+            cov[b, a] = acc / total
+    return True
+
+
+@njit(**_JIT)
+def systematic(w, u0, ancestors):
+    """Systematic resampling: ``ancestors`` of the points ``(j + u0) / N``."""
+    n = w.shape[0]
+    cumulative = 0.0
+    i = 0
+    for j in range(n):
+        point = (j + u0) / n
+        while i < n - 1 and cumulative + w[i] < point:
+            cumulative += w[i]
+            i += 1
+        ancestors[j] = i
+
+
+@njit(**_JIT)
+def gather(x, ancestors, spare):
+    """``x[:, j] = x[:, ancestors[j]]`` for every ``j``, through ``spare`` (same shape)."""
+    size, n = x.shape
+    for e in range(size):
+        row = x[e]
+        out = spare[e]
+        for j in range(n):
+            out[j] = row[ancestors[j]]
+    x[:, :] = spare
+
+
+@njit(parallel=True, fastmath=True, **_JIT)
+def log_target(x, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture, learn,
+               log_lambda_max, inv_noise_prior, inv_var_noise, scc, suc, suu, st, out):
+    """``out_i`` = log prior + log likelihood (the statistics') of particle ``i``, up to a constant."""
+    size, n = x.shape
+    for chunk in prange((n + CHUNK - 1) // CHUNK):
+        values = np.empty(size)
+        jacobian = np.empty((d, m))
+        gram = np.empty((m, 2 * m))
+        for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
+            for e in range(size):
+                values[e] = x[e, i]
+            out[i] = _log_target_one(values, m, d, jacobian, gram, mu, inv_var, log_narrow,
+                                     log_wide, inv_c2, mixture, learn, log_lambda_max,
+                                     inv_noise_prior, inv_var_noise, scc, suc, suu, st)
+
+
+@njit(parallel=True, fastmath=True, **_JIT)
+def metropolis(x, logt, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture, learn,
+               log_lambda_max, inv_noise_prior, inv_var_noise, scc, suc, suu, st, independent,
+               centre, root, root_inverse, seed, accepted):
+    """One Metropolis-Hastings step of every particle against the statistics' posterior.
+
+    ``independent``: propose ``centre + root z`` (a Gaussian fitted to the
+    cloud; ``root_inverse`` the inverse of the lower-triangular ``root``)
+    whatever the particle, with the Hastings correction; otherwise a random
+    walk ``x + root z``. ``logt`` (the particles' log targets) and ``x`` are
+    updated in place; ``accepted_i`` is 1 where the proposal was taken.
+    Returns the number accepted.
+    """
+    size, n = x.shape
+    base = hash_seed(seed)
+    pairs = (size + 1) // 2
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    counts = np.zeros(n_chunks, np.int64)
+    for chunk in prange(n_chunks):
+        z = np.empty(2 * pairs)
+        proposal = np.empty(size)
+        jacobian = np.empty((d, m))
+        gram = np.empty((m, 2 * m))
+        for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
+            for p in range(pairs):
+                a, b = normal_pair(base, np.uint64(p * n + i))
+                z[2 * p] = a
+                z[2 * p + 1] = b
+            for a in range(size):
+                step = 0.0
+                for b in range(a + 1):
+                    step += root[a, b] * z[b]
+                proposal[a] = (centre[a] if independent else x[a, i]) + step
+            new = _log_target_one(proposal, m, d, jacobian, gram, mu, inv_var, log_narrow,
+                                  log_wide, inv_c2, mixture, learn, log_lambda_max,
+                                  inv_noise_prior, inv_var_noise, scc, suc, suu, st)
+            if new == -np.inf:
+                accepted[i] = 0
+                continue
+            log_ratio = new - logt[i]
+            if independent:
+                # log q(current) - log q(proposal); q(proposal) has the whitened z.
+                current = 0.0
+                fresh = 0.0
+                for a in range(size):
+                    white = 0.0
+                    for b in range(a + 1):
+                        white += root_inverse[a, b] * (x[b, i] - centre[b])
+                    current += white * white
+                    fresh += z[a] * z[a]
+                log_ratio += -0.5 * current + 0.5 * fresh
+            uniform = uniform53(base, np.uint64(pairs * n + i))
+            if log_ratio >= 0.0 or uniform < exp_nonpositive(log_ratio):
+                for a in range(size):
+                    x[a, i] = proposal[a]
+                logt[i] = new
+                accepted[i] = 1
+                counts[chunk] += 1
+            else:
+                accepted[i] = 0
+    return counts.sum()
+
+
+
+@njit(fastmath=True, **_JIT)
+def forward_moments(x, w, m, d, mean, second):
+    """The weighted mean ``mean`` (d, m) of the particles' forward Jacobians ``J_i =
+    pinv(rho_i)`` and ``second`` (d, d), the weighted mean of ``J_i J_i^T`` (particles
+    whose ``rho`` is singular left out); returns False if none is left."""
+    size, n = x.shape
+    values = np.empty(size)
+    jacobian = np.empty((d, m))
+    gram = np.empty((m, 2 * m))
+    mean[:, :] = 0.0
+    second[:, :] = 0.0
+    total = 0.0
+    for i in range(n):
+        if w[i] == 0.0:
+            continue
+        for e in range(size):
+            values[e] = x[e, i]
+        if not forward_jacobian(values, m, d, jacobian, gram):
+            continue
+        total += w[i]
+        for c in range(d):
+            for j in range(m):
+                mean[c, j] += w[i] * jacobian[c, j]
+            for b in range(c + 1):
+                acc = 0.0
+                for j in range(m):
+                    acc += jacobian[c, j] * jacobian[b, j]
+                second[c, b] += w[i] * acc
+    if total <= 0.0:
+        return False
+    for c in range(d):
+        for j in range(m):
+            mean[c, j] /= total
+        for b in range(c + 1):
+            second[c, b] /= total
+            second[b, c] = second[c, b]
+    return True
+
+
+@njit(fastmath=True, inline="always", **_JIT)
+def _log_abs_det(matrix, work, m):
+    """``log |det matrix|`` of an (m, m) matrix by elimination with partial pivoting in
+    ``work``; ``-inf`` if singular."""
+    for a in range(m):
+        for b in range(m):
+            work[a, b] = matrix[a, b]
+    total = 0.0
+    for col in range(m):
+        pivot = col
+        for row in range(col + 1, m):
+            if abs(work[row, col]) > abs(work[pivot, col]):
+                pivot = row
+        value = work[pivot, col]
+        if value == 0.0:
+            return -np.inf
+        if pivot != col:
+            for j in range(m):
+                held = work[col, j]
+                work[col, j] = work[pivot, j]
+                work[pivot, j] = held
+        total += np.log(abs(value))
+        for row in range(col + 1, m):
+            factor = work[row, col] / value
+            for j in range(col, m):
+                work[row, j] -= factor * work[col, j]
+    return total
+
+
+@njit(fastmath=True, inline="always", **_JIT)
+def _forward_proposal_density(jacobian, values, m, d, learn, var_noise, centre, suu, work):
+    """``log q(rho)`` of the data-driven proposal up to a constant: the Gaussian of the
+    forward Jacobian ``J = rho^-1`` about ``centre`` with the precision ``suu /
+    (lambda_c var_c)`` of each row, times ``|det dJ/drho| = |det rho|^(-2m)``."""
+    total = 0.0
+    for c in range(d):
+        scale = var_noise[c] * (np.exp(values[m * d + c]) if learn else 1.0)
+        form = 0.0
+        for j in range(m):
+            row = 0.0
+            for l in range(m):
+                row += suu[j, l] * (jacobian[c, l] - centre[c, l])
+            form += (jacobian[c, j] - centre[c, j]) * row
+        total += -0.5 * form / scale
+    for a in range(m):
+        for b in range(d):
+            work[a, b] = values[a * d + b]
+    return total - 2.0 * m * _log_abs_det(work, work, m)
+
+
+@njit(parallel=True, fastmath=True, **_JIT)
+def metropolis_forward(x, logt, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture, learn,
+                       log_lambda_max, inv_noise_prior, inv_var_noise, scc, suc, suu, st,
+                       var_noise, centre, root, seed, accepted):
+    """One data-driven Metropolis-Hastings step of every particle (square ``rho`` only).
+
+    The proposal draws the forward Jacobian from the (tempered) likelihood's own
+    Gaussian, ``J'_c = centre_c + sqrt(lambda_c var_c) root z_c`` per POM entry
+    ``c`` (``centre`` the least-squares ``J``, ``root root^T = suu^-1``, the
+    particle's own noise scales ``lambda_c``, which this step keeps), and
+    proposes ``rho' = J'^-1``; the Hastings ratio carries the change of
+    variables ``|det rho|^(-2m)``. Where the likelihood rules, it accepts most
+    proposals whatever the shape of the posterior in ``rho``. Returns the
+    number accepted.
+    """
+    size, n = x.shape
+    base = hash_seed(seed)
+    count_z = d * m
+    pairs = (count_z + 1) // 2
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    counts = np.zeros(n_chunks, np.int64)
+    for chunk in prange(n_chunks):
+        z = np.empty(2 * pairs)
+        proposal = np.empty(size)
+        jacobian = np.empty((d, m))
+        fresh = np.empty((d, m))
+        gram = np.empty((m, 2 * m))
+        work = np.empty((m, d))
+        values = np.empty(m * d)
+        inverse_t = np.empty((d, m))
+        for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
+            for e in range(size):
+                proposal[e] = x[e, i]
+            if not forward_jacobian(proposal, m, d, jacobian, gram):
+                accepted[i] = 0
+                continue
+            current_q = _forward_proposal_density(jacobian, proposal, m, d, learn, var_noise,
+                                                  centre, suu, work)
+            for p in range(pairs):
+                a, b = normal_pair(base, np.uint64(p * n + i))
+                z[2 * p] = a
+                z[2 * p + 1] = b
+            for c in range(d):
+                scale = np.sqrt(var_noise[c] * (np.exp(proposal[m * d + c]) if learn else 1.0))
+                for j in range(m):
+                    step = 0.0
+                    for l in range(j + 1):
+                        step += root[j, l] * z[c * m + l]
+                    fresh[c, j] = centre[c, j] + scale * step
+            # rho' = J'^-1: J'^T read as a particle has the forward Jacobian
+            # pinv(J'^T) = inv(J')^T (square J').
+            for j in range(m):
+                for c in range(d):
+                    values[j * d + c] = fresh[c, j]
+            if not forward_jacobian(values, m, d, inverse_t, gram):
+                accepted[i] = 0
+                continue
+            # inverse_t = pinv(J'^T) (d, m) = inv(J')^T: rho'[k, c] = inverse_t[c, k].
+            for k in range(m):
+                for c in range(d):
+                    proposal[k * d + c] = inverse_t[c, k]
+            new = _log_target_one(proposal, m, d, jacobian, gram, mu, inv_var, log_narrow,
+                                  log_wide, inv_c2, mixture, learn, log_lambda_max,
+                                  inv_noise_prior, inv_var_noise, scc, suc, suu, st)
+            if new == -np.inf:
+                accepted[i] = 0
+                continue
+            proposed_q = _forward_proposal_density(fresh, proposal, m, d, learn, var_noise,
+                                                   centre, suu, work)
+            log_ratio = new - logt[i] - proposed_q + current_q
+            uniform = uniform53(base, np.uint64(pairs * n + i))
+            if log_ratio >= 0.0 or uniform < exp_nonpositive(log_ratio):
+                for e in range(size):
+                    x[e, i] = proposal[e]
+                logt[i] = new
+                accepted[i] = 1
+                counts[chunk] += 1
+            else:
+                accepted[i] = 0
+    return counts.sum()

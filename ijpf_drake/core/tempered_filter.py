@@ -1,0 +1,556 @@
+"""The default self-identification filter: adaptive tempering with resample-move.
+
+Recommended import::
+
+    from ijpf_drake.core.tempered_filter import TemperedInverseJacobianFilter
+
+    pf = TemperedInverseJacobianFilter(prior, chi_noise=2.24e-5, rng=np.random.default_rng(seed))
+    while not pf.converged:
+        u, chi_delta = explore()          # a motor move and the POM delta it caused
+        record = pf.update(u, chi_delta)  # a FilterUpdate
+    inverse_jacobian = pf.estimate()      # (m, d) float64
+
+It estimates the same thing as Algorithm 1 of the paper
+(:class:`ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`, kept
+for the paper's behaviour): the posterior over a static ``(m, d)`` inverse
+Jacobian ``rho`` given exploratory moves ``u = rho @ chi_delta + e``. It does
+so as a sequential Monte Carlo sampler for a static parameter (IBIS, the
+resample-move scheme of Chopin 2002, with the adaptive tempering of the
+``particles`` library's ``smc_samplers``), which neither collapses nor stops
+learning:
+
+**The model.** Each row ``rho_k`` (one motor) has its own posterior: the
+likelihood is a product over motors and the prior independent per row, so
+the rows are filtered apart (``N`` particles each). The noise of ``u_k`` given
+``chi_delta`` is ``s_k^2 = sigma^2 + sum_c rho_kc^2 chi_noise_c^2``: the
+motors' own noise ``sigma`` and the POM delta's noise ``chi_noise``
+propagated through the particle (the errors-in-variables term; the
+correlation it makes across motors is ignored). ``chi_noise`` should be the
+std of a POM delta's noise per entry, about ``sqrt(2 / k)`` times one POM
+sample's when each pose is the mean of ``k`` samples; the Diagram derives it
+from the POM source and ``exploration.average_samples``.
+
+**The prior can be wrong.** By default (``defensive_fraction`` 0.1,
+``defensive_scale`` 5) the prior of a row is the mixture ``0.9 N(mu, std^2) +
+0.1 N(mu, (5 std)^2)``: the initial particles are drawn from it and every move
+step targets it, so a grasp whose truth is 6 std from the prior mean (1.2 std
+of the wide part) is reached, at the price of a slightly wider posterior
+while the data are few. ``defensive_fraction=0`` is the plain Gaussian prior.
+
+**An update never collapses the cloud.** The new move's log likelihood
+``l_i`` is added in stages, ``log w_i += delta l_i``, with each exponent
+``delta`` the largest (found by bisection in ``log delta``) that keeps the
+effective sample size at or above ``ess_fraction * N`` (N/2 by default);
+whenever a stage stops short of the whole move, or the weights accumulated
+over updates fall below that size, the row is resampled (systematic) and
+every particle is moved by ``move_steps`` Metropolis-Hastings steps whose
+target is the posterior given *all* moves so far (the current stage's move
+at its exponent). The first step proposes from a Gaussian fitted to the
+weighted cloud (an independence sampler: it mixes in one step where the
+posterior is near Gaussian), the others are random walks scaled from the
+same covariance (``2.38 / sqrt(d)``). The likelihood of all moves costs
+O(d^2) per particle, whatever their number, because it depends on the data
+only through sufficient statistics (sums of ``chi chi^T``, ``u chi`` and
+``u^2``; :mod:`ijpf_drake.core._tempered_kernels`). The move leaves the
+posterior invariant, so resampling loses nothing lasting: the cloud
+stays a sample of the posterior.
+
+**Converged means good enough to control with.** The shared test of
+:mod:`ijpf_drake.core.convergence`: the posterior's relative motion spread
+(the std of the relative motor error of a move the hand can make) is below
+``tolerance`` *and* the one-step-ahead predictions of the last ``patience``
+moves were within their noise (a chi-square check on the standardised
+residuals), for ``patience`` updates in a row. A cloud concentrated on a
+wrong estimate fails the second half. :class:`FilterUpdate` reports both
+numbers and the posterior std of the motor error of a 1 mm step.
+
+:meth:`~TemperedInverseJacobianFilter.estimate` is the posterior mean (the
+weighted mean of each row's cloud); :meth:`row_covariance` is the posterior
+covariance of each row and :meth:`noise_variance` the likelihood's variance
+``E[s_k^2]``, which active exploration (:mod:`ijpf_drake.core.exploration`)
+uses.
+
+Cost: an update that does not need a stage is one pass over the particles;
+one that does costs a bisection (about 14 passes) and ``move_steps``
+Metropolis passes per stage. ``ijpf bench filter --variant tempered`` times
+it and ``ijpf bench identification`` judges it against the exact posterior.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ijpf_drake.core import _tempered_kernels as kernels
+from ijpf_drake.core.convergence import (
+    DEFAULT_PATIENCE,
+    DEFAULT_QUANTILE,
+    DEFAULT_TOLERANCE,
+    ConvergenceTest,
+)
+from ijpf_drake.core.particle_filter import (
+    FilterUpdate,
+    _chi_noise,
+    _positive_integer,
+    _positive_number,
+)
+from ijpf_drake.core.prior import InverseJacobianPrior
+
+DEFAULT_SIGMA = 2e-3
+"""The motors' own noise (rad): unmodelled motion beside the POM's noise."""
+
+DEFAULT_ESS_FRACTION = 0.5
+"""The effective sample size each tempering stage keeps, over N."""
+
+DEFAULT_MOVE_STEPS = 3
+"""Metropolis-Hastings steps after each resampling."""
+
+DEFAULT_DEFENSIVE_FRACTION = 0.1
+"""Weight of the wide component of the defensive prior mixture."""
+
+DEFAULT_DEFENSIVE_SCALE = 5.0
+"""Std of the wide component, in prior std."""
+
+DEFAULT_NOISE_PRIOR_SCALE = 0.5
+"""Prior mean of the log of a POM entry's noise variance scale (exponential)."""
+
+DEFAULT_NOISE_SCALE_MAX = 10.0
+"""The largest learnt scale of a POM entry's noise variance (std up to 3.2 times): a plant
+whose moves miss by more than that is a model that is wrong, which the predictive check
+must see rather than the noise absorb."""
+
+_BISECTION_STEPS = 14
+_SMALLEST_EXPONENT = 1e-10
+_MAX_STAGES = 50
+_PROPOSAL_INFLATION = 1.2
+
+
+def _fraction(value, *, name: str, allow_zero: bool) -> float:
+    value = _positive_number(value, name=name, allow_zero=allow_zero)
+    if value >= 1.0:
+        raise ValueError(f"{name} must be below 1, got {value!r}")
+    return value
+
+
+def _cholesky(cov: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """A lower-triangular root of ``cov + diag(floor)``, repaired if not positive definite."""
+    matrix = 0.5 * (cov + cov.T) + np.diag(floor)
+    try:
+        return np.linalg.cholesky(matrix)
+    except np.linalg.LinAlgError:
+        values, vectors = np.linalg.eigh(matrix)
+        values = np.maximum(values, max(float(values.max()), 1e-300) * 1e-12)
+        return np.linalg.cholesky((vectors * values) @ vectors.T)
+
+
+class TemperedInverseJacobianFilter:
+    """The posterior over an ``(m, d)`` inverse Jacobian by tempered resample-move.
+
+    Args:
+        prior: the :class:`~ijpf_drake.core.prior.InverseJacobianPrior` (its
+            mean and std are those of the narrow mixture component).
+        n_particles: N, an integer >= 2.
+        sigma: the motors' noise std (rad), >= 0, carried to the POM through
+            the prior mean's forward Jacobian.
+        chi_noise: the POM delta's noise std per entry of ``chi_delta`` (a
+            number or ``d`` numbers, >= 0); with ``sigma`` it must make every
+            entry's noise variance positive.
+        learn_noise: learn a scale ``lambda_c`` in ``[1, noise_scale_max]`` of
+            each entry's noise variance (the plant's unrepeatability on top
+            of the POM's noise); False keeps ``lambda_c = 1``.
+        noise_prior_scale: the prior mean of ``log lambda_c`` (exponential), > 0.
+        noise_scale_max: the largest noise variance scale, > 1.
+        ess_fraction: the effective sample size each stage keeps, in (0, 1).
+        move_steps: Metropolis-Hastings steps per resampling, >= 1.
+        defensive_fraction: weight of the wide prior component, in [0, 1).
+        defensive_scale: its std in prior std, > 1.
+        tolerance, patience, quantile: the convergence test's
+            (:class:`~ijpf_drake.core.convergence.ConvergenceTest`).
+        rng: the ``numpy.random.Generator`` every draw comes from.
+
+    Raises:
+        ValueError: any bad option (the message shows it).
+    """
+
+    def __init__(
+        self,
+        prior: InverseJacobianPrior,
+        *,
+        n_particles: int = 10_000,
+        sigma: float = DEFAULT_SIGMA,
+        chi_noise=0.0,
+        learn_noise: bool = True,
+        noise_prior_scale: float = DEFAULT_NOISE_PRIOR_SCALE,
+        noise_scale_max: float = DEFAULT_NOISE_SCALE_MAX,
+        ess_fraction: float = DEFAULT_ESS_FRACTION,
+        move_steps: int = DEFAULT_MOVE_STEPS,
+        defensive_fraction: float = DEFAULT_DEFENSIVE_FRACTION,
+        defensive_scale: float = DEFAULT_DEFENSIVE_SCALE,
+        tolerance: float = DEFAULT_TOLERANCE,
+        patience: int = DEFAULT_PATIENCE,
+        quantile: float = DEFAULT_QUANTILE,
+        rng: np.random.Generator,
+    ) -> None:
+        if not isinstance(prior, InverseJacobianPrior):
+            raise ValueError(f"prior must be an InverseJacobianPrior, got {prior!r}")
+        self._prior = prior
+        self._m, self._d = prior.shape
+        if self._m != self._d:
+            raise ValueError(f"the tempered filter's forward model needs a square inverse "
+                             f"Jacobian (as many motors as task dimensions: task space "
+                             f"'position' with 3 motors), got a prior of shape {prior.shape!r}")
+        self._n = _positive_integer(n_particles, name="n_particles")
+        if self._n < 2:
+            raise ValueError(f"n_particles must be >= 2, got {n_particles!r}")
+        self._sigma = _positive_number(sigma, name="sigma", allow_zero=True)
+        self._chi_noise = _chi_noise(chi_noise, self._d)
+        if not isinstance(learn_noise, (bool, np.bool_)):
+            raise ValueError(f"learn_noise must be True or False, got {learn_noise!r}")
+        self._learn = bool(learn_noise)
+        self._inv_noise_prior = 1.0 / _positive_number(noise_prior_scale,
+                                                        name="noise_prior_scale")
+        self._noise_scale_max = _positive_number(noise_scale_max, name="noise_scale_max")
+        if self._noise_scale_max <= 1.0:
+            raise ValueError(f"noise_scale_max must be > 1, got {noise_scale_max!r}")
+        self._ess_fraction = _fraction(ess_fraction, name="ess_fraction", allow_zero=False)
+        self._move_steps = _positive_integer(move_steps, name="move_steps")
+        self._defensive_fraction = _fraction(
+            defensive_fraction, name="defensive_fraction", allow_zero=True)
+        self._defensive_scale = _positive_number(defensive_scale, name="defensive_scale")
+        if self._defensive_scale <= 1.0:
+            raise ValueError(f"defensive_scale must be > 1, got {defensive_scale!r}")
+        self._test = ConvergenceTest(tolerance=tolerance, patience=patience, quantile=quantile)
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng must be a numpy.random.Generator, got {rng!r}")
+        self._rng = rng
+
+        m, d, n = self._m, self._d, self._n
+        forward = np.linalg.pinv(np.asarray(prior.mean, dtype=np.float64))
+        self._var_noise = self._chi_noise**2 + self._sigma**2 * (forward**2).sum(axis=1)
+        if not (self._var_noise > 0.0).all():
+            raise ValueError(
+                f"the POM delta's noise must be positive on every entry: chi_noise="
+                f"{self._chi_noise.tolist()!r} with sigma={sigma!r} gives variances "
+                f"{self._var_noise.tolist()!r}")
+        self._inv_var_noise = 1.0 / self._var_noise
+        self._size = m * d + (d if self._learn else 0)
+        self._mu = np.ascontiguousarray(prior.mean, dtype=np.float64).reshape(-1)
+        self._inv_var = np.ascontiguousarray(1.0 / prior.std**2, dtype=np.float64).reshape(-1)
+        eps = self._defensive_fraction
+        scale = self._defensive_scale
+        self._mixture = eps > 0.0
+        self._log_narrow = math.log(1.0 - eps)
+        self._log_wide = (math.log(eps) - d * math.log(scale)) if eps > 0.0 else -math.inf
+        self._inv_c2 = 1.0 / scale**2
+        self._log_lambda_max = math.log(self._noise_scale_max)
+        # The proposal's floor: a millionth of the prior std per entry (squared).
+        floor = np.concatenate([1e-12 / self._inv_var, np.full(self._size - m * d, 1e-12)])
+        self._floor = floor
+        self._x = np.empty((self._size, n))  # entry-major (the kernels' layout)
+        self._spare = np.empty((self._size, n))
+        self._log_w = np.zeros(n)
+        self._w = np.empty(n)
+        self._inc = np.empty(n)
+        self._logt = np.empty(n)
+        self._ancestors = np.empty(n, np.int64)
+        self._accepted = np.empty(n, np.int8)
+        self._mean = np.empty(self._size)
+        self._blocks = np.empty((m, d, d))
+        self._initialise()
+
+    # ------------------------------------------------------------------ state
+
+    def _initialise(self) -> None:
+        m, n, d = self._m, self._n, self._d
+        z = self._rng.standard_normal((m, n, d))
+        wide = self._rng.random((m, n)) < self._defensive_fraction
+        scale = np.where(wide, self._defensive_scale, 1.0)[..., np.newaxis]
+        mean = np.asarray(self._prior.mean)[:, np.newaxis, :]
+        draws = mean + scale * z * np.asarray(self._prior.std)[:, np.newaxis, :]
+        self._x[: m * d] = draws.transpose(0, 2, 1).reshape(m * d, n)
+        if self._learn:  # the exponential prior, cut at the largest scale
+            top = 1.0 - math.exp(-self._log_lambda_max * self._inv_noise_prior)
+            uniform = self._rng.random((d, n)) * top
+            self._x[m * d:] = -np.log1p(-uniform) / self._inv_noise_prior
+        self._log_w[...] = 0.0
+        self._inc[...] = 0.0
+        self._scc = np.zeros(d)
+        self._suc = np.zeros((m, d))
+        self._suu = np.zeros((m, m))
+        self._st = 0.0
+        self._iterations = 0
+        self._last = None
+        self._test.reset()
+        kernels.commit(self._x, self._log_w, self._inc, 0.0, self._w, self._mean,
+                       self._blocks, d)
+        self._refresh_estimate()
+
+    def reset(self, rng: np.random.Generator | None = None) -> None:
+        """Draw fresh initial particles and forget every move (``rng`` replaces the generator)."""
+        if rng is not None:
+            if not isinstance(rng, np.random.Generator):
+                raise ValueError(f"rng must be a numpy.random.Generator, got {rng!r}")
+            self._rng = rng
+        self._initialise()
+
+    # ------------------------------------------------------------- properties
+
+    @property
+    def prior(self) -> InverseJacobianPrior:
+        """The prior (the narrow component of the mixture)."""
+        return self._prior
+
+    @property
+    def n_particles(self) -> int:
+        """N."""
+        return self._n
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(m, d)``."""
+        return (self._m, self._d)
+
+    @property
+    def sigma(self) -> float:
+        """The motors' noise std (rad)."""
+        return self._sigma
+
+    @property
+    def chi_noise(self) -> np.ndarray:
+        """The POM delta's noise std per entry of ``chi_delta``, ``(d,)``."""
+        return self._chi_noise.copy()
+
+    @property
+    def iterations(self) -> int:
+        """Updates done since construction or the last :meth:`reset`."""
+        return self._iterations
+
+    @property
+    def converged(self) -> bool:
+        """The shared test of :mod:`ijpf_drake.core.convergence` passed."""
+        return self._test.converged
+
+    @property
+    def last_update(self) -> FilterUpdate | None:
+        """The record of the latest update (``None`` before the first)."""
+        return self._last
+
+    @property
+    def particles(self) -> np.ndarray:
+        """The current cloud's inverse Jacobians, a new ``(N, m, d)`` array (weights: :attr:`weights`)."""
+        m, d = self._m, self._d
+        return self._x[: m * d].T.reshape(self._n, m, d).copy()
+
+    @property
+    def weights(self) -> np.ndarray:
+        """The normalised weights of :attr:`particles`, a new ``(N,)`` array."""
+        return self._w.copy()
+
+    def estimate(self) -> np.ndarray:
+        """The estimate for control, a new ``(m, d)`` float64 array.
+
+        The ``rho`` that minimises the posterior expected motion error ``E ||rho
+        J - I||_F^2``, ``E[J]^T E[J J^T]^-1`` (``J = rho_i^-1``): the posterior
+        mean of ``rho`` itself is ruled by the heavy tail that an uncertain weak
+        direction gives an inverse.
+        """
+        return self._estimate.copy()
+
+    def posterior_mean(self) -> np.ndarray:
+        """The posterior mean of ``rho``, a new ``(m, d)`` float64 array."""
+        return self._mean[: self._m * self._d].reshape(self._m, self._d).copy()
+
+    def _refresh_estimate(self) -> None:
+        m, d = self._m, self._d
+        mean = np.empty((d, m))
+        second = np.empty((d, d))
+        if not kernels.forward_moments(self._x, self._w, m, d, mean, second):
+            self._estimate = self.posterior_mean()
+            return
+        ridge = 1e-12 * max(float(np.trace(second)), 1e-300) * np.eye(d)
+        self._estimate = np.linalg.solve(second + ridge, mean).T
+
+    def row_covariance(self) -> np.ndarray:
+        """The posterior covariance of each row, a new ``(m, d, d)`` float64 array."""
+        return self._blocks.copy()
+
+    def noise_scale(self) -> np.ndarray:
+        """The posterior mean of each entry's noise variance scale ``lambda_c``, ``(d,)``."""
+        if not self._learn:
+            return np.ones(self._d)
+        return np.exp(self._x[self._m * self._d:]) @ self._w
+
+    def noise_variance(self) -> np.ndarray:
+        """The POM noise carried to the motors through the estimate, per motor, ``(m,)``:
+        ``sum_c rho_kc^2 lambda_c var_c`` (what active exploration weighs a move against)."""
+        variance = self.noise_scale() * self._var_noise
+        return (self.estimate() ** 2) @ variance + np.einsum("kcc,c->k", self._blocks, variance)
+
+    # ----------------------------------------------------------------- update
+
+    def _check_inputs(self, u, chi_delta) -> tuple[np.ndarray, np.ndarray]:
+        u = np.asarray(u, dtype=np.float64)
+        chi = np.asarray(chi_delta, dtype=np.float64)
+        if u.shape != (self._m,):
+            raise ValueError(f"u must have shape ({self._m},) (one move per motor of the prior), "
+                             f"got shape {u.shape!r}")
+        if chi.shape != (self._d,):
+            raise ValueError(f"chi_delta must have shape ({self._d},) (the prior's task space "
+                             f"{self._prior.task_space!r}), got shape {chi.shape!r}")
+        if not (np.isfinite(u).all() and np.isfinite(chi).all()):
+            raise ValueError(f"u and chi_delta must be finite, got u={u.tolist()!r}, "
+                             f"chi_delta={chi.tolist()!r}")
+        return u, chi
+
+    def predictive(self, u) -> tuple[np.ndarray, np.ndarray]:
+        """The posterior predictive of the POM move of a motor move ``u`` (m,): its mean
+        ``(d,)`` and covariance ``(d, d)`` (the particles' spread plus the noise)."""
+        u = np.asarray(u, dtype=np.float64)
+        mean = np.empty(self._d)
+        cov = np.empty((self._d, self._d))
+        noise = np.empty(self._d)
+        kernels.predict(self._x, self._w, self._m, self._d, self._learn, self._var_noise, u,
+                        mean, cov, noise)
+        return mean, cov + np.diag(noise)
+
+    def update(self, u, chi_delta) -> FilterUpdate:
+        """Fold in one move ``u`` (m,) and the POM delta ``chi_delta`` (d,) it caused.
+
+        Returns:
+            A :class:`~ijpf_drake.core.particle_filter.FilterUpdate`.
+
+        Raises:
+            ValueError: wrong shapes or non-finite values.
+        """
+        u, chi = self._check_inputs(u, chi_delta)
+        previous = self.estimate()
+        residual = u - previous @ chi
+        mean, cov = self.predictive(u)
+        miss = chi - mean
+        predictive = float(miss @ np.linalg.solve(cov, miss))
+        ess, stages, proposed, accepted = self._fold(u, chi)
+        self._refresh_estimate()
+        self._iterations += 1
+        check = self._test.check(estimate=self.estimate(), row_covariance=self._blocks,
+                                 predictive=predictive, dof=self._d)
+        record = FilterUpdate(
+            iteration=self._iterations,
+            effective_sample_size=float(min(max(ess, 1.0), self._n)),
+            spread=check.relative_spread,
+            prediction_error=math.sqrt(float(residual @ residual)),
+            mean_particle_error=math.sqrt(float(miss @ miss)),
+            converged=check.converged,
+            relative_spread=check.relative_spread,
+            predictive=check.predictive,
+            step_motor_std_rad=check.step_motor_std_rad,
+            stages=stages,
+            acceptance=(accepted / proposed) if proposed else None,
+        )
+        self._last = record
+        return record
+
+    def _statistics(self, u: np.ndarray, chi: np.ndarray, phi: float):
+        return (self._scc + phi * chi**2, self._suc + phi * np.outer(u, chi),
+                self._suu + phi * np.outer(u, u), self._st + phi)
+
+    def _fold(self, u: np.ndarray, chi: np.ndarray):
+        """Fold one move in; returns (smallest ESS, stages, proposed, accepted).
+
+        Leaves the normalised weights, the mean and the row covariances up to date.
+        """
+        x, log_w, inc = self._x, self._log_w, self._inc
+        m, d = self._m, self._d
+        target = self._ess_fraction * self._n
+        kernels.increment(x, m, d, self._learn, self._inv_var_noise, u, chi, inc)
+        phi = 0.0
+        smallest = float(self._n)
+        stages = proposed = accepted = 0
+        while True:
+            remaining = 1.0 - phi
+            ess = kernels.ess_after(log_w, inc, remaining)
+            if ess >= target:
+                kernels.commit(x, log_w, inc, remaining, self._w, self._mean, self._blocks, d)
+                smallest = min(smallest, ess)
+                break
+            # A move the cloud cannot follow in _MAX_STAGES stages (its Metropolis moves
+            # no longer spread it) is folded in whole: the ESS this costs is reported.
+            last = stages + 1 >= _MAX_STAGES
+            delta = remaining if last else self._bisect(log_w, inc, remaining, target)
+            smallest = min(smallest, kernels.commit(x, log_w, inc, delta, self._w, self._mean,
+                                                    self._blocks, d))
+            phi = 1.0 if last else min(1.0, phi + delta)
+            stages += 1
+            proposed_now, accepted_now = self._resample_move(self._statistics(u, chi, phi))
+            proposed += proposed_now
+            accepted += accepted_now
+            kernels.increment(x, m, d, self._learn, self._inv_var_noise, u, chi, inc)
+            if phi >= 1.0:  # the move is in (by rounding): refresh the moments
+                inc[:] = 0.0
+        self._scc += chi**2
+        self._suc += np.outer(u, chi)
+        self._suu += np.outer(u, u)
+        self._st += 1.0
+        return smallest, stages, proposed, accepted
+
+    @staticmethod
+    def _bisect(log_w, inc, remaining: float, target: float) -> float:
+        """The largest exponent in (0, remaining) whose ESS is at least ``target`` (bisection
+        in ``log delta``; the lower end, whose ESS is at least the target, is returned)."""
+        low = math.log(_SMALLEST_EXPONENT)
+        high = math.log(remaining)
+        if kernels.ess_after(log_w, inc, _SMALLEST_EXPONENT) < target:
+            return _SMALLEST_EXPONENT
+        for _ in range(_BISECTION_STEPS):
+            middle = 0.5 * (low + high)
+            if kernels.ess_after(log_w, inc, math.exp(middle)) >= target:
+                low = middle
+            else:
+                high = middle
+        return math.exp(low)
+
+    def _resample_move(self, statistics) -> tuple[int, int]:
+        """Resample by the weights and move every particle ``move_steps`` times against the
+        posterior of ``statistics``; the weights and the mean must be current."""
+        x = self._x
+        centre = self._mean.copy()
+        cov = np.empty((self._size, self._size))
+        kernels.full_covariance(x, self._w, centre, cov)
+        root = _cholesky(_PROPOSAL_INFLATION**2 * cov, self._floor)
+        root_inverse = np.linalg.inv(root)
+        walk = _cholesky((2.38**2 / self._size) * cov, self._floor)
+        kernels.systematic(self._w, float(self._rng.random()), self._ancestors)
+        kernels.gather(x, self._ancestors, self._spare)
+        self._log_w[...] = 0.0
+        scc, suc, suu, st = statistics
+        common = (self._m, self._d, self._mu, self._inv_var, self._log_narrow, self._log_wide,
+                  self._inv_c2, self._mixture, self._learn, self._log_lambda_max,
+                  self._inv_noise_prior, self._inv_var_noise, scc, suc, suu, st)
+        kernels.log_target(x, *common, self._logt)
+        driven = self._data_driven(suc, suu)
+        accepted = 0
+        for step in range(self._move_steps):
+            seed = int(self._rng.integers(0, 2**62))
+            if driven is not None and step % 2 == 0:
+                accepted += kernels.metropolis_forward(
+                    x, self._logt, *common, self._var_noise, driven[0], driven[1], seed,
+                    self._accepted)
+                continue
+            independent = step == (1 if driven is not None else 0)
+            accepted += kernels.metropolis(
+                x, self._logt, *common, independent, centre, root if independent else walk,
+                root_inverse, seed, self._accepted)
+        return self._move_steps * self._n, accepted
+
+    def _data_driven(self, suc: np.ndarray, suu: np.ndarray):
+        """The least-squares forward Jacobian (d, m) and a root of ``suu^-1`` (m, m) for
+        :func:`~ijpf_drake.core._tempered_kernels.metropolis_forward`, or None while too
+        few moves make ``suu`` invertible."""
+        try:
+            inverse = np.linalg.inv(suu)
+            root = np.linalg.cholesky(0.5 * (inverse + inverse.T))
+        except np.linalg.LinAlgError:
+            return None
+        if not np.isfinite(root).all() or np.linalg.cond(suu) > 1e12:
+            return None
+        return np.ascontiguousarray(suc.T @ inverse), root

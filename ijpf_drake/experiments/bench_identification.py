@@ -1,0 +1,330 @@
+"""The identification stress benchmark: every estimator against the exact posterior.
+
+Run it as ``ijpf bench identification`` (``--help`` lists the options)::
+
+    ijpf bench identification                       # 240 problems, the table
+    ijpf bench identification --problems 40 --json  # JSON records, one per estimator
+
+**The problems** (:func:`make_problems`; problem ``i`` of seed ``S`` is drawn
+from ``numpy.random.default_rng([S, i])``, so a problem does not depend on how
+many are run): :func:`ijpf_drake.core.synthetic.make_problem` problems,
+alternately position (3 x 3) and pose (3 x 6), with
+
+* the noise-scaled condition number log-uniform in [1, 1000];
+* every entry of the truth ``D`` prior std from the prior mean, ``D`` uniform
+  in [0.5, 6] (``prior_std_factor = 1 / D``; the mean is off by 30 %);
+* the weakest direction's POM move of a typical 0.02 rad move log-uniform in
+  [1, 8] reference noise std (0.05-0.4 mm), i.e. 2-18 times the noise;
+* the POM-delta noise of the simulated camera: 0.05 mm and 1 mrad per
+  sample, ten samples averaged per pose, the difference of two poses
+  (:data:`CHI_NOISE_POSITION_M`, :data:`CHI_NOISE_ROTATION_RAD`);
+* ``--max-moves`` (20) random moves of the paper's exploration (uniform, 0.02
+  rad per motor), exact motor moves.
+
+**The estimators** see the same moves and share one noise model, the truth's
+(``sigma`` :data:`SIGMA`, the POM noise as above); all but the paper's are held
+to the shared convergence test (:mod:`ijpf_drake.core.convergence`):
+
+``particle_filter``
+    the tempered filter, :class:`~ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter`
+    (its estimate for control); its forward model needs a square inverse
+    Jacobian, so it runs on the position problems only (its ``problems``
+    count says so, and its pose row is empty).
+``paper``
+    Algorithm 1 as printed: :class:`~ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`
+    with one weight per particle, the paper's jitter and Eq. 9 (epsilon
+    9e-15), at the scenarios' ``sigma`` (2 mrad; it has no POM-noise term).
+``broyden``, ``rls``, ``kalman``
+    :func:`ijpf_drake.core.estimators.make_estimator`, from the prior (RLS and
+    the Kalman filter with its covariance).
+``exact``
+    the exact Gaussian posterior mean of each row (Gaussian prior, the noise
+    ``sigma^2 + truth_k^2 @ chi_noise^2`` of the truth), after each move: the
+    information limit the others are measured against; it has no convergence
+    rule.
+
+**The error** of an estimate is the relative Frobenius error for position and
+the relative motion error ``||B J - I||_F / sqrt(m)`` for pose (the
+identifiable part; a pose inverse Jacobian is not identifiable outside the
+range of ``J``).
+
+**The record of each estimator** (``--json`` prints the list): ``estimator``,
+``problems``, ``within_1p5x_exact`` (the fraction of problems whose error
+after ``--moves`` (10) moves is at most 1.5 times the exact posterior's, or
+within 0.005 of it), ``false_convergence_rate`` (the fraction declared
+converged, at the first update that declared it, with an error more than
+twice the exact posterior's after as many moves and above 0.01),
+``converged_rate``, ``median_moves_to_converge`` (over the problems that
+converged within ``--max-moves``; null if none), ``median_error`` (after
+``--moves``), ``min_ess`` (the smallest effective sample size of any update,
+particle filters; null otherwise), ``particles`` (null for the others),
+``updates_per_s`` (the updates of this run over their wall time, the
+estimator's construction included) and ``by_task_space`` (the same numbers
+for position and pose apart).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from ijpf_drake.core.estimators import make_estimator
+from ijpf_drake.core.particle_filter import InverseJacobianParticleFilter
+from ijpf_drake.core.synthetic import gaussian_posterior_mean, make_move_sequence, make_problem
+from ijpf_drake.core.tempered_filter import TemperedInverseJacobianFilter
+
+ESTIMATORS = ("particle_filter", "paper", "broyden", "rls", "kalman", "exact")
+"""The estimators of the benchmark, in table order."""
+
+SIGMA = 1e-4
+"""The motors' noise in the estimators' model (rad): the synthetic moves are exact."""
+
+PAPER_SIGMA = 2e-3
+"""Algorithm 1's ``sigma`` (the scenarios' ``filter.sigma``)."""
+
+CHI_NOISE_POSITION_M = 5e-5 * math.sqrt(2.0 / 10.0)
+"""Noise std of a POM delta's position entries: 0.05 mm per sample, 10 averaged, two poses."""
+
+CHI_NOISE_ROTATION_RAD = 1e-3 * math.sqrt(2.0 / 10.0)
+"""Noise std of a POM delta's rotation entries."""
+
+WITHIN_FACTOR = 1.5
+FALSE_FACTOR = 2.0
+_WITHIN_SLACK = 0.005
+_FALSE_FLOOR = 0.01
+
+
+def make_problems(n: int, seed: int) -> list:
+    """The benchmark's ``n`` problems (see the module docstring)."""
+    problems = []
+    for i in range(n):
+        rng = np.random.default_rng([seed, i])
+        task_space = "position" if i % 2 == 0 else "pose"
+        distance = rng.uniform(0.5, 6.0)
+        problems.append(make_problem(
+            task_space=task_space,
+            condition_number=float(10.0 ** rng.uniform(0.0, 3.0)),
+            prior_std_factor=1.0 / distance,
+            noise_position_m=CHI_NOISE_POSITION_M,
+            noise_rotation_rad=CHI_NOISE_ROTATION_RAD,
+            weakest_signal_to_noise=float(math.exp(rng.uniform(0.0, math.log(8.0)))),
+            rng=rng))
+    return problems
+
+
+def error_of(problem, estimate) -> float:
+    """The benchmark's error: relative (position) or relative motion (pose) error."""
+    if problem.task_space == "position":
+        return problem.relative_error(estimate)
+    return problem.relative_motion_error(estimate)
+
+
+def _truth_sigma(problem) -> np.ndarray:
+    return np.sqrt(SIGMA**2 + problem.inverse_jacobian**2 @ problem.noise_std**2)
+
+
+def _make(name: str, problem, *, n_particles: int, seed: int):
+    rng = np.random.default_rng(seed)
+    if name == "particle_filter":
+        return TemperedInverseJacobianFilter(problem.prior, n_particles=n_particles, sigma=SIGMA,
+                                             chi_noise=problem.noise_std, rng=rng)
+    if name == "paper":
+        return InverseJacobianParticleFilter(problem.prior, n_particles=n_particles,
+                                             sigma=PAPER_SIGMA, weighting="joint",
+                                             jitter="paper", rng=rng)
+    return make_estimator(name, problem.prior, sigma=SIGMA, chi_noise=problem.noise_std)
+
+
+def run_problem(problem, moves, *, estimators, n_particles: int, seed: int,
+                timings: dict) -> dict:
+    """Every estimator on one problem's moves: their error curves and convergence."""
+    u_moves, chi_moves = moves
+    n_moves = u_moves.shape[0]
+    out = {"task_space": problem.task_space}
+    exact = [error_of(problem, gaussian_posterior_mean(
+        problem.prior, u_moves[:k], chi_moves[:k], _truth_sigma(problem)))
+        for k in range(1, n_moves + 1)]
+    out["exact"] = {"errors": exact, "converged_at": None, "min_ess": None}
+    for name in estimators:
+        if name == "exact" or (name == "particle_filter" and problem.n_task != problem.n_motors):
+            continue  # the tempered filter's forward model needs a square inverse Jacobian
+        start = time.perf_counter()
+        estimator = _make(name, problem, n_particles=n_particles, seed=seed)
+        errors = []
+        converged_at = None
+        min_ess = math.inf
+        for k in range(n_moves):
+            record = estimator.update(u_moves[k], chi_moves[k])
+            errors.append(error_of(problem, estimator.estimate()))
+            if converged_at is None and estimator.converged:
+                converged_at = k + 1
+            ess = getattr(record, "effective_sample_size", None)
+            if ess is not None:
+                min_ess = min(min_ess, float(ess))
+        elapsed = time.perf_counter() - start
+        total = timings.setdefault(name, [0, 0.0])
+        total[0] += n_moves
+        total[1] += elapsed
+        out[name] = {"errors": errors, "converged_at": converged_at,
+                     "min_ess": None if math.isinf(min_ess) else min_ess}
+    return out
+
+
+def _summarise(name: str, results: list[dict], *, moves: int) -> dict:
+    within = false = converged = 0
+    to_converge = []
+    errors = []
+    min_ess = None
+    results = [result for result in results if name in result]
+    for result in results:
+        exact = result["exact"]["errors"]
+        mine = result[name]
+        error = mine["errors"][moves - 1]
+        errors.append(error)
+        reference = exact[moves - 1]
+        within += error <= max(WITHIN_FACTOR * reference, reference + _WITHIN_SLACK)
+        at = mine["converged_at"]
+        if at is not None:
+            converged += 1
+            to_converge.append(at)
+            wrong = mine["errors"][at - 1]
+            false += wrong > max(FALSE_FACTOR * exact[at - 1], _FALSE_FLOOR)
+        if mine["min_ess"] is not None:
+            min_ess = mine["min_ess"] if min_ess is None else min(min_ess, mine["min_ess"])
+    n = len(results)
+    has_rule = name != "exact"
+    return {
+        "problems": n,
+        "within_1p5x_exact": within / n if n else None,
+        "false_convergence_rate": (false / n) if (n and has_rule) else None,
+        "converged_rate": (converged / n) if (n and has_rule) else None,
+        "median_moves_to_converge": float(np.median(to_converge)) if to_converge else None,
+        "median_error": float(np.median(errors)) if errors else None,
+        "min_ess": min_ess,
+    }
+
+
+def benchmark(*, problems: int = 240, seed: int = 0, moves: int = 10, max_moves: int = 20,
+              n_particles: int = 10_000, estimators=ESTIMATORS,
+              progress: bool = True) -> list[dict]:
+    """Run the benchmark; returns one record per estimator (module docstring)."""
+    for name, value in (("problems", problems), ("moves", moves), ("max_moves", max_moves),
+                        ("n_particles", n_particles)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if moves > max_moves:
+        raise ValueError(f"moves ({moves!r}) must be at most max_moves ({max_moves!r})")
+    unknown = [name for name in estimators if name not in ESTIMATORS]
+    if unknown or not estimators:
+        raise ValueError(f"unknown estimators {unknown!r}; expected names from "
+                         f"{list(ESTIMATORS)!r}")
+    from tqdm import tqdm
+
+    timings: dict = {}
+    results = []
+    for i, problem in enumerate(tqdm(make_problems(problems, seed), disable=not progress,
+                                     desc="bench identification")):
+        move_rng = np.random.default_rng([seed, i, 1])
+        sequence = make_move_sequence(problem, max_moves, move_rng)
+        results.append(run_problem(problem, sequence, estimators=estimators,
+                                   n_particles=n_particles, seed=seed * 100_003 + i,
+                                   timings=timings))
+    records = []
+    for name in estimators:
+        record = {"estimator": name, **_summarise(name, results, moves=moves)}
+        record["particles"] = n_particles if name in ("particle_filter", "paper") else None
+        count, seconds = timings.get(name, (0, 0.0))
+        record["updates_per_s"] = count / seconds if seconds > 0 else None
+        record["by_task_space"] = {
+            space: _summarise(name, [r for r in results if r["task_space"] == space], moves=moves)
+            for space in ("position", "pose")}
+        records.append(record)
+    return records
+
+
+def _cell(value, fmt: str) -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def format_table(records: list[dict], *, command: str) -> str:
+    """The records as a Markdown table (both task spaces, then each)."""
+    lines = [f"`{command}`", "",
+             "| estimator | problems | within 1.5x exact | false convergence | converged | "
+             "median moves | median error | min ESS | updates/s |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for record in records:
+        lines.append(
+            f"| {record['estimator']} | {record['problems']} | "
+            f"{_cell(record['within_1p5x_exact'], '.1%')} | "
+            f"{_cell(record['false_convergence_rate'], '.1%')} | "
+            f"{_cell(record['converged_rate'], '.1%')} | "
+            f"{_cell(record['median_moves_to_converge'], '.1f')} | "
+            f"{_cell(record['median_error'], '.3f')} | {_cell(record['min_ess'], '.0f')} | "
+            f"{_cell(record['updates_per_s'], '.0f')} |")
+    for space in ("position", "pose"):
+        lines += ["", f"{space}:", "",
+                  "| estimator | within 1.5x exact | false convergence | converged | "
+                  "median moves | median error |", "| --- | --- | --- | --- | --- | --- |"]
+        for record in records:
+            part = record["by_task_space"][space]
+            lines.append(
+                f"| {record['estimator']} | {_cell(part['within_1p5x_exact'], '.1%')} | "
+                f"{_cell(part['false_convergence_rate'], '.1%')} | "
+                f"{_cell(part['converged_rate'], '.1%')} | "
+                f"{_cell(part['median_moves_to_converge'], '.1f')} | "
+                f"{_cell(part['median_error'], '.3f')} |")
+    return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--problems", type=int, default=240,
+                        help="synthetic problems, half position, half pose (default 240)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the problems (default 0)")
+    parser.add_argument("--moves", type=int, default=10,
+                        help="moves after which the errors are compared (default 10)")
+    parser.add_argument("--max-moves", type=int, default=20,
+                        help="moves per problem, the convergence budget (default 20)")
+    parser.add_argument("--particles", type=int, default=10_000,
+                        help="particles of the particle filters (default 10,000)")
+    parser.add_argument("--estimators", default=",".join(ESTIMATORS),
+                        help=f"comma-separated subset of {','.join(ESTIMATORS)}")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="numba threads (default: numba's)")
+    parser.add_argument("--json", action="store_true", help="print JSON records")
+    parser.add_argument("--doc", default=None,
+                        help="also write the table to this Markdown file (e.g. "
+                             "docs/results/identification_bench.md)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Entry point of ``ijpf bench identification``; 2 (and a message) for a bad option."""
+    try:
+        if args.threads is not None:
+            import numba
+
+            if not 1 <= args.threads <= numba.config.NUMBA_NUM_THREADS:
+                raise ValueError(f"--threads must be from 1 to "
+                                 f"{numba.config.NUMBA_NUM_THREADS}, got {args.threads!r}")
+            numba.set_num_threads(args.threads)
+        estimators = tuple(name.strip() for name in args.estimators.split(",") if name.strip())
+        records = benchmark(problems=args.problems, seed=args.seed, moves=args.moves,
+                            max_moves=args.max_moves, n_particles=args.particles,
+                            estimators=estimators, progress=not args.no_progress)
+    except ValueError as error:
+        print(f"ijpf bench identification: error: {error}", file=sys.stderr)
+        return 2
+    command = ("ijpf bench identification " + " ".join(sys.argv[3:])).strip()
+    table = format_table(records, command=command)
+    print(json.dumps(records, indent=2) if args.json else table)
+    if args.doc:
+        from pathlib import Path
+
+        Path(args.doc).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.doc).write_text("# The identification stress benchmark\n\n" + table + "\n")
+    return 0

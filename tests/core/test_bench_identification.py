@@ -1,0 +1,51 @@
+"""ijpf bench identification: the records and their keys, on a few small problems."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from ijpf_drake.cli import main
+from ijpf_drake.experiments.bench_identification import ESTIMATORS, benchmark, make_problems
+
+KEYS = {"estimator", "problems", "within_1p5x_exact", "false_convergence_rate",
+        "median_moves_to_converge", "min_ess", "particles", "updates_per_s"}
+
+
+def test_the_problems_are_fixed_by_the_seed_and_alternate_task_spaces():
+    first, second = make_problems(4, 3), make_problems(4, 3)
+    assert [p.task_space for p in first] == ["position", "pose", "position", "pose"]
+    for a, b in zip(first, second):
+        assert (a.jacobian == b.jacobian).all()
+    assert (make_problems(6, 3)[3].jacobian == first[3].jacobian).all()
+
+
+def test_the_records_have_every_key_and_the_exact_posterior_is_its_own_limit():
+    records = benchmark(problems=4, seed=1, moves=4, max_moves=6, n_particles=400,
+                        progress=False)
+    assert [r["estimator"] for r in records] == list(ESTIMATORS)
+    for record in records:
+        assert KEYS <= set(record)
+        # The tempered filter runs on the (square) position problems only.
+        assert record["problems"] == (2 if record["estimator"] == "particle_filter" else 4)
+    by_name = {r["estimator"]: r for r in records}
+    assert by_name["exact"]["within_1p5x_exact"] == 1.0
+    assert by_name["exact"]["false_convergence_rate"] is None
+    assert by_name["particle_filter"]["min_ess"] >= 0.5 * 400 * 0.99
+    assert by_name["rls"]["min_ess"] is None and by_name["rls"]["particles"] is None
+    assert by_name["particle_filter"]["particles"] == 400
+    assert by_name["particle_filter"]["by_task_space"]["pose"]["problems"] == 0
+    json.dumps(records, allow_nan=False)
+
+
+def test_the_command_prints_json_and_rejects_bad_options(capsys):
+    assert main(["bench", "identification", "--problems", "2", "--moves", "2",
+                 "--max-moves", "3", "--particles", "200", "--estimators", "particle_filter,rls",
+                 "--json", "--no-progress"]) == 0
+    records = json.loads(capsys.readouterr().out)
+    assert [r["estimator"] for r in records] == ["particle_filter", "rls"]
+    assert main(["bench", "identification", "--estimators", "magic", "--no-progress"]) == 2
+    assert "unknown estimators ['magic']" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="at most max_moves"):
+        benchmark(problems=1, moves=5, max_moves=3, progress=False)

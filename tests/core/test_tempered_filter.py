@@ -1,0 +1,316 @@
+"""The tempered resample-move filter: tempering, invariance, tails, honesty, options."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ijpf_drake.core import _tempered_kernels as kernels
+from ijpf_drake.core.filters import VARIANTS, make_filter
+from ijpf_drake.core.particle_filter import InverseJacobianParticleFilter
+from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
+from ijpf_drake.core.synthetic import gaussian_posterior_mean, make_move_sequence, make_problem
+from ijpf_drake.core.tempered_filter import TemperedInverseJacobianFilter
+
+NOISE = 2.24e-5
+
+
+def _problem(seed=0, **options):
+    options.setdefault("noise_position_m", NOISE)
+    return make_problem(rng=np.random.default_rng(seed), **options)
+
+
+def _truth_sigma(problem, sigma):
+    return np.sqrt(sigma**2 + problem.inverse_jacobian**2 @ problem.noise_std**2)
+
+
+def _posterior_moments(prior, u, chi, sigmas):
+    """The exact Gaussian posterior of each row: means (m, d) and covariances (m, d, d)."""
+    mean = np.asarray(prior.mean)
+    std = np.asarray(prior.std)
+    m, d = mean.shape
+    means = np.empty((m, d))
+    covariances = np.empty((m, d, d))
+    for k in range(m):
+        precision = np.diag(1.0 / std[k] ** 2) + chi.T @ chi / sigmas[k] ** 2
+        covariances[k] = np.linalg.inv(precision)
+        means[k] = covariances[k] @ (mean[k] / std[k] ** 2 + chi.T @ u[:, k] / sigmas[k] ** 2)
+    return means, covariances
+
+
+def test_tempering_keeps_the_effective_sample_size_at_its_target():
+    problem = _problem(1, condition_number=10.0)
+    u, chi = make_move_sequence(problem, 12, np.random.default_rng(2))
+    n = 4000
+    pf = TemperedInverseJacobianFilter(problem.prior, n_particles=n, sigma=1e-4,
+                                       chi_noise=problem.noise_std, ess_fraction=0.5,
+                                       rng=np.random.default_rng(3))
+    stages = 0
+    for k in range(len(u)):
+        record = pf.update(u[k], chi[k])
+        assert record.effective_sample_size >= 0.5 * n * 0.99
+        stages += record.stages
+    # The first move alone would have collapsed a plain reweighting of the prior cloud.
+    plain = InverseJacobianParticleFilter(problem.prior, n_particles=n, sigma=1e-4,
+                                          chi_noise=problem.noise_std, weighting="per_motor",
+                                          rng=np.random.default_rng(3))
+    assert plain.update(u[0], chi[0]).effective_sample_size < 0.05 * n
+    assert stages >= 3
+
+
+def _grid_posterior(mu, std, u, chi, var):
+    """The exact posterior of a 1 x 1 inverse Jacobian ``rho`` (``chi = u / rho + n``) on a
+    fine grid: the grid, its normalised density and the first two moments."""
+    grid = np.linspace(mu - 8 * std, mu + 8 * std, 200_001)
+    grid = grid[np.abs(grid) > 1e-9]
+    log_density = -0.5 * ((grid - mu) / std) ** 2
+    for move, delta in zip(u, chi):
+        log_density += -0.5 * (delta - move / grid) ** 2 / var
+    density = np.exp(log_density - log_density.max())
+    density /= density.sum()
+    mean = float(grid @ density)
+    return grid, density, mean, float(((grid - mean) ** 2) @ density)
+
+
+def test_the_metropolis_move_leaves_the_exact_posterior_invariant():
+    # rho is 1 x 1, J = 1 / rho: the posterior of the forward model is known on a grid.
+    # Particles drawn from it stay distributed as it after many moves of both kinds.
+    rng = np.random.default_rng(7)
+    mu, std, var = 2.0, 0.6, 0.05**2
+    truth = 2.4
+    u = rng.uniform(-0.2, 0.2, 6)
+    chi = u / truth + 0.05 * rng.standard_normal(6)
+    grid, density, mean, variance = _grid_posterior(mu, std, u, chi, var)
+    n = 40_000
+    x = rng.choice(grid, size=n, p=density)[np.newaxis, :].copy()
+    statistics = (np.array([chi @ chi]), np.array([[u @ chi]]), np.array([[u @ u]]),
+                  float(len(u)))
+    common = (1, 1, np.array([mu]), np.array([1 / std**2]), 0.0, -np.inf, 1.0, False, False,
+              0.0, 1.0, np.array([1 / var]), *statistics)
+    logt = np.empty(n)
+    kernels.log_target(x, *common, logt)
+    accepted = np.empty(n, np.int8)
+    proposal = np.array([[1.2 * math.sqrt(variance)]])
+    walk = np.array([[2.38 * math.sqrt(variance)]])
+    total = 0
+    for step in range(6):
+        independent = step % 3 == 0
+        total += kernels.metropolis(x, logt, *common, independent, np.array([mean]),
+                                    proposal if independent else walk, 1 / proposal,
+                                    100 + step, accepted)
+    assert total > 0.3 * 6 * n
+    assert abs(x.mean() - mean) < 5 * math.sqrt(variance / n)
+    assert abs(x.var() / variance - 1.0) < 0.04
+
+
+def test_the_filter_follows_the_exact_posterior_of_a_one_by_one_problem():
+    # With the noise known and the plain Gaussian prior, the cloud's mean and variance
+    # after several moves match the grid posterior of the forward model.
+    rng = np.random.default_rng(4)
+    mu, std, noise = 2.0, 0.6, 0.05
+    truth = 2.5
+    u = rng.uniform(-0.2, 0.2, 8)
+    chi = u / truth + noise * rng.standard_normal(8)
+    prior = InverseJacobianPrior.__new__(InverseJacobianPrior)
+    prior._mean = np.array([[mu]])
+    prior._std = np.array([[std]])
+    prior._metadata = None
+    n = 20_000
+    pf = TemperedInverseJacobianFilter(prior, n_particles=n, sigma=0.0, chi_noise=noise,
+                                       learn_noise=False, defensive_fraction=0.0,
+                                       rng=np.random.default_rng(6))
+    for k in range(len(u)):
+        record = pf.update(np.array([u[k]]), np.array([chi[k]]))
+        assert record.effective_sample_size >= 0.5 * n * 0.99
+    _, _, mean, variance = _grid_posterior(mu, std, u, chi, noise**2)
+    assert abs(pf.posterior_mean()[0, 0] - mean) < 5 * math.sqrt(variance / (n / 2))
+    assert abs(pf.row_covariance()[0, 0, 0] / variance - 1.0) < 0.08
+
+
+def test_a_truth_six_prior_std_out_is_reached():
+    problem = _problem(8, condition_number=5.0, prior_std_factor=1.0 / 6.0)
+    u, chi = make_move_sequence(problem, 15, np.random.default_rng(9))
+    pf = TemperedInverseJacobianFilter(problem.prior, n_particles=10_000, sigma=1e-4,
+                                       chi_noise=problem.noise_std, rng=np.random.default_rng(10))
+    for k in range(len(u)):
+        pf.update(u[k], chi[k])
+    exact = gaussian_posterior_mean(problem.prior, u, chi, _truth_sigma(problem, 1e-4))
+    error = problem.relative_error(pf.estimate())
+    assert error < 0.1
+    assert error < 0.6 * problem.relative_error(exact)  # the Gaussian prior holds it back
+    assert problem.relative_error(problem.prior.mean) > 0.2
+
+
+def test_the_defensive_prior_costs_little_near_the_prior_mean():
+    errors = {}
+    for fraction in (0.0, 0.1):
+        values = []
+        for seed in range(3):
+            problem = _problem(20 + seed, condition_number=5.0, prior_std_factor=2.0)
+            u, chi = make_move_sequence(problem, 10, np.random.default_rng(seed))
+            pf = TemperedInverseJacobianFilter(problem.prior, n_particles=5000, sigma=1e-4,
+                                               chi_noise=problem.noise_std,
+                                               defensive_fraction=fraction,
+                                               rng=np.random.default_rng(seed))
+            for k in range(len(u)):
+                pf.update(u[k], chi[k])
+            values.append(problem.relative_error(pf.estimate()))
+        errors[fraction] = np.median(values)
+    assert errors[0.1] < 1.5 * errors[0.0] + 0.01
+
+
+def test_a_concentrated_wrong_posterior_does_not_converge():
+    # A prior far narrower than its error: the cloud is concentrated from the
+    # start, but it mispredicts every move, and the predictive check refuses it.
+    problem = _problem(11, condition_number=3.0)
+    wrong = InverseJacobianPrior(mean=1.3 * problem.inverse_jacobian,
+                                 std=1e-4 * np.abs(problem.inverse_jacobian) + 1e-6,
+                                 metadata=problem.prior.metadata)
+    u, chi = make_move_sequence(problem, 10, np.random.default_rng(12))
+    pf = TemperedInverseJacobianFilter(wrong, n_particles=2000, sigma=1e-4,
+                                       chi_noise=problem.noise_std, defensive_fraction=0.0,
+                                       rng=np.random.default_rng(13))
+    for k in range(len(u)):
+        record = pf.update(u[k], chi[k])
+        assert record.relative_spread < 0.1
+        assert not record.converged
+    assert record.predictive > 10.0
+
+
+def test_a_correct_posterior_converges_and_reports_its_uncertainty():
+    problem = _problem(14, condition_number=3.0)
+    u, chi = make_move_sequence(problem, 20, np.random.default_rng(15))
+    pf = TemperedInverseJacobianFilter(problem.prior, n_particles=5000, sigma=1e-4,
+                                       chi_noise=problem.noise_std, rng=np.random.default_rng(16))
+    for k in range(len(u)):
+        record = pf.update(u[k], chi[k])
+        if record.converged:
+            break
+    assert pf.converged
+    assert record.relative_spread < 0.1 and record.predictive < 2.5
+    assert problem.relative_error(pf.estimate()) < 0.15
+    assert record.step_motor_std_rad > 0.0
+    assert pf.row_covariance().shape == (3, 3, 3)
+    assert pf.noise_variance().shape == (3,) and np.all(pf.noise_variance() > 1e-8)
+
+
+def test_a_pose_prior_is_refused_with_the_reason():
+    problem = _problem(17, task_space="pose", condition_number=5.0)
+    with pytest.raises(ValueError, match="needs a square inverse Jacobian"):
+        TemperedInverseJacobianFilter(problem.prior, rng=np.random.default_rng(0))
+
+
+def test_a_seed_gives_the_same_result_and_reset_starts_over():
+    problem = _problem(21)
+    u, chi = make_move_sequence(problem, 5, np.random.default_rng(22))
+
+    def run():
+        pf = TemperedInverseJacobianFilter(problem.prior, n_particles=1000,
+                                           chi_noise=problem.noise_std,
+                                           rng=np.random.default_rng(23))
+        for k in range(len(u)):
+            pf.update(u[k], chi[k])
+        return pf
+
+    first, second = run(), run()
+    assert np.array_equal(first.estimate(), second.estimate())
+    first.reset(np.random.default_rng(23))
+    assert first.iterations == 0 and not first.converged and first.last_update is None
+    for k in range(len(u)):
+        first.update(u[k], chi[k])
+    assert np.array_equal(first.estimate(), second.estimate())
+    assert first.particles.shape == (1000, 3, 3)
+    assert first.weights.sum() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("options, message", [
+    (dict(n_particles=1), "n_particles"),
+    (dict(sigma=0.0), "sigma"),
+    (dict(chi_noise=-1.0), "chi_noise"),
+    (dict(chi_noise=[1.0, 2.0]), "chi_noise"),
+    (dict(ess_fraction=1.0), "ess_fraction"),
+    (dict(move_steps=0), "move_steps"),
+    (dict(defensive_fraction=1.0), "defensive_fraction"),
+    (dict(defensive_scale=1.0), "defensive_scale"),
+    (dict(tolerance=0.0), "tolerance"),
+])
+def test_bad_options_are_rejected(options, message):
+    problem = _problem(24)
+    with pytest.raises(ValueError, match=message):
+        TemperedInverseJacobianFilter(problem.prior, rng=np.random.default_rng(0), **options)
+
+
+def test_bad_moves_are_rejected():
+    problem = _problem(25)
+    pf = TemperedInverseJacobianFilter(problem.prior, n_particles=100,
+                                       rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match="u must have shape"):
+        pf.update(np.zeros(2), np.zeros(3))
+    with pytest.raises(ValueError, match="chi_delta must have shape"):
+        pf.update(np.zeros(3), np.zeros(6))
+    with pytest.raises(ValueError, match="finite"):
+        pf.update(np.array([np.nan, 0.0, 0.0]), np.zeros(3))
+
+
+def test_the_kernels_agree_with_plain_numpy():
+    rng = np.random.default_rng(26)
+    values = np.exp(rng.uniform(-700, 700, 1000))
+    assert np.allclose([kernels.fast_log(v) for v in values], np.log(values), rtol=1e-12)
+    m, d, n = 3, 3, 5000
+    size = m * d + d
+    x = rng.normal(size=(size, n))
+    log_w = rng.normal(size=n)
+    inc = rng.normal(size=n)
+    w = np.empty(n)
+    mean = np.empty(size)
+    blocks = np.empty((m, d, d))
+    expected_log_w = log_w + 0.7 * inc
+    weights = np.exp(expected_log_w - expected_log_w.max())
+    weights /= weights.sum()
+    ess = kernels.commit(x, log_w, inc, 0.7, w, mean, blocks, d)
+    assert np.allclose(w, weights, rtol=1e-12)
+    assert ess == pytest.approx(1.0 / np.sum(weights**2), rel=1e-12)
+    assert np.allclose(mean, x @ weights)
+    centred = x - (x @ weights)[:, np.newaxis]
+    full = (centred * weights) @ centred.T
+    for k in range(m):
+        assert np.allclose(blocks[k], full[k * d:(k + 1) * d, k * d:(k + 1) * d])
+    cov = np.empty((size, size))
+    kernels.full_covariance(x, weights, x @ weights, cov)
+    assert np.allclose(cov, full)
+    assert kernels.ess_after(log_w, inc, 0.0) == pytest.approx(ess, rel=1e-12)
+    ancestors = np.empty(n, np.int64)
+    kernels.systematic(weights, 0.5, ancestors)
+    counts = np.bincount(ancestors, minlength=n)
+    assert np.all(np.abs(counts - n * weights) <= 1.0 + 1e-9)
+    # The forward Jacobian of a particle: the pseudo-inverse, also for a 3 x 6 rho.
+    for shape in ((3, 3), (3, 6)):
+        rho = rng.normal(size=shape)
+        jacobian = np.empty(shape[::-1])
+        gram = np.empty((3, 6))
+        assert kernels.forward_jacobian(rho.reshape(-1), 3, shape[1], jacobian, gram)
+        assert np.allclose(jacobian, np.linalg.pinv(rho))
+    assert not kernels.forward_jacobian(np.zeros(9), 3, 3, np.empty((3, 3)), np.empty((3, 6)))
+
+
+def test_the_factory_builds_every_variant_and_names_a_wrong_option():
+    problem = _problem(27)
+    for variant in VARIANTS:
+        pf = make_filter(variant, problem.prior, rng=np.random.default_rng(0), n_particles=200)
+        pf.update(np.full(3, 0.01), problem.jacobian @ np.full(3, 0.01))
+    paper = make_filter("paper", problem.prior, rng=np.random.default_rng(0), n_particles=200)
+    assert paper.weighting == "joint" and paper.jitter == "paper"
+    with pytest.raises(ValueError, match="does not take the options \\['jitter'\\]"):
+        make_filter("tempered", problem.prior, rng=np.random.default_rng(0), jitter="paper")
+    with pytest.raises(ValueError, match="unknown filter variant 'fast'"):
+        make_filter("fast", problem.prior, rng=np.random.default_rng(0))
+
+
+def test_the_prior_metadata_is_kept():
+    problem = _problem(28)
+    pf = TemperedInverseJacobianFilter(problem.prior, n_particles=10,
+                                       rng=np.random.default_rng(0))
+    assert isinstance(pf.prior.metadata, PriorMetadata)
+    assert pf.shape == (3, 3) and pf.n_particles == 10
