@@ -46,11 +46,15 @@ from ijpf_drake.core._filter_kernels import exp_nonpositive, hash_seed, normal_p
 
 _JIT = {"cache": True, "error_model": "numpy"}
 
+_FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
+"""LLVM's fast-math flags but ``nnan`` and ``ninf``: the kernels mark a singular particle
+with NaN and an impossible one with ``-inf``, which must compare as such."""
+
 CHUNK = 256
 """Particles per parallel work item."""
 
 
-@njit(fastmath=True, inline="always", **_JIT)
+@njit(fastmath=_FAST, inline="always", **_JIT)
 def fast_log(x):
     """``log(x)`` for a positive normal float64 (relative error about 1e-12), vectorisable.
 
@@ -70,7 +74,7 @@ def fast_log(x):
     return exponent * 0.6931471805599453 + 2.0 * s * series
 
 
-@njit(fastmath=True, inline="always", **_JIT)
+@njit(fastmath=_FAST, inline="always", **_JIT)
 def forward_jacobian(values, m, d, jacobian, gram):
     """``jacobian`` (d, m) = ``pinv(rho)`` of the particle ``values``; False if singular.
 
@@ -119,7 +123,7 @@ def forward_jacobian(values, m, d, jacobian, gram):
     return True
 
 
-@njit(fastmath=True, inline="always", **_JIT)
+@njit(fastmath=_FAST, inline="always", **_JIT)
 def _log_prior(values, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture, learn,
                log_lambda_max, inv_noise_prior):
     total = 0.0
@@ -145,7 +149,7 @@ def _log_prior(values, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture,
     return total
 
 
-@njit(fastmath=True, inline="always", **_JIT)
+@njit(fastmath=_FAST, inline="always", **_JIT)
 def _log_likelihood(values, m, d, learn, inv_var_noise, jacobian, scc, suc, suu, st):
     total = 0.0
     for c in range(d):
@@ -154,8 +158,8 @@ def _log_likelihood(values, m, d, learn, inv_var_noise, jacobian, scc, suc, suu,
         for j in range(m):
             linear += jacobian[c, j] * suc[j, c]
             row = 0.0
-            for l in range(m):
-                row += suu[j, l] * jacobian[c, l]
+            for q in range(m):
+                row += suu[j, q] * jacobian[c, q]
             form += jacobian[c, j] * row
         residual = scc[c] - 2.0 * linear + form
         if residual < 0.0:
@@ -169,7 +173,7 @@ def _log_likelihood(values, m, d, learn, inv_var_noise, jacobian, scc, suc, suu,
     return total
 
 
-@njit(fastmath=True, inline="always", **_JIT)
+@njit(fastmath=_FAST, inline="always", **_JIT)
 def _log_target_one(values, m, d, jacobian, gram, mu, inv_var, log_narrow, log_wide, inv_c2,
                     mixture, learn, log_lambda_max, inv_noise_prior, inv_var_noise, scc, suc,
                     suu, st):
@@ -183,12 +187,11 @@ def _log_target_one(values, m, d, jacobian, gram, mu, inv_var, log_narrow, log_w
                                    st)
 
 
-@njit(parallel=True, fastmath=True, **_JIT)
-def increment(x, m, d, learn, inv_var_noise, u, chi, out):
-    """``out_i`` = the log likelihood of one move ``(u, chi)`` under particle ``i``
-    (``-inf`` for a particle whose ``rho`` is singular)."""
-    n = x.shape[1]
-    size = x.shape[0]
+@njit(parallel=True, fastmath=_FAST, **_JIT)
+def fill_jacobians(x, m, d, jacobians):
+    """``jacobians`` (d * m, N): each particle's forward Jacobian ``pinv(rho_i)``, entry
+    ``(c, j)`` in row ``c * m + j`` (NaN for a particle whose ``rho`` is singular)."""
+    size, n = x.shape
     for chunk in prange((n + CHUNK - 1) // CHUNK):
         values = np.empty(size)
         jacobian = np.empty((d, m))
@@ -196,24 +199,36 @@ def increment(x, m, d, learn, inv_var_noise, u, chi, out):
         for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
             for e in range(size):
                 values[e] = x[e, i]
-            if not forward_jacobian(values, m, d, jacobian, gram):
-                out[i] = -np.inf
-                continue
-            total = 0.0
+            ok = forward_jacobian(values, m, d, jacobian, gram)
             for c in range(d):
-                residual = chi[c]
                 for j in range(m):
-                    residual -= jacobian[c, j] * u[j]
-                if learn:
-                    log_lambda = values[m * d + c]
-                    total += (-0.5 * residual * residual * inv_var_noise[c] * np.exp(-log_lambda)
-                              - 0.5 * log_lambda)
-                else:
-                    total += -0.5 * residual * residual * inv_var_noise[c]
-            out[i] = total
+                    jacobians[c * m + j, i] = jacobian[c, j] if ok else np.nan
 
 
-@njit(fastmath=True, **_JIT)
+@njit(fastmath=_FAST, **_JIT)
+def increment(x, jacobians, m, d, learn, inv_var_noise, u, chi, out):
+    """``out_i`` = the log likelihood of one move ``(u, chi)`` under particle ``i``, from the
+    cached forward Jacobians (:func:`fill_jacobians`; ``-inf`` where ``rho`` is singular)."""
+    n = x.shape[1]
+    for i in range(n):
+        out[i] = 0.0
+    for c in range(d):
+        for i in range(n):
+            residual = chi[c]
+            for j in range(m):
+                residual -= jacobians[c * m + j, i] * u[j]
+            if learn:
+                log_lambda = x[m * d + c, i]
+                out[i] += (-0.5 * residual * residual * inv_var_noise[c] * np.exp(-log_lambda)
+                           - 0.5 * log_lambda)
+            else:
+                out[i] += -0.5 * residual * residual * inv_var_noise[c]
+    for i in range(n):
+        if np.isnan(out[i]):
+            out[i] = -np.inf
+
+
+@njit(fastmath=_FAST, **_JIT)
 def ess_after(log_weights, inc, delta):
     """The effective sample size of ``log_weights + delta * inc`` (normalised), in [1, N]."""
     n = log_weights.shape[0]
@@ -229,7 +244,7 @@ def ess_after(log_weights, inc, delta):
     return first * first / second
 
 
-@njit(fastmath=True, **_JIT)
+@njit(fastmath=_FAST, **_JIT)
 def commit(x, log_weights, inc, delta, w, mean, blocks, d):
     """``log_weights += delta * inc`` (shifted so that its largest is 0), ``w`` the
     normalised weights, ``mean`` (D,) the weighted mean, ``blocks`` (m, d, d) the
@@ -280,7 +295,7 @@ def commit(x, log_weights, inc, delta, w, mean, blocks, d):
     return 1.0 / squares
 
 
-@njit(fastmath=True, **_JIT)
+@njit(fastmath=_FAST, **_JIT)
 def full_covariance(x, w, mean, cov):
     """The weighted covariance (D, D) of the cloud about ``mean``."""
     size, n = x.shape
@@ -299,32 +314,27 @@ def full_covariance(x, w, mean, cov):
             cov[b, a] = acc
 
 
-@njit(fastmath=True, **_JIT)
-def predict(x, w, m, d, learn, var_noise, u, mean, cov, noise):
+@njit(fastmath=_FAST, **_JIT)
+def predict(x, jacobians, w, m, d, learn, var_noise, u, mean, cov, noise):
     """The posterior predictive of the POM move of ``u``: ``mean`` (d,) and ``cov``
-    (d, d) of ``J_i u`` over the weighted particles, and ``noise`` (d,) the weighted
-    mean of each entry's noise variance ``lambda_c var_c``."""
-    size, n = x.shape
-    values = np.empty(size)
-    jacobian = np.empty((d, m))
-    gram = np.empty((m, 2 * m))
+    (d, d) of ``J_i u`` over the weighted particles (cached Jacobians), and ``noise``
+    (d,) the weighted mean of each entry's noise variance ``lambda_c var_c``."""
+    n = x.shape[1]
     moves = np.zeros((d, n))
     mean[:] = 0.0
     noise[:] = 0.0
     total = 0.0
     for i in range(n):
-        for e in range(size):
-            values[e] = x[e, i]
-        if not forward_jacobian(values, m, d, jacobian, gram):
+        if w[i] == 0.0 or np.isnan(jacobians[0, i]):
             continue
         total += w[i]
         for c in range(d):
             move = 0.0
             for j in range(m):
-                move += jacobian[c, j] * u[j]
+                move += jacobians[c * m + j, i] * u[j]
             moves[c, i] = move
             mean[c] += w[i] * move
-            scale = np.exp(values[m * d + c]) if learn else 1.0
+            scale = np.exp(x[m * d + c, i]) if learn else 1.0
             noise[c] += w[i] * scale * var_noise[c]
     if total <= 0.0:
         return False
@@ -335,6 +345,8 @@ def predict(x, w, m, d, learn, var_noise, u, mean, cov, noise):
         for b in range(a + 1):
             acc = 0.0
             for i in range(n):
+                if w[i] == 0.0 or np.isnan(jacobians[0, i]):
+                    continue
                 acc += w[i] * (moves[a, i] - mean[a]) * (moves[b, i] - mean[b])
             cov[a, b] = acc / total
             cov[b, a] = acc / total
@@ -367,7 +379,7 @@ def gather(x, ancestors, spare):
     x[:, :] = spare
 
 
-@njit(parallel=True, fastmath=True, **_JIT)
+@njit(parallel=True, fastmath=_FAST, **_JIT)
 def log_target(x, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture, learn,
                log_lambda_max, inv_noise_prior, inv_var_noise, scc, suc, suu, st, out):
     """``out_i`` = log prior + log likelihood (the statistics') of particle ``i``, up to a constant."""
@@ -384,7 +396,21 @@ def log_target(x, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture, lear
                                      inv_noise_prior, inv_var_noise, scc, suc, suu, st)
 
 
-@njit(parallel=True, fastmath=True, **_JIT)
+@njit(fastmath=_FAST, inline="always", **_JIT)
+def _accept(x, logt, accepted, i, proposal, new, log_ratio, uniform):
+    """The Metropolis-Hastings decision for particle ``i``: on acceptance ``x[:, i]``
+    becomes ``proposal`` and ``logt[i]`` its log target ``new``; returns 1 if accepted."""
+    if log_ratio >= 0.0 or uniform < exp_nonpositive(log_ratio):
+        for e in range(x.shape[0]):
+            x[e, i] = proposal[e]
+        logt[i] = new
+        accepted[i] = 1
+        return 1
+    accepted[i] = 0
+    return 0
+
+
+@njit(parallel=True, fastmath=_FAST, **_JIT)
 def metropolis(x, logt, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture, learn,
                log_lambda_max, inv_noise_prior, inv_var_noise, scc, suc, suu, st, independent,
                centre, root, root_inverse, seed, accepted):
@@ -435,46 +461,32 @@ def metropolis(x, logt, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture
                     current += white * white
                     fresh += z[a] * z[a]
                 log_ratio += -0.5 * current + 0.5 * fresh
-            uniform = uniform53(base, np.uint64(pairs * n + i))
-            if log_ratio >= 0.0 or uniform < exp_nonpositive(log_ratio):
-                for a in range(size):
-                    x[a, i] = proposal[a]
-                logt[i] = new
-                accepted[i] = 1
-                counts[chunk] += 1
-            else:
-                accepted[i] = 0
+            counts[chunk] += _accept(x, logt, accepted, i, proposal, new, log_ratio,
+                                     uniform53(base, np.uint64(pairs * n + i)))
     return counts.sum()
 
 
 
-@njit(fastmath=True, **_JIT)
-def forward_moments(x, w, m, d, mean, second):
-    """The weighted mean ``mean`` (d, m) of the particles' forward Jacobians ``J_i =
-    pinv(rho_i)`` and ``second`` (d, d), the weighted mean of ``J_i J_i^T`` (particles
-    whose ``rho`` is singular left out); returns False if none is left."""
-    size, n = x.shape
-    values = np.empty(size)
-    jacobian = np.empty((d, m))
-    gram = np.empty((m, 2 * m))
+@njit(fastmath=_FAST, **_JIT)
+def forward_moments(jacobians, w, m, d, mean, second):
+    """The weighted mean ``mean`` (d, m) of the particles' cached forward Jacobians
+    ``J_i = pinv(rho_i)`` and ``second`` (d, d), the weighted mean of ``J_i J_i^T``
+    (particles whose ``rho`` is singular left out); returns False if none is left."""
+    n = jacobians.shape[1]
     mean[:, :] = 0.0
     second[:, :] = 0.0
     total = 0.0
     for i in range(n):
-        if w[i] == 0.0:
-            continue
-        for e in range(size):
-            values[e] = x[e, i]
-        if not forward_jacobian(values, m, d, jacobian, gram):
+        if w[i] == 0.0 or np.isnan(jacobians[0, i]):
             continue
         total += w[i]
         for c in range(d):
             for j in range(m):
-                mean[c, j] += w[i] * jacobian[c, j]
+                mean[c, j] += w[i] * jacobians[c * m + j, i]
             for b in range(c + 1):
                 acc = 0.0
                 for j in range(m):
-                    acc += jacobian[c, j] * jacobian[b, j]
+                    acc += jacobians[c * m + j, i] * jacobians[b * m + j, i]
                 second[c, b] += w[i] * acc
     if total <= 0.0:
         return False
@@ -487,7 +499,7 @@ def forward_moments(x, w, m, d, mean, second):
     return True
 
 
-@njit(fastmath=True, inline="always", **_JIT)
+@njit(fastmath=_FAST, inline="always", **_JIT)
 def _log_abs_det(matrix, work, m):
     """``log |det matrix|`` of an (m, m) matrix by elimination with partial pivoting in
     ``work``; ``-inf`` if singular."""
@@ -516,7 +528,7 @@ def _log_abs_det(matrix, work, m):
     return total
 
 
-@njit(fastmath=True, inline="always", **_JIT)
+@njit(fastmath=_FAST, inline="always", **_JIT)
 def _forward_proposal_density(jacobian, values, m, d, learn, var_noise, centre, suu, work):
     """``log q(rho)`` of the data-driven proposal up to a constant: the Gaussian of the
     forward Jacobian ``J = rho^-1`` about ``centre`` with the precision ``suu /
@@ -527,8 +539,8 @@ def _forward_proposal_density(jacobian, values, m, d, learn, var_noise, centre, 
         form = 0.0
         for j in range(m):
             row = 0.0
-            for l in range(m):
-                row += suu[j, l] * (jacobian[c, l] - centre[c, l])
+            for q in range(m):
+                row += suu[j, q] * (jacobian[c, q] - centre[c, q])
             form += (jacobian[c, j] - centre[c, j]) * row
         total += -0.5 * form / scale
     for a in range(m):
@@ -537,7 +549,7 @@ def _forward_proposal_density(jacobian, values, m, d, learn, var_noise, centre, 
     return total - 2.0 * m * _log_abs_det(work, work, m)
 
 
-@njit(parallel=True, fastmath=True, **_JIT)
+@njit(parallel=True, fastmath=_FAST, **_JIT)
 def metropolis_forward(x, logt, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture, learn,
                        log_lambda_max, inv_noise_prior, inv_var_noise, scc, suc, suu, st,
                        var_noise, centre, root, seed, accepted):
@@ -583,8 +595,8 @@ def metropolis_forward(x, logt, m, d, mu, inv_var, log_narrow, log_wide, inv_c2,
                 scale = np.sqrt(var_noise[c] * (np.exp(proposal[m * d + c]) if learn else 1.0))
                 for j in range(m):
                     step = 0.0
-                    for l in range(j + 1):
-                        step += root[j, l] * z[c * m + l]
+                    for q in range(j + 1):
+                        step += root[j, q] * z[c * m + q]
                     fresh[c, j] = centre[c, j] + scale * step
             # rho' = J'^-1: J'^T read as a particle has the forward Jacobian
             # pinv(J'^T) = inv(J')^T (square J').
@@ -607,13 +619,6 @@ def metropolis_forward(x, logt, m, d, mu, inv_var, log_narrow, log_wide, inv_c2,
             proposed_q = _forward_proposal_density(fresh, proposal, m, d, learn, var_noise,
                                                    centre, suu, work)
             log_ratio = new - logt[i] - proposed_q + current_q
-            uniform = uniform53(base, np.uint64(pairs * n + i))
-            if log_ratio >= 0.0 or uniform < exp_nonpositive(log_ratio):
-                for e in range(size):
-                    x[e, i] = proposal[e]
-                logt[i] = new
-                accepted[i] = 1
-                counts[chunk] += 1
-            else:
-                accepted[i] = 0
+            counts[chunk] += _accept(x, logt, accepted, i, proposal, new, log_ratio,
+                                     uniform53(base, np.uint64(pairs * n + i)))
     return counts.sum()

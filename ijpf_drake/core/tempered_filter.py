@@ -248,6 +248,7 @@ class TemperedInverseJacobianFilter:
         floor = np.concatenate([1e-12 / self._inv_var, np.full(self._size - m * d, 1e-12)])
         self._floor = floor
         self._x = np.empty((self._size, n))  # entry-major (the kernels' layout)
+        self._jacobians = np.empty((d * m, n))  # each particle's pinv(rho), cached
         self._spare = np.empty((self._size, n))
         self._log_w = np.zeros(n)
         self._w = np.empty(n)
@@ -275,6 +276,7 @@ class TemperedInverseJacobianFilter:
             self._x[m * d:] = -np.log1p(-uniform) / self._inv_noise_prior
         self._log_w[...] = 0.0
         self._inc[...] = 0.0
+        kernels.fill_jacobians(self._x, m, d, self._jacobians)
         self._scc = np.zeros(d)
         self._suc = np.zeros((m, d))
         self._suu = np.zeros((m, m))
@@ -365,7 +367,7 @@ class TemperedInverseJacobianFilter:
         m, d = self._m, self._d
         mean = np.empty((d, m))
         second = np.empty((d, d))
-        if not kernels.forward_moments(self._x, self._w, m, d, mean, second):
+        if not kernels.forward_moments(self._jacobians, self._w, m, d, mean, second):
             self._estimate = self.posterior_mean()
             return
         ridge = 1e-12 * max(float(np.trace(second)), 1e-300) * np.eye(d)
@@ -410,8 +412,8 @@ class TemperedInverseJacobianFilter:
         mean = np.empty(self._d)
         cov = np.empty((self._d, self._d))
         noise = np.empty(self._d)
-        kernels.predict(self._x, self._w, self._m, self._d, self._learn, self._var_noise, u,
-                        mean, cov, noise)
+        kernels.predict(self._x, self._jacobians, self._w, self._m, self._d, self._learn,
+                        self._var_noise, u, mean, cov, noise)
         return mean, cov + np.diag(noise)
 
     def update(self, u, chi_delta) -> FilterUpdate:
@@ -462,7 +464,8 @@ class TemperedInverseJacobianFilter:
         x, log_w, inc = self._x, self._log_w, self._inc
         m, d = self._m, self._d
         target = self._ess_fraction * self._n
-        kernels.increment(x, m, d, self._learn, self._inv_var_noise, u, chi, inc)
+        kernels.increment(x, self._jacobians, m, d, self._learn, self._inv_var_noise, u, chi,
+                          inc)
         phi = 0.0
         smallest = float(self._n)
         stages = proposed = accepted = 0
@@ -484,7 +487,8 @@ class TemperedInverseJacobianFilter:
             proposed_now, accepted_now = self._resample_move(self._statistics(u, chi, phi))
             proposed += proposed_now
             accepted += accepted_now
-            kernels.increment(x, m, d, self._learn, self._inv_var_noise, u, chi, inc)
+            kernels.increment(x, self._jacobians, m, d, self._learn, self._inv_var_noise, u, chi,
+                          inc)
             if phi >= 1.0:  # the move is in (by rounding): refresh the moments
                 inc[:] = 0.0
         self._scc += chi**2
@@ -540,6 +544,7 @@ class TemperedInverseJacobianFilter:
             accepted += kernels.metropolis(
                 x, self._logt, *common, independent, centre, root if independent else walk,
                 root_inverse, seed, self._accepted)
+        kernels.fill_jacobians(x, self._m, self._d, self._jacobians)
         return self._move_steps * self._n, accepted
 
     def _data_driven(self, suc: np.ndarray, suu: np.ndarray):

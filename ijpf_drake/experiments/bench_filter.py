@@ -79,10 +79,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: 500, 20 for N = 100000)")
     parser.add_argument("--reference-repeats", type=int, default=None,
                         help="timed runs of the reference (default: --repeats)")
-    parser.add_argument("--variant", choices=["tempered", "classic"], default="tempered",
-                        help="the fast filter: tempered (the Diagram's default, "
-                             "core/tempered_filter.py) or classic (Algorithm 1's filter with "
-                             "--weighting, --dtype, --backend); default tempered")
+    parser.add_argument("--variant", choices=["classic", "tempered"], default="classic",
+                        help="the fast filter: classic (the Diagram's default, Algorithm 1's "
+                             "filter with --weighting, --dtype, --backend) or tempered "
+                             "(core/tempered_filter.py, --dims 3 only); default classic")
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32",
                         help="particle storage of the fast filter (default: float32)")
     parser.add_argument("--backend", choices=["numba", "numpy"], default="numba",
@@ -124,11 +124,11 @@ def time_fast(problem, moves, *, n_particles: int, dtype, backend: str, seed: in
               weighting: str = "per_motor", variant: str = "classic") -> float:
     """Seconds from before the initial particles are drawn to the last update.
 
-    ``variant="tempered"`` times the default filter of the Diagram
-    (:class:`~ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter`,
-    float64 numba, told the problem's POM noise; ``dtype``, ``backend`` and
-    ``weighting`` do not apply to it); ``"classic"`` the filter of
-    Algorithm 1 with those options.
+    ``variant="classic"`` times the Diagram's default filter, Algorithm 1's
+    with those options; ``"tempered"``
+    :class:`~ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter`
+    (float64 numba, told the problem's POM noise; ``dtype``, ``backend`` and
+    ``weighting`` do not apply to it; square problems only).
     """
     u_moves, chi_moves = moves
     start = time.perf_counter()
@@ -182,11 +182,12 @@ def _rates(iterations: int, seconds: list[float]) -> dict[str, float]:
 def _warm_up(problem, dtype, backend: str, weighting: str = "per_motor") -> None:
     """Compile (or load from the cache) the kernels outside every timed region."""
     u, chi = make_move_sequence(problem, 3, np.random.default_rng(1))
-    tempered = TemperedInverseJacobianFilter(problem.prior, n_particles=600,
-                                             chi_noise=problem.noise_std,
-                                             rng=np.random.default_rng(1))
-    for k in range(3):
-        tempered.update(u[k], chi[k])
+    if problem.n_task == problem.n_motors:
+        tempered = TemperedInverseJacobianFilter(problem.prior, n_particles=600,
+                                                 chi_noise=problem.noise_std,
+                                                 rng=np.random.default_rng(1))
+        for k in range(3):
+            tempered.update(u[k], chi[k])
     for scheme in ("stratified",):
         pf = InverseJacobianParticleFilter(
             problem.prior, n_particles=600, dtype=dtype, backend=backend,
@@ -215,6 +216,9 @@ def benchmark(args: argparse.Namespace) -> list[dict]:
             raise ValueError(f"{name} must be >= 1, got {value!r}")
     if any(n < 1 for n in args.particles):
         raise ValueError(f"--particles must all be >= 1, got {args.particles!r}")
+    if args.variant == "tempered" and any(d != 3 for d in args.dims):
+        raise ValueError(f"--variant tempered needs --dims 3 (its forward model needs a square "
+                         f"inverse Jacobian), got --dims {' '.join(map(str, args.dims))}")
     reference_repeats = args.reference_repeats or args.repeats
     dtype = np.dtype(args.dtype)
     cells = [(n, d) for n in args.particles for d in args.dims]

@@ -31,7 +31,7 @@ def test_tiny_json_run_has_sane_records(capsys):
     assert REQUIRED_KEYS <= record.keys()
     assert record["particles"] == 1000 and record["dims"] == 3
     assert record["dtype"] == "float32" and record["backend"] == "numba"
-    assert record["variant"] == "tempered"
+    assert record["variant"] == "classic"
     assert record["iterations"] == 50 and record["reference_iterations"] == 20
     for key in ("hz_median", "hz_min", "hz_max", "reference_hz_median", "speedup"):
         assert math.isfinite(record[key]) and record[key] > 0, key
@@ -44,8 +44,7 @@ def test_table_float64_and_one_thread(capsys):
     try:
         out = _run(capsys, ["--particles", "600", "--dims", "6", "--iterations", "10",
                             "--repeats", "1", "--reference-iterations", "5", "--dtype",
-                            "float64", "--threads", "1", "--variant", "classic",
-                            "--no-progress"])
+                            "float64", "--threads", "1", "--no-progress"])
     finally:
         numba.set_num_threads(threads)
     assert "dtype=float64, 1 threads" in out and "speed-up" in out
@@ -71,19 +70,18 @@ def test_weighting_option_reaches_the_filter_and_the_record(capsys):
                         "joint", "--json", "--no-progress"])
     assert json.loads(out)[0]["weighting"] == "joint"
     out = _run(capsys, ["--particles", "600", "--dims", "3", "--iterations", "5",
-                        "--repeats", "1", "--reference-iterations", "3", "--variant", "classic",
-                        "--no-progress"])
+                        "--repeats", "1", "--reference-iterations", "3", "--no-progress"])
     assert "weighting='per_motor'" in out
 
 
-def test_the_default_variant_is_the_tempered_filter(capsys):
+def test_the_tempered_variant_runs_on_square_problems_only(capsys):
     out = _run(capsys, ["--particles", "600", "--dims", "3", "--iterations", "5",
-                        "--repeats", "1", "--reference-iterations", "3", "--json",
-                        "--no-progress"])
+                        "--repeats", "1", "--reference-iterations", "3", "--variant",
+                        "tempered", "--json", "--no-progress"])
     assert json.loads(out)[0]["variant"] == "tempered"
-    out = _run(capsys, ["--particles", "600", "--dims", "6", "--iterations", "5",
-                        "--repeats", "1", "--reference-iterations", "3", "--no-progress"])
-    assert "TemperedInverseJacobianFilter" in out
+    assert cli.main(["bench", "filter", "--variant", "tempered", "--dims", "6",
+                     "--no-progress"]) == 2
+    assert "--variant tempered needs --dims 3" in capsys.readouterr().err
 
 
 def test_bad_options_are_refused(capsys):

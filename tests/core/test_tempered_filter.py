@@ -314,3 +314,26 @@ def test_the_prior_metadata_is_kept():
                                        rng=np.random.default_rng(0))
     assert isinstance(pf.prior.metadata, PriorMetadata)
     assert pf.shape == (3, 3) and pf.n_particles == 10
+
+
+def test_a_singular_particle_is_left_out_not_propagated_as_nan():
+    rng = np.random.default_rng(29)
+    m = d = 3
+    n = 64
+    x = rng.normal(size=(m * d + d, n))
+    x[: m * d, 5] = 0.0  # rho = 0: no forward Jacobian
+    x[m * d:] = 0.0
+    jacobians = np.empty((d * m, n))
+    kernels.fill_jacobians(x, m, d, jacobians)
+    assert np.isnan(jacobians[:, 5]).all() and np.isfinite(np.delete(jacobians, 5, axis=1)).all()
+    inc = np.empty(n)
+    u, chi = np.full(3, 0.01), np.full(3, 1e-4)
+    kernels.increment(x, jacobians, m, d, True, np.full(d, 1e8), u, chi, inc)
+    assert inc[5] == -np.inf and np.isfinite(np.delete(inc, 5)).all()
+    mean, cov, noise = np.empty(d), np.empty((d, d)), np.empty(d)
+    assert kernels.predict(x, jacobians, np.full(n, 1.0 / n), m, d, True, np.full(d, 1e-8), u,
+                           mean, cov, noise)
+    assert np.isfinite(mean).all() and np.isfinite(cov).all()
+    moments, second = np.empty((d, m)), np.empty((d, d))
+    assert kernels.forward_moments(jacobians, np.full(n, 1.0 / n), m, d, moments, second)
+    assert np.isfinite(moments).all()
