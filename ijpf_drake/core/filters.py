@@ -14,9 +14,10 @@ Three variants, one interface (``update(u, chi_delta)`` returning a
     :class:`~ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter`:
     adaptive tempering with resample-move against the posterior of every move,
     the POM noise in the likelihood, a defensive prior mixture and the shared
-    convergence test (:mod:`ijpf_drake.core.convergence`). It also offers
-    ``row_covariance()`` and ``noise_variance()`` (active exploration needs
-    them).
+    convergence test (:mod:`ijpf_drake.core.convergence`), on the forward
+    model ``chi_delta = rho^-1 u + noise`` (square inverse Jacobians only). It
+    also offers ``row_covariance()`` and ``noise_variance()`` (active
+    exploration needs them).
 ``"paper"``
     Algorithm 1 as printed:
     :class:`~ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`

@@ -1,4 +1,4 @@
-"""The default self-identification filter: adaptive tempering with resample-move.
+"""Self-identification by adaptive tempering with resample-move (``filter.variant: tempered``).
 
 Recommended import::
 
@@ -8,72 +8,85 @@ Recommended import::
     while not pf.converged:
         u, chi_delta = explore()          # a motor move and the POM delta it caused
         record = pf.update(u, chi_delta)  # a FilterUpdate
-    inverse_jacobian = pf.estimate()      # (m, d) float64
+    inverse_jacobian = pf.estimate()      # (m, d) float64, for control
 
-It estimates the same thing as Algorithm 1 of the paper
+It estimates what Algorithm 1 of the paper estimates
 (:class:`ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`, kept
-for the paper's behaviour): the posterior over a static ``(m, d)`` inverse
-Jacobian ``rho`` given exploratory moves ``u = rho @ chi_delta + e``. It does
-so as a sequential Monte Carlo sampler for a static parameter (IBIS, the
-resample-move scheme of Chopin 2002, with the adaptive tempering of the
-``particles`` library's ``smc_samplers``), which neither collapses nor stops
-learning:
+for the paper's behaviour and as the Diagram's default): a static ``(m, d)``
+inverse Jacobian ``rho`` from exploratory moves. It does so as a sequential
+Monte Carlo sampler for a static parameter (IBIS, the resample-move scheme of
+Chopin 2002, with the adaptive tempering of the ``particles`` library's
+``smc_samplers``), which neither collapses nor stops learning. Square inverse
+Jacobians only (``d = m``: task space ``"position"`` with three motors).
 
-**The model.** Each row ``rho_k`` (one motor) has its own posterior: the
-likelihood is a product over motors and the prior independent per row, so
-the rows are filtered apart (``N`` particles each). The noise of ``u_k`` given
-``chi_delta`` is ``s_k^2 = sigma^2 + sum_c rho_kc^2 chi_noise_c^2``: the
-motors' own noise ``sigma`` and the POM delta's noise ``chi_noise``
-propagated through the particle (the errors-in-variables term; the
-correlation it makes across motors is ignored). ``chi_noise`` should be the
-std of a POM delta's noise per entry, about ``sqrt(2 / k)`` times one POM
+**The model is the forward one, with the noise where it is.** A move ``u``
+(exact, the regressor) moves the POM by ``chi_delta = J u + n`` with ``J =
+rho^-1`` and ``n ~ N(0, diag(lambda_c var_c))``. ``var_c`` is the POM
+delta's noise variance, ``chi_noise_c^2`` (about ``2 / k`` times one POM
 sample's when each pose is the mean of ``k`` samples; the Diagram derives it
-from the POM source and ``exploration.average_samples``.
+from the POM source and ``exploration.average_samples``), plus the motors'
+``sigma`` carried through the prior mean's forward Jacobian. ``lambda_c`` is
+a learnt scale, in ``[1, noise_scale_max]`` (10: a plant that misses by more
+is a model that is wrong, which the predictive check must see), with an
+exponential prior on ``log lambda_c`` (mean ``noise_prior_scale``, 0.5): the
+plant's own unrepeatability on top of the camera's. Algorithm 1's likelihood,
+RLS and the Kalman filter regress ``u`` on the noisy ``chi_delta`` instead,
+which shrinks the inverse Jacobian wherever a move shifts the POM by about
+its noise (across the Model O's fingers and along its palm normal):
+``ijpf experiment identification`` measures the difference on recorded
+exploration of the simulated hand.
 
 **The prior can be wrong.** By default (``defensive_fraction`` 0.1,
-``defensive_scale`` 5) the prior of a row is the mixture ``0.9 N(mu, std^2) +
-0.1 N(mu, (5 std)^2)``: the initial particles are drawn from it and every move
-step targets it, so a grasp whose truth is 6 std from the prior mean (1.2 std
-of the wide part) is reached, at the price of a slightly wider posterior
-while the data are few. ``defensive_fraction=0`` is the plain Gaussian prior.
+``defensive_scale`` 5) the prior of each row is the mixture ``0.9 N(mu,
+std^2) + 0.1 N(mu, (5 std)^2)``: the initial particles are drawn from it and
+every move step targets it, so a grasp whose truth is 6 std from the prior
+mean (1.2 std of the wide part) is reached, at the price of a slightly wider
+posterior while the data are few. ``defensive_fraction=0`` is the plain
+Gaussian prior.
 
 **An update never collapses the cloud.** The new move's log likelihood
 ``l_i`` is added in stages, ``log w_i += delta l_i``, with each exponent
-``delta`` the largest (found by bisection in ``log delta``) that keeps the
-effective sample size at or above ``ess_fraction * N`` (N/2 by default);
-whenever a stage stops short of the whole move, or the weights accumulated
-over updates fall below that size, the row is resampled (systematic) and
-every particle is moved by ``move_steps`` Metropolis-Hastings steps whose
-target is the posterior given *all* moves so far (the current stage's move
-at its exponent). The first step proposes from a Gaussian fitted to the
-weighted cloud (an independence sampler: it mixes in one step where the
-posterior is near Gaussian), the others are random walks scaled from the
-same covariance (``2.38 / sqrt(d)``). The likelihood of all moves costs
-O(d^2) per particle, whatever their number, because it depends on the data
-only through sufficient statistics (sums of ``chi chi^T``, ``u chi`` and
-``u^2``; :mod:`ijpf_drake.core._tempered_kernels`). The move leaves the
-posterior invariant, so resampling loses nothing lasting: the cloud
-stays a sample of the posterior.
+``delta`` the largest (bisection in ``log delta``) that keeps the effective
+sample size at or above ``ess_fraction * N`` (N/2 by default); whenever a
+stage stops short of the whole move, or the weights accumulated over updates
+fall below that size, the cloud is resampled (systematic) and every particle
+is moved by ``move_steps`` (3) Metropolis-Hastings steps whose target is the
+posterior given *all* moves so far (the current stage's at its exponent).
+Once there are enough moves, the first and third steps draw ``J`` from the
+likelihood's own Gaussian (least squares of ``chi_delta`` on ``u``) and
+propose ``rho = J^-1``, with the change of variables in the Hastings ratio;
+the second proposes from a Gaussian fitted to the weighted cloud; before
+that, one independence step and random walks scaled from the cloud's
+covariance (``2.38 / sqrt(D)``). The likelihood of all moves costs O(d m^2)
+per particle, whatever their number, because it depends on the data only
+through sufficient statistics (sums of ``chi_c^2``, ``u chi^T`` and ``u
+u^T``; :mod:`ijpf_drake.core._tempered_kernels`). A move that 50 stages
+cannot fold in (the Metropolis steps no longer spread the cloud) is folded
+in whole; :attr:`FilterUpdate.effective_sample_size` then shows the cost.
 
 **Converged means good enough to control with.** The shared test of
 :mod:`ijpf_drake.core.convergence`: the posterior's relative motion spread
 (the std of the relative motor error of a move the hand can make) is below
-``tolerance`` *and* the one-step-ahead predictions of the last ``patience``
-moves were within their noise (a chi-square check on the standardised
-residuals), for ``patience`` updates in a row. A cloud concentrated on a
-wrong estimate fails the second half. :class:`FilterUpdate` reports both
-numbers and the posterior std of the motor error of a 1 mm step.
+``tolerance`` *and* the one-step-ahead posterior predictive of the last
+``patience`` POM moves held them within their noise (a chi-square check with
+``d`` degrees of freedom a move), for ``patience`` updates in a row. A cloud
+concentrated on a wrong estimate fails the second half.
+:class:`~ijpf_drake.core.particle_filter.FilterUpdate` reports both numbers
+and the posterior std of the motor error of a 1 mm step.
 
-:meth:`~TemperedInverseJacobianFilter.estimate` is the posterior mean (the
-weighted mean of each row's cloud); :meth:`row_covariance` is the posterior
-covariance of each row and :meth:`noise_variance` the likelihood's variance
-``E[s_k^2]``, which active exploration (:mod:`ijpf_drake.core.exploration`)
-uses.
+:meth:`~TemperedInverseJacobianFilter.estimate` is the estimate for control,
+``E[J]^T E[J J^T]^-1`` (the ``rho`` of least posterior expected motion
+error); :meth:`posterior_mean` is the posterior mean of ``rho``,
+:meth:`row_covariance` the posterior covariance of each row,
+:meth:`noise_scale` the learnt ``lambda``, and :meth:`noise_variance` the
+POM noise carried to each motor, which active exploration
+(:mod:`ijpf_drake.core.exploration`) weighs a move against.
 
-Cost: an update that does not need a stage is one pass over the particles;
-one that does costs a bisection (about 14 passes) and ``move_steps``
-Metropolis passes per stage. ``ijpf bench filter --variant tempered`` times
-it and ``ijpf bench identification`` judges it against the exact posterior.
+Cost: an update that needs no stage is a few passes over the particles
+(their forward Jacobians are cached); one that does costs a bisection (about
+14 passes) and ``move_steps`` Metropolis passes per stage. ``ijpf bench
+filter --variant tempered --dims 3`` times it and ``ijpf bench
+identification`` judges it against the exact posterior.
 """
 
 from __future__ import annotations
