@@ -43,7 +43,7 @@ from ijpf_drake.scenario import (
     CameraPom,
     GroundTruthPom,
     Scenario,
-    derived_chi_noise,
+    baseline_noise_options,
     filter_options,
 )
 from ijpf_drake.station import HandStation, MakeHandStation
@@ -153,11 +153,7 @@ def ApplySelfIdentificationConfig(scenario: Scenario, builder: DiagramBuilder,
     options = filter_options(scenario)
     exploration = dataclasses.asdict(scenario.exploration)
     # A baseline estimator shares the filter's noise model unless its options set one.
-    chi_noise = scenario.filter.chi_noise
-    estimator_options = {
-        "sigma": scenario.filter.sigma,
-        "chi_noise": derived_chi_noise(scenario) if chi_noise is None else chi_noise,
-        **scenario.estimator.options}
+    estimator_options = {**baseline_noise_options(scenario), **scenario.estimator.options}
     return builder.AddNamedSystem("ijpf", SelfIdentificationSystem(
         prior=prior, filter_options=options, estimator=scenario.estimator.name,
         estimator_options=estimator_options, motor_lower=station.motor_lower,

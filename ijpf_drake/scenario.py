@@ -297,6 +297,15 @@ def filter_options(scenario: Scenario) -> dict:
     return {"variant": variant, **options}
 
 
+def baseline_noise_options(scenario: Scenario) -> dict:
+    """``sigma`` and ``chi_noise`` for a baseline estimator of ``core/estimators.py``: the
+    filter's noise model (``chi_noise`` derived where ``filter.chi_noise`` is None), so
+    that every estimator is compared on the same model."""
+    chi_noise = scenario.filter.chi_noise
+    return {"sigma": scenario.filter.sigma,
+            "chi_noise": derived_chi_noise(scenario) if chi_noise is None else chi_noise}
+
+
 def derived_chi_noise(scenario: Scenario):
     """The std of a POM delta's noise per entry: ``sqrt(2 / k)`` times one POM sample's
     (``k`` = ``exploration.average_samples``), 3 numbers (position) or 6 (pose)."""

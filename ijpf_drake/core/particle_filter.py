@@ -617,26 +617,6 @@ class InverseJacobianParticleFilter:
 
     # ----------------------------------------------------------------- update
 
-    def _check_inputs(self, u, chi_delta) -> tuple[np.ndarray, np.ndarray]:
-        u = np.asarray(u, dtype=np.float64)
-        chi = np.asarray(chi_delta, dtype=np.float64)
-        if u.shape != (self._m,):
-            raise ValueError(
-                f"u must have shape ({self._m},) (one move per motor of the prior), "
-                f"got shape {u.shape!r}"
-            )
-        if chi.shape != (self._d,):
-            raise ValueError(
-                f"chi_delta must have shape ({self._d},) (the prior's task space "
-                f"{self._prior.task_space!r}), got shape {chi.shape!r}"
-            )
-        if not (np.isfinite(u).all() and np.isfinite(chi).all()):
-            raise ValueError(
-                f"u and chi_delta must be finite, got u={u.tolist()!r}, "
-                f"chi_delta={chi.tolist()!r}"
-            )
-        return u, chi
-
     def update(self, u, chi_delta) -> FilterUpdate:
         """One iteration of Algorithm 1 with move ``u`` (m,) and POM delta ``chi_delta`` (d,).
 
@@ -646,7 +626,7 @@ class InverseJacobianParticleFilter:
         Raises:
             ValueError: wrong shapes or non-finite values.
         """
-        u, chi = self._check_inputs(u, chi_delta)
+        u, chi = check_move(u, chi_delta, prior=self._prior)
         previous = self._estimate.reshape(self._m, self._d)
         residual = u - previous @ chi
         prediction_error = math.sqrt(float(residual @ residual))
@@ -852,6 +832,33 @@ class InverseJacobianParticleFilter:
         moved = moved + self._jitter_scale() * self._rng.standard_normal((n, md))
         self._cloud = moved.astype(self._dtype).reshape(n, self._m, self._d)
         return ess, mean_error, prediction_std
+
+
+def check_move(u, chi_delta, *, prior: InverseJacobianPrior) -> tuple[np.ndarray, np.ndarray]:
+    """``u`` (m,) and ``chi_delta`` (d,) as float64 arrays, checked against ``prior``'s shape.
+
+    Raises:
+        ValueError: a wrong shape or a non-finite value (the message shows it).
+    """
+    m, d = prior.shape
+    u = np.asarray(u, dtype=np.float64)
+    chi = np.asarray(chi_delta, dtype=np.float64)
+    if u.shape != (m,):
+        raise ValueError(
+            f"u must have shape ({m},) (one move per motor of the prior), "
+            f"got shape {u.shape!r}"
+        )
+    if chi.shape != (d,):
+        raise ValueError(
+            f"chi_delta must have shape ({d},) (the prior's task space "
+            f"{prior.task_space!r}), got shape {chi.shape!r}"
+        )
+    if not (np.isfinite(u).all() and np.isfinite(chi).all()):
+        raise ValueError(
+            f"u and chi_delta must be finite, got u={u.tolist()!r}, "
+            f"chi_delta={chi.tolist()!r}"
+        )
+    return u, chi
 
 
 def _chi_noise(value, d: int) -> np.ndarray:

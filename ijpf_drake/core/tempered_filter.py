@@ -102,16 +102,15 @@ from ijpf_drake.core.convergence import (
     DEFAULT_TOLERANCE,
     ConvergenceTest,
 )
+from ijpf_drake.core.estimators import DEFAULT_SIGMA
 from ijpf_drake.core.particle_filter import (
     FilterUpdate,
     _chi_noise,
     _positive_integer,
     _positive_number,
+    check_move,
 )
 from ijpf_drake.core.prior import InverseJacobianPrior
-
-DEFAULT_SIGMA = 2e-3
-"""The motors' own noise (rad): unmodelled motion beside the POM's noise."""
 
 DEFAULT_ESS_FRACTION = 0.5
 """The effective sample size each tempering stage keeps, over N."""
@@ -258,8 +257,7 @@ class TemperedInverseJacobianFilter:
         self._inv_c2 = 1.0 / scale**2
         self._log_lambda_max = math.log(self._noise_scale_max)
         # The proposal's floor: a millionth of the prior std per entry (squared).
-        floor = np.concatenate([1e-12 / self._inv_var, np.full(self._size - m * d, 1e-12)])
-        self._floor = floor
+        self._floor = np.concatenate([1e-12 / self._inv_var, np.full(self._size - m * d, 1e-12)])
         self._x = np.empty((self._size, n))  # entry-major (the kernels' layout)
         self._jacobians = np.empty((d * m, n))  # each particle's pinv(rho), cached
         self._spare = np.empty((self._size, n))
@@ -404,20 +402,6 @@ class TemperedInverseJacobianFilter:
 
     # ----------------------------------------------------------------- update
 
-    def _check_inputs(self, u, chi_delta) -> tuple[np.ndarray, np.ndarray]:
-        u = np.asarray(u, dtype=np.float64)
-        chi = np.asarray(chi_delta, dtype=np.float64)
-        if u.shape != (self._m,):
-            raise ValueError(f"u must have shape ({self._m},) (one move per motor of the prior), "
-                             f"got shape {u.shape!r}")
-        if chi.shape != (self._d,):
-            raise ValueError(f"chi_delta must have shape ({self._d},) (the prior's task space "
-                             f"{self._prior.task_space!r}), got shape {chi.shape!r}")
-        if not (np.isfinite(u).all() and np.isfinite(chi).all()):
-            raise ValueError(f"u and chi_delta must be finite, got u={u.tolist()!r}, "
-                             f"chi_delta={chi.tolist()!r}")
-        return u, chi
-
     def predictive(self, u) -> tuple[np.ndarray, np.ndarray]:
         """The posterior predictive of the POM move of a motor move ``u`` (m,): its mean
         ``(d,)`` and covariance ``(d, d)`` (the particles' spread plus the noise)."""
@@ -438,7 +422,7 @@ class TemperedInverseJacobianFilter:
         Raises:
             ValueError: wrong shapes or non-finite values.
         """
-        u, chi = self._check_inputs(u, chi_delta)
+        u, chi = check_move(u, chi_delta, prior=self._prior)
         previous = self.estimate()
         residual = u - previous @ chi
         mean, cov = self.predictive(u)
@@ -477,8 +461,7 @@ class TemperedInverseJacobianFilter:
         x, log_w, inc = self._x, self._log_w, self._inc
         m, d = self._m, self._d
         target = self._ess_fraction * self._n
-        kernels.increment(x, self._jacobians, m, d, self._learn, self._inv_var_noise, u, chi,
-                          inc)
+        kernels.increment(x, self._jacobians, m, d, self._learn, self._inv_var_noise, u, chi, inc)
         phi = 0.0
         smallest = float(self._n)
         stages = proposed = accepted = 0
@@ -500,10 +483,11 @@ class TemperedInverseJacobianFilter:
             proposed_now, accepted_now = self._resample_move(self._statistics(u, chi, phi))
             proposed += proposed_now
             accepted += accepted_now
-            kernels.increment(x, self._jacobians, m, d, self._learn, self._inv_var_noise, u, chi,
-                          inc)
-            if phi >= 1.0:  # the move is in (by rounding): refresh the moments
+            if phi >= 1.0:  # the move is in (folded whole, or by rounding): refresh the moments
                 inc[:] = 0.0
+            else:
+                kernels.increment(x, self._jacobians, m, d, self._learn, self._inv_var_noise, u,
+                                  chi, inc)
         self._scc += chi**2
         self._suc += np.outer(u, chi)
         self._suu += np.outer(u, u)

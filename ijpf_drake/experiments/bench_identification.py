@@ -74,9 +74,8 @@ import time
 import numpy as np
 
 from ijpf_drake.core.estimators import make_estimator
-from ijpf_drake.core.particle_filter import InverseJacobianParticleFilter
+from ijpf_drake.core.filters import make_filter
 from ijpf_drake.core.synthetic import gaussian_posterior_mean, make_move_sequence, make_problem
-from ijpf_drake.core.tempered_filter import TemperedInverseJacobianFilter
 
 ESTIMATORS = ("particle_filter", "paper", "broyden", "rls", "kalman", "exact")
 """The estimators of the benchmark, in table order."""
@@ -131,12 +130,11 @@ def _truth_sigma(problem) -> np.ndarray:
 def _make(name: str, problem, *, n_particles: int, seed: int):
     rng = np.random.default_rng(seed)
     if name == "particle_filter":
-        return TemperedInverseJacobianFilter(problem.prior, n_particles=n_particles, sigma=SIGMA,
-                                             chi_noise=problem.noise_std, rng=rng)
+        return make_filter("tempered", problem.prior, rng=rng, n_particles=n_particles,
+                           sigma=SIGMA, chi_noise=problem.noise_std)
     if name == "paper":
-        return InverseJacobianParticleFilter(problem.prior, n_particles=n_particles,
-                                             sigma=PAPER_SIGMA, weighting="joint",
-                                             jitter="paper", rng=rng)
+        return make_filter("paper", problem.prior, rng=rng, n_particles=n_particles,
+                           sigma=PAPER_SIGMA)
     return make_estimator(name, problem.prior, sigma=SIGMA, chi_noise=problem.noise_std)
 
 

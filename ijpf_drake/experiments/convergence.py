@@ -370,7 +370,7 @@ def make_replay_estimator(name: str, scenario, prior, options: dict | None = Non
     """
     from ijpf_drake.core.estimators import ESTIMATORS, make_estimator
     from ijpf_drake.core.filters import make_filter
-    from ijpf_drake.scenario import derived_chi_noise, filter_options
+    from ijpf_drake.scenario import baseline_noise_options, filter_options
 
     if name == "particle_filter":
         options = filter_options(scenario)
@@ -379,12 +379,8 @@ def make_replay_estimator(name: str, scenario, prior, options: dict | None = Non
         return make_filter(variant, prior, rng=np.random.default_rng(filter_seed), **options)
     if name in ESTIMATORS:
         # The filter's noise model, unless the options say otherwise: a fair comparison.
-        options = dict(options or {})
-        options.setdefault("sigma", scenario.filter.sigma)
-        chi_noise = scenario.filter.chi_noise
-        options.setdefault("chi_noise", derived_chi_noise(scenario) if chi_noise is None
-                           else chi_noise)
-        return make_estimator(name, prior, **options)
+        return make_estimator(name, prior, **{**baseline_noise_options(scenario),
+                                              **dict(options or {})})
     raise ValueError(f"unknown estimator {name!r}; expected one of {list(ESTIMATOR_NAMES)!r}")
 
 

@@ -73,17 +73,11 @@ def _estimator(name: str, prior, *, seed: int, chi_noise):
     return make_estimator(name, prior, sigma=SIGMA, chi_noise=chi_noise)
 
 
-def _relative(estimate, truth) -> float:
-    return float(np.linalg.norm(estimate - truth) / np.linalg.norm(truth))
-
-
-def _motion(estimate, jacobian) -> float:
-    product = estimate @ jacobian
-    return float(np.linalg.norm(product - np.eye(product.shape[0])) / math.sqrt(product.shape[0]))
-
-
 def replay_grasp(grasp: dict, prior, *, recording: str, truth: str, moves, estimators) -> dict:
     """Every estimator on one grasp's recording; the per-estimator curves."""
+    from ijpf_drake.core.metrics import relative_error
+    from ijpf_drake.experiments.convergence import motion_error
+
     reference = grasp["truths"][truth]
     other = grasp["truths"]["central" if truth == "secant" else "secant"]
     target = np.asarray(reference["inverse_jacobian"], dtype=float)
@@ -95,7 +89,7 @@ def replay_grasp(grasp: dict, prior, *, recording: str, truth: str, moves, estim
     protocol = grasp["protocol"]
     chi_noise = protocol["position_noise"] * math.sqrt(2.0 / protocol["average_samples"])
     out = {"object": grasp["object"], "path": grasp["path"], "seed": grasp["seed"],
-           "prior": _relative(prior.mean, target), "prior_motion": _motion(prior.mean, jacobian),
+           "prior": relative_error(prior.mean, target), "prior_motion": motion_error(prior.mean, jacobian),
            "estimators": {}}
     for name in estimators:
         estimator = _estimator(name, prior, seed=int(grasp["seed"]), chi_noise=chi_noise)
@@ -106,9 +100,9 @@ def replay_grasp(grasp: dict, prior, *, recording: str, truth: str, moves, estim
                 record["converged_at"] = k + 1
             if k + 1 in moves:
                 estimate = estimator.estimate()
-                record["relative"][k + 1] = _relative(estimate, target)
-                record["motion"][k + 1] = _motion(estimate, jacobian)
-                record["relative_other"][k + 1] = _relative(estimate, target_other)
+                record["relative"][k + 1] = relative_error(estimate, target)
+                record["motion"][k + 1] = motion_error(estimate, jacobian)
+                record["relative_other"][k + 1] = relative_error(estimate, target_other)
         out["estimators"][name] = record
     return out
 
