@@ -18,7 +18,7 @@ write_I_cylinder_truth:
 # (slower), written by the blue oval: the cylinder's tag, 43 mm from the
 # camera, leaves the view a few mm into the letter (its run reached 7 of 12).
 # Seed 0 writes all 12 waypoints on the shipped hand; seeds 1 and 2 reach 11
-# and 0 (README, "The white cuboid and the blue oval").
+# and 0 (docs/guide.md, "The white cuboid and the blue oval").
 write_I_oval_camera:
   random_seed: 0
   simulation: {object_name: blue_oval}
@@ -27,7 +27,7 @@ write_I_oval_camera:
 
 # The white cuboid writes the letter I (the main job until the hand of
 # 2026-12-17; since, it reaches only the I's first 6 to 9 waypoints, see
-# README, Known limits).
+# docs/guide.md, Known limits).
 write_I_cuboid_truth:
   random_seed: 1
   simulation: {object_name: white_cuboid}

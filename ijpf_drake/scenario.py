@@ -46,7 +46,7 @@ class FilterConfig:
     scales, a defensive prior and the shared convergence test; closer to the
     truth on recorded exploration of the simulated hand, but its posterior
     stays wider than ``tolerance`` after 40 moves of 0.02 rad, so it does not
-    hand over to the controller: README, Known limits) or ``"paper"``
+    hand over to the controller: docs/guide.md, Known limits) or ``"paper"``
     (Algorithm 1 as printed). An option that the variant does not take must
     stay at its default (the Diagram refuses it otherwise).
     """
@@ -122,7 +122,7 @@ class ExplorationConfig:
     # fingers and along the palm normal by about as much as 0.05 mm of noise
     # on single samples, and the filter then settles on whichever particle
     # fits that noise (the yellow cylinder's letter I, seed 1: dropped with 1
-    # sample, written with 10, on the hand of commit 8040517; README, "How
+    # sample, written with 10, on the hand of commit 8040517; docs/guide.md, "How
     # the main job came to write").
     average_samples: int = 10
     # How each exploratory move is chosen (core/exploration.py): "random"
@@ -166,7 +166,7 @@ class ControllerConfig:
     angle, the servo's lag under the tendon's load) is below it is not
     loosened in that step, and the other motors take over (counted as
     ``tension_holds``). The simulated fingers lag 24 mrad in a settled grasp
-    (the thumb about 48); README (Results) has what 1.5, 5 and 8 mrad did. On the
+    (the thumb about 48); docs/guide.md (Results) has what 1.5, 5 and 8 mrad did. On the
     real hand the lag depends on the servos' gains. ``damping`` (m/rad; 0,
     the default, is the paper's ``J+``) steps with the damped least-squares
     inverse (``damped_inverse_jacobian`` in ``systems/controller.py``): a

@@ -80,7 +80,7 @@ def test_unknown_scenario_name_and_yaml_errors_are_clear(tmp_path):
 # the blue oval's letter I through the rendered camera and AprilTag detection
 # with `pytest -m slow tests/test_diagram.py`. (On this hand the oval's 10 mm
 # square reaches 15 of its 21 waypoints, and the camera scenario's seeds 1
-# and 2 reach 11 and 0 of the I's 12: README, "The white cuboid and the blue
+# and 2 reach 11 and 0 of the I's 12: docs/guide.md, "The white cuboid and the blue
 # oval".)
 @pytest.mark.parametrize("name", [
     "write_I_cylinder_truth",

@@ -126,7 +126,7 @@ class TendonParameters:
             at 2e4 (and a lateral stiffness of 3) the white cuboid's
             condition number is 31.5 and the green cube's 25.6; at 4e4 (lateral
             10) the yellow cylinder comes back 0.022 mm short of a step; 3e4
-            meets the issue's targets on all eight objects (README, "The
+            meets the issue's targets on all eight objects (docs/guide.md, "The
             simulated grasps").
         damping: tendon damping (assumed: 20 N s/m).
     """
@@ -206,7 +206,7 @@ class ContactParameters:
             s, 0.112 mm at 1.6 s); with 40 and 8000 it stops within 0.3 s
             (0.042, 0.043); with 100 and 20000 the step shrinks towards
             the issue's 0.02 mm floor (0.024 mm) (``ijpf sim step --object
-            yellow_cylinder --motor thumb --pad_stiction``; README, "The
+            yellow_cylinder --motor thumb --pad_stiction``; docs/guide.md, "The
             simulated grasps").
         stiction_tangential_stiffness, stiction_tangential_damping: the same
             in the tangent plane (assumed: 8000 N/m, about a 4 mm rubber

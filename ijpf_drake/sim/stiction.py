@@ -4,7 +4,7 @@ Why. SAP regularises friction: a sticking contact has no displacement
 memory, only a stiff viscous-like resistance to slip, so a load that the
 pads hold well inside their friction cone still makes the object creep.
 On six of the eight objects a 0.02 rad motor step is followed by a second
-or more of the object turning on its pads (README, "The simulated grasps":
+or more of the object turning on its pads (docs/guide.md, "The simulated grasps":
 the red hexagon turns about the line through the two swivelling fingers'
 pads, where only their torsional friction holds it; with point contact,
 which has none, it turns 16 times as far). Real static friction remembers
@@ -31,7 +31,7 @@ With the springs, SAP's friction acts as a damper in parallel with them:
 a step of the load moves the object towards the springs' equilibrium with
 a time constant of (SAP's creep resistance) / (spring stiffness), so
 stiffer springs settle faster but leave less of a motor step to the
-object (README, "The simulated grasps").
+object (docs/guide.md, "The simulated grasps").
 
 A pad that sticks (touches the object with no springs yet) gets springs
 already stretched to carry what SAP's friction holds on the object there at
