@@ -122,7 +122,7 @@ class ExplorationConfig:
     # fingers and along the palm normal by about as much as 0.05 mm of noise
     # on single samples, and the filter then settles on whichever particle
     # fits that noise (the yellow cylinder's letter I, seed 1: dropped with 1
-    # sample, written with 10, on the hand of commit 8040517; docs/guide.md, "How
+    # sample, written with 10, on the 2 ms hand (tag hand-2ms); docs/guide.md, "How
     # the main job came to write").
     average_samples: int = 10
     # How each exploratory move is chosen (core/exploration.py): "random"

@@ -39,7 +39,7 @@ that moment, its tangential force and its torsion (within ``mu fn`` and
 ``mu fn rho``). Without that, the loads of the settled grasp stayed on
 SAP's friction and crept until the springs had stretched to take them over:
 the white cuboid's POM crept 0.0161 mm/s over a 10 s hold at a 2 ms step and
-0.0246 mm/s at 4 ms (commit 8040517, ``ijpf sim grasp --object white_cuboid
+0.0246 mm/s at 4 ms (tag ``hand-2ms``, ``ijpf sim grasp --object white_cuboid
 --time_step 0.002`` or ``0.004``); with it, less than 0.00005 mm/s at
 either (the same command now). Since SAP's friction
 has no memory of where the pad stuck, handing its load to the springs
