@@ -76,12 +76,9 @@ def test_unknown_scenario_name_and_yaml_errors_are_clear(tmp_path):
         LoadScenario(filename=tmp_path / "missing.yaml")
 
 
-# The main job (README's first command) runs in the default suite (about 100 s);
-# the blue oval's letter I through the rendered camera and AprilTag detection
-# with `pytest -m slow tests/test_diagram.py`. (On this hand the oval's 10 mm
-# square reaches 15 of its 21 waypoints, and the camera scenario's seeds 1
-# and 2 reach 11 and 0 of the I's 12: docs/guide.md, "The white cuboid and the blue
-# oval".)
+# The main job runs in the default suite (about 100 s); the blue oval's whole
+# letter I through the rendered camera and AprilTag detection with
+# `pytest -m slow tests/test_diagram.py`, and a short run of it below.
 @pytest.mark.parametrize("name", [
     "write_I_cylinder_truth",
     pytest.param("write_I_oval_camera", marks=pytest.mark.slow)])
@@ -114,6 +111,36 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     for name in ("log.npz", "steps.csv", "waypoints.csv", "filter.csv", "estimate.json",
                  "path.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_camera_pom_follows_the_tag_in_a_short_run(tmp_path):
+    """The camera path on every commit: 1.5 s of the camera scenario after its grasp
+    (the palm camera rendered, the AprilTag detected, a filter update from it), with
+    500 particles. The detected POM must match the simulation's true tag pose."""
+    scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_oval_camera",
+                            scenario_text="{duration: 1.5, filter: {n_particles: 500}}")
+    result = run(scenario=scenario, out_dir=tmp_path, progress=False)
+    assert result.summary["sim_seconds"] == pytest.approx(1.5, abs=0.05)
+    log = np.load(tmp_path / "log.npz")
+    valid = log["pom_valid"].ravel() > 0.5
+    # The estimator's first sample comes at its first period; after that every
+    # frame of the settled grasp shows the tag.
+    assert valid[log["pom_valid_time"] > log["pom_valid_time"][0] + 0.1].all()
+    # The filter made an update from the camera's poses.
+    assert result.summary["iterations"] >= 1
+    context = result.simulator.get_context()
+    station, pom = result.handles.station, result.handles.pom
+    truth = station.GetOutputPort("sim.pom_true_pose").Eval(
+        station.GetMyContextFromRoot(context))
+    estimate = pom.GetOutputPort("pom.pose").Eval(pom.GetMyContextFromRoot(context))
+    assert pom.GetOutputPort("pom.valid").Eval(pom.GetMyContextFromRoot(context))[0] == 1.0
+    # The grasp targets' tag error is 0.5 mm; the hand moves by far less than
+    # that within the 1/30 s since the last frame.
+    assert np.linalg.norm(estimate[:3] - truth[:3]) < 5e-4
+    # The same rotation (q and -q are one): 0.02 rad is an order of magnitude
+    # above the detector's rotation noise assumed for the camera POM (1e-3 rad).
+    angle = 2.0 * np.arccos(min(1.0, abs(float(np.dot(estimate[3:], truth[3:])))))
+    assert angle < 0.02
 
 
 def test_diagram_command_writes_graphviz(tmp_path):
