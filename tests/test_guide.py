@@ -1,4 +1,5 @@
-"""docs/guide.md's examples run: every ```python block, in order, in one namespace.
+"""docs/guide.md's examples run: every ```python block, in order, in one namespace
+(and README.md's, after them).
 
 The blocks run from a scratch folder that has the repository's ``diagrams/`` and
 ``models/`` beside it, after every ```yaml block whose first line names a file
@@ -18,13 +19,14 @@ import ijpf_drake.scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 GUIDE = ROOT / "docs" / "guide.md"
+README = ROOT / "README.md"
 SHORTEN = "{duration: 2.0, filter: {n_particles: 300}}"
 
 _FENCE = re.compile(r"^```(\w+)\n(.*?)^```", re.MULTILINE | re.DOTALL)
 
 
-def guide_blocks(language: str) -> list[str]:
-    return [body for lang, body in _FENCE.findall(GUIDE.read_text()) if lang == language]
+def guide_blocks(language: str, page: Path = GUIDE) -> list[str]:
+    return [body for lang, body in _FENCE.findall(page.read_text()) if lang == language]
 
 
 def test_the_guide_has_python_examples_and_named_yaml_files():
@@ -48,11 +50,15 @@ def test_the_guides_python_examples_run(tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(ijpf_drake.scenario, "LoadScenario", shortened)
     namespace = {"__name__": "guide"}
-    for index, block in enumerate(guide_blocks("python")):
+    blocks = [(GUIDE, index, block) for index, block in enumerate(guide_blocks("python"))]
+    blocks += [(README, index, block)
+               for index, block in enumerate(guide_blocks("python", README))]
+    for page, index, block in blocks:
+        where = f"{page.relative_to(ROOT)}, python block {index}"
         try:
-            exec(compile(block, f"docs/guide.md, python block {index}", "exec"), namespace)
+            exec(compile(block, where, "exec"), namespace)
         except Exception as error:  # name the block that failed
-            pytest.fail(f"docs/guide.md's python block {index} raised {error!r}:\n{block}")
+            pytest.fail(f"{where} raised {error!r}:\n{block}")
     printed = capsys.readouterr().out
     # The Diagram listing names the four systems and the station's ports.
     for name in ("station:", "pom:", "ijpf:", "controller:", "hand.position_measured"):
@@ -62,5 +68,6 @@ def test_the_guides_python_examples_run(tmp_path, monkeypatch, capsys):
     assert (tmp_path / "out" / "my_run" / "replay.html").stat().st_size > 0
     for seed in (0, 1):
         assert (tmp_path / "out" / "sweep" / f"seed_{seed}" / "log.npz").is_file()
+    assert (tmp_path / "out" / "oval_I" / "summary.json").is_file()  # README's example
     # The user's scenario file was read, with its override on top.
     assert "blue_oval" in printed and "0.03" in printed
