@@ -18,16 +18,15 @@ write_I_cylinder_truth:
 # (slower), written by the blue oval: the cylinder's tag, 43 mm from the
 # camera, leaves the view a few mm into the letter (its run reached 7 of 12).
 # Seed 0 writes all 12 waypoints on the shipped hand; seeds 1 and 2 reach 11
-# and 0 (docs/guide.md, "The white cuboid and the blue oval").
+# and 0 (docs/results/scenarios.md).
 write_I_oval_camera:
   random_seed: 0
   simulation: {object_name: blue_oval}
   pom: !CameraPom {period: 0.0333333}
   path: {name: letter_I, size: 0.01}
 
-# The white cuboid writes the letter I (the main job until the hand of
-# 2026-12-17; since, it reaches only the I's first 6 to 9 waypoints, see
-# docs/guide.md, Known limits).
+# The white cuboid writes the letter I; on the shipped hand it reaches only
+# the I's first 6 waypoints (docs/results/known_limits.md, its reach).
 write_I_cuboid_truth:
   random_seed: 1
   simulation: {object_name: white_cuboid}

@@ -46,7 +46,7 @@ class FilterConfig:
     scales, a defensive prior and the shared convergence test; closer to the
     truth on recorded exploration of the simulated hand, but its posterior
     stays wider than ``tolerance`` after 40 moves of 0.02 rad, so it does not
-    hand over to the controller: docs/guide.md, Known limits) or ``"paper"``
+    hand over to the controller: docs/results/known_limits.md) or ``"paper"``
     (Algorithm 1 as printed). An option that the variant does not take must
     stay at its default (the Diagram refuses it otherwise).
     """
@@ -125,9 +125,8 @@ class ExplorationConfig:
     # one). 10: an exploratory move shifts the simulated POM across the
     # fingers and along the palm normal by about as much as 0.05 mm of noise
     # on single samples, and the filter then settles on whichever particle
-    # fits that noise (the yellow cylinder's letter I, seed 1: dropped with 1
-    # sample, written with 10, on the 2 ms hand (tag hand-2ms); docs/guide.md, "How
-    # the main job came to write").
+    # fits that noise (the yellow cylinder's letter I, seed 1, was dropped
+    # with 1 sample and written with 10, at tag hand-2ms).
     average_samples: int = 10
     # How each exploratory move is chosen (core/exploration.py): "random"
     # (the paper's, uniform within the amplitude) or "information" (of
@@ -170,7 +169,7 @@ class ControllerConfig:
     angle, the servo's lag under the tendon's load) is below it is not
     loosened in that step, and the other motors take over (counted as
     ``tension_holds``). The simulated fingers lag 24 mrad in a settled grasp
-    (the thumb about 48); docs/guide.md (Results) has what 1.5, 5 and 8 mrad did. On the
+    (the thumb about 48). On the
     real hand the lag depends on the servos' gains. ``damping`` (m/rad; 0,
     the default, is the paper's ``J+``) steps with the damped least-squares
     inverse (``damped_inverse_jacobian`` in ``systems/controller.py``): a

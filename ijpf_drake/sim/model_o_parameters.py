@@ -126,8 +126,8 @@ class TendonParameters:
             at 2e4 (and a lateral stiffness of 3) the white cuboid's
             condition number is 31.5 and the green cube's 25.6; at 4e4 (lateral
             10) the yellow cylinder comes back 0.022 mm short of a step; 3e4
-            meets the issue's targets on all eight objects (docs/guide.md, "The
-            simulated grasps").
+            meets the grasp targets on all eight objects
+            (docs/results/grasps.md).
         damping: tendon damping (assumed: 20 N s/m).
     """
 
@@ -206,8 +206,7 @@ class ContactParameters:
             s, 0.112 mm at 1.6 s); with 40 and 8000 it stops within 0.3 s
             (0.042, 0.043); with 100 and 20000 the step shrinks towards
             the issue's 0.02 mm floor (0.024 mm) (``ijpf sim step --object
-            yellow_cylinder --motor thumb --pad_stiction``; docs/guide.md, "The
-            simulated grasps").
+            yellow_cylinder --motor thumb``).
         stiction_tangential_stiffness, stiction_tangential_damping: the same
             in the tangent plane (assumed: 8000 N/m, about a 4 mm rubber
             layer's shear stiffness over a 50 mm^2 patch, and 1 N s/m).

@@ -63,7 +63,7 @@ and SAP's dissipation cut from :attr:`ContactParameters.relaxation_time` to
 :attr:`ContactParameters.stiction_relaxation_time` on every contact
 geometry) removes the rest: the creep at constant goals, and the creep
 after a motor step by which six of the objects turned on their pads for a
-second or more (docs/guide.md, "The simulated grasps"). With the springs holding
+second or more (docs/results/grasps.md). With the springs holding
 the loads the step no longer sets the creep, so it is 4 ms, twice the 2 ms
 that SAP's creep asked for without them: the simulation then runs faster
 than real time (``ijpf sim grasp --object all`` reports each object's
@@ -210,7 +210,7 @@ class HandSimulationConfig:
             ``ContactParameters.stiction_relaxation_time`` instead of the
             models' ``relaxation_time`` (the default; ``False`` leaves SAP's
             regularised friction alone, a faster simulation whose objects
-            creep on after a motor step: docs/guide.md, "The simulated grasps").
+            creep on after a motor step: docs/results/grasps.md).
     """
 
     object_name: str = "white_cuboid"

@@ -27,7 +27,7 @@ of each phase) records, relative to the start of the step:
 The summary gives the POM displacement at 0.4 s (the window of
 ``ijpf sim grasp``) and at the end of the step, and the return error at the
 end of the return. A grasp that settles shows the same displacement at both;
-one that creeps keeps growing (docs/guide.md, "The simulated grasps").
+one that creeps keeps growing (docs/results/grasps.md).
 """
 
 from __future__ import annotations

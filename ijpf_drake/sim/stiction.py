@@ -4,7 +4,7 @@ Why. SAP regularises friction: a sticking contact has no displacement
 memory, only a stiff viscous-like resistance to slip, so a load that the
 pads hold well inside their friction cone still makes the object creep.
 On six of the eight objects a 0.02 rad motor step is followed by a second
-or more of the object turning on its pads (docs/guide.md, "The simulated grasps":
+or more of the object turning on its pads (docs/results/grasps.md:
 the red hexagon turns about the line through the two swivelling fingers'
 pads, where only their torsional friction holds it; with point contact,
 which has none, it turns 16 times as far). Real static friction remembers
@@ -31,17 +31,16 @@ With the springs, SAP's friction acts as a damper in parallel with them:
 a step of the load moves the object towards the springs' equilibrium with
 a time constant of (SAP's creep resistance) / (spring stiffness), so
 stiffer springs settle faster but leave less of a motor step to the
-object (docs/guide.md, "The simulated grasps").
+object (docs/results/grasps.md, "The stiction contact model").
 
 A pad that sticks (touches the object with no springs yet) gets springs
 already stretched to carry what SAP's friction holds on the object there at
 that moment, its tangential force and its torsion (within ``mu fn`` and
 ``mu fn rho``). Without that, the loads of the settled grasp stayed on
 SAP's friction and crept until the springs had stretched to take them over:
-the white cuboid's POM crept 0.0161 mm/s over a 10 s hold at a 2 ms step and
-0.0246 mm/s at 4 ms (tag ``hand-2ms``, ``ijpf sim grasp --object white_cuboid
---time_step 0.002`` or ``0.004``); with it, less than 0.00005 mm/s at
-either (the same command now). Since SAP's friction
+the white cuboid's POM crept 0.016 mm/s over a 10 s hold at a 2 ms step and
+0.025 mm/s at 4 ms; with it, less than 0.00005 mm/s at either (``ijpf sim
+grasp --object white_cuboid --time_step 0.002`` or ``0.004``). Since SAP's friction
 has no memory of where the pad stuck, handing its load to the springs
 leaves it nothing to creep under.
 

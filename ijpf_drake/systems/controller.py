@@ -43,8 +43,7 @@ the noise does not shrink the estimate as it does when ``u`` is regressed on
 misses the prediction by more than ``refine_max_innovation`` (a slip, a
 contact that changed) is left out. This tracks a Jacobian that changes along
 a path of several millimetres (the paper's closing remark: the filter is
-fast enough to update itself as the system changes); ``docs/guide.md`` has what
-it does on the writing experiment.
+fast enough to update itself as the system changes).
 
 Waypoints are offsets (m, camera frame) from the POM position at the moment
 control starts, so that a path is written around wherever the grasp settled.
@@ -91,10 +90,9 @@ rad^-2, which is below the steady state ``(1 - 0.9) / 0.005`` = 20 of a
 direction the moves excite. From there the update has a constant gain of
 about ``10 * 0.005`` = 5 % of a step's innovation (a memory of about 20
 steps) in every direction, with no windup. Chosen on the writing
-experiments (docs/guide.md): the faster ``initial_covariance`` 10 and bound 100
-(the default until 2026-12-16, a memory of about ten steps) followed the
-moves of a grasp pushed to its edge and lost the cuboid's square even from
-its true inverse Jacobian. ``"kalman"`` needs ``initial_std`` (m/rad).
+experiments: a faster refinement (``initial_covariance`` 10 and bound 100, a
+memory of about ten steps) followed the moves of a grasp pushed to its edge
+and lost the white cuboid's square even from its true inverse Jacobian. ``"kalman"`` needs ``initial_std`` (m/rad).
 """
 
 

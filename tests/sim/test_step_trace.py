@@ -67,7 +67,7 @@ def test_the_cuboid_settles_from_a_thumb_step_and_returns(capsys):
 
 
 def test_the_hexagon_creeps_by_turning_on_its_pads_at_little_slip():
-    # docs/guide.md, "The simulated grasps": without the stiction contact model,
+    # docs/results/grasps.md: without the stiction contact model,
     # after a thumb step the hexagon keeps turning (and its POM keeps moving)
     # long after the 0.4 s window, while its pads slip at a hundredth of the
     # POM's speed: it pivots on them.

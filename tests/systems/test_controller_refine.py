@@ -24,7 +24,7 @@ JACOBIAN = np.array([[8.0, -3.0, 1.0], [2.0, 10.0, -2.0], [1.0, 2.0, 6.0]]) * 1e
 WRONG = JACOBIAN @ np.diag([0.4, 1.6, 1.0])
 WRONG[0, 2] = 0.0
 PATH = make_path("square", size=0.002, spacing=0.0005)
-# The RLS settings that were the default until 2026-12-16: a faster refinement.
+# A faster refinement than the default: ten times the initial covariance and its bound.
 FAST_RLS = dict(forgetting=0.9, initial_covariance=10.0, max_covariance=100.0)
 
 
