@@ -128,8 +128,11 @@ def test_tables_from_a_residuals_json(tmp_path):
                                       command="ijpf experiment residuals --test")
     assert doc.read_text() == results.tables
     assert "ijpf experiment residuals --test" in results.tables
-    # The truths' table: the secant's return is 10 % off, its offsets 1 µm.
-    assert "| synthetic/letter_I/seed 0 | 4.3 | 0.000 | 0.000 | 0.100 | 1.0 |" in results.tables
+    # The truths' table: the truths are the same Jacobian (0 apart), the secant's
+    # return is 10 % off, its offsets 1 µm.
+    condition = np.linalg.cond(JACOBIAN)
+    assert (f"| synthetic/letter_I/seed 0 | {condition:.1f} | 0.000 | 0.000 | 0.100 | 1.0 |"
+            in results.tables)
     fits = json.loads((tmp_path / "out" / "fits.json").read_text())
     assert len(fits) == 2 * 2 * len(residuals.TRUTH_LABELS)
     clean = [f for f in fits if f["recording"].startswith("noise-free") and

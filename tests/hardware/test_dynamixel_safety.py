@@ -91,9 +91,11 @@ def test_a_start_outside_the_range_writes_no_out_of_range_goal(protocol, model):
     message = str(caught.value)
     assert "\n" not in message
     assert repr(config.port) in message
+    # The angles the motors were started at, read back through their ticks.
+    high = config.finger_goal_max[2]
     assert "the right motor (id 2) is at -0.300 rad" in message
-    assert "the thumb motor (id 4) is at 4.598 rad" in message
-    assert "outside its range [0.000, 4.398] rad" in message
+    assert f"the thumb motor (id 4) is at {high + 0.2:.3f} rad" in message
+    assert f"outside its range [0.000, {high:.3f}] rad" in message
     assert "move_into_range" in message
     assert caught.value.motor_id == 2 and caught.value.torque_on_at_exit == []
     # The old start-up wrote the present positions (391 and 3651 ticks here) as goals.

@@ -99,10 +99,13 @@ def test_prior_sample_from_the_contact_simulation(tmp_path, capsys):
     saved = load_measurements(measurements)
     truths = np.stack([m.inverse("position") for m in saved])
     np.testing.assert_allclose(prior.mean, np.median(truths, axis=0))
-    # The pose prior reuses the measurements (no second simulation).
+    # The pose prior reuses the measurements: no second simulation, which would
+    # have written the measurement file again.
     pose_out = tmp_path / "pose.npz"
+    written = measurements.stat().st_mtime_ns
     assert main(arguments + ["--out", str(pose_out), "--task-space", "pose"]) == 0
-    assert json.loads(capsys.readouterr().out)["seconds"] < 5.0
+    assert json.loads(capsys.readouterr().out)["measurements"] == str(measurements)
+    assert measurements.stat().st_mtime_ns == written
     assert InverseJacobianPrior.load(pose_out, n_motors=3, n_task=6).metadata.n_samples == 2
     # A measurement file of another size is refused, not silently reused.
     with pytest.raises(ValueError, match="holds 2 measurements, not the 3 of --grasps"):

@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy.stats import norm
 
 from ijpf_drake.cli import main
 from ijpf_drake.core.prior import InverseJacobianPrior
@@ -44,7 +45,8 @@ def test_small_run_gives_a_valid_prior_that_loads(reference, tmp_path):
         samples = inverse_jacobians(reference, task_space=task_space)
         np.testing.assert_allclose(loaded.mean, np.median(samples, axis=0))  # central90 default
         low, high = np.percentile(samples, [5.0, 95.0], axis=0)
-        np.testing.assert_allclose(loaded.std, (high - low) / (2 * 1.6448536269514722))
+        # The std of the normal distribution whose central 90 % interval that is.
+        np.testing.assert_allclose(loaded.std, (high - low) / (2 * norm.ppf(0.95)))
         # J+ is a left inverse of J: J+ J = I for each sample.
         product = samples @ reference[:, :d]
         np.testing.assert_allclose(product, np.broadcast_to(np.eye(3), product.shape),

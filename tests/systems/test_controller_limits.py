@@ -101,12 +101,16 @@ def test_damped_inverse_is_the_levenberg_marquardt_step():
     expected = FORWARD.T @ np.linalg.inv(FORWARD @ FORWARD.T + damping**2 * np.eye(3))
     np.testing.assert_allclose(damped_inverse_jacobian(INVERSE, damping), expected, rtol=1e-9)
     np.testing.assert_array_equal(damped_inverse_jacobian(INVERSE, 0.0), INVERSE)
-    # The weakest direction's gain (the largest of J+) drops most, to at most
-    # 1 / (2 damping); the strongest direction's gain hardly changes.
+    # Each direction's gain is s / (s^2 + damping^2) for the forward Jacobian's
+    # singular value s along it (1 / s undamped): at most 1 / (2 damping), and
+    # the weakest direction (smallest s, largest gain of J+) drops most.
     gains = np.linalg.svd(damped_inverse_jacobian(INVERSE, damping), compute_uv=False)
-    plain = np.linalg.svd(INVERSE, compute_uv=False)
+    forward = np.linalg.svd(FORWARD, compute_uv=False)
+    np.testing.assert_allclose(gains, np.sort(forward / (forward**2 + damping**2))[::-1],
+                               rtol=1e-9)
     assert np.all(gains <= 1.0 / (2.0 * damping) + 1e-9)
-    assert gains[0] < 0.75 * plain[0] and gains[-1] > 0.85 * plain[-1]
+    plain = np.linalg.svd(INVERSE, compute_uv=False)
+    assert np.argmax(plain - gains) == 0
     # Pose task space: a (3, 6) inverse Jacobian keeps its shape.
     pose = np.hstack([INVERSE, 0.1 * INVERSE])
     assert damped_inverse_jacobian(pose, damping).shape == (3, 6)
