@@ -118,6 +118,7 @@ def _settled_grasp(simulation_yaml: str, scenario_yaml: str):
     from pydrake.common.yaml import yaml_load_typed
 
     from ijpf_drake.sim.grasp import AcquireGrasp
+    from ijpf_drake.sim.pom import CheckTagInView
     from ijpf_drake.station import MakeHandStation
 
     scenario = yaml_load_typed(schema=Scenario, data=scenario_yaml)
@@ -127,6 +128,7 @@ def _settled_grasp(simulation_yaml: str, scenario_yaml: str):
     if not report.closed:
         raise RuntimeError(f"the hand did not close on {scenario.simulation.object_name!r} "
                            f"(tendon tensions {report.tendon_tensions!r} N)")
+    CheckTagInView(station.scene, simulator.get_context())
     return station, simulator, report
 
 

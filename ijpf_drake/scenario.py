@@ -18,7 +18,9 @@ top, as Drake's hardware_sim example does)::
                             scenario_name="write_I_cylinder_truth",
                             scenario_text="{filter: {n_particles: 2000}}")
 
-Units are SI: metres, radians, seconds.
+Units are SI: metres, radians, seconds. ``simulation.object_name`` is a
+catalogue object or the path of an object file (your own object; the format
+is in :mod:`ijpf_drake.sim.objects`), relative to the working directory.
 """
 
 

@@ -125,9 +125,9 @@ def _split(names) -> list[str] | None:
 
 def check_object_name(name: str) -> str:
     """``name`` if it is a simulated object, else ValueError listing the known ones."""
-    from ijpf_drake.sim.model_o_parameters import OBJECTS
+    from ijpf_drake.sim.objects import OBJECT_NAMES
 
-    known = [spec.name for spec in OBJECTS]
+    known = list(OBJECT_NAMES)
     if name not in known:
         raise ValueError(f"unknown object {name!r}; expected one of {known!r}")
     return name

@@ -143,11 +143,13 @@ PAIRS = ((0, 1), (0, 2), (1, 2))
 
 
 def _default_depth_range() -> tuple[float, float]:
-    """The POM depth range: the objects' tag faces (parameters module) +/- 15 mm."""
-    from ijpf_drake.sim.model_o_parameters import MODEL_O, OBJECTS
+    """The POM depth range: the catalogue objects' tag faces +/- 15 mm."""
+    from ijpf_drake.sim.model_o_parameters import MODEL_O
+    from ijpf_drake.sim.objects import CATALOGUE
 
     camera_height = MODEL_O.camera.position_in_palm[2]
-    depths = [spec.grasp_height + spec.tag_face_z - camera_height for spec in OBJECTS]
+    depths = [spec.grasp_offset_m[2] + spec.tag_position_m[2] - camera_height
+              for spec in CATALOGUE]
     return (max(0.01, min(depths) - 0.015), max(depths) + 0.015)
 
 

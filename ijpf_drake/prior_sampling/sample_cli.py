@@ -214,9 +214,11 @@ def default_measurements(args: argparse.Namespace, grasps: int | None = None) ->
     import tempfile
 
     from ijpf_drake.sim import HandSimulationConfig
-    from ijpf_drake.sim.model_o_parameters import MODEL_O, OBJECTS
+    from ijpf_drake.sim.model_o_parameters import MODEL_O
+    from ijpf_drake.sim.objects import CATALOGUE
 
-    text = repr((MODEL_O, OBJECTS, HandSimulationConfig(), _sampler_config(args)))
+    catalogue = [(spec.name, spec.description) for spec in CATALOGUE]
+    text = repr((MODEL_O, catalogue, HandSimulationConfig(), _sampler_config(args)))
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
     grasps = args.grasps if grasps is None else grasps
     objects = "" if _objects(args) is None else "_" + "-".join(_objects(args))

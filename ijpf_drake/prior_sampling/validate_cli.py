@@ -75,9 +75,11 @@ def partial_folder(grasps: int, seed: int, config: DynamicSamplerConfig) -> path
     import tempfile
 
     from ijpf_drake.sim import HandSimulationConfig
-    from ijpf_drake.sim.model_o_parameters import MODEL_O, OBJECTS
+    from ijpf_drake.sim.model_o_parameters import MODEL_O
+    from ijpf_drake.sim.objects import CATALOGUE
 
-    text = repr((MODEL_O, OBJECTS, HandSimulationConfig(), config))
+    catalogue = [(spec.name, spec.description) for spec in CATALOGUE]
+    text = repr((MODEL_O, catalogue, HandSimulationConfig(), config))
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
     return (pathlib.Path(tempfile.gettempdir()) / "ijpf_prior_chunks"
             / f"validate_{grasps}_{seed}_{digest}.partial")

@@ -8,8 +8,9 @@ Recommended import::
 See :mod:`ijpf_drake.sim.scene` for the model and its ports,
 :mod:`ijpf_drake.sim.grasp` for the grasp sequence, :mod:`ijpf_drake.sim.pom`
 for the POM pose, :mod:`ijpf_drake.sim.grasp_report` for the grasp quality
-report (``ijpf sim grasp``), and :mod:`ijpf_drake.sim.model_o_parameters` for
-every number of the model.
+report (``ijpf sim grasp``), :mod:`ijpf_drake.sim.objects` for the objects
+(the catalogue and the object file format, for your own objects), and
+:mod:`ijpf_drake.sim.model_o_parameters` for every number of the hand.
 """
 
 from ijpf_drake.sim.grasp import (
@@ -21,7 +22,7 @@ from ijpf_drake.sim.grasp import (
     GraspReport,
 )
 from ijpf_drake.sim.model_o_parameters import FINGER_NAMES, MODEL_O
-from ijpf_drake.sim.objects import OBJECT_NAMES, ObjectSpec, get_object
+from ijpf_drake.sim.objects import OBJECT_NAMES, ObjectSpec, get_object, load_objects
 from ijpf_drake.sim.pom import CalcPomPoseInCamera, DetectTagPose, PoseToVector
 from ijpf_drake.sim.scene import (
     CAMERA_INTRINSICS,
@@ -67,4 +68,5 @@ __all__ = [
     "ObjectSpec",
     "PoseToVector",
     "get_object",
+    "load_objects",
 ]

@@ -1,9 +1,13 @@
 """Grasp quality of the simulated Model O: ``ijpf sim grasp --object NAME [--json]``.
 
-For one object (or ``--object all``) this builds the scene, acquires the grasp
-(:func:`ijpf_drake.sim.grasp.AcquireGrasp`) and measures, in this order:
+For one object (a catalogue name or an object file, see
+:mod:`ijpf_drake.sim.objects`; or ``--object all``, the catalogue) this builds
+the scene, acquires the grasp (:func:`ijpf_drake.sim.grasp.AcquireGrasp`) and
+measures, in this order:
 
-- the tag: the palm camera's image of the settled grasp is decoded with
+- the tag: it must be in the camera's view
+  (:func:`ijpf_drake.sim.pom.CheckTagInView` raises ``ValueError`` otherwise);
+  the palm camera's image of the settled grasp is decoded with
   pupil-apriltags; ``tag_error_mm`` is the detected tag position against the
   plant's POM, ``tag_in_view`` whether the tag's black square
   plus a margin lies in the image;
@@ -39,8 +43,14 @@ import numpy as np
 
 from ijpf_drake.sim.grasp import BuildGraspedScene, FindMotorGoalPort, FixMotorGoal
 from ijpf_drake.sim.model_o_parameters import MODEL_O
-from ijpf_drake.sim.objects import OBJECT_NAMES
-from ijpf_drake.sim.pom import CalcPomPoseInCamera, DetectTagPose, ProjectTagCorners
+from ijpf_drake.sim.objects import OBJECT_NAMES, get_object, is_object_file
+from ijpf_drake.sim.pom import (
+    CalcPomPoseInCamera,
+    CheckTagInView,
+    DetectTagPose,
+    ProjectTagCorners,
+    TagNotInViewError,
+)
 from ijpf_drake.sim.scene import (
     CAMERA_INTRINSICS,
     CalcTendonTensions,
@@ -117,10 +127,23 @@ def CheckMeasurementTimes(*, hold_time: float, step: float, step_time: float) ->
             raise ValueError(f"{name} must be greater than {least:g}, got {value!r}")
 
 
+def ObjectsToMeasure(name_or_path: str) -> tuple[str, ...]:
+    """The objects ``--object`` names: ``"all"`` (the catalogue), a catalogue name or
+    an object file holding one object (checked: ``ValueError`` names what is wrong)."""
+    if name_or_path == "all":
+        return OBJECT_NAMES
+    if name_or_path not in OBJECT_NAMES and not is_object_file(name_or_path):
+        raise ValueError(f"unknown object {name_or_path!r}; expected one of "
+                         f"{list(OBJECT_NAMES) + ['all']} or an object file (a .yaml path)")
+    get_object(name_or_path)
+    return (name_or_path,)
+
+
 def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None = None,
                         hold_time: float = 10.0, step: float = 0.02, step_time: float = 0.4,
                         hold_tolerance_mm: float = 5.0) -> GraspQuality:
-    """Builds, grasps and measures ``object_name`` (see the module docstring)."""
+    """Builds, grasps and measures ``object_name``, a catalogue name or an object
+    file (see the module docstring); the result's ``object`` is the object's name."""
     CheckMeasurementTimes(hold_time=hold_time, step=step, step_time=step_time)
     if config is None:
         config = HandSimulationConfig()
@@ -132,6 +155,7 @@ def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None
     goals = grasp.motor_goals
 
     # The tag in the settled grasp.
+    CheckTagInView(scene, context)
     truth = CalcPomPoseInCamera(scene, context)
     image = scene.rgb_image_output.Eval(scene.camera.GetMyContextFromRoot(context))
     spec = scene.object_spec
@@ -183,7 +207,7 @@ def MeasureGraspQuality(object_name: str, *, config: HandSimulationConfig | None
         jacobian[:, motor] = (ends[+1.0] - ends[-1.0]) / (2.0 * step)
 
     return GraspQuality(
-        object=object_name,
+        object=spec.name,
         holds=holds,
         drift_mm_per_s=drift,
         jacobian_mm_per_rad=jacobian.tolist(),
@@ -220,7 +244,8 @@ def FormatTable(results: list[GraspQuality]) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The command's options."""
     parser.add_argument("--object", default="white_cuboid",
-                        help=f"one of {', '.join(OBJECT_NAMES)}, or all")
+                        help=f"one of {', '.join(OBJECT_NAMES)}, all, or an object file "
+                             "(a .yaml path; format in ijpf_drake/sim/objects.py)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
     parser.add_argument("--hold_time", type=float, default=10.0,
                         help="seconds at constant goals for drift and holding (default 10)")
@@ -264,23 +289,20 @@ def PlantConfigFromArguments(args: argparse.Namespace) -> HandSimulationConfig:
 
 def run_cli(args: argparse.Namespace) -> int:
     """Runs the report; returns 0."""
-    if args.object == "all":
-        names = OBJECT_NAMES
-    elif args.object in OBJECT_NAMES:
-        names = (args.object,)
-    else:
-        raise SystemExit(f"unknown object {args.object!r}; expected one of "
-                         f"{list(OBJECT_NAMES) + ['all']}")
     config = PlantConfigFromArguments(args)
     try:
+        names = ObjectsToMeasure(args.object)
         CheckHandSimulationConfig(config)
         CheckMeasurementTimes(hold_time=args.hold_time, step=args.step,
                               step_time=args.step_time)
     except ValueError as error:
         raise SystemExit(f"ijpf sim grasp: {error}") from None
-    results = [MeasureGraspQuality(name, config=config, hold_time=args.hold_time,
-                                   step=args.step, step_time=args.step_time)
-               for name in names]
+    try:
+        results = [MeasureGraspQuality(name, config=config, hold_time=args.hold_time,
+                                       step=args.step, step_time=args.step_time)
+                   for name in names]
+    except TagNotInViewError as error:
+        raise SystemExit(f"ijpf sim grasp: {error}") from None
     if args.json:
         payload = [dataclasses.asdict(r) for r in results]
         print(json.dumps(payload if args.object == "all" else payload[0], indent=2))

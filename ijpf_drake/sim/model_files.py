@@ -1,4 +1,6 @@
-"""Writes the model files under ``models/`` from :mod:`ijpf_drake.sim.model_o_parameters`.
+"""Writes the model files under ``models/``: the hand from
+:mod:`ijpf_drake.sim.model_o_parameters`, the objects from their object files
+(:mod:`ijpf_drake.sim.objects`, the catalogue ``models/objects/*.yaml``).
 
 :func:`GenerateModelFiles` returns every generated file as ``{relative path:
 bytes}`` (relative to ``models/``), deterministically, so that a test can
@@ -11,7 +13,8 @@ Files:
   damping and soft pads, three motor spools with position-servo actuators,
   three ``drake:tendon_constraint`` tendons).
 - ``objects/<name>.sdf``: one object with its AprilTag visual and its POM
-  frame ``pom`` at the tag centre.
+  frame ``pom`` at the tag centre (:func:`GenerateObjectFiles`, which also
+  writes a user's primitive object, see :mod:`ijpf_drake.sim.objects`).
 - ``objects/meshes/<name>.obj``: the convex prisms (oval, hexagon, prism).
 - ``objects/tags/tag36h11_<id>.{obj,mtl,png}``: a two-triangle textured quad
   with the tag and a one-cell white border.
@@ -20,15 +23,27 @@ Files:
 from __future__ import annotations
 
 import math
+import pathlib
 
 import numpy as np
 
-from ijpf_drake.sim.model_o_parameters import (
-    FINGER_NAMES,
-    MODEL_O,
-    OBJECTS,
-    HandParameters,
-    ObjectParameters,
+from ijpf_drake.sim.model_o_parameters import FINGER_NAMES, MODEL_O, HandParameters
+from ijpf_drake.sim.objects import (
+    CATALOGUE,
+    MODELS_DIR,
+    PRISMS,
+    Box,
+    Brush,
+    Capsule,
+    ConvexMesh,
+    Cylinder,
+    EllipsePrism,
+    HexagonPrism,
+    ObjectDescription,
+    ObjectSpec,
+    Pear,
+    Sphere,
+    TrianglePrism,
 )
 
 #: Cells across the tag36h11 black square (6 data + 2 border) and across the
@@ -324,24 +339,23 @@ def GenerateHandSdf(hand: HandParameters = MODEL_O) -> str:
     return "\n".join(lines)
 
 
-def _prism_profile(spec: ObjectParameters) -> list[tuple[float, float]]:
-    """The counter-clockwise cross-section of a prism object (x, y in m)."""
-    if spec.shape == "ellipse_prism":
-        a, b, _ = spec.size
+def _prism_profile(shape) -> list[tuple[float, float]]:
+    """The counter-clockwise cross-section of a prism shape (x, y in m)."""
+    if isinstance(shape, EllipsePrism):
+        a, b = shape.semi_axes
         return [(a * math.cos(2 * math.pi * i / _PRISM_SEGMENTS),
                  b * math.sin(2 * math.pi * i / _PRISM_SEGMENTS))
                 for i in range(_PRISM_SEGMENTS)]
-    if spec.shape == "hexagon_prism":
-        radius, _ = spec.size
+    if isinstance(shape, HexagonPrism):
+        radius = shape.circumradius
         return [(radius * math.cos(math.pi * i / 3), radius * math.sin(math.pi * i / 3))
                 for i in range(6)]
-    if spec.shape == "triangle_prism":
-        side, _ = spec.size
-        radius = side / math.sqrt(3.0)
+    if isinstance(shape, TrianglePrism):
+        radius = shape.side / math.sqrt(3.0)
         # A vertex towards +y (the fingers), the flat face towards the thumb.
         return [(radius * math.cos(math.pi / 2 + 2 * math.pi * i / 3),
                  radius * math.sin(math.pi / 2 + 2 * math.pi * i / 3)) for i in range(3)]
-    raise ValueError(f"shape {spec.shape!r} is not a prism")
+    raise ValueError(f"shape {shape!r} is not a prism")
 
 
 def _prism_obj(profile, height: float) -> str:
@@ -377,36 +391,77 @@ def _prism_area_inertia(profile, height: float, mass: float) -> tuple[float, flo
             density_area * (ixx_area + iyy_area))
 
 
-def _object_body(spec: ObjectParameters) -> tuple[list[str], tuple[float, float, float]]:
-    """The collision and visual elements of an object and its rotational inertia."""
-    color = _material(spec.color)
-    rigid = _rigid_hydroelastic(spec.friction)
-    if spec.shape == "box":
-        geometry = _box(spec.size)
-        return ([f'<collision name="collision">{geometry}{rigid}</collision>',
-                 f'<visual name="visual">{geometry}{color}</visual>'],
-                _box_inertia(spec.mass, spec.size))
-    if spec.shape == "cylinder":
-        radius, length = spec.size
-        geometry = _cylinder(radius, length)
-        side = spec.mass * (3 * radius * radius + length * length) / 12
-        return ([f'<collision name="collision">{geometry}{rigid}</collision>',
-                 f'<visual name="visual">{geometry}{color}</visual>'],
-                (side, side, spec.mass * radius * radius / 2))
-    if spec.shape in ("ellipse_prism", "hexagon_prism", "triangle_prism"):
-        uri = f"meshes/{spec.name}.obj"
-        geometry = (f"<geometry><mesh><uri>{uri}</uri><drake:declare_convex/>"
+def _full_inertial(mass: float, com, inertia) -> str:
+    """An ``<inertial>`` with the rotational inertia ``inertia`` (3 x 3, about the
+    centre of mass ``com``, in the body frame's axes)."""
+    (ixx, ixy, ixz), (_, iyy, iyz), (_, _, izz) = np.asarray(inertia).tolist()
+    return (
+        f"<inertial>{_pose(com)}<mass>{_f(mass)}</mass><inertia>"
+        f"<ixx>{_f(ixx)}</ixx><iyy>{_f(iyy)}</iyy><izz>{_f(izz)}</izz>"
+        f"<ixy>{_f(ixy)}</ixy><ixz>{_f(ixz)}</ixz><iyz>{_f(iyz)}</iyz></inertia></inertial>"
+    )
+
+
+def _drake_inertial(mass: float, shape) -> str:
+    """The inertia of a Drake ``shape`` of uniform density and ``mass``."""
+    from pydrake.multibody.tree import CalcSpatialInertia
+
+    unit = CalcSpatialInertia(shape, 1.0)  # mass = volume
+    density = mass / unit.get_mass()
+    com = unit.get_com()
+    about_com = unit.Shift(com).CalcRotationalInertia().CopyToFullMatrix3() * density
+    return _full_inertial(mass, com, about_com)
+
+
+def _object_body(name: str, description: ObjectDescription, base_dir: pathlib.Path,
+                 absolute_mesh_uris: bool) -> tuple[list[str], str]:
+    """The collision and visual elements of a primitive object and its ``<inertial>``."""
+    shape = description.shape
+    mass = description.mass
+    color = _material(description.color)
+    rigid = _rigid_hydroelastic(description.friction)
+
+    def single(geometry: str) -> list[str]:
+        return [f'<collision name="collision">{geometry}{rigid}</collision>',
+                f'<visual name="visual">{geometry}{color}</visual>']
+
+    if isinstance(shape, Box):
+        return single(_box(shape.size)), _inertial(mass, _box_inertia(mass, shape.size))
+    if isinstance(shape, Cylinder):
+        radius, length = shape.radius, shape.length
+        side = mass * (3 * radius * radius + length * length) / 12
+        return (single(_cylinder(radius, length)),
+                _inertial(mass, (side, side, mass * radius * radius / 2)))
+    if isinstance(shape, Sphere):
+        moment = 0.4 * mass * shape.radius * shape.radius
+        geometry = f"<geometry><sphere><radius>{_f(shape.radius)}</radius></sphere></geometry>"
+        return single(geometry), _inertial(mass, (moment, moment, moment))
+    if isinstance(shape, Capsule):
+        from pydrake.geometry import Capsule as DrakeCapsule
+
+        geometry = (f"<geometry><capsule><radius>{_f(shape.radius)}</radius>"
+                    f"<length>{_f(shape.length)}</length></capsule></geometry>")
+        return single(geometry), _drake_inertial(mass, DrakeCapsule(shape.radius, shape.length))
+    if isinstance(shape, ConvexMesh):
+        from pydrake.geometry import Convex
+
+        mesh = (base_dir / shape.file).resolve()
+        uri = mesh.as_uri() if absolute_mesh_uris else shape.file
+        geometry = (f"<geometry><mesh><uri>{uri}</uri>"
+                    f"<scale>{_vec((shape.scale,) * 3)}</scale><drake:declare_convex/>"
                     "</mesh></geometry>")
-        profile = _prism_profile(spec)
-        return ([f'<collision name="collision">{geometry}{rigid}</collision>',
-                 f'<visual name="visual">{geometry}{color}</visual>'],
-                _prism_area_inertia(profile, spec.size[-1], spec.mass))
-    if spec.shape == "pear":
-        length, radius = spec.size
+        return single(geometry), _drake_inertial(mass, Convex(str(mesh), shape.scale))
+    if isinstance(shape, PRISMS):
+        geometry = (f"<geometry><mesh><uri>meshes/{name}.obj</uri><drake:declare_convex/>"
+                    "</mesh></geometry>")
+        return single(geometry), _inertial(
+            mass, _prism_area_inertia(_prism_profile(shape), shape.height, mass))
+    if isinstance(shape, Pear):
+        length, radius = shape.length, shape.radius
         small = 0.68 * radius
         big_x = -length / 2 + radius
         small_x = length / 2 - small
-        boss_top = spec.tag_face_z
+        tag_x, tag_y, boss_top = description.tag.position
         boss_length = 0.012
         elements = []
         for index, (x, r) in enumerate(((big_x, radius), (small_x, small))):
@@ -417,12 +472,13 @@ def _object_body(spec: ObjectParameters) -> tuple[list[str], tuple[float, float,
                 f'<visual name="visual_{index}">{_pose((x, 0, 0))}{geometry}{color}</visual>',
             ]
         boss = _cylinder(0.011, boss_length)
-        boss_pose = _pose((spec.tag_offset[0], spec.tag_offset[1], boss_top + boss_length / 2))
+        boss_pose = _pose((tag_x, tag_y, boss_top + boss_length / 2))
         elements.append(f'<visual name="tag_boss">{boss_pose}{boss}{color}</visual>')
-        side = spec.mass * (3 * radius * radius + length * length) / 12
-        return elements, (spec.mass * 0.4 * radius * radius, side, side)
-    if spec.shape == "brush":
-        hx, hy, hz, bx, by, bz = spec.size
+        side = mass * (3 * radius * radius + length * length) / 12
+        return elements, _inertial(mass, (mass * 0.4 * radius * radius, side, side))
+    if isinstance(shape, Brush):
+        hx, hy, hz = shape.handle
+        bx, by, bz = shape.head
         head_z = hz / 2 + bz / 2
         bristle = (bx - 0.004, by - 0.004, 0.014)
         bristle_z = hz / 2 + bz + bristle[2] / 2
@@ -436,31 +492,39 @@ def _object_body(spec: ObjectParameters) -> tuple[list[str], tuple[float, float,
             f'<visual name="bristles">{_pose((0, 0, bristle_z))}{_box(bristle)}'
             f"{_material((0.95, 0.95, 0.95, 1.0))}</visual>",
         ]
-        moments = _box_inertia(spec.mass, (max(hx, bx), max(hy, by), hz + bz))
-        return elements, moments
-    raise ValueError(f"unknown shape {spec.shape!r} of object {spec.name!r}")
+        moments = _box_inertia(mass, (max(hx, bx), max(hy, by), hz + bz))
+        return elements, _inertial(mass, moments)
+    raise ValueError(f"object {name!r} has no primitive shape (got {shape!r})")
 
 
-def GenerateObjectSdf(spec: ObjectParameters) -> str:
-    """Returns the SDF text of one object (body, tag visual, POM frame ``pom``).
+def GenerateObjectSdf(name: str, description: ObjectDescription, *, source: str,
+                      base_dir: pathlib.Path | None = None,
+                      absolute_mesh_uris: bool = False) -> str:
+    """Returns the SDF text of one primitive object (body, tag visual, POM frame
+    ``pom``), generated from ``description`` (read from the object file ``source``).
 
     The POM frame is at the tag centre, oriented as the tag frame that
     pupil-apriltags reports for this texture: z into the tag (the object's
-    +z), x and y along the object's -x and -y.
+    +z), x and y along the object's -x and -y. A ``ConvexMesh`` file is
+    relative to ``base_dir`` (the object file's folder); its URI is written
+    as given (the SDF beside the object file) or, with ``absolute_mesh_uris``,
+    as a ``file://`` URL.
     """
-    elements, moments = _object_body(spec)
+    base_dir = pathlib.Path(source).parent if base_dir is None else base_dir
+    elements, inertial = _object_body(name, description, base_dir, absolute_mesh_uris)
+    tag = description.tag
     # The tag centre: on the quad, a hair in front of the face.
-    tag_pose = (spec.tag_offset[0], spec.tag_offset[1], spec.tag_face_z - _TAG_STANDOFF)
-    tag_uri = f"tags/tag36h11_{spec.tag_id:05d}.obj"
-    scale = spec.tag_size * TAG_TOTAL_CELLS / TAG_BLACK_CELLS
+    tag_x, tag_y, tag_face_z = tag.position
+    tag_pose = (tag_x, tag_y, tag_face_z - _TAG_STANDOFF)
+    tag_uri = f"tags/tag36h11_{tag.id:05d}.obj"
+    scale = tag.size * TAG_TOTAL_CELLS / TAG_BLACK_CELLS
     lines = [
         '<?xml version="1.0"?>',
-        "<!-- Generated by scripts/generate_models.py from"
-        " ijpf_drake/sim/model_o_parameters.py; do not edit. -->",
+        f"<!-- Generated by ijpf_drake/sim/model_files.py from {source}; do not edit. -->",
         '<sdf version="1.9" xmlns:drake="http://drake.mit.edu">',
-        f'<model name="{spec.name}">',
-        f'<link name="{spec.name}">',
-        _inertial(spec.mass, moments),
+        f'<model name="{name}">',
+        f'<link name="{name}">',
+        inertial,
         *elements,
         # The tag quad is a unit square in the object's axes (image x along
         # the object's x, image y along its y), scaled to the tag's full
@@ -471,12 +535,31 @@ def GenerateObjectSdf(spec: ObjectParameters) -> str:
         "</link>",
         # pupil-apriltags labels OpenCV's tag36h11 image with x to the image's
         # left and y up (z into the tag): the POM frame is that tag frame.
-        f'<frame name="pom" attached_to="{spec.name}">{_pose(tag_pose, (0, 0, math.pi))}</frame>',
+        f'<frame name="pom" attached_to="{name}">{_pose(tag_pose, (0, 0, math.pi))}</frame>',
         "</model>",
         "</sdf>",
         "",
     ]
     return "\n".join(lines)
+
+
+def GenerateObjectFiles(name: str, description: ObjectDescription, *, source: str,
+                        base_dir: pathlib.Path | None = None,
+                        absolute_mesh_uris: bool = False) -> dict[str, bytes]:
+    """The files of one primitive object, ``{path relative to the SDF's folder:
+    contents}``: ``<name>.sdf`` (:func:`GenerateObjectSdf`), a prism's
+    ``meshes/<name>.obj`` and its tag's ``tags/tag36h11_<id>.{obj,mtl,png}``."""
+    files = {f"{name}.sdf": GenerateObjectSdf(
+        name, description, source=source, base_dir=base_dir,
+        absolute_mesh_uris=absolute_mesh_uris).encode()}
+    shape = description.shape
+    if isinstance(shape, PRISMS):
+        files[f"meshes/{name}.obj"] = _prism_obj(_prism_profile(shape), shape.height).encode()
+    stem = f"tags/tag36h11_{description.tag.id:05d}"
+    files[stem + ".obj"] = _tag_obj(description.tag.id).encode()
+    files[stem + ".mtl"] = _tag_mtl(description.tag.id).encode()
+    files[stem + ".png"] = _png(TagImage(description.tag.id))
+    return files
 
 
 def _tag_obj(tag_id: int) -> str:
@@ -549,20 +632,20 @@ def _package_xml() -> str:
 
 
 def GenerateModelFiles(
-    hand: HandParameters = MODEL_O, objects: tuple[ObjectParameters, ...] = OBJECTS
+    hand: HandParameters = MODEL_O, objects: tuple[ObjectSpec, ...] = CATALOGUE
 ) -> dict[str, bytes]:
-    """Every generated file under ``models/``: ``{relative path: contents}``."""
+    """Every generated file under ``models/``: ``{relative path: contents}``; the
+    objects (by default the catalogue) from their object files."""
     files: dict[str, bytes] = {
         "package.xml": _package_xml().encode(),
         "model_o/model_o.sdf": GenerateHandSdf(hand).encode(),
     }
     for spec in objects:
-        files[f"objects/{spec.name}.sdf"] = GenerateObjectSdf(spec).encode()
-        if spec.shape in ("ellipse_prism", "hexagon_prism", "triangle_prism"):
-            files[f"objects/meshes/{spec.name}.obj"] = _prism_obj(
-                _prism_profile(spec), spec.size[-1]).encode()
-        stem = f"objects/tags/tag36h11_{spec.tag_id:05d}"
-        files[stem + ".obj"] = _tag_obj(spec.tag_id).encode()
-        files[stem + ".mtl"] = _tag_mtl(spec.tag_id).encode()
-        files[stem + ".png"] = _png(TagImage(spec.tag_id))
+        source = spec.source
+        if source.is_relative_to(MODELS_DIR.parent):
+            source = source.relative_to(MODELS_DIR.parent)
+        for relative, contents in GenerateObjectFiles(
+                spec.name, spec.description, source=source.as_posix(),
+                base_dir=spec.source.parent).items():
+            files[f"objects/{relative}"] = contents
     return files

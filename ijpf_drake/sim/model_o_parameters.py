@@ -1,8 +1,10 @@
-"""Every geometric and physical parameter of the simulated Model O and its objects.
+"""Every geometric and physical parameter of the simulated Model O.
 
-This module is the single source of the numbers behind ``models/``: the
-generator ``scripts/generate_models.py`` writes ``models/model_o/model_o.sdf``
-and ``models/objects/*`` from the frozen dataclasses below, and the scene
+This module is the single source of the hand's numbers behind ``models/``:
+the generator ``scripts/generate_models.py`` writes
+``models/model_o/model_o.sdf`` from the frozen dataclasses below (and the
+objects' files from their object files, ``models/objects/*.yaml``, see
+:mod:`ijpf_drake.sim.objects`), and the scene
 builder (:mod:`ijpf_drake.sim.scene`) reads the motor and camera values from
 here too. Each value names its source: ``MODEL_O.md`` (public facts collected
 from the open-source Yale OpenHand CAD, the ROBOTIS data sheet and a published
@@ -334,100 +336,3 @@ class HandParameters:
 FINGER_NAMES: tuple[str, str, str] = ("right", "left", "thumb")
 
 MODEL_O = HandParameters()
-
-
-@dataclasses.dataclass(frozen=True)
-class ObjectParameters:
-    """One of the paper's objects.
-
-    The object frame ``O`` has its origin at the object's centre, ``-z`` is the
-    face that looks at the palm camera (the tag face), ``x`` and ``y`` parallel
-    to the hand's ``x`` and ``y`` in the grasp. The POM frame (tag centre) is
-    the tag frame that pupil-apriltags reports: ``z`` into the tag (the
-    object's ``+z``), ``x`` and ``y`` along the object's ``-x`` and ``-y``.
-
-    Args:
-        name: the object's name.
-        shape: "box", "cylinder", "ellipse_prism", "hexagon_prism",
-            "triangle_prism", "pear" or "brush".
-        size: the shape's dimensions (m); meaning per shape in the generator.
-        mass: (assumed per object: a printed or wooden object of that size).
-        color: RGBA diffuse colour (the paper's colour names).
-        tag_id: the tag36h11 id (assumed: 0 to 7 in the paper's order).
-        tag_size: edge of the tag's black square (assumed: fits the tag face
-            and stays in the camera view, see ``tag_in_view`` tests).
-        tag_offset: the tag centre's offset in the object's x, y (m) (the
-            pear: 17 mm along its long axis, the paper).
-        tag_face_z: the tag face height in the object frame (m, negative: the
-            face towards the palm).
-        grasp_height: the object centre's height above the palm face at the
-            start of the grasp (assumed per object: its far end, away from
-            the palm, at 124 mm, just beyond the straight fingertips, so
-            that the pads meet its side faces and not its far edge).
-        grasp_y: the object centre's y in the hand frame at the start of the
-            grasp, kept by the grasp's centring (assumed per object: its face
-            towards the fingers at about y = 24 mm, so that the two fingers,
-            which converge at 45 degrees abduction, touch it before their
-            tips touch each other).
-        friction: (assumed: printed plastic 0.6, wood 0.5).
-    """
-
-    name: str
-    shape: str
-    size: tuple[float, ...]
-    mass: float
-    color: tuple[float, float, float, float]
-    tag_id: int
-    tag_size: float
-    tag_face_z: float
-    grasp_height: float
-    tag_offset: tuple[float, float] = (0.0, 0.0)
-    grasp_y: float = 0.0
-    friction: float = 0.6
-
-
-#: The paper's eight objects (Fig. 3b and Sec. IV); sizes in the paper where
-#: given (cuboid, cylinder, oval, hexagon, pear), plausible otherwise.
-OBJECTS: tuple[ObjectParameters, ...] = (
-    ObjectParameters(
-        name="white_cuboid", shape="box", size=(0.050, 0.038, 0.075), mass=0.060,
-        color=(0.92, 0.92, 0.90, 1.0), tag_id=0, tag_size=0.016,
-        tag_face_z=-0.0375, grasp_height=0.0865, grasp_y=0.005),
-    ObjectParameters(
-        name="yellow_cylinder", shape="cylinder", size=(0.025, 0.077), mass=0.070,
-        color=(0.95, 0.80, 0.10, 1.0), tag_id=1, tag_size=0.016,
-        tag_face_z=-0.0385, grasp_height=0.0855, grasp_y=0.006),
-    ObjectParameters(
-        name="blue_oval", shape="ellipse_prism", size=(0.0225, 0.016, 0.040), mass=0.025,
-        color=(0.15, 0.30, 0.85, 1.0), tag_id=2, tag_size=0.016,
-        tag_face_z=-0.020, grasp_height=0.104, grasp_y=0.008),
-    ObjectParameters(
-        name="red_hexagon", shape="hexagon_prism", size=(0.021, 0.040), mass=0.030,
-        color=(0.85, 0.12, 0.10, 1.0), tag_id=3, tag_size=0.016,
-        tag_face_z=-0.020, grasp_height=0.104, grasp_y=0.006),
-    ObjectParameters(
-        name="yellow_pear", shape="pear", size=(0.060, 0.019), mass=0.040,
-        color=(0.95, 0.85, 0.20, 1.0), tag_id=4, tag_size=0.012,
-        tag_face_z=-0.0195, grasp_height=0.105, grasp_y=0.005, tag_offset=(0.017, 0.0)),
-    ObjectParameters(
-        name="green_cube", shape="box", size=(0.040, 0.040, 0.040), mass=0.035,
-        color=(0.15, 0.70, 0.25, 1.0), tag_id=5, tag_size=0.016,
-        tag_face_z=-0.020, grasp_height=0.104, grasp_y=0.004),
-    ObjectParameters(
-        name="blue_prism", shape="triangle_prism", size=(0.046, 0.040), mass=0.030,
-        color=(0.20, 0.40, 0.90, 1.0), tag_id=6, tag_size=0.014,
-        tag_face_z=-0.020, grasp_height=0.104, grasp_y=0.004),
-    # The brush's handle is square (30 x 30 mm), so that the swivelling
-    # fingers' pads meet its two edges, as on the round objects. On a 30 x 24
-    # mm handle they met its flat face and the thumb shifted the brush 1.2 mm
-    # per 0.02 rad step, twenty times its moves along x and z (condition
-    # number 25.8, drift 0.021 mm/s with the stiction contact model:
-    # ``ijpf sim grasp --object brush`` with size (0.030, 0.024, ...) and
-    # grasp_y 0.007). Its tag is 14 mm: the settled brush sits 10-11 mm
-    # off the camera's axis at 50 mm, where a 16 mm tag's edge came within
-    # 7 px of the image's (at the 4 ms plant step).
-    ObjectParameters(
-        name="brush", shape="brush", size=(0.030, 0.030, 0.070, 0.045, 0.036, 0.016),
-        mass=0.055, color=(0.45, 0.28, 0.12, 1.0), tag_id=7, tag_size=0.014,
-        tag_face_z=-0.035, grasp_height=0.089, grasp_y=0.009, friction=0.5),
-)

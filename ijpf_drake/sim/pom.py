@@ -24,7 +24,8 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import Context
 from pydrake.systems.sensors import ImageRgba8U
 
-from ijpf_drake.sim.scene import CameraIntrinsics, ModelOScene
+from ijpf_drake.sim.model_o_parameters import MODEL_O
+from ijpf_drake.sim.scene import CAMERA_INTRINSICS, CameraIntrinsics, ModelOScene
 
 #: The detector's principal point is Drake's shifted by this much (pixels).
 #: Measured: with 0 the rendered tags' lateral errors are a few micrometres,
@@ -123,3 +124,33 @@ def ProjectTagCorners(pose: np.ndarray, *, full_edge_m: float,
     u = intrinsics.fx * points[:, 0] / points[:, 2] + intrinsics.cx
     v = intrinsics.fy * points[:, 1] / points[:, 2] + intrinsics.cy
     return np.stack([u, v], axis=1)
+
+
+class TagNotInViewError(ValueError):
+    """The object's tag is not in the palm camera's image at the settled grasp."""
+
+
+def CheckTagInView(scene: ModelOScene, root_context: Context) -> None:
+    """Raises :class:`TagNotInViewError` (a ``ValueError``) unless the black square of
+    the object's tag, at the object's pose in ``root_context`` (the settled grasp),
+    lies in front of the palm camera and projects inside its image (intrinsics
+    :data:`ijpf_drake.sim.scene.CAMERA_INTRINSICS`); the message names the object,
+    its file and by how much the tag misses."""
+    spec = scene.object_spec
+    intrinsics = CAMERA_INTRINSICS
+    pose = CalcPomPoseInCamera(scene, root_context)
+    where = f"{spec.source}: {spec.name}.tag"
+    expected = ("a tag position and grasp offset that put the tag in the palm camera's view "
+                "(it looks along the palm's +z from the palm centre)")
+    if pose[2] <= MODEL_O.camera.near:
+        raise TagNotInViewError(
+            f"{where}: the tag is {1e3 * pose[2]:.1f} mm along the camera's axis at the "
+            f"settled grasp, not in front of the camera; expected {expected}")
+    corners = ProjectTagCorners(pose, full_edge_m=spec.tag_size_m, intrinsics=intrinsics)
+    outside = max(float(np.max(-corners[:, 0])), float(np.max(corners[:, 0] - intrinsics.width)),
+                  float(np.max(-corners[:, 1])), float(np.max(corners[:, 1] - intrinsics.height)))
+    if outside > 0.0:
+        raise TagNotInViewError(
+            f"{where}: the tag (id {spec.tag_id}) is {outside:.0f} px outside the "
+            f"{intrinsics.width} x {intrinsics.height} palm camera image at the settled grasp "
+            f"(corners at pixels {np.round(corners).astype(int).tolist()}); expected {expected}")

@@ -175,7 +175,10 @@ class HandSimulationConfig:
     """The simulated hand and its grasp (YAML-friendly: plain fields with defaults).
 
     Args:
-        object_name: one of :data:`ijpf_drake.sim.objects.OBJECT_NAMES`.
+        object_name: a catalogue object (one of
+            :data:`ijpf_drake.sim.objects.OBJECT_NAMES`) or the path of an
+            object file holding one object (``.yaml``, relative to the
+            working directory; the format is in :mod:`ijpf_drake.sim.objects`).
         time_step: the plant's discrete step (s).
         contact_model: a ``MultibodyPlantConfig.contact_model``
             ("hydroelastic_with_fallback", "hydroelastic" or "point").
@@ -446,9 +449,9 @@ def HandPoseInWorld(config: HandSimulationConfig) -> RigidTransform:
 
 
 def ObjectGraspPoseInPalm(spec: ObjectSpec) -> RigidTransform:
-    """The object's start pose in the palm frame (held there by the support)."""
-    parameters = spec.parameters
-    return RigidTransform([0.0, parameters.grasp_y, parameters.grasp_height])
+    """The object's start pose in the palm frame (held there by the support):
+    at its grasp offset, axes the palm's."""
+    return RigidTransform(list(spec.grasp_offset_m))
 
 
 def _add_camera(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: SceneGraph,
@@ -606,7 +609,7 @@ def _add_stiction(builder: DiagramBuilder, plant: MultibodyPlant, object_body: R
                   time_step: float) -> PadStiction:
     contact = MODEL_O.contact
     # Drake combines two friction coefficients as 2 a b / (a + b).
-    friction = spec.parameters.friction
+    friction = spec.friction
     mu = 2.0 * contact.pad_friction * friction / (contact.pad_friction + friction)
     stiction = builder.AddSystem(PadStiction(
         plant=plant, object_body=object_body,

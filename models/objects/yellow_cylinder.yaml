@@ -1,0 +1,18 @@
+# The paper's yellow cylinder (Fig. 3b): 25 mm radius, 77 mm long.
+#
+# Assumed, as for every catalogue object: the mass (a printed or wooden object
+# of that size); the tag id (0 to 7 in the paper's order); the tag size (fits
+# the tag face and stays in the camera's view, checked by tests/sim); the grasp
+# offset: z puts the object's far end, away from the palm, at about 124 mm,
+# just beyond the straight fingertips, so that the pads meet its side faces and
+# not its far edge; y puts its face towards the fingers at about y = 24 mm, so
+# that the two fingers, which converge at 45 degrees abduction, touch it before
+# their tips touch each other; friction 0.6 for printed plastic, 0.5 for wood.
+# The format: ijpf_drake/sim/objects.py and models/objects/README.md.
+yellow_cylinder:
+  shape: !Cylinder {radius: 0.025, length: 0.077}
+  mass: 0.07
+  friction: 0.6
+  color: [0.95, 0.8, 0.1, 1.0]
+  tag: {id: 1, size: 0.016, position: [0.0, 0.0, -0.0385]}
+  grasp: {offset: [0.0, 0.006, 0.0855]}

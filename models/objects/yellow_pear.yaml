@@ -1,0 +1,19 @@
+# The paper's yellow pear (Fig. 3b): 60 mm long, a sphere of 19 mm radius and a smaller
+# one; its tag 17 mm along its long axis (the paper).
+#
+# Assumed, as for every catalogue object: the mass (a printed or wooden object
+# of that size); the tag id (0 to 7 in the paper's order); the tag size (fits
+# the tag face and stays in the camera's view, checked by tests/sim); the grasp
+# offset: z puts the object's far end, away from the palm, at about 124 mm,
+# just beyond the straight fingertips, so that the pads meet its side faces and
+# not its far edge; y puts its face towards the fingers at about y = 24 mm, so
+# that the two fingers, which converge at 45 degrees abduction, touch it before
+# their tips touch each other; friction 0.6 for printed plastic, 0.5 for wood.
+# The format: ijpf_drake/sim/objects.py and models/objects/README.md.
+yellow_pear:
+  shape: !Pear {length: 0.06, radius: 0.019}
+  mass: 0.04
+  friction: 0.6
+  color: [0.95, 0.85, 0.2, 1.0]
+  tag: {id: 4, size: 0.012, position: [0.017, 0.0, -0.0195]}
+  grasp: {offset: [0.0, 0.005, 0.105]}
