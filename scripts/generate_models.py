@@ -4,8 +4,10 @@ Usage::
 
     /work/venv/bin/python scripts/generate_models.py [--output_dir models]
 
-The numbers live in :mod:`ijpf_drake.sim.model_o_parameters`; the file formats
-in :mod:`ijpf_drake.sim.model_files`. ``tests/sim/test_models.py`` checks that
+The hand's numbers live in :mod:`ijpf_drake.sim.model_o_parameters`, the
+objects' in their object files ``models/objects/*.yaml`` (the catalogue,
+:mod:`ijpf_drake.sim.objects`); the file formats in
+:mod:`ijpf_drake.sim.model_files`. ``tests/sim/test_models.py`` checks that
 the shipped files equal a fresh generation. By default the files go to the
 ``models/`` beside the imported ``ijpf_drake`` (the one the parameters came
 from), not beside this script: in a second checkout run it with
