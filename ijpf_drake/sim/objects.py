@@ -332,6 +332,18 @@ def _type_name(kind) -> str:
     return {float: "a number", int: "an integer", str: "a string"}[kind]
 
 
+def _is_number(value) -> bool:
+    """A YAML number (YAML 1.1 reads ``1e-3``, without a dot, as a string, which the
+    typed loader converts)."""
+    if isinstance(value, str):
+        try:
+            float(value)
+        except ValueError:
+            return False
+        return True
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _check_types(raw: dict, schema, where: _Where, field: str) -> None:
     """Raises for a value in ``raw`` whose YAML type does not fit ``schema``'s field
     (a number, an integer, a string or a list of numbers), naming the field."""
@@ -342,14 +354,13 @@ def _check_types(raw: dict, schema, where: _Where, field: str) -> None:
         name = f"{field}.{key}" if field else key
         kind = hints[key]
         if kind is float:
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            ok = _is_number(value)
         elif kind is int:
             ok = isinstance(value, int) and not isinstance(value, bool)
         elif kind is str:
             ok = isinstance(value, str)
         elif kind == list[float]:
-            ok = isinstance(value, list) and all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+            ok = isinstance(value, list) and all(_is_number(v) for v in value)
             if not ok:
                 raise where.fail(name, f"{value!r} is not a list of numbers",
                                  "a list of numbers, e.g. [0.0, 0.0, 0.0]")
