@@ -18,7 +18,9 @@ The object file format
 ----------------------
 
 An object file is YAML; each top-level key is an object's name (letters,
-digits and ``_``) and its value describes the object. It is loaded typed
+digits and ``_``, not a catalogue name) and its value describes the object.
+:func:`load_objects` returns every object of a file; :func:`get_object` (and
+so ``--object`` and ``object_name``) takes a file that holds one. It is loaded typed
 (``pydrake.common.yaml.yaml_load_typed``) into :class:`ObjectDescription`,
 so the schema is the dataclasses below, and every error (an unknown key, a
 missing field, a bad value) is a one-line ``ValueError`` naming the file, the
@@ -73,8 +75,8 @@ Fields:
   object give the value its collision geometry has: the stiction contact
   model combines it with the pads'.
 - ``color``: RGBA (optional, default light grey; primitive objects).
-- ``tag``: the AprilTag (tag36h11): ``id`` (0 to 586, unique among the
-  catalogue and the loaded objects), ``size`` (the edge of its black square,
+- ``tag``: the AprilTag (tag36h11): ``id`` (0 to 586, not a catalogue
+  object's, and one object per id within a file), ``size`` (the edge of its black square,
   m, pupil-apriltags' ``tag_size``), and for a primitive object ``position``,
   the tag centre on the object's ``-z`` face in ``O`` (``[x, y, z]``, ``z``
   the face's height, negative); the tag faces ``-z`` with its image's columns
@@ -102,7 +104,8 @@ object each, in this format; their numbers' sources are comments there),
 ordered by tag id (the paper's order): :data:`OBJECT_NAMES`. Their SDFs,
 meshes and tag textures (``models/objects/<name>.sdf``, ``meshes/``,
 ``tags/``) are generated from them by ``scripts/generate_models.py``
-(:func:`ijpf_drake.sim.model_files.GenerateModelFiles`). A primitive object
+(:func:`ijpf_drake.sim.model_files.GenerateModelFiles`); a file added there
+joins the catalogue (run the script to write its files). A primitive object
 from any other file has its files generated when it is loaded, into a
 folder named by their content hash under the temporary directory
 (``<tmp>/ijpf_objects/``).
