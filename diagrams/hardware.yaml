@@ -7,14 +7,13 @@
 # Dry run without a hand: `ijpf hardware emulate` prints the path of an
 # emulated bus; pass it, and a video file for the camera, as overrides:
 #   ijpf run diagrams/hardware.yaml --scenario_text \
-#     "{hardware: {dynamixel: {port: /dev/pts/5}, camera: {source: frames.mkv}}}"
+#     "{station: !HardwareStation {dynamixel: {port: /dev/pts/5}, camera: {source: frames.mkv}}}"
 # Exit status: 0 done, 1 not complete, 3 fault (docs/guide.md, "What a fault does").
 # `ijpf hardware soak --seconds 30 --seed 1` runs this file against emulated faults.
 
 model_o_hardware:
-  station: hardware
   random_seed: 0
-  hardware:
+  station: !HardwareStation
     dynamixel:
       port: /dev/ttyUSB0
       baud_rate: 57600

@@ -10,7 +10,7 @@
 # of noise.
 write_I_cylinder_truth:
   random_seed: 1
-  simulation: {object_name: yellow_cylinder}
+  station: !SimulationStation {object_name: yellow_cylinder}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_I, size: 0.01}
 
@@ -21,7 +21,7 @@ write_I_cylinder_truth:
 # and 0 (docs/results/scenarios.md).
 write_I_oval_camera:
   random_seed: 0
-  simulation: {object_name: blue_oval}
+  station: !SimulationStation {object_name: blue_oval}
   pom: !CameraPom {period: 0.0333333}
   path: {name: letter_I, size: 0.01}
 
@@ -29,14 +29,14 @@ write_I_oval_camera:
 # the I's first 6 waypoints (docs/results/known_limits.md, its reach).
 write_I_cuboid_truth:
   random_seed: 1
-  simulation: {object_name: white_cuboid}
+  station: !SimulationStation {object_name: white_cuboid}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_I, size: 0.01}
 
 # The blue oval traces a 10 mm square.
 square_oval_truth:
   random_seed: 2
-  simulation: {object_name: blue_oval}
+  station: !SimulationStation {object_name: blue_oval}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: square, size: 0.01}
 
@@ -44,62 +44,62 @@ square_oval_truth:
 # letter I and the square.
 write_I_oval_truth:
   random_seed: 3
-  simulation: {object_name: blue_oval}
+  station: !SimulationStation {object_name: blue_oval}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_I, size: 0.01}
 
 square_cuboid_truth:
   random_seed: 4
-  simulation: {object_name: white_cuboid}
+  station: !SimulationStation {object_name: white_cuboid}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: square, size: 0.01}
 
 # "ICRA" as in the paper's Fig. 4: one letter per object.
 write_ICRA_I_cylinder_truth:
   random_seed: 11
-  simulation: {object_name: yellow_cylinder}
+  station: !SimulationStation {object_name: yellow_cylinder}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_I, size: 0.01}
 
 write_ICRA_C_oval_truth:
   random_seed: 12
-  simulation: {object_name: blue_oval}
+  station: !SimulationStation {object_name: blue_oval}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_C, size: 0.01}
 
 write_ICRA_R_hexagon_truth:
   random_seed: 13
-  simulation: {object_name: red_hexagon}
+  station: !SimulationStation {object_name: red_hexagon}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_R, size: 0.01}
 
 write_ICRA_A_cuboid_truth:
   random_seed: 14
-  simulation: {object_name: white_cuboid}
+  station: !SimulationStation {object_name: white_cuboid}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_A, size: 0.01}
 
 # The shapes of the paper's Fig. 5.
 heart_small_prism_truth:
   random_seed: 21
-  simulation: {object_name: blue_prism}
+  station: !SimulationStation {object_name: blue_prism}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: heart_small, spacing: 0.001}
 
 heart_big_prism_truth:
   random_seed: 22
-  simulation: {object_name: blue_prism}
+  station: !SimulationStation {object_name: blue_prism}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: heart_big}
 
 star_pear_truth:
   random_seed: 23
-  simulation: {object_name: yellow_pear}
+  station: !SimulationStation {object_name: yellow_pear}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: star, size: 0.01}
 
 brush_pattern_truth:
   random_seed: 24
-  simulation: {object_name: brush}
+  station: !SimulationStation {object_name: brush}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: brush, size: 0.01}

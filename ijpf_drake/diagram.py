@@ -7,17 +7,25 @@ Recommended use::
 
     scenario = LoadScenario(filename="diagrams/simulation.yaml",
                             scenario_name="write_I_cylinder_truth")
-    handles = BuildHandDiagram(scenario)          # hardware=True for the real hand
+    handles = BuildHandDiagram(scenario)   # station: !HardwareStation for the real hand
     simulator = Simulator(handles.diagram)
 
 The build order, one small ``Apply...Config`` step each::
 
-    station            MakeHandStation(scenario, meshcat, hardware=...)
+    station            MakeHandStation(scenario, meshcat): the scenario's station union
     prior              the .npz of scenario.prior_file, checked against the hand
     pom                GroundTruthPom -> GroundTruthPomEstimator on sim.pom_true_pose
                        CameraPom      -> AprilTagPomEstimator on camera.rgb_image
-    self-identification SelfIdentificationSystem(prior, scenario.filter, scenario.exploration)
+    self-identification SelfIdentificationSystem(prior, scenario.filter, scenario.exploration,
+                                                 scenario.estimator)
     controller         InverseJacobianController(path, scenario.controller)
+
+Each system takes its typed config from the scenario (``FilterConfig``,
+``ExplorationConfig``, ``EstimatorConfig``, ``ControllerConfig``, the ``pom``
+union), so a parameter keeps its YAML name and type down to the system that
+uses it; the Apply functions add only what the YAML does not hold (the
+prior, the motor limits of the station, the POM noise a filter derives from
+the POM source, the tag of the simulated object).
     wiring             pom -> ijpf, controller; ijpf -> controller -> station hand.position
     logging            VectorLogSinks of the signals :mod:`ijpf_drake.run` writes out
 
@@ -39,13 +47,7 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from ijpf_drake.core.paths import make_path
 from ijpf_drake.core.pose import task_space_dimension
 from ijpf_drake.core.prior import InverseJacobianPrior
-from ijpf_drake.scenario import (
-    CameraPom,
-    GroundTruthPom,
-    Scenario,
-    baseline_noise_options,
-    filter_options,
-)
+from ijpf_drake.scenario import CameraPom, GroundTruthPom, Scenario, derived_chi_noise
 from ijpf_drake.station import HandStation, MakeHandStation
 from ijpf_drake.systems.controller import InverseJacobianController
 from ijpf_drake.systems.particle_filter import SelfIdentificationSystem
@@ -98,9 +100,9 @@ def ResolvePath(uri: str) -> Path:
     return path
 
 
-def ApplyStationConfig(scenario: Scenario, builder: DiagramBuilder, *, meshcat=None,
-                       hardware: bool = False) -> HandStation:
-    return builder.AddSystem(MakeHandStation(scenario, meshcat, hardware=hardware))
+def ApplyStationConfig(scenario: Scenario, builder: DiagramBuilder, *,
+                       meshcat=None) -> HandStation:
+    return builder.AddSystem(MakeHandStation(scenario, meshcat))
 
 
 def ApplyPriorConfig(scenario: Scenario, station: HandStation) -> InverseJacobianPrior:
@@ -122,9 +124,7 @@ def ApplyPomConfig(scenario: Scenario, builder: DiagramBuilder, station: HandSta
             raise ValueError("the ground-truth POM (pom: !GroundTruthPom) exists only in "
                              "simulation; use pom: !CameraPom on hardware")
         pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
-            position_noise=config.position_noise, rotation_noise=config.rotation_noise,
-            period=config.period, random_seed=scenario.random_seed,
-            hidden_intervals=config.hidden_intervals))
+            config=config, random_seed=scenario.random_seed))
         builder.Connect(station.GetOutputPort("sim.pom_true_pose"),
                         pom.GetInputPort("pom.true_pose"))
         return pom
@@ -138,9 +138,8 @@ def ApplyPomConfig(scenario: Scenario, builder: DiagramBuilder, station: HandSta
             raise ValueError("pom: !CameraPom on hardware needs tag_id >= 0 and tag_size > 0 "
                              f"(the tag on the object), got {tag_id!r}, {tag_size!r}")
         pom = builder.AddNamedSystem("pom", AprilTagPomEstimator(
-            tag_id=tag_id, tag_size=tag_size, camera_info=station.camera_info,
-            family=config.family, period=config.period, quad_decimate=config.quad_decimate,
-            threads=config.threads))
+            config=dataclasses.replace(config, tag_id=tag_id, tag_size=tag_size),
+            camera_info=station.camera_info))
         builder.Connect(station.GetOutputPort("camera.rgb_image"),
                         pom.GetInputPort("camera.rgb_image"))
         return pom
@@ -150,15 +149,11 @@ def ApplyPomConfig(scenario: Scenario, builder: DiagramBuilder, station: HandSta
 def ApplySelfIdentificationConfig(scenario: Scenario, builder: DiagramBuilder,
                                   station: HandStation, prior: InverseJacobianPrior,
                                   initial_goals) -> SelfIdentificationSystem:
-    options = filter_options(scenario)
-    exploration = dataclasses.asdict(scenario.exploration)
-    # A baseline estimator shares the filter's noise model unless its options set one.
-    estimator_options = {**baseline_noise_options(scenario), **scenario.estimator.options}
     return builder.AddNamedSystem("ijpf", SelfIdentificationSystem(
-        prior=prior, filter_options=options, estimator=scenario.estimator.name,
-        estimator_options=estimator_options, motor_lower=station.motor_lower,
+        prior=prior, filter_config=scenario.filter, exploration_config=scenario.exploration,
+        estimator_config=scenario.estimator, motor_lower=station.motor_lower,
         motor_upper=station.motor_upper, initial_goals=initial_goals,
-        random_seed=scenario.random_seed, **exploration))
+        random_seed=scenario.random_seed, derived_chi_noise=derived_chi_noise(scenario)))
 
 
 def ApplyPathConfig(scenario: Scenario) -> np.ndarray:
@@ -169,19 +164,10 @@ def ApplyPathConfig(scenario: Scenario) -> np.ndarray:
 
 def ApplyControllerConfig(scenario: Scenario, builder: DiagramBuilder, station: HandStation,
                           waypoints: np.ndarray) -> InverseJacobianController:
-    config = scenario.controller
     return builder.AddNamedSystem("controller", InverseJacobianController(
         waypoints=waypoints, task_space=scenario.task_space,
         n_motors=len(station.motor_lower), motor_lower=station.motor_lower,
-        motor_upper=station.motor_upper, tolerance=config.tolerance,
-        relaxed_tolerance=(None if np.isnan(config.relaxed_tolerance)
-                           else config.relaxed_tolerance),
-        relaxed_after=config.relaxed_after, max_step=config.max_step,
-        period=config.period, max_steps_per_waypoint=config.max_steps_per_waypoint,
-        max_error=config.max_error, at_limit=config.at_limit, refine=config.refine,
-        refine_options=config.refine_options, refine_min_move=config.refine_min_move,
-        refine_max_innovation=config.refine_max_innovation, min_tension=config.min_tension,
-        damping=config.damping))
+        motor_upper=station.motor_upper, config=scenario.controller))
 
 
 def ConnectIdentificationAndControl(builder, *, pom, self_id, controller, measured_port,
@@ -206,9 +192,10 @@ def ApplyLoggingConfig(builder, systems: dict, period: float) -> dict[str, Vecto
     return loggers
 
 
-def BuildHandDiagram(scenario: Scenario, *, meshcat=None, hardware: bool = False,
-                     initial_goals=None, log_period: float = 0.01) -> HandDiagram:
-    """Builds the Diagram of ``scenario`` (see the module docstring).
+def BuildHandDiagram(scenario: Scenario, *, meshcat=None, initial_goals=None,
+                     log_period: float = 0.01) -> HandDiagram:
+    """Builds the Diagram of ``scenario`` (see the module docstring); its ``station``
+    union picks the simulated or the real hand.
 
     Args:
         initial_goals: the motor goals that hold the settled grasp (sim: the
@@ -216,7 +203,7 @@ def BuildHandDiagram(scenario: Scenario, *, meshcat=None, hardware: bool = False
             measured motor angles at the first tick (hardware).
     """
     builder = DiagramBuilder()
-    station = ApplyStationConfig(scenario, builder, meshcat=meshcat, hardware=hardware)
+    station = ApplyStationConfig(scenario, builder, meshcat=meshcat)
     prior = ApplyPriorConfig(scenario, station)
     pom = ApplyPomConfig(scenario, builder, station)
     self_id = ApplySelfIdentificationConfig(scenario, builder, station, prior, initial_goals)

@@ -60,7 +60,7 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from ijpf_drake.core import metrics
 from ijpf_drake.diagram import BuildHandDiagram, HandDiagram
 from ijpf_drake.replay import RecordReplay
-from ijpf_drake.scenario import Scenario
+from ijpf_drake.scenario import Scenario, SimulationStation, station_name
 from ijpf_drake.systems.particle_filter import Phase
 
 _logger = logging.getLogger(__name__)
@@ -124,18 +124,22 @@ def _settled_grasp(simulation_yaml: str, scenario_yaml: str):
     scenario = yaml_load_typed(schema=Scenario, data=scenario_yaml)
     station = MakeHandStation(scenario)
     simulator = Simulator(station)
-    report = AcquireGrasp(simulator, station.scene, config=scenario.simulation)
+    report = AcquireGrasp(simulator, station.scene, config=scenario.station)
     if not report.closed:
-        raise RuntimeError(f"the hand did not close on {scenario.simulation.object_name!r} "
+        raise RuntimeError(f"the hand did not close on {scenario.station.object_name!r} "
                            f"(tendon tensions {report.tendon_tensions!r} N)")
     CheckTagInView(station.scene, simulator.get_context())
     return station, simulator, report
 
 
 def AcquireSettledGrasp(scenario: Scenario):
-    """The settled grasp of ``scenario.simulation``: (station, simulator, GraspReport)."""
-    return _settled_grasp(yaml_dump_typed(scenario.simulation),
-                          yaml_dump_typed(Scenario(simulation=scenario.simulation)))
+    """The settled grasp of ``scenario.station`` (a ``SimulationStation``): (station,
+    simulator, GraspReport)."""
+    if not isinstance(scenario.station, SimulationStation):
+        raise ValueError(f"a settled grasp needs station: !SimulationStation, got "
+                         f"{scenario.station!r}")
+    return _settled_grasp(yaml_dump_typed(scenario.station),
+                          yaml_dump_typed(Scenario(station=scenario.station)))
 
 
 def CopyStationState(source, source_context, target, target_root_context) -> None:
@@ -174,9 +178,7 @@ def run(*, scenario: Scenario, out_dir=None, meshcat=None, progress: bool = True
     the run's Meshcat recording (:mod:`ijpf_drake.replay`); a ``meshcat`` is
     drawn into live, by the same recorder.
     """
-    hardware = scenario.station == "hardware"
-    if scenario.station not in ("simulation", "hardware"):
-        raise ValueError(f"station must be 'simulation' or 'hardware', got {scenario.station!r}")
+    hardware = station_name(scenario) == "hardware"
     if hardware:
         return _RunHardware(scenario, out_dir, meshcat, progress, replay)
     started = wall_clock.perf_counter()
@@ -222,7 +224,7 @@ def _RunHardware(scenario: Scenario, out_dir, meshcat, progress: bool,
     out = None if out_dir is None else Path(out_dir)
     with StopOnSignals() as stop:
         try:
-            handles = BuildHandDiagram(scenario, meshcat=meshcat, hardware=True)
+            handles = BuildHandDiagram(scenario, meshcat=meshcat)
         except (DynamixelError, CameraError) as error:
             CloseAllDrivers()
             summary = _StartFaultSummary(scenario, error, stop.signal_name,
@@ -288,7 +290,7 @@ def _FaultFields(error) -> dict:
 def _StartFaultSummary(scenario: Scenario, error, interrupted, wall_seconds: float) -> dict:
     """The summary of a hardware run whose motors or camera failed to start."""
     return {
-        "station": scenario.station, "scenario_object": None, "path": scenario.path.name,
+        "station": station_name(scenario), "scenario_object": None, "path": scenario.path.name,
         "random_seed": scenario.random_seed, "started": False, "converged": False,
         "iterations": 0, "completed": False, "waypoints_reached": 0,
         "waypoints_total": None, "sim_seconds": 0.0, "wall_seconds": float(wall_seconds),
@@ -379,10 +381,11 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
         return [float(v) * 1e3 for v in np.atleast_1d(values)]
 
     return {
-        "station": handles.scenario.station,
+        "station": station_name(handles.scenario),
         # The simulated object; on the real hand the object is whatever it holds.
-        "scenario_object": (handles.scenario.simulation.object_name
-                            if handles.scenario.station == "simulation" else None),
+        "scenario_object": (handles.scenario.station.object_name
+                            if isinstance(handles.scenario.station, SimulationStation)
+                            else None),
         "path": handles.scenario.path.name,
         "random_seed": handles.scenario.random_seed,
         "converged": bool(converged),

@@ -6,7 +6,7 @@ scenarios as top-level keys::
 
     write_I_cylinder_truth:
       random_seed: 1
-      simulation: {object_name: yellow_cylinder}
+      station: !SimulationStation {object_name: yellow_cylinder}
       pom: !GroundTruthPom {position_noise: 5.0e-5}
       path: {name: letter_I, size: 0.01}
 
@@ -18,7 +18,15 @@ top, as Drake's hardware_sim example does)::
                             scenario_name="write_I_cylinder_truth",
                             scenario_text="{filter: {n_particles: 2000}}")
 
-Units are SI: metres, radians, seconds. ``simulation.object_name`` is a
+The station is a tagged union, as Drake's driver unions are: ``station:
+!SimulationStation {...}`` (the simulated Model O; its fields are
+:class:`~ijpf_drake.sim.HandSimulationConfig`'s) or ``station:
+!HardwareStation {dynamixel: {...}, camera: {...}}`` (the real hand). The
+scenario alone decides which one :func:`~ijpf_drake.station.MakeHandStation`
+builds. A mapping without a tag (as in JSON overrides,
+``{"station": {"object_name": "blue_oval"}}``) is a ``!SimulationStation``.
+
+Units are SI: metres, radians, seconds. ``station.object_name`` is a
 catalogue object or the path of an object file (your own object; the format
 is in :mod:`ijpf_drake.sim.objects`), relative to the working directory.
 """
@@ -235,8 +243,19 @@ class PathConfig:
 
 
 @dataclasses.dataclass
-class HardwareConfig:
-    """The real hand: Dynamixel bus and USB palm camera."""
+class SimulationStation(HandSimulationConfig):
+    """The simulated Model O hand and its grasp: ``station: !SimulationStation {...}``.
+
+    Its fields are :class:`~ijpf_drake.sim.HandSimulationConfig`'s (the object,
+    the plant's step and contact model, the grasp), so a ``SimulationStation``
+    is what :func:`~ijpf_drake.sim.AddModelOScene` and
+    :func:`~ijpf_drake.sim.AcquireGrasp` take.
+    """
+
+
+@dataclasses.dataclass
+class HardwareStation:
+    """The real hand: Dynamixel bus and USB palm camera (``station: !HardwareStation {...}``)."""
 
     dynamixel: DynamixelConfig = dataclasses.field(default_factory=DynamixelConfig)
     camera: UsbCameraConfig = dataclasses.field(default_factory=UsbCameraConfig)
@@ -247,13 +266,12 @@ class Scenario:
     """Everything one run of the Diagram needs."""
 
     random_seed: int = 0
-    # "simulation" (the Model O MultibodyPlant) or "hardware" (Dynamixel + USB camera).
-    station: str = "simulation"
+    # The simulated Model O (the default) or the real hand; see the module docstring.
+    station: SimulationStation | HardwareStation = dataclasses.field(
+        default_factory=SimulationStation)
     # The prior over inverse Jacobians (.npz of core/prior.py); package:// or a path.
     prior_file: str = "package://ijpf_drake/priors/model_o_position.npz"
     task_space: str = "position"
-    simulation: HandSimulationConfig = dataclasses.field(default_factory=HandSimulationConfig)
-    hardware: HardwareConfig = dataclasses.field(default_factory=HardwareConfig)
     filter: FilterConfig = dataclasses.field(default_factory=FilterConfig)
     estimator: EstimatorConfig = dataclasses.field(default_factory=EstimatorConfig)
     exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
@@ -268,20 +286,36 @@ class Scenario:
     duration: float = 150.0
 
 
-def filter_options(scenario: Scenario) -> dict:
-    """The keyword options of ``core.filters.make_filter`` for ``scenario.filter``, with
-    its ``variant``: the options that variant takes, ``dtype`` as a NumPy type, and
-    ``chi_noise`` derived where it is None (see :class:`FilterConfig`).
+def station_name(scenario: Scenario) -> str:
+    """``"simulation"`` or ``"hardware"``: which station ``scenario.station`` is (the
+    name summaries and reports use)."""
+    if isinstance(scenario.station, HardwareStation):
+        return "hardware"
+    if isinstance(scenario.station, SimulationStation):
+        return "simulation"
+    raise ValueError(f"scenario.station must be a SimulationStation or a HardwareStation, "
+                     f"got {scenario.station!r}")
+
+
+def filter_options(config: FilterConfig, *, derived_chi_noise=None) -> dict:
+    """The keyword options of ``core.filters.make_filter`` for ``config``, with its
+    ``variant``: the options that variant takes, ``dtype`` as a NumPy type, and
+    ``chi_noise`` where it is None: ``derived_chi_noise`` (the POM source's, see
+    :func:`derived_chi_noise`) for ``"tempered"``, 0 (Eq. 8 as printed) for the others.
+
+    This is the one place where a :class:`FilterConfig` becomes the core filter's
+    arguments (the self-identification system and the experiments that rebuild its
+    filter call it).
 
     Raises:
-        ValueError: an unknown variant, a bad dtype, or an option set away from
-            its default that the variant does not take (the message names it).
+        ValueError: an unknown variant, a bad dtype, an option set away from its
+            default that the variant does not take (the message names it), or a
+            ``"tempered"`` filter with neither ``chi_noise`` nor ``derived_chi_noise``.
     """
     import numpy as np
 
     from ijpf_drake.core.filters import VARIANT_OPTIONS, check_variant
 
-    config = scenario.filter
     variant = check_variant(config.variant)
     values = dataclasses.asdict(config)
     defaults = dataclasses.asdict(FilterConfig())
@@ -298,17 +332,26 @@ def filter_options(scenario: Scenario) -> dict:
             raise ValueError(f"filter.dtype must be 'float32' or 'float64', got {config.dtype!r}")
         options["dtype"] = dtype
     if "chi_noise" in options and options["chi_noise"] is None:
-        options["chi_noise"] = derived_chi_noise(scenario) if variant == "tempered" else 0.0
+        if variant != "tempered":
+            options["chi_noise"] = 0.0
+        elif derived_chi_noise is None:
+            raise ValueError("filter.variant 'tempered' needs filter.chi_noise or the "
+                             "chi_noise derived from the POM source; got neither")
+        else:
+            options["chi_noise"] = derived_chi_noise
     return {"variant": variant, **options}
 
 
-def baseline_noise_options(scenario: Scenario) -> dict:
-    """``sigma`` and ``chi_noise`` for a baseline estimator of ``core/estimators.py``: the
-    filter's noise model (``chi_noise`` derived where ``filter.chi_noise`` is None), so
-    that every estimator is compared on the same model."""
-    chi_noise = scenario.filter.chi_noise
-    return {"sigma": scenario.filter.sigma,
-            "chi_noise": derived_chi_noise(scenario) if chi_noise is None else chi_noise}
+def baseline_estimator_options(config: FilterConfig, *, options: dict | None = None,
+                               derived_chi_noise=None) -> dict:
+    """The keyword arguments of a baseline estimator of ``core/estimators.py``: the
+    filter's noise model (``sigma``; ``chi_noise``, or where it is None
+    ``derived_chi_noise``, or 0 without one), so that every estimator is compared on
+    the same model, with ``options`` (``estimator.options``) on top."""
+    chi_noise = config.chi_noise
+    if chi_noise is None:
+        chi_noise = 0.0 if derived_chi_noise is None else derived_chi_noise
+    return {"sigma": config.sigma, "chi_noise": chi_noise, **dict(options or {})}
 
 
 def derived_chi_noise(scenario: Scenario):
@@ -351,6 +394,8 @@ def LoadScenario(*, filename: "str | os.PathLike | None" = None,
         if scenario_name not in names:
             raise ValueError(
                 f"scenario {scenario_name!r} is not in {str(path)!r}; it holds {names!r}")
+        _check_station_keys(_scenario_data(path, scenario_name),
+                            f"scenario {scenario_name!r} in {str(path)!r}")
         try:
             result = yaml_load_typed(schema=Scenario, filename=str(path),
                                      child_name=scenario_name, defaults=result)
@@ -367,6 +412,13 @@ def ApplyScenarioOverrides(scenario: Scenario, scenario_text: str) -> Scenario:
     Raises:
         ValueError: the overrides do not match the schema (the message shows them).
     """
+    from pydrake.common.yaml import yaml_load
+
+    try:
+        data = yaml_load(data=scenario_text)
+    except Exception as error:
+        raise ValueError(f"scenario overrides {scenario_text!r} are not YAML: {error}") from error
+    _check_station_keys(data, f"scenario overrides {scenario_text!r}")
     try:
         return yaml_load_typed(schema=Scenario, data=scenario_text, defaults=scenario)
     except Exception as error:
@@ -382,3 +434,35 @@ def scenario_names(filename: "str | os.PathLike") -> list[str]:
     if not isinstance(data, dict):
         raise ValueError(f"{str(filename)!r} must map scenario names to scenarios")
     return list(data.keys())
+
+
+def _scenario_data(filename: Path, scenario_name: str):
+    """The untyped YAML of one named scenario of ``filename``."""
+    from pydrake.common.yaml import yaml_load
+
+    return yaml_load(filename=str(filename)).get(scenario_name)
+
+
+_OLD_STATION_KEYS = {
+    "simulation": "station: !SimulationStation {...} (the same fields)",
+    "hardware": "station: !HardwareStation {dynamixel: {...}, camera: {...}}",
+}
+
+
+def _check_station_keys(data, where: str) -> None:
+    """Refuses the station keys of older scenarios, which would otherwise be misread.
+
+    ``simulation:`` and ``hardware:`` sections and ``station: "hardware"`` (a
+    string) were replaced by the ``station`` union; a scalar ``station`` would
+    otherwise be taken as a ``SimulationStation``'s first field.
+    """
+    if not isinstance(data, dict):
+        return
+    for key, replacement in _OLD_STATION_KEYS.items():
+        if key in data:
+            raise ValueError(f"{where}: the {key!r} section is no longer read; "
+                             f"write {replacement}")
+    station = data.get("station")
+    if station is not None and not isinstance(station, dict):
+        raise ValueError(f"{where}: station must be !SimulationStation {{...}} or "
+                         f"!HardwareStation {{...}}, got {station!r}")

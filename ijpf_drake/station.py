@@ -3,8 +3,10 @@
 Recommended use::
 
     from ijpf_drake.station import MakeHandStation
-    station = builder.AddNamedSystem("station", MakeHandStation(scenario))             # sim
-    station = builder.AddNamedSystem("station", MakeHandStation(scenario, hardware=True))
+    station = builder.AddNamedSystem("station", MakeHandStation(scenario))
+
+The scenario's ``station`` union picks the path: ``!SimulationStation {...}``
+builds the simulated Model O, ``!HardwareStation {...}`` the real hand.
 
 Both paths export the hand-station interface :data:`STATION_PORTS`:
 
@@ -80,23 +82,30 @@ class HandStation(Diagram):
     """The station Diagram; see the module docstring for its ports.
 
     Attributes:
-        hardware: which path this is.
+        hardware: which path this is (the scenario's station is a
+            :class:`~ijpf_drake.scenario.HardwareStation`).
         camera_info: the palm camera's intrinsics (detector pixel convention).
         scene: the :class:`~ijpf_drake.sim.scene.ModelOScene` (simulation only).
         hardware_parts: what :func:`AddHardwareHand` returned (hardware only).
         motor_lower, motor_upper: the goal limits of ``hand.position`` (rad).
     """
 
-    def __init__(self, scenario, *, meshcat=None, hardware: bool = False):
+    def __init__(self, scenario, *, meshcat=None):
+        from ijpf_drake.scenario import HardwareStation, SimulationStation
+
         super().__init__()
         builder = DiagramBuilder()
-        self.hardware = bool(hardware)
+        config = scenario.station
+        if not isinstance(config, (SimulationStation, HardwareStation)):
+            raise ValueError(f"scenario.station must be a SimulationStation or a "
+                             f"HardwareStation, got {config!r}")
+        self.hardware = isinstance(config, HardwareStation)
         self.scene = None
         self.hardware_parts = None
-        if hardware:
-            _AddHardwareHand(self, builder, scenario)
+        if self.hardware:
+            _AddHardwareHand(self, builder, config)
         else:
-            _AddSimulatedHand(self, builder, scenario, meshcat)
+            _AddSimulatedHand(self, builder, config, meshcat)
         builder.BuildInto(self)
         self.set_name("station")
 
@@ -114,13 +123,12 @@ def _detector_camera_info(info: CameraInfo, offset: float) -> CameraInfo:
                       center_y=info.center_y() + offset)
 
 
-def _AddSimulatedHand(station: HandStation, builder: DiagramBuilder, scenario, meshcat):
+def _AddSimulatedHand(station: HandStation, builder: DiagramBuilder, config, meshcat):
     from ijpf_drake.sim.pom import DRAKE_TO_DETECTOR_PIXEL_OFFSET
     from ijpf_drake.sim.scene import MOTOR_GOAL_LOWER, MOTOR_GOAL_UPPER, AddModelOScene
 
-    config = scenario.simulation
     if not config.camera_enabled:
-        raise ValueError("the hand station needs the palm camera: simulation.camera_enabled "
+        raise ValueError("the hand station needs the palm camera: station.camera_enabled "
                          "must be true (the camera renders only when its image is used)")
     scene = AddModelOScene(builder, config=config, meshcat=meshcat)
     station.scene = scene
@@ -140,24 +148,24 @@ def _AddSimulatedHand(station: HandStation, builder: DiagramBuilder, scenario, m
     station.motor_upper = np.array(MOTOR_GOAL_UPPER, dtype=float)
 
 
-def _AddHardwareHand(station: HandStation, builder: DiagramBuilder, scenario):
+def _AddHardwareHand(station: HandStation, builder: DiagramBuilder, config):
     from ijpf_drake.hardware.station_parts import AddHardwareHand
 
-    parts = AddHardwareHand(builder, dynamixel_config=scenario.hardware.dynamixel,
-                            camera_config=scenario.hardware.camera)
+    parts = AddHardwareHand(builder, dynamixel_config=config.dynamixel,
+                            camera_config=config.camera)
     station.hardware_parts = parts
     builder.ExportInput(parts["hand.position"], "hand.position")
     builder.ExportOutput(parts["hand.position_measured"], "hand.position_measured")
     builder.ExportOutput(parts["camera.rgb_image"], "camera.rgb_image")
     station.camera_info = parts["camera_info"]
-    config = scenario.hardware.dynamixel
-    station.motor_lower = np.array(config.finger_goal_min, dtype=float)
-    station.motor_upper = np.array(config.finger_goal_max, dtype=float)
+    station.motor_lower = np.array(config.dynamixel.finger_goal_min, dtype=float)
+    station.motor_upper = np.array(config.dynamixel.finger_goal_max, dtype=float)
 
 
-def MakeHandStation(scenario, meshcat=None, *, hardware: bool = False) -> HandStation:
-    """The hand station for ``scenario``: simulation by default, real hardware on request."""
-    return HandStation(scenario, meshcat=meshcat, hardware=hardware)
+def MakeHandStation(scenario, meshcat=None) -> HandStation:
+    """The hand station of ``scenario.station``: the simulated Model O for a
+    ``!SimulationStation``, the real hand for a ``!HardwareStation``."""
+    return HandStation(scenario, meshcat=meshcat)
 
 
 def StationPortSizes(station: Diagram) -> dict:

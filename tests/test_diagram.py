@@ -35,7 +35,7 @@ def test_station_exports_the_station_ports():
 
 
 @pytest.mark.parametrize("override, error, message", [
-    ("{simulation: {object_name: teapot}}", ValueError, "teapot"),
+    ("{station: !SimulationStation {object_name: teapot}}", ValueError, "teapot"),
     ("{prior_file: /nonexistent/prior.npz}", FileNotFoundError, "nonexistent"),
     ("{path: {name: spiral}}", ValueError, "spiral"),
     ("{task_space: orientation}", ValueError, "orientation"),
@@ -76,6 +76,44 @@ def test_unknown_scenario_name_and_yaml_errors_are_clear(tmp_path):
         LoadScenario(filename=tmp_path / "missing.yaml")
 
 
+def test_the_station_union_picks_the_station():
+    from ijpf_drake.scenario import HardwareStation, SimulationStation, station_name
+
+    simulated = LoadScenario(filename=SIMULATION, scenario_name="write_I_cylinder_truth")
+    assert isinstance(simulated.station, SimulationStation)
+    assert simulated.station.object_name == "yellow_cylinder"
+    assert station_name(simulated) == "simulation"
+    # An untagged mapping merges into the simulation station; a tagged one switches.
+    oval = LoadScenario(filename=SIMULATION, scenario_name="write_I_cylinder_truth",
+                        scenario_text="{station: {object_name: blue_oval}}")
+    assert oval.station.object_name == "blue_oval"
+    assert oval.station.time_step == simulated.station.time_step
+    hardware = LoadScenario(filename="diagrams/hardware.yaml")
+    assert isinstance(hardware.station, HardwareStation)
+    assert hardware.station.dynamixel.ids == [1, 2, 3, 4]
+    assert station_name(hardware) == "hardware"
+    moved = LoadScenario(filename="diagrams/hardware.yaml",
+                         scenario_text="{station: !HardwareStation {dynamixel: {port: /dev/x}}}")
+    assert moved.station.dynamixel.port == "/dev/x"
+    assert moved.station.dynamixel.ids == hardware.station.dynamixel.ids
+
+
+@pytest.mark.parametrize("override, message", [
+    ("{simulation: {object_name: blue_oval}}", "'simulation' section is no longer read"),
+    ("{hardware: {dynamixel: {port: /dev/x}}}", "'hardware' section is no longer read"),
+    ("{station: hardware}", "station must be !SimulationStation"),
+    ("{station: !WiredStation {}}", "WiredStation"),
+])
+def test_the_old_station_keys_are_refused(override, message, tmp_path):
+    with pytest.raises(ValueError, match=message):
+        LoadScenario(filename=SIMULATION, scenario_name="write_I_cylinder_truth",
+                     scenario_text=override)
+    old = tmp_path / "old.yaml"
+    old.write_text("old:\n  station: hardware\n  hardware: {}\n")
+    with pytest.raises(ValueError, match="'hardware' section is no longer read"):
+        LoadScenario(filename=old)
+
+
 # The main job runs in the default suite (about 100 s); the blue oval's whole
 # letter I through the rendered camera and AprilTag detection with
 # `pytest -m slow tests/test_diagram.py`, and a short run of it below.
@@ -88,7 +126,7 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary == json.loads(json.dumps(result.summary))
     assert summary["station"] == "simulation"
-    assert summary["scenario_object"] == scenario.simulation.object_name
+    assert summary["scenario_object"] == scenario.station.object_name
     assert summary["converged"]
     assert 3 <= summary["iterations"] <= 20
     assert summary["waypoints_reached"] == summary["waypoints_total"] > 5

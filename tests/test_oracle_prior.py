@@ -30,7 +30,7 @@ def test_oracle_prior_is_the_grasp_inverse_jacobian(tmp_path, monkeypatch):
     seen = {}
 
     def fake_truth(scenario, *, step):
-        seen["object"], seen["step"] = scenario.simulation.object_name, step
+        seen["object"], seen["step"] = scenario.station.object_name, step
         return convergence.TrueJacobian(jacobian=jacobian, inverse_jacobian=np.linalg.pinv(jacobian),
                                         motor_goals=np.zeros(3), step=step, settle_time=0.3)
 

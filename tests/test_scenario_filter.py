@@ -7,24 +7,51 @@ import math
 import numpy as np
 import pytest
 
-from ijpf_drake.scenario import ApplyScenarioOverrides, Scenario, derived_chi_noise, filter_options
+from ijpf_drake.scenario import (
+    ApplyScenarioOverrides,
+    FilterConfig,
+    Scenario,
+    baseline_estimator_options,
+    derived_chi_noise,
+    filter_options,
+)
 
 
 def _scenario(text: str = "{}") -> Scenario:
     return ApplyScenarioOverrides(Scenario(), text)
 
 
+def _options(text: str = "{}") -> dict:
+    """What the Diagram's self-identification system hands the core filter."""
+    scenario = _scenario(text)
+    return filter_options(scenario.filter, derived_chi_noise=derived_chi_noise(scenario))
+
+
 def test_the_default_is_the_classic_filter_without_the_noise_term():
-    options = filter_options(_scenario())
+    options = _options()
     assert options["variant"] == "classic"
     assert options["weighting"] == "joint" and options["chi_noise"] == 0.0
 
 
 def test_the_tempered_filter_gets_the_pom_noise_derived():
-    options = filter_options(_scenario("{filter: {variant: tempered}}"))
+    options = _options("{filter: {variant: tempered}}")
     expected = 5e-5 * math.sqrt(2.0 / 10.0)
     assert options["chi_noise"] == pytest.approx([expected] * 3)
     assert "jitter" not in options and "weighting" not in options
+    # Set, it is taken as it is; without a POM source to derive it from, it must be set.
+    assert _options("{filter: {variant: tempered, chi_noise: 1.0e-5}}")["chi_noise"] == 1e-5
+    with pytest.raises(ValueError, match="'tempered' needs filter.chi_noise"):
+        filter_options(FilterConfig(variant="tempered"))
+
+
+def test_a_baseline_shares_the_filter_noise_model():
+    scenario = _scenario("{filter: {sigma: 3.0e-3}, estimator: {name: rls, "
+                         "options: {forgetting: 0.95}}}")
+    options = baseline_estimator_options(scenario.filter, options=scenario.estimator.options,
+                                         derived_chi_noise=derived_chi_noise(scenario))
+    assert options["sigma"] == 3e-3 and options["forgetting"] == 0.95
+    assert options["chi_noise"] == pytest.approx([5e-5 * math.sqrt(2.0 / 10.0)] * 3)
+    assert baseline_estimator_options(FilterConfig())["chi_noise"] == 0.0
 
 
 def test_the_derived_noise_follows_the_pom_and_the_averaging():
@@ -36,19 +63,19 @@ def test_the_derived_noise_follows_the_pom_and_the_averaging():
 
 
 def test_classic_and_paper_keep_their_own_options():
-    classic = filter_options(_scenario("{filter: {variant: classic, weighting: per_motor}}"))
+    classic = _options("{filter: {variant: classic, weighting: per_motor}}")
     assert classic["weighting"] == "per_motor" and classic["chi_noise"] == 0.0
     assert classic["dtype"] is np.float32
-    paper = filter_options(_scenario("{filter: {variant: paper, epsilon: 1.0e-14}}"))
+    paper = _options("{filter: {variant: paper, epsilon: 1.0e-14}}")
     assert paper["epsilon"] == 1e-14 and "weighting" not in paper
 
 
 def test_an_option_the_variant_does_not_take_is_refused():
     with pytest.raises(ValueError, match=r"\['jitter'\] do not apply to filter.variant 'tempered'"):
-        filter_options(_scenario("{filter: {variant: tempered, jitter: paper}}"))
+        _options("{filter: {variant: tempered, jitter: paper}}")
     with pytest.raises(ValueError, match=r"\['move_steps'\] do not apply"):
-        filter_options(_scenario("{filter: {variant: paper, move_steps: 5}}"))
+        _options("{filter: {variant: paper, move_steps: 5}}")
     with pytest.raises(ValueError, match="unknown filter variant 'best'"):
-        filter_options(_scenario("{filter: {variant: best}}"))
+        _options("{filter: {variant: best}}")
     with pytest.raises(ValueError, match="filter.dtype"):
-        filter_options(_scenario("{filter: {variant: classic, dtype: float16}}"))
+        _options("{filter: {variant: classic, dtype: float16}}")

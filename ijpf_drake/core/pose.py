@@ -44,6 +44,7 @@ Functions
       :func:`rotation_vector_to_quaternion` -- broadcast over leading axes
       (``(..., 4)`` and ``(..., 3)`` arrays).
     * :func:`pose_delta` for one pair of poses, :func:`poses_delta` for a batch.
+    * :func:`average_poses` -- the mean of a few poses of an object at rest.
 """
 
 from __future__ import annotations
@@ -330,3 +331,20 @@ def pose_delta(
     return poses_delta(
         previous[np.newaxis], current[np.newaxis], task_space=task_space, tolerance=tolerance
     )[0]
+
+
+def average_poses(poses) -> np.ndarray:
+    """The mean of (k, 7) poses ``[x, y, z, qw, qx, qy, qz]``.
+
+    Positions are averaged; the quaternions are put on the first one's side
+    (``q`` and ``-q`` are the same rotation), averaged and normalised, which
+    is the rotation average to second order for the small spreads of a POM
+    at rest.
+    """
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim != 2 or poses.shape[1] != 7 or poses.shape[0] < 1:
+        raise ValueError(f"poses must have shape (k, 7) with k >= 1, got {poses.shape!r}")
+    quaternions = poses[:, 3:].copy()
+    quaternions[quaternions @ quaternions[0] < 0.0] *= -1.0
+    mean = quaternions.mean(axis=0)
+    return np.concatenate([poses[:, :3].mean(axis=0), mean / np.linalg.norm(mean)])

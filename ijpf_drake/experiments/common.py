@@ -240,7 +240,8 @@ def build_scenario(*, object_name: str, path_name: str, seed: int, scenario_file
     scenario_file = SIMULATION_SCENARIOS if scenario_file is None else Path(scenario_file)
     base = base_scenario_name(path_name, scenario_file)
     # JSON is YAML: a quoted name survives characters such as the ':' of "text:ICRA".
-    own = {"random_seed": int(seed), "simulation": {"object_name": object_name},
+    # An untagged station mapping is a !SimulationStation, merged into the base's.
+    own = {"random_seed": int(seed), "station": {"object_name": object_name},
            "path": {"name": path_name}}
     scenario = LoadScenario(filename=scenario_file, scenario_name=base,
                             scenario_text=json.dumps(own))

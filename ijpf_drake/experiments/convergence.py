@@ -204,7 +204,7 @@ def _check_steps(station, goals, step):
 def _hold_and_read(station, simulator, goals, *, hold: float, samples: int = 1,
                    period: float = 0.0) -> np.ndarray:
     """Holds ``goals`` for ``hold`` s, then averages ``samples`` true POM poses ``period`` apart."""
-    from ijpf_drake.systems.particle_filter import average_poses
+    from ijpf_drake.core.pose import average_poses
 
     context = simulator.get_mutable_context()
     station.GetInputPort("hand.position").FixValue(context, np.asarray(goals, dtype=float))
@@ -371,17 +371,18 @@ def make_replay_estimator(name: str, scenario, prior, options: dict | None = Non
     """
     from ijpf_drake.core.estimators import ESTIMATORS, make_estimator
     from ijpf_drake.core.filters import make_filter
-    from ijpf_drake.scenario import baseline_noise_options, filter_options
+    from ijpf_drake.core.seeds import derive_rng
+    from ijpf_drake.scenario import baseline_estimator_options, derived_chi_noise, filter_options
 
     if name == "particle_filter":
-        options = filter_options(scenario)
+        options = filter_options(scenario.filter, derived_chi_noise=derived_chi_noise(scenario))
         variant = options.pop("variant")
-        filter_seed, _ = np.random.SeedSequence(int(scenario.random_seed)).spawn(2)
-        return make_filter(variant, prior, rng=np.random.default_rng(filter_seed), **options)
+        return make_filter(variant, prior, rng=derive_rng(int(scenario.random_seed), "filter"),
+                           **options)
     if name in ESTIMATORS:
         # The filter's noise model, unless the options say otherwise: a fair comparison.
-        return make_estimator(name, prior, **{**baseline_noise_options(scenario),
-                                              **dict(options or {})})
+        return make_estimator(name, prior, **baseline_estimator_options(
+            scenario.filter, options=options, derived_chi_noise=derived_chi_noise(scenario)))
     raise ValueError(f"unknown estimator {name!r}; expected one of {list(ESTIMATOR_NAMES)!r}")
 
 

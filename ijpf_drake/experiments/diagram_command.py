@@ -26,7 +26,7 @@ def run_cli(args: argparse.Namespace) -> int:
     name = args.scenario_name or scenario_names(args.scenario_file)[0]
     scenario = LoadScenario(filename=args.scenario_file, scenario_name=name,
                             scenario_text=args.scenario_text)
-    handles = BuildHandDiagram(scenario, hardware=scenario.station == "hardware")
+    handles = BuildHandDiagram(scenario)
     dot = handles.diagram.GetGraphvizString(max_depth=args.max_depth)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -62,8 +62,9 @@ SIGMA = 2e-3
 def _estimator(name: str, prior, *, seed: int, chi_noise):
     from ijpf_drake.core.estimators import make_estimator
     from ijpf_drake.core.filters import make_filter
+    from ijpf_drake.core.seeds import derive_rng
 
-    rng = np.random.default_rng(seed)
+    rng = derive_rng(seed, "identification_replay")
     if name == "tempered":
         return make_filter("tempered", prior, rng=rng, sigma=SIGMA, chi_noise=chi_noise)
     if name == "classic":

@@ -237,7 +237,7 @@ def _ScenarioText(episode: _Episode, *, port, protocol, latency_ms, window_s, vi
         return json.dumps(str(value))  # a JSON string is a YAML string
 
     text = (
-        f"{{hardware: {{dynamixel: {{port: {Text(port)}, protocol: {protocol}, "
+        f"{{station: !HardwareStation {{dynamixel: {{port: {Text(port)}, protocol: {protocol}, "
         f"motor_model: {_MODEL[protocol]}, latency_timer_ms: {latency_ms}, "
         f"shutdown_timeout_s: {window_s}, "
         f"move_into_range: {'true' if episode.move_into_range else 'false'}}}, "

@@ -1,11 +1,12 @@
 """The hardware half of the hand station: the motors and the palm camera.
 
-Recommended use (inside ``MakeHandStation(scenario, hardware=True)``)::
+Recommended use (inside ``MakeHandStation(scenario)`` for ``station: !HardwareStation``)::
 
     from ijpf_drake.hardware.station_parts import AddHardwareHand
 
     parts = AddHardwareHand(
-        builder, dynamixel_config=scenario.dynamixel, camera_config=scenario.camera
+        builder, dynamixel_config=scenario.station.dynamixel,
+        camera_config=scenario.station.camera
     )
     builder.ExportInput(parts["hand.position"], "hand.position")
     builder.ExportOutput(parts["hand.position_measured"], "hand.position_measured")

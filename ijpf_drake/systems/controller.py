@@ -22,7 +22,8 @@ runs that lose their way in the writing experiment all do this). With
 treats a motor whose following error ``goal - measured`` (a position servo's
 lag under the tendon's pull, rad) is below ``min_tension`` as being at a
 lower limit for that step: it is not loosened further and the other motors
-take over (as at any other limit, see :func:`limited_command`). The count of
+take over (as at any other limit, see
+:func:`ijpf_drake.core.control.limited_command`). The count of
 such steps is :attr:`ControllerState.tension_holds`.
 
 A fault stops it: when the POM is farther than ``max_error`` from the current
@@ -31,10 +32,10 @@ the controller holds its motor goals where they are, records the reason in
 :attr:`ControllerState.fault`, logs it, and reports ``done`` (the path is then
 not completed).
 
-With ``refine="none"`` (this class's default) the estimate stays as
-self-identification left it: Algorithm 2 as printed. With ``refine`` set to
-one of the baseline estimators of :mod:`ijpf_drake.core.estimators`
-(``"rls"``, the scenarios' default, ``"kalman"`` or ``"broyden"``), every
+With ``refine: none`` the estimate stays as self-identification left it:
+Algorithm 2 as printed. With ``refine`` set to one of the baseline
+estimators of :mod:`ijpf_drake.core.estimators` (``"rls"``, the default of
+:class:`~ijpf_drake.scenario.ControllerConfig`, ``"kalman"`` or ``"broyden"``), every
 control step also refines it from the move it just made: the estimator,
 started from ``pinv(J+)``, fits the forward Jacobian ``chi_delta = J u``
 (the exact motor move is the regressor and the noisy POM move the target, so
@@ -64,16 +65,15 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from ijpf_drake.core.control import AT_LIMIT, damped_inverse_jacobian, limited_command
 from ijpf_drake.core.estimators import ESTIMATORS, InverseJacobianEstimator
 from ijpf_drake.core.pose import pose_delta, task_space_dimension
+from ijpf_drake.scenario import ControllerConfig
 from ijpf_drake.systems._records import deepcopy_sharing_records, read_only
 from ijpf_drake.systems.particle_filter import Phase, _check_limits
 
 _logger = logging.getLogger(__name__)
 
-
-AT_LIMIT = ("redistribute", "clip")
-"""What a control step does with a motor whose goal would leave its limits."""
 
 REFINE_DEFAULTS: dict[str, dict[str, float]] = {
     "rls": dict(forgetting=0.9, initial_covariance=1.0, max_covariance=10.0),
@@ -94,80 +94,6 @@ experiments: a faster refinement (``initial_covariance`` 10 and bound 100, a
 memory of about ten steps) followed the moves of a grasp pushed to its edge
 and lost the white cuboid's square even from its true inverse Jacobian. ``"kalman"`` needs ``initial_std`` (m/rad).
 """
-
-
-def damped_inverse_jacobian(inverse_jacobian, damping: float) -> np.ndarray:
-    """The damped least-squares (Levenberg-Marquardt) form of an inverse Jacobian.
-
-    With ``J = pinv(J+)`` the forward Jacobian and ``lambda = damping`` (task
-    units per rad, m/rad for position), ``J^T (J J^T + lambda^2 I)^-1``: each
-    singular value ``1 / sigma`` of ``J+`` becomes ``sigma / (sigma^2 +
-    lambda^2)``, so directions the hand moves the POM along well (``sigma >>
-    lambda``) keep their gain, and a weak one (``sigma`` below ``lambda``)
-    gets at most ``1 / (2 lambda)`` instead of ``1 / sigma``: the motors no
-    longer swing hard after an error the hand can barely correct. 0 returns
-    ``J+`` unchanged.
-    """
-    inverse_jacobian = np.asarray(inverse_jacobian, dtype=float)
-    if damping == 0.0:
-        return inverse_jacobian
-    left, values, right = np.linalg.svd(inverse_jacobian, full_matrices=False)
-    return (left * (values / (1.0 + (damping * values) ** 2))) @ right
-
-
-def limited_command(inverse_jacobian, delta, goals, lower, upper, max_step: float, *,
-                    at_limit: str = "redistribute") -> tuple[np.ndarray, bool, bool]:
-    """One control step's motor command, inside the step size and the motor limits.
-
-    ``u = J+ @ delta`` (Eq. 10), scaled down along its direction so that no
-    motor moves more than ``max_step``. A motor whose goal would then leave
-    ``[lower, upper]`` moves only to its limit. With ``at_limit="clip"``
-    (Algorithm 2 as printed, plus the clip) that is all, and the task-space
-    move is then whatever the clipped command gives. With
-    ``"redistribute"`` the other motors take over what the limited one
-    cannot do: with ``J = pinv(J+)`` the forward Jacobian, they solve
-    ``J_free u_free = delta - J_limited u_limited`` in the least-squares
-    sense (again at most ``max_step``), repeated while another motor reaches
-    a limit (resolved-rate control with limits, as for a manipulator's
-    joints).
-
-    Returns:
-        ``(command, saturated, limited)``: the (m,) motor delta (``goals +
-        command`` lies within the limits), whether the step size scaled it,
-        whether a motor limit changed it.
-    """
-    if at_limit not in AT_LIMIT:
-        raise ValueError(f"at_limit must be one of {AT_LIMIT!r}, got {at_limit!r}")
-    inverse_jacobian = np.asarray(inverse_jacobian, dtype=float)
-    delta = np.asarray(delta, dtype=float)
-    goals = np.asarray(goals, dtype=float)
-    command = inverse_jacobian @ delta
-    largest = float(np.max(np.abs(command)))
-    saturated = largest > max_step
-    if saturated:
-        delta = delta * (max_step / largest)
-        command = command * (max_step / largest)
-    free = np.ones(command.shape[0], dtype=bool)
-    forward = None
-    limited = False
-    for _ in range(command.shape[0]):
-        target = goals + command
-        blocked = free & ((target < lower) | (target > upper))
-        if not blocked.any():
-            break
-        limited = True
-        command[blocked] = np.clip(target[blocked], lower[blocked], upper[blocked]) - goals[blocked]
-        free &= ~blocked
-        if at_limit == "clip" or not free.any():
-            break
-        if forward is None:
-            forward = np.linalg.pinv(inverse_jacobian)
-        residual = delta - forward[:, ~free] @ command[~free]
-        command[free] = np.linalg.pinv(forward[:, free]) @ residual
-        largest = float(np.max(np.abs(command[free])))
-        if largest > max_step:
-            command[free] *= max_step / largest
-    return command, saturated, limited
 
 
 @dataclasses.dataclass(frozen=True)
@@ -260,10 +186,15 @@ class InverseJacobianController(LeafSystem):
         n_motors: number of motors m.
         motor_lower, motor_upper: goal limits (rad); goals never leave them
             (a clipped goal is logged and counted).
+        config: the :class:`~ijpf_drake.scenario.ControllerConfig` (the
+            scenario's ``controller``; its defaults when None).
+
+    The fields of ``config``:
+
         tolerance: a waypoint is reached below this position error (m).
         relaxed_tolerance, relaxed_after: after ``relaxed_after`` steps on a
-            waypoint it is reached below ``relaxed_tolerance`` (m) too; None
-            (the default) never relaxes.
+            waypoint it is reached below ``relaxed_tolerance`` (m) too; NaN
+            never relaxes.
         max_step: largest motor move of one step (rad); a larger command is
             scaled down along its direction.
         period: time between control steps (s): one move and its settling.
@@ -273,7 +204,7 @@ class InverseJacobianController(LeafSystem):
             fault and holds the goals (see the module doc); ``inf`` never.
         at_limit: ``"redistribute"`` (the other motors take over from one at
             its limit) or ``"clip"`` (the goal is only clipped); see
-            :func:`limited_command`.
+            :func:`ijpf_drake.core.control.limited_command`.
         refine: ``"none"`` (the estimate is kept) or the name of a
             :data:`~ijpf_drake.core.estimators.ESTIMATORS` entry that refines
             it from each control step (see the module doc).
@@ -290,7 +221,8 @@ class InverseJacobianController(LeafSystem):
         min_tension: a motor whose following error (goal minus
             ``hand.position_measured``, rad) is below this is not loosened
             (see the module doc); 0 never reads the measured angles.
-        damping: the steps use :func:`damped_inverse_jacobian` of the
+        damping: the steps use
+            :func:`~ijpf_drake.core.control.damped_inverse_jacobian` of the
             estimate with this damping (m/rad for position, >= 0; 0 is the
             paper's plain ``J+``).
     """
@@ -303,22 +235,21 @@ class InverseJacobianController(LeafSystem):
         n_motors: int = 3,
         motor_lower,
         motor_upper,
-        tolerance: float = 1e-3,
-        relaxed_tolerance: float | None = None,
-        relaxed_after: int = 30,
-        max_step: float = 0.03,
-        period: float = 0.3,
-        max_steps_per_waypoint: int = 30,
-        max_error: float = float("inf"),
-        at_limit: str = "redistribute",
-        refine: str = "none",
-        refine_options: dict | None = None,
-        refine_min_move: float = 0.0,
-        refine_max_innovation: float = float("inf"),
-        min_tension: float = 0.0,
-        damping: float = 0.0,
+        config: ControllerConfig | None = None,
     ):
         super().__init__()
+        config = ControllerConfig() if config is None else config
+        if not isinstance(config, ControllerConfig):
+            raise ValueError(f"config must be a ControllerConfig(...), got {config!r}")
+        tolerance, max_step, period = config.tolerance, config.max_step, config.period
+        relaxed_tolerance = (None if np.isnan(config.relaxed_tolerance)
+                             else config.relaxed_tolerance)
+        relaxed_after, max_error = config.relaxed_after, config.max_error
+        max_steps_per_waypoint, at_limit = config.max_steps_per_waypoint, config.at_limit
+        refine, refine_options = config.refine, config.refine_options
+        refine_min_move, refine_max_innovation = (config.refine_min_move,
+                                                  config.refine_max_innovation)
+        min_tension, damping = config.min_tension, config.damping
         waypoints = np.asarray(waypoints, dtype=float)
         if waypoints.ndim != 2 or waypoints.shape[1] != 3 or waypoints.shape[0] < 1:
             raise ValueError(f"waypoints must have shape (k, 3) with k >= 1, got {waypoints.shape!r}")

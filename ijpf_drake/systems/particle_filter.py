@@ -14,9 +14,10 @@ Recommended use (the Diagram of :mod:`ijpf_drake.diagram` does this)::
     from ijpf_drake.systems.particle_filter import SelfIdentificationSystem
 
     self_id = builder.AddNamedSystem("ijpf", SelfIdentificationSystem(
-        prior=prior, filter_options=dict(n_particles=10_000),
+        prior=prior, filter_config=scenario.filter,
+        exploration_config=scenario.exploration, estimator_config=scenario.estimator,
         motor_lower=lower, motor_upper=upper, initial_goals=goals,
-        random_seed=scenario.random_seed))
+        random_seed=scenario.random_seed, derived_chi_noise=derived_chi_noise(scenario)))
 
 The phases (output ``ijpf.phase``, values of :class:`Phase`) are::
 
@@ -46,9 +47,17 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from ijpf_drake.core.estimators import ESTIMATORS, make_estimator
 from ijpf_drake.core.exploration import check_candidates, check_strategy, draw_move
-from ijpf_drake.core.filters import DEFAULT_VARIANT, make_filter
-from ijpf_drake.core.pose import pose_delta, task_space_dimension
+from ijpf_drake.core.filters import make_filter
+from ijpf_drake.core.pose import average_poses, pose_delta, task_space_dimension
 from ijpf_drake.core.prior import InverseJacobianPrior
+from ijpf_drake.core.seeds import derive_rng
+from ijpf_drake.scenario import (
+    EstimatorConfig,
+    ExplorationConfig,
+    FilterConfig,
+    baseline_estimator_options,
+    filter_options,
+)
 from ijpf_drake.systems._records import deepcopy_sharing_records, read_only
 
 _logger = logging.getLogger(__name__)
@@ -107,23 +116,6 @@ def _check_limits(lower, upper, n_motors):
     return lower, upper
 
 
-def average_poses(poses) -> np.ndarray:
-    """The mean of (k, 7) poses ``[x, y, z, qw, qx, qy, qz]``.
-
-    Positions are averaged; the quaternions are put on the first one's side
-    (``q`` and ``-q`` are the same rotation), averaged and normalised, which
-    is the rotation average to second order for the small spreads of a POM
-    at rest.
-    """
-    poses = np.asarray(poses, dtype=float)
-    if poses.ndim != 2 or poses.shape[1] != 7 or poses.shape[0] < 1:
-        raise ValueError(f"poses must have shape (k, 7) with k >= 1, got {poses.shape!r}")
-    quaternions = poses[:, 3:].copy()
-    quaternions[quaternions @ quaternions[0] < 0.0] *= -1.0
-    mean = quaternions.mean(axis=0)
-    return np.concatenate([poses[:, :3].mean(axis=0), mean / np.linalg.norm(mean)])
-
-
 class SelfIdentificationSystem(LeafSystem):
     """Explores with small motor moves and identifies the inverse Jacobian.
 
@@ -150,20 +142,34 @@ class SelfIdentificationSystem(LeafSystem):
     Args:
         prior: the :class:`InverseJacobianPrior` the particles are drawn from;
             it fixes m (motors) and d (task-space dimension).
-        filter_options: ``variant`` (a name of
-            :data:`ijpf_drake.core.filters.VARIANTS`, default ``"tempered"``)
-            and that variant's keyword arguments (``n_particles``, ``sigma``,
-            ``chi_noise``, ...; :data:`ijpf_drake.core.filters.VARIANT_OPTIONS`).
-        estimator: ``"particle_filter"`` (the paper's, default) or one of the
-            classic baselines of :mod:`ijpf_drake.core.estimators`
-            (``"broyden"``, ``"rls"``, ``"kalman"``), started from the prior
-            mean, with the same exploration; ``estimator_options`` are then
-            its keyword arguments.
+        filter_config: the :class:`~ijpf_drake.scenario.FilterConfig` of the
+            particle filter (its ``variant`` and that variant's options,
+            turned into the core filter's arguments by
+            :func:`~ijpf_drake.scenario.filter_options`).
+        exploration_config: the :class:`~ijpf_drake.scenario.ExplorationConfig`
+            of the state machine (see below).
+        estimator_config: the :class:`~ijpf_drake.scenario.EstimatorConfig`:
+            ``"particle_filter"`` (the paper's, default) or one of the classic
+            baselines of :mod:`ijpf_drake.core.estimators` (``"broyden"``,
+            ``"rls"``, ``"kalman"``), started from the prior mean, with the
+            same exploration and the filter's noise model
+            (:func:`~ijpf_drake.scenario.baseline_estimator_options`).
         motor_lower, motor_upper: goal limits per motor (rad); every goal
             this system outputs lies inside them.
         initial_goals: the motor goals that hold the settled grasp (rad). If
             None they are latched from ``hand.position_measured`` at the first
             tick (the hardware path: the hand does not jump).
+        random_seed: seeds the filter and the exploratory moves (their
+            streams ``"filter"`` and ``"exploration"`` of
+            :func:`ijpf_drake.core.seeds.derive_rng`).
+        derived_chi_noise: the std per entry of a POM delta's noise derived
+            from the POM source (:func:`~ijpf_drake.scenario.derived_chi_noise`),
+            used where ``filter_config.chi_noise`` is None by the ``"tempered"``
+            filter and the baselines; None: the ``"tempered"`` filter then needs
+            ``chi_noise`` set, and a baseline takes 0.
+
+    The fields of ``exploration_config``:
+
         amplitude: half-width of the uniform exploratory move per motor (rad),
             the largest ``|component|`` of an ``"information"`` one.
         max_excursion: exploration stays within this distance of the initial
@@ -174,17 +180,16 @@ class SelfIdentificationSystem(LeafSystem):
             this between two ticks (m).
         max_wait: longest wait after a move before sampling anyway (s).
         max_iterations: updates after which identification gives up.
-        random_seed: seeds the filter and the exploratory moves.
         average_samples: POM samples averaged for each pose the filter sees
             (1: one sample, as in the paper). With k > 1 the system collects
             k distinct ``pom.pose`` values once the hand has settled (the
             pose after a move, which is also the pose before the next one;
             the first "before" pose is collected in the first ``EXPLORE``)
-            and averages them (positions; quaternions sign-aligned, averaged
-            and normalised), which divides the noise on a POM delta by about
-            sqrt(k). It stops collecting after ``max_wait`` with the samples
-            it has (a POM source that repeats its value, such as a rendered
-            camera of a scene at rest, gives fewer distinct ones).
+            and averages them (:func:`ijpf_drake.core.pose.average_poses`),
+            which divides the noise on a POM delta by about sqrt(k). It
+            stops collecting after ``max_wait`` with the samples it has (a
+            POM source that repeats its value, such as a rendered camera of
+            a scene at rest, gives fewer distinct ones).
         strategy: how exploratory moves are chosen (:mod:`ijpf_drake.core.exploration`):
             ``"random"`` (the paper's, default: uniform in
             ``[-amplitude, amplitude]`` per motor) or ``"information"`` (of
@@ -199,25 +204,28 @@ class SelfIdentificationSystem(LeafSystem):
         self,
         *,
         prior: InverseJacobianPrior,
-        filter_options: dict | None = None,
-        estimator: str = "particle_filter",
-        estimator_options: dict | None = None,
+        filter_config: FilterConfig | None = None,
+        exploration_config: ExplorationConfig | None = None,
+        estimator_config: EstimatorConfig | None = None,
         motor_lower,
         motor_upper,
         initial_goals=None,
-        amplitude: float = 0.02,
-        max_excursion: float = 0.08,
-        period: float = 0.01,
-        dwell: float = 0.25,
-        settle_threshold: float = 2e-5,
-        max_wait: float = 1.0,
-        max_iterations: int = 40,
         random_seed: int = 0,
-        average_samples: int = 1,
-        strategy: str = "random",
-        candidates: int = 32,
+        derived_chi_noise=None,
     ):
         super().__init__()
+        filter_config = FilterConfig() if filter_config is None else filter_config
+        exploration = ExplorationConfig() if exploration_config is None else exploration_config
+        estimator_config = EstimatorConfig() if estimator_config is None else estimator_config
+        for name, value, kind in (("filter_config", filter_config, FilterConfig),
+                                  ("exploration_config", exploration, ExplorationConfig),
+                                  ("estimator_config", estimator_config, EstimatorConfig)):
+            if not isinstance(value, kind):
+                raise ValueError(f"{name} must be a {kind.__name__}(...), got {value!r}")
+        amplitude, max_excursion = exploration.amplitude, exploration.max_excursion
+        period, dwell, max_wait = exploration.period, exploration.dwell, exploration.max_wait
+        settle_threshold = exploration.settle_threshold
+        max_iterations, average_samples = exploration.max_iterations, exploration.average_samples
         if not isinstance(prior, InverseJacobianPrior):
             raise ValueError(f"prior must be an InverseJacobianPrior, got {type(prior).__name__!r}")
         self._n_motors, self._n_task = prior.shape
@@ -238,8 +246,8 @@ class SelfIdentificationSystem(LeafSystem):
                 average_samples < 1):
             raise ValueError(f"average_samples must be an integer >= 1, got {average_samples!r}")
         self._average_samples = int(average_samples)
-        self._strategy = check_strategy(strategy)
-        self._candidates = check_candidates(candidates)
+        self._strategy = check_strategy(exploration.strategy)
+        self._candidates = check_candidates(exploration.candidates)
         if initial_goals is not None:
             initial_goals = np.asarray(initial_goals, dtype=float).reshape(-1)
             if initial_goals.shape != (self._n_motors,):
@@ -256,15 +264,16 @@ class SelfIdentificationSystem(LeafSystem):
         self._max_wait = float(max_wait)
         self._max_iterations = int(max_iterations)
 
-        seed_sequence = np.random.SeedSequence(int(random_seed))
-        filter_seed, explore_seed = seed_sequence.spawn(2)
+        estimator = estimator_config.name
         if estimator == "particle_filter":
-            filter_options = dict(filter_options or {})
-            variant = filter_options.pop("variant", DEFAULT_VARIANT)
-            particle_filter = make_filter(variant, prior, rng=np.random.default_rng(filter_seed),
-                                          **filter_options)
+            options = filter_options(filter_config, derived_chi_noise=derived_chi_noise)
+            variant = options.pop("variant")
+            particle_filter = make_filter(variant, prior,
+                                          rng=derive_rng(int(random_seed), "filter"), **options)
         elif estimator in ESTIMATORS:
-            particle_filter = make_estimator(estimator, prior, **dict(estimator_options or {}))
+            particle_filter = make_estimator(estimator, prior, **baseline_estimator_options(
+                filter_config, options=estimator_config.options,
+                derived_chi_noise=derived_chi_noise))
         else:
             raise ValueError(f"unknown estimator {estimator!r}; expected 'particle_filter' or "
                              f"one of {sorted(ESTIMATORS)!r}")
@@ -279,7 +288,7 @@ class SelfIdentificationSystem(LeafSystem):
         initial_state = SelfIdentificationState(
             phase=Phase.EXPLORE,
             filter=particle_filter,
-            rng=np.random.default_rng(explore_seed),
+            rng=derive_rng(int(random_seed), "exploration"),
             goals=None if initial_goals is None else initial_goals.copy(),
             origin=None if initial_goals is None else initial_goals.copy(),
             estimate=particle_filter.estimate(),

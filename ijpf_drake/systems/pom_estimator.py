@@ -32,6 +32,8 @@ from ijpf_drake.core.pose import (
     rotation_vector_to_quaternion,
     validate_pose,
 )
+from ijpf_drake.core.seeds import derive_rng
+from ijpf_drake.scenario import CameraPom, GroundTruthPom
 
 _logger = logging.getLogger(__name__)
 
@@ -107,22 +109,26 @@ class AprilTagPomEstimator(_SampledPoseSystem):
     centre.
 
     Args:
-        tag_id: the id of the tag to follow (other tags are ignored).
-        tag_size: edge of the tag's black square (m).
+        config: the :class:`~ijpf_drake.scenario.CameraPom` (the scenario's
+            ``pom: !CameraPom``) with its tag resolved: ``tag_id`` (>= 0) the
+            id of the tag to follow (other tags are ignored), ``tag_size`` (>
+            0) the edge of its black square (m); ``family`` the AprilTag
+            family (``"tag36h11"``), ``period`` the sampling period (s, e.g.
+            1/30 for a 30 fps camera), ``quad_decimate`` and ``threads``
+            pupil-apriltags detector options.
         camera_info: Drake ``CameraInfo`` (pinhole intrinsics) of the
             undistorted image, in the detector's pixel convention (the centre
             of the top-left pixel at (0, 0), as OpenCV calibrations are).
-        family: AprilTag family (``"tag36h11"``).
-        period: sampling period (s), e.g. 1/30 for a 30 fps camera.
-        quad_decimate, threads: pupil-apriltags detector options.
     """
 
-    def __init__(self, *, tag_id: int, tag_size: float, camera_info: CameraInfo,
-                 family: str = "tag36h11", period: float = 1.0 / 30.0,
-                 quad_decimate: float = 1.0, threads: int = 1):
-        super().__init__(period=period)
+    def __init__(self, *, config: CameraPom, camera_info: CameraInfo):
+        if not isinstance(config, CameraPom):
+            raise ValueError(f"config must be a CameraPom(...), got {config!r}")
+        super().__init__(period=config.period)
         import pupil_apriltags
 
+        tag_id, tag_size, family = config.tag_id, config.tag_size, config.family
+        quad_decimate, threads = config.quad_decimate, config.threads
         if not (np.isfinite(tag_size) and tag_size > 0):
             raise ValueError(f"tag_size must be a positive length in metres, got {tag_size!r}")
         if int(tag_id) < 0:
@@ -196,19 +202,25 @@ class GroundTruthPomEstimator(_SampledPoseSystem):
         - pom.valid
 
     Args:
-        position_noise: standard deviation of the position noise per axis (m).
-        rotation_noise: standard deviation of a rotation-vector perturbation
-            per axis (rad).
-        period: sampling period (s).
-        random_seed: seeds the noise.
-        hidden_intervals: ``[(start, end), ...]`` times (s) during which the
-            tag counts as not seen (``pom.valid`` = 0), to exercise lost-tag
-            handling.
+        config: the :class:`~ijpf_drake.scenario.GroundTruthPom` (the
+            scenario's ``pom: !GroundTruthPom``; its defaults when None):
+            ``position_noise`` the standard deviation of the position noise
+            per axis (m), ``rotation_noise`` that of a rotation-vector
+            perturbation per axis (rad), ``period`` the sampling period (s),
+            ``hidden_intervals`` ``[[start, end], ...]`` times (s) during
+            which the tag counts as not seen (``pom.valid`` = 0), to exercise
+            lost-tag handling.
+        random_seed: seeds the noise (its stream ``"pom_noise"`` of
+            :func:`ijpf_drake.core.seeds.derive_rng`).
     """
 
-    def __init__(self, *, position_noise: float = 5e-5, rotation_noise: float = 1e-3,
-                 period: float = 1.0 / 30.0, random_seed: int = 0, hidden_intervals=()):
-        super().__init__(period=period)
+    def __init__(self, *, config: GroundTruthPom | None = None, random_seed: int = 0):
+        config = GroundTruthPom() if config is None else config
+        if not isinstance(config, GroundTruthPom):
+            raise ValueError(f"config must be a GroundTruthPom(...), got {config!r}")
+        super().__init__(period=config.period)
+        position_noise, rotation_noise = config.position_noise, config.rotation_noise
+        hidden_intervals = config.hidden_intervals
         for name, value in (("position_noise", position_noise),
                             ("rotation_noise", rotation_noise)):
             if not (np.isfinite(value) and value >= 0):
@@ -222,7 +234,7 @@ class GroundTruthPomEstimator(_SampledPoseSystem):
         self._hidden = intervals
         self.DeclareVectorInputPort("pom.true_pose", 7)
         self._declare_outputs(_PoseSample(pose=_IDENTITY_POSE.copy(),
-                                          rng=np.random.default_rng(int(random_seed))))
+                                          rng=derive_rng(int(random_seed), "pom_noise")))
 
     def _tick(self, context, next_state):
         sample = self._mutable(next_state)

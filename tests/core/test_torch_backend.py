@@ -328,7 +328,7 @@ def test_the_fused_step_is_the_eager_step(monkeypatch, fresh_fusion, weighting, 
 
 def test_the_scenario_selects_the_torch_backend_and_its_device():
     scenario = ApplyScenarioOverrides(Scenario(), "{filter: {backend: torch, device: cpu}}")
-    options = filter_options(scenario)
+    options = filter_options(scenario.filter)
     assert options["backend"] == "torch" and options["device"] == "cpu"
     variant = options.pop("variant")
     pf = make_filter(variant, _problem().prior, rng=np.random.default_rng(0),
@@ -337,9 +337,9 @@ def test_the_scenario_selects_the_torch_backend_and_its_device():
     tempered = ApplyScenarioOverrides(Scenario(), "{filter: {variant: tempered, device: cpu}}")
     with pytest.raises(ValueError, match=r"\['device'\] do not apply to filter.variant "
                                          r"'tempered'"):
-        filter_options(tempered)
+        filter_options(tempered.filter)
     bad = ApplyScenarioOverrides(Scenario(), "{filter: {backend: torch, device: tpu}}")
-    options = filter_options(bad)
+    options = filter_options(bad.filter)
     variant = options.pop("variant")
     with pytest.raises(ValueError, match="unknown device 'tpu'"):
         make_filter(variant, _problem().prior, rng=np.random.default_rng(0), **options)

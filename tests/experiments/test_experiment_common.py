@@ -57,7 +57,7 @@ def test_build_scenario_layers_seed_object_path_then_overrides():
     scenario = common.build_scenario(object_name="blue_prism", path_name="heart_small", seed=5)
     # The paper's heart_small scenario supplies the spacing; the seed is ours.
     assert scenario.random_seed == 5
-    assert scenario.simulation.object_name == "blue_prism"
+    assert scenario.station.object_name == "blue_prism"
     assert scenario.path.name == "heart_small" and scenario.path.spacing == 0.001
     scenario = common.build_scenario(
         object_name="white_cuboid", path_name="text:ICRA", seed=1,

@@ -46,7 +46,7 @@ def HardwareScenario(config: DynamixelConfig, media, *, duration=1.0, extra: str
 
     video, calibration = media
     text = (
-        f"{{hardware: {{dynamixel: {{port: {config.port}, protocol: {config.protocol}, "
+        f"{{station: !HardwareStation {{dynamixel: {{port: {config.port}, protocol: {config.protocol}, "
         f"motor_model: {config.motor_model}, latency_timer_ms: {config.latency_timer_ms}, "
         f"shutdown_timeout_s: {config.shutdown_timeout_s}}}, "
         f"camera: {{source: {video}, calibration_file: {calibration}, undistort: false}}}}, "

@@ -16,7 +16,7 @@ from ijpf_drake.hardware.camera import (
     UsbCameraConfig,
     WriteVideoFile,
 )
-from ijpf_drake.scenario import LoadScenario
+from ijpf_drake.scenario import CameraPom, LoadScenario
 from ijpf_drake.station import (
     SIMULATION_ONLY_PORTS,
     STATION_PORTS,
@@ -33,7 +33,7 @@ def rendered(tmp_path_factory):
     folder = tmp_path_factory.mktemp("rendered")
     scenario = LoadScenario(filename="diagrams/simulation.yaml",
                             scenario_name="write_I_oval_camera",
-                            scenario_text="{simulation: {object_name: white_cuboid}}")
+                            scenario_text="{station: !SimulationStation {object_name: white_cuboid}}")
     station = MakeHandStation(scenario)
     simulator = Simulator(station)
     context = simulator.get_mutable_context()
@@ -63,8 +63,9 @@ def test_replayed_rendered_frames_give_back_the_tag_poses(rendered):
     builder = DiagramBuilder()
     camera = builder.AddSystem(UsbCamera(config=config))
     estimator = builder.AddSystem(AprilTagPomEstimator(
-        tag_id=rendered["tag_id"], tag_size=rendered["tag_size"],
-        camera_info=camera.camera_info(), period=1.0 / 30.0))
+        config=CameraPom(tag_id=rendered["tag_id"], tag_size=rendered["tag_size"],
+                         period=1.0 / 30.0),
+        camera_info=camera.camera_info()))
     builder.Connect(camera.GetOutputPort("camera.rgb_image"),
                     estimator.GetInputPort("camera.rgb_image"))
     pose_log = LogVectorOutput(estimator.GetOutputPort("pom.pose"), builder, 1.0 / 30.0)
@@ -89,13 +90,13 @@ def test_hardware_diagram_runs_against_the_emulator_with_the_station_ports(rende
     emulator, dynamixel = MakeEmulatorAndConfig()
     with emulator:
         override = (
-            f"{{hardware: {{dynamixel: {{port: {dynamixel.port}, "
+            f"{{station: !HardwareStation {{dynamixel: {{port: {dynamixel.port}, "
             f"latency_timer_ms: {LATENCY_MS}}}, camera: {{source: {rendered['video']}, "
             f"calibration_file: {rendered['calibration']}, undistort: false}}}}, "
             f"pom: !CameraPom {{tag_id: {rendered['tag_id']}, tag_size: {rendered['tag_size']}}}, "
             "simulator_config: {target_realtime_rate: 0.0}, filter: {n_particles: 500}}")
         scenario = LoadScenario(filename="diagrams/hardware.yaml", scenario_text=override)
-        handles = BuildHandDiagram(scenario, hardware=True)
+        handles = BuildHandDiagram(scenario)
         try:
             sizes = StationPortSizes(handles.station)
             assert sizes["inputs"] == STATION_PORTS["inputs"]

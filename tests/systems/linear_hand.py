@@ -10,12 +10,16 @@ Optionally each motor pulls a tendon that goes slack below ``slack_angle``:
 above it the tendon's pull makes the servo lag its goal by
 ``lag_fraction * (goal - slack_angle)`` (a stiff spring against a position
 servo), below it the motor moves freely and the POM no longer follows it.
+
+:func:`filter_config`, :func:`exploration_config` and :func:`controller_config`
+are the systems' typed configs these tests run the stand-in hand with.
 """
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from ijpf_drake.core.pose import quaternion_multiply, rotation_vector_to_quaternion
+from ijpf_drake.scenario import ControllerConfig, ExplorationConfig, FilterConfig
 
 
 class LinearHand(LeafSystem):
@@ -55,3 +59,22 @@ class LinearHand(LeafSystem):
         q = quaternion_multiply(np.array([1.0, 0, 0, 0]),
                                 rotation_vector_to_quaternion(self._rotation_jacobian @ motion))
         output.SetFromVector(np.concatenate([position, q]))
+
+
+def filter_config(**fields) -> FilterConfig:
+    """The filter these tests identify the stand-in hand with: the core
+    filter's own defaults (sigma 3 mrad, per-motor weighting), ``fields`` on top."""
+    return FilterConfig(**{"sigma": 3e-3, "weighting": "per_motor", **fields})
+
+
+def exploration_config(**fields) -> ExplorationConfig:
+    """The scenario's exploration with one POM sample per pose (the paper's), ``fields``
+    on top."""
+    return ExplorationConfig(**{"average_samples": 1, **fields})
+
+
+def controller_config(**fields) -> ControllerConfig:
+    """Algorithm 2 as printed (no refinement, no fault distance, no innovation gate),
+    1 mm tolerance and 0.03 rad steps, ``fields`` on top."""
+    return ControllerConfig(**{"tolerance": 1e-3, "max_step": 0.03, "max_error": np.inf,
+                               "refine": "none", "refine_max_innovation": np.inf, **fields})

@@ -7,7 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ijpf_drake.systems.controller import InverseJacobianController, limited_command
+from ijpf_drake.core.control import limited_command
+from ijpf_drake.systems.controller import InverseJacobianController
+from tests.systems.linear_hand import controller_config
 
 LOWER = np.zeros(3)
 UPPER = np.full(3, 2.0)
@@ -91,11 +93,11 @@ def test_unknown_at_limit_is_rejected():
         limited_command(INVERSE, np.zeros(3), np.ones(3), LOWER, UPPER, 0.05, at_limit="wrap")
     with pytest.raises(ValueError, match="at_limit must be one of"):
         InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
-                                  motor_upper=UPPER, at_limit="wrap")
+                                  motor_upper=UPPER, config=controller_config(at_limit="wrap"))
 
 
 def test_damped_inverse_is_the_levenberg_marquardt_step():
-    from ijpf_drake.systems.controller import damped_inverse_jacobian
+    from ijpf_drake.core.control import damped_inverse_jacobian
 
     damping = 1e-3  # m/rad, between FORWARD's singular values
     expected = FORWARD.T @ np.linalg.inv(FORWARD @ FORWARD.T + damping**2 * np.eye(3))
@@ -120,4 +122,4 @@ def test_damping_must_be_a_nonnegative_number():
     for bad in (-1e-3, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="damping"):
             InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
-                                      motor_upper=UPPER, damping=bad)
+                                      motor_upper=UPPER, config=controller_config(damping=bad))

@@ -10,10 +10,11 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from ijpf_drake.core.paths import make_path
+from ijpf_drake.scenario import GroundTruthPom
 from ijpf_drake.systems.controller import InverseJacobianController
 from ijpf_drake.systems.particle_filter import Phase
 from ijpf_drake.systems.pom_estimator import GroundTruthPomEstimator
-from tests.systems.linear_hand import LinearHand
+from tests.systems.linear_hand import LinearHand, controller_config
 
 LOWER = np.zeros(3)
 UPPER = np.full(3, 2.0)
@@ -45,11 +46,11 @@ def run(refine: str, options: dict | None = None, *, seed: int = 0):
     builder = DiagramBuilder()
     hand = builder.AddNamedSystem("hand", LinearHand(jacobian=JACOBIAN, initial_motors=START))
     pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
-        position_noise=2e-5, period=0.01, random_seed=seed))
+        config=GroundTruthPom(position_noise=2e-5, period=0.01), random_seed=seed))
     controller = builder.AddNamedSystem("controller", InverseJacobianController(
-        waypoints=PATH, motor_lower=LOWER,
-        motor_upper=UPPER, period=0.1, tolerance=2e-4, max_step=0.05,
-        max_steps_per_waypoint=40, refine=refine, refine_options=options))
+        waypoints=PATH, motor_lower=LOWER, motor_upper=UPPER, config=controller_config(
+            period=0.1, tolerance=2e-4, max_step=0.05, max_steps_per_waypoint=40,
+            refine=refine, refine_options=options or {})))
     _connect(builder, hand, pom, controller, estimate=np.linalg.inv(WRONG))
     simulator = Simulator(builder.Build())
     context = controller.GetMyContextFromRoot(simulator.get_context())
@@ -106,13 +107,15 @@ def test_the_default_refinement_moves_the_identified_estimate_slowly():
 def test_bad_refinement_settings_are_rejected_at_construction():
     common = dict(waypoints=np.zeros((1, 3)), motor_lower=LOWER, motor_upper=UPPER)
     with pytest.raises(ValueError, match="refine must be 'none' or one of"):
-        InverseJacobianController(refine="newton", **common)
+        InverseJacobianController(config=controller_config(refine="newton"), **common)
     with pytest.raises(ValueError, match="forgetting"):
-        InverseJacobianController(refine="rls", refine_options=dict(forgetting=1.5), **common)
+        InverseJacobianController(config=controller_config(
+            refine="rls", refine_options=dict(forgetting=1.5)), **common)
     with pytest.raises(ValueError, match="initial_std"):
-        InverseJacobianController(refine="kalman", **common)
+        InverseJacobianController(config=controller_config(refine="kalman"), **common)
     with pytest.raises(ValueError, match="refine_min_move must be"):
-        InverseJacobianController(refine="rls", refine_min_move=-1.0, **common)
+        InverseJacobianController(config=controller_config(refine="rls", refine_min_move=-1.0),
+                                  **common)
 
 
 def test_the_innovation_gate_leaves_a_jump_out_of_the_refinement():
@@ -120,9 +123,10 @@ def test_the_innovation_gate_leaves_a_jump_out_of_the_refinement():
     from ijpf_drake.systems.controller import ControllerState, ControlStep
 
     controller = InverseJacobianController(
-        waypoints=np.zeros((1, 3)), motor_lower=LOWER, motor_upper=UPPER, refine="rls",
-        refine_options=dict(forgetting=0.9, initial_covariance=10.0),
-        refine_max_innovation=1e-3)
+        waypoints=np.zeros((1, 3)), motor_lower=LOWER, motor_upper=UPPER,
+        config=controller_config(refine="rls",
+                                 refine_options=dict(forgetting=0.9, initial_covariance=10.0),
+                                 refine_max_innovation=1e-3))
     start = np.array([0.0, 0.0, 0.06, 1.0, 0.0, 0.0, 0.0])
     command = np.array([0.05, 0.0, 0.0])
 
@@ -146,8 +150,9 @@ def test_the_innovation_gate_leaves_a_jump_out_of_the_refinement():
     assert (jump.refinements, jump.refinements_rejected) == (0, 1)
     np.testing.assert_array_equal(jump.inverse_jacobian, np.linalg.inv(JACOBIAN))
     with pytest.raises(ValueError, match="refine_max_innovation must be"):
-        InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
-                                  motor_upper=UPPER, refine="rls", refine_max_innovation=0.0)
+        InverseJacobianController(
+            waypoints=np.zeros((1, 3)), motor_lower=LOWER, motor_upper=UPPER,
+            config=controller_config(refine="rls", refine_max_innovation=0.0))
 
 
 def run_to_slack(min_tension: float, **options):
@@ -159,11 +164,12 @@ def run_to_slack(min_tension: float, **options):
     hand = builder.AddNamedSystem("hand", LinearHand(
         jacobian=JACOBIAN, initial_motors=START, slack_angle=slack, lag_fraction=0.1))
     pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
-        position_noise=0.0, period=0.01, random_seed=0))
+        config=GroundTruthPom(position_noise=0.0, period=0.01), random_seed=0))
     controller = builder.AddNamedSystem("controller", InverseJacobianController(
         waypoints=(JACOBIAN[:, 0] * -0.3)[None, :], motor_lower=LOWER, motor_upper=UPPER,
-        period=0.1, tolerance=2e-4, max_step=0.05, max_steps_per_waypoint=40,
-        min_tension=min_tension, **options))
+        config=controller_config(period=0.1, tolerance=2e-4, max_step=0.05,
+                                 max_steps_per_waypoint=40, min_tension=min_tension,
+                                 **options)))
     _connect(builder, hand, pom, controller, estimate=np.linalg.inv(JACOBIAN))
     builder.Connect(hand.GetOutputPort("hand.position_measured"),
                     controller.GetInputPort("hand.position_measured"))
@@ -197,7 +203,8 @@ def test_min_tension_must_be_a_nonnegative_number():
     for bad in (-1e-3, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="min_tension"):
             InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
-                                      motor_upper=UPPER, min_tension=bad)
+                                      motor_upper=UPPER,
+                                      config=controller_config(min_tension=bad))
 
 
 def test_a_stalled_waypoint_is_reached_within_the_relaxed_tolerance():
@@ -214,10 +221,11 @@ def test_a_stalled_waypoint_is_reached_within_the_relaxed_tolerance():
 
 @pytest.mark.parametrize("options, match", [
     (dict(relaxed_tolerance=1e-4), "relaxed_tolerance"),
-    (dict(relaxed_tolerance=float("nan")), "relaxed_tolerance"),
+    (dict(relaxed_tolerance=float("inf")), "relaxed_tolerance"),
     (dict(relaxed_tolerance=1e-3, relaxed_after=0), "relaxed_after"),
 ])
 def test_bad_relaxed_settings_are_rejected(options, match):
     with pytest.raises(ValueError, match=match):
         InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
-                                  motor_upper=UPPER, tolerance=2e-4, **options)
+                                  motor_upper=UPPER,
+                                  config=controller_config(tolerance=2e-4, **options))

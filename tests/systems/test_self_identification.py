@@ -10,12 +10,19 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from ijpf_drake.core.paths import make_path
+from ijpf_drake.core.pose import average_poses
 from ijpf_drake.core.synthetic import make_problem
 from ijpf_drake.diagram import ConnectIdentificationAndControl
+from ijpf_drake.scenario import EstimatorConfig, GroundTruthPom
 from ijpf_drake.systems.controller import InverseJacobianController
-from ijpf_drake.systems.particle_filter import Phase, SelfIdentificationSystem, average_poses
+from ijpf_drake.systems.particle_filter import Phase, SelfIdentificationSystem
 from ijpf_drake.systems.pom_estimator import GroundTruthPomEstimator
-from tests.systems.linear_hand import LinearHand
+from tests.systems.linear_hand import (
+    LinearHand,
+    controller_config,
+    exploration_config,
+    filter_config,
+)
 
 LOWER = np.array([0.0, 0.0, 0.0])
 UPPER = np.array([2.0, 2.0, 2.0])
@@ -30,15 +37,19 @@ def build(*, seed=0, hidden_intervals=(), amplitude=0.02, lower=LOWER, upper=UPP
     hand = builder.AddNamedSystem("hand", LinearHand(jacobian=problem.jacobian,
                                                      initial_motors=start))
     pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
-        position_noise=2e-5, period=0.01, random_seed=seed, hidden_intervals=hidden_intervals))
+        config=GroundTruthPom(position_noise=2e-5, period=0.01,
+                              hidden_intervals=[list(span) for span in hidden_intervals]),
+        random_seed=seed))
     self_id = builder.AddNamedSystem("ijpf", SelfIdentificationSystem(
-        prior=problem.prior, filter_options=dict(n_particles=n_particles),
-        motor_lower=lower, motor_upper=upper, initial_goals=start, amplitude=amplitude,
-        dwell=0.15, max_wait=0.3, random_seed=seed, average_samples=average_samples))
+        prior=problem.prior, filter_config=filter_config(n_particles=n_particles),
+        exploration_config=exploration_config(amplitude=amplitude, dwell=0.15, max_wait=0.3,
+                                              average_samples=average_samples),
+        motor_lower=lower, motor_upper=upper, initial_goals=start, random_seed=seed))
     if waypoints is None:
         waypoints = make_path("square", size=0.004, spacing=0.002)
     controller = builder.AddNamedSystem("controller", InverseJacobianController(
-        waypoints=waypoints, motor_lower=lower, motor_upper=upper, period=0.15))
+        waypoints=waypoints, motor_lower=lower, motor_upper=upper,
+        config=controller_config(period=0.15)))
     builder.Connect(hand.GetOutputPort("pom.true_pose"), pom.GetInputPort("pom.true_pose"))
     ConnectIdentificationAndControl(
         builder, pom=pom, self_id=self_id, controller=controller,
@@ -200,16 +211,22 @@ def test_bad_configuration_is_rejected():
                                  initial_goals=[3.0, 1.0, 1.0])
     with pytest.raises(ValueError, match="amplitude"):
         SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
-                                 amplitude=0.0)
+                                 exploration_config=exploration_config(amplitude=0.0))
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="average_samples must be an integer >= 1"):
             SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
-                                     average_samples=bad)
+                                     exploration_config=exploration_config(average_samples=bad))
+    with pytest.raises(ValueError, match=r"exploration_config must be a ExplorationConfig\(\.\.\.\)"):
+        SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
+                                 exploration_config=dict(amplitude=0.02))
     with pytest.raises(ValueError, match="waypoints"):
         InverseJacobianController(waypoints=np.zeros((2, 2)), motor_lower=LOWER,
                                   motor_upper=UPPER)
+    with pytest.raises(ValueError, match="config must be a ControllerConfig"):
+        InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
+                                  motor_upper=UPPER, config=dict(tolerance=1e-3))
     with pytest.raises(ValueError, match="hidden interval"):
-        GroundTruthPomEstimator(hidden_intervals=[(1.0, 0.5)])
+        GroundTruthPomEstimator(config=GroundTruthPom(hidden_intervals=[[1.0, 0.5]]))
 
 
 def test_controller_stops_and_holds_when_the_pom_runs_away():
@@ -219,11 +236,13 @@ def test_controller_stops_and_holds_when_the_pom_runs_away():
     builder = DiagramBuilder()
     hand = builder.AddNamedSystem("hand", LinearHand(jacobian=jacobian, initial_motors=START))
     pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
-        position_noise=0.0, rotation_noise=0.0, period=0.01, random_seed=0))
+        config=GroundTruthPom(position_noise=0.0, rotation_noise=0.0, period=0.01),
+        random_seed=0))
     # A wrong-signed estimate: every step drives the POM away from the waypoint.
     controller = builder.AddNamedSystem("controller", InverseJacobianController(
         waypoints=np.array([[0.001, 0.0, 0.0], [0.002, 0.0, 0.0]]), motor_lower=LOWER,
-        motor_upper=UPPER, period=0.05, tolerance=2e-4, max_error=0.005))
+        motor_upper=UPPER, config=controller_config(period=0.05, tolerance=2e-4,
+                                                    max_error=0.005)))
     builder.Connect(hand.GetOutputPort("pom.true_pose"), pom.GetInputPort("pom.true_pose"))
     builder.Connect(pom.GetOutputPort("pom.pose"), controller.GetInputPort("pom.pose"))
     builder.Connect(pom.GetOutputPort("pom.valid"), controller.GetInputPort("pom.valid"))
@@ -250,7 +269,8 @@ def test_controller_stops_and_holds_when_the_pom_runs_away():
     assert np.all((held >= LOWER) & (held <= UPPER))
     with pytest.raises(ValueError, match="max_error must be a number of metres larger than"):
         InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
-                                  motor_upper=UPPER, tolerance=1e-3, max_error=5e-4)
+                                  motor_upper=UPPER,
+                                  config=controller_config(tolerance=1e-3, max_error=5e-4))
 
 
 # ------------------------------------------------------- exploration strategy
@@ -320,18 +340,20 @@ def test_random_strategy_draws_the_moves_it_drew_before(box):
                            rng=np.random.default_rng(3))
     for options in ({}, {"strategy": "random"}):
         system = SelfIdentificationSystem(
-            prior=problem.prior, filter_options=dict(n_particles=100),
+            prior=problem.prior, filter_config=filter_config(n_particles=100),
+            exploration_config=exploration_config(**options),
             motor_lower=np.full(3, box[0]), motor_upper=np.full(3, box[1]),
-            initial_goals=START, random_seed=3, **options)
+            initial_goals=START, random_seed=3)
         moves, _ = _draw_moves(system, 4)
         np.testing.assert_array_equal(moves, MOVES_BEFORE_STRATEGIES[box])
 
 
 def _information_system(problem, *, estimator, lower, upper, seed=0, strategy="information"):
     return SelfIdentificationSystem(
-        prior=problem.prior, estimator=estimator, motor_lower=lower, motor_upper=upper,
-        initial_goals=START, amplitude=0.02, max_excursion=0.05, dwell=0.15, max_wait=0.3,
-        random_seed=seed, strategy=strategy, candidates=16)
+        prior=problem.prior, estimator_config=EstimatorConfig(name=estimator),
+        exploration_config=exploration_config(amplitude=0.02, max_excursion=0.05, dwell=0.15,
+                                              max_wait=0.3, strategy=strategy, candidates=16),
+        motor_lower=lower, motor_upper=upper, initial_goals=START, random_seed=seed)
 
 
 def _check_information_moves(problem, estimator):
@@ -385,7 +407,7 @@ def test_information_strategy_runs_in_a_diagram(monkeypatch):
     hand = builder.AddNamedSystem("hand", LinearHand(jacobian=problem.jacobian,
                                                      initial_motors=START))
     pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
-        position_noise=2e-5, period=0.01, random_seed=5))
+        config=GroundTruthPom(position_noise=2e-5, period=0.01), random_seed=5))
     self_id = builder.AddNamedSystem("ijpf", _information_system(
         problem, estimator="kalman", lower=lower, upper=upper, seed=5))
     builder.Connect(hand.GetOutputPort("pom.true_pose"), pom.GetInputPort("pom.true_pose"))
@@ -411,17 +433,21 @@ def test_bad_exploration_strategy_is_rejected(monkeypatch):
     problem = make_problem(task_space="position", rng=np.random.default_rng(0))
     with pytest.raises(ValueError, match="unknown exploration strategy 'greedy'"):
         SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
-                                 strategy="greedy")
+                                 exploration_config=exploration_config(strategy="greedy"))
     for bad in (0, 1.5, True):
         with pytest.raises(ValueError, match="candidates must be an integer >= 1"):
-            SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
-                                     strategy="information", candidates=bad)
+            SelfIdentificationSystem(
+                prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
+                exploration_config=exploration_config(strategy="information", candidates=bad))
     monkeypatch.setattr(module, "make_estimator",
                         lambda name, prior, **_: _FakeEstimator(prior, with_posterior=False))
     with pytest.raises(ValueError, match=r"estimator 'kalman' \(_FakeEstimator\) lacks "
                                          r"\['row_covariance'\]"):
-        SelfIdentificationSystem(prior=problem.prior, estimator="kalman", motor_lower=LOWER,
-                                 motor_upper=UPPER, strategy="information")
+        SelfIdentificationSystem(
+            prior=problem.prior, estimator_config=EstimatorConfig(name="kalman"),
+            motor_lower=LOWER, motor_upper=UPPER,
+            exploration_config=exploration_config(strategy="information"))
     # The random strategy needs no posterior.
-    SelfIdentificationSystem(prior=problem.prior, estimator="kalman", motor_lower=LOWER,
-                             motor_upper=UPPER, strategy="random")
+    SelfIdentificationSystem(prior=problem.prior, estimator_config=EstimatorConfig(name="kalman"),
+                             motor_lower=LOWER, motor_upper=UPPER,
+                             exploration_config=exploration_config(strategy="random"))
