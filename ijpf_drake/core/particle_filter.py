@@ -128,9 +128,13 @@ last weighed cloud (Algorithm 1's ``Avg(rho, w)``; averaging before the
 resampling and the jitter avoids their extra noise), or the mean of the
 initial particles before the first update.
 
-Backends. ``backend="numba"`` (the default) runs an update as two fused
-parallel passes over float32 (or float64) particles with float64 sums (see
-:mod:`ijpf_drake.core._filter_kernels`), with a counter-based Gaussian
+Backends. This class holds the options, the estimate and the convergence
+test and sequences an update; the cloud and the arithmetic of one update live
+in a backend, one module each beside it: :mod:`ijpf_drake.core._numba_backend`
+(over :mod:`ijpf_drake.core._filter_kernels`),
+:mod:`ijpf_drake.core._numpy_backend` and :mod:`ijpf_drake.core._torch_backend`.
+``backend="numba"`` (the default) runs an update as two fused
+parallel passes over float32 (or float64) particles with float64 sums, with a counter-based Gaussian
 generator keyed by particle index and seeded per update from ``rng``, so a
 seed gives the same result for any number of threads. ``backend="numpy"`` is
 the plain vectorised path (``numpy.random.Generator`` normals and
@@ -462,7 +466,6 @@ class InverseJacobianParticleFilter:
         self._floor_flat = self._min_jitter_relative * self._prior_std_flat
         self._estimate = np.empty(md)
         self._std = np.empty(md)
-        self._jitter_std = np.empty(md)
         # Per-motor weighting: each row's weighted covariance and the floor
         # variance on the diagonal of its kernel (none for the paper's jitter).
         self._cov = np.zeros((self._m, self._d, self._d))
@@ -471,46 +474,25 @@ class InverseJacobianParticleFilter:
             diagonal = np.arange(self._d)
             self._floor_variance[:, diagonal, diagonal] = (
                 self._floor_flat.reshape(self._m, self._d) ** 2)
-        n = self._n
+        # The cloud and what updates it live in the backend (one module each).
+        options = dict(
+            n_particles=self._n, dtype=self._dtype, weighting=self._weighting,
+            likelihood=self._likelihood, jitter=self._jitter, scheme=self._scheme,
+            log_scale=self._log_scale, shrink=self._shrink, jitter_factor=self._jitter_factor,
+            noise_ratio=self._noise_ratio, floor=self._floor_flat,
+            floor_variance=self._floor_variance)
         if self._backend == "numba":
-            from ijpf_drake.core import _filter_kernels
+            from ijpf_drake.core._numba_backend import NumbaCloud
 
-            n_chunks = (n + _filter_kernels.CHUNK - 1) // _filter_kernels.CHUNK
-            # Entry-major (m*d, N) double buffer.
-            self._cloud = np.empty((md, n), self._dtype)
-            self._spare = np.empty((md, n), self._dtype)
-            self._kernel_mode = {"stratified": 0, "systematic": 1}.get(self._scheme, 2)
-            # Per-motor weighting keeps one set of weights per row (motor).
-            rows = (self._m,) if self._weighting == "per_motor" else ()
-            self._loglik = np.empty(rows + (n,))
-            self._wloc = np.empty(rows + (n,))
-            self._cdfloc = np.empty(rows + (n,))
-            self._chunk_max = np.empty(rows + (n_chunks,))
-            self._factor = np.empty(rows + (n_chunks,))
-            self._offset = np.empty(rows + (n_chunks,))
-            self._ancestors = np.empty(rows + (n,), np.int64)
-            if self._weighting == "per_motor":
-                self._chunk_sums = np.empty((n_chunks, self._m, 4))
-                self._chunk_moments = np.empty((n_chunks, self._m, self._d * (self._d + 2)))
-                self._root = np.zeros((self._m, self._d, self._d))
-            else:
-                self._chunk_sums = np.empty((n_chunks, 3 + 2 * self._m))
-                self._chunk_moments = np.empty((n_chunks, 3, md))
-            weight_rows = self._m if self._weighting == "per_motor" else 1
-            self._totals = np.empty(weight_rows)
-            self._systematic_u = np.zeros(weight_rows)
-            self._points_below = np.empty((weight_rows, n), np.int64)
+            self._cloud = NumbaCloud(shape=prior.shape, **options)
         elif self._backend == "torch":
             from ijpf_drake.core._torch_backend import TorchCloud
 
-            self._cloud = TorchCloud(
-                prior=prior, n_particles=n, dtype=self._dtype, device=self._device,
-                weighting=self._weighting, likelihood=self._likelihood, jitter=self._jitter,
-                scheme=self._scheme, log_scale=self._log_scale, shrink=self._shrink,
-                jitter_factor=self._jitter_factor, noise_ratio=self._noise_ratio,
-                floor=self._floor_flat, floor_variance=self._floor_variance)
+            self._cloud = TorchCloud(prior=prior, device=self._device, **options)
         else:
-            self._cloud = np.empty((n, self._m, self._d), self._dtype)
+            from ijpf_drake.core._numpy_backend import NumpyCloud
+
+            self._cloud = NumpyCloud(shape=prior.shape, **options)
         self._initialise()
 
     # ------------------------------------------------------------------ state
@@ -524,12 +506,8 @@ class InverseJacobianParticleFilter:
             self._estimate[:], self._std[:] = self._cloud.initialise(self._rng)
             return
         draws = self._prior.sample(self._n, self._rng, dtype=self._dtype)
-        md = self._m * self._d
-        flat = draws.reshape(self._n, md)
-        if self._backend == "numba":
-            self._cloud[...] = flat.T
-        else:
-            self._cloud[...] = draws
+        flat = draws.reshape(self._n, self._m * self._d)
+        self._cloud.load(draws)
         self._estimate[:] = flat.mean(axis=0, dtype=np.float64)
         self._std[:] = flat.std(axis=0, dtype=np.float64)
         # The numba kernels' random numbers are counter-based: update t uses
@@ -618,12 +596,7 @@ class InverseJacobianParticleFilter:
     def particles(self) -> np.ndarray:
         """The current cloud, a read-only ``(N, m, d)`` view (no copy; for the
         torch backend a copy on the host)."""
-        if self._backend == "numba":
-            view = self._cloud.T.reshape(self._n, self._m, self._d)
-        elif self._backend == "torch":
-            view = self._cloud.particles()
-        else:
-            view = self._cloud.view()
+        view = self._cloud.particles()
         view.flags.writeable = False
         return view
 
@@ -679,15 +652,13 @@ class InverseJacobianParticleFilter:
         prediction_error = math.sqrt(float(residual @ residual))
         if self._backend == "torch":
             ess, mean_error, prediction_std = self._update_torch(u, chi)
-        elif self._weighting == "per_motor":
-            if self._backend == "numba":
-                ess, mean_error, prediction_std = self._update_numba_per_motor(u, chi)
-            else:
-                ess, mean_error, prediction_std = self._update_numpy_per_motor(u, chi)
         elif self._backend == "numba":
-            ess, mean_error, prediction_std = self._update_numba(u, chi)
+            ess, mean_error, prediction_std = self._cloud.update(
+                u, chi, self._rng, seed=self._stream + 2 * self._iterations,
+                estimate=self._estimate, std=self._std, cov=self._cov)
         else:
-            ess, mean_error, prediction_std = self._update_numpy(u, chi)
+            ess, mean_error, prediction_std = self._cloud.update(
+                u, chi, self._rng, estimate=self._estimate, std=self._std, cov=self._cov)
         if self._jitter == "paper":
             spread = float(np.linalg.norm(self._std))
         else:
@@ -711,41 +682,6 @@ class InverseJacobianParticleFilter:
         self._last = record
         return record
 
-    def _jitter_scale(self) -> np.ndarray:
-        if self._jitter == "paper":
-            self._jitter_std[:] = self._std
-        else:
-            np.maximum(self._jitter_factor * self._std, self._floor_flat, out=self._jitter_std)
-        return self._jitter_std
-
-    def _kernel_root(self) -> np.ndarray:
-        """A square root ``L_k`` (``L_k L_k^T = K_k``) of each row's kernel covariance, (m, d, d).
-
-        ``K_k`` is ``h^2 Sigma_k + diag(floor_k^2)`` for ``"roughened"`` (``h``
-        the bandwidth), ``Sigma_k + diag(floor_k^2)`` for ``"floor"``,
-        ``Sigma_k`` for ``"paper"``: the lower-triangular Cholesky factor;
-        where ``K_k`` is only semi-definite (a collapsed row without the
-        floor), that of the nearest positive-definite matrix (eigenvalues
-        clipped at 1e-12 of the largest, or zero if all are).
-        """
-        if self._backend == "numba":
-            from ijpf_drake.core import _filter_kernels as kernels
-
-            if kernels.kernel_cholesky_rows(self._cov, self._jitter_factor**2,
-                                            self._floor_variance, self._root):
-                return self._root
-        kernel = self._jitter_factor**2 * self._cov + self._floor_variance
-        try:
-            return np.linalg.cholesky(kernel)
-        except np.linalg.LinAlgError:
-            values, vectors = np.linalg.eigh(kernel)
-            top = np.max(values, axis=-1, keepdims=True)
-            if np.all(top <= 0.0):
-                return np.zeros_like(kernel)
-            clipped = np.maximum(values, 1e-12 * np.maximum(top, 1e-300))
-            repaired = (vectors * clipped[:, np.newaxis, :]) @ vectors.transpose(0, 2, 1)
-            return np.linalg.cholesky(0.5 * (repaired + repaired.transpose(0, 2, 1)))
-
     def _update_torch(self, u: np.ndarray, chi: np.ndarray) -> tuple[float, float, float]:
         stats = self._cloud.update(u, chi, self._rng)
         md = self._m * self._d
@@ -754,142 +690,6 @@ class InverseJacobianParticleFilter:
         if self._weighting == "per_motor":
             self._cov[...] = stats[3 + 2 * md:].reshape(self._m, self._d, self._d)
         return float(stats[0]), float(stats[1]), float(stats[2])
-
-    def _update_numba_per_motor(self, u: np.ndarray, chi: np.ndarray) -> tuple[float, float, float]:
-        from ijpf_drake.core import _filter_kernels as kernels
-
-        kernels.weigh_rows(self._cloud, u, chi, self._log_scale, self._noise_ratio, self._loglik,
-                           self._wloc, self._cdfloc, self._chunk_max, self._chunk_sums,
-                           self._chunk_moments)
-        ess, mean_error, prediction_std = kernels.combine_rows(
-            self._chunk_max, self._chunk_sums, self._chunk_moments, self._factor, self._offset,
-            self._totals, self._estimate, self._cov, self._std)
-        seed = self._stream + 2 * self._iterations
-        systematic_u = self._systematic_u
-        mode = self._kernel_mode
-        if mode == 1:
-            systematic_u[:] = self._rng.random(self._m)
-        elif mode == 2:
-            chunk_of = np.arange(self._n) // kernels.CHUNK
-            for k in range(self._m):
-                weights = self._wloc[k] * self._factor[k, chunk_of]
-                self._ancestors[k] = resampling.resample(self._scheme, weights, rng=self._rng)
-        if mode != 2:
-            kernels.points_below_rows(self._cdfloc, self._factor, self._offset, self._totals,
-                                      mode, systematic_u, seed, self._points_below)
-        kernels.resample_move_rows(
-            self._cloud, self._spare, self._points_below, mode, self._ancestors, seed + 1,
-            self._shrink, self._estimate, self._kernel_root())
-        self._cloud, self._spare = self._spare, self._cloud
-        return ess, mean_error, prediction_std
-
-    def _update_numpy_per_motor(self, u: np.ndarray, chi: np.ndarray) -> tuple[float, float, float]:
-        cloud = self._cloud.astype(np.float64)
-        n, m = self._n, self._m
-        residuals = u - cloud @ chi
-        log_likelihood = self._log_scale * residuals**2
-        if self._noise_ratio.any():
-            factors = 1.0 + (cloud**2) @ self._noise_ratio
-            log_likelihood = log_likelihood / factors - 0.5 * np.log(factors)
-        weights = np.empty((m, n))
-        for k in range(m):
-            weights[k], _ = resampling.normalise_log_weights(log_likelihood[:, k])
-        mean = np.einsum("kn,nkd->kd", weights, cloud)
-        centred = cloud - mean
-        self._cov[...] = np.einsum("kn,nka,nkb->kab", weights, centred, centred)
-        self._estimate[:] = mean.reshape(-1)
-        self._std[:] = np.sqrt(np.einsum("kaa->ka", self._cov)).reshape(-1)
-        ess = float(np.min(1.0 / np.einsum("kn,kn->k", weights, weights)))
-        first = np.einsum("kn,nk->k", weights, residuals)
-        second = np.einsum("kn,nk->k", weights, residuals**2)
-        mean_error = math.sqrt(float(second.sum()))
-        prediction_std = math.sqrt(float(np.clip(second - first**2, 0.0, None).sum()))
-        moved = np.empty_like(cloud)
-        for k in range(m):
-            ancestors = resampling.resample(self._scheme, weights[k], rng=self._rng)
-            moved[:, k] = cloud[ancestors, k]
-        if self._shrink != 1.0:
-            moved = self._shrink * moved + (1.0 - self._shrink) * mean
-        noise = self._rng.standard_normal(moved.shape)
-        moved += np.einsum("nkb,kab->nka", noise, self._kernel_root())
-        self._cloud = moved.astype(self._dtype)
-        return ess, mean_error, prediction_std
-
-    def _update_numba(self, u: np.ndarray, chi: np.ndarray) -> tuple[float, float, float]:
-        # Imported here, not kept on self, so that the filter stays deep-copyable.
-        from ijpf_drake.core import _filter_kernels as kernels
-
-        kernels.weigh(
-            self._cloud,
-            u,
-            chi,
-            self._log_scale,
-            self._likelihood == "gaussian",
-            self._noise_ratio,
-            self._loglik,
-            self._wloc,
-            self._cdfloc,
-            self._chunk_max,
-            self._chunk_sums,
-            self._chunk_moments,
-        )
-        total, _, ess, mean_error, prediction_std = kernels.combine(
-            self._chunk_max,
-            self._chunk_sums,
-            self._chunk_moments,
-            self._factor,
-            self._offset,
-            self._estimate,
-            self._std,
-        )
-        seed = self._stream + 2 * self._iterations
-        mode = self._kernel_mode
-        if mode == 2:
-            chunk_of = np.arange(self._n) // kernels.CHUNK
-            weights = self._wloc * self._factor[chunk_of]
-            self._ancestors[:] = resampling.resample(self._scheme, weights, rng=self._rng)
-        else:
-            if mode == 1:
-                self._systematic_u[0] = self._rng.random()
-            self._totals[0] = total
-            kernels.points_below_rows(self._cdfloc[np.newaxis], self._factor[np.newaxis],
-                                      self._offset[np.newaxis], self._totals, mode,
-                                      self._systematic_u, seed, self._points_below)
-        kernels.resample_move(self._cloud, self._spare, self._points_below, mode,
-                              self._ancestors, seed + 1, self._shrink, self._estimate,
-                              self._jitter_scale())
-        self._cloud, self._spare = self._spare, self._cloud
-        return ess, mean_error, prediction_std
-
-    def _update_numpy(self, u: np.ndarray, chi: np.ndarray) -> tuple[float, float, float]:
-        cloud = self._cloud
-        n, md = self._n, self._m * self._d
-        residuals = u - cloud @ chi
-        errors = np.linalg.norm(residuals, axis=1)
-        if self._noise_ratio.any():
-            factors = 1.0 + (cloud.astype(np.float64) ** 2) @ self._noise_ratio
-            log_weights = (self._log_scale * (residuals**2 / factors).sum(axis=1)
-                           - 0.5 * np.log(factors).sum(axis=1))
-        else:
-            log_weights = self._log_scale * (errors**2 if self._likelihood == "gaussian"
-                                             else errors)
-        weights, _ = resampling.normalise_log_weights(log_weights)
-        flat = cloud.reshape(n, md)
-        mean = weights @ flat
-        centred = flat - mean
-        self._estimate[:] = mean
-        self._std[:] = np.sqrt(weights @ (centred * centred))
-        ess = 1.0 / float(weights @ weights)
-        mean_error = float(weights @ errors)
-        residual_mean = weights @ residuals
-        prediction_std = math.sqrt(float(weights @ ((residuals - residual_mean) ** 2).sum(axis=1)))
-        ancestors = resampling.resample(self._scheme, weights, rng=self._rng)
-        moved = flat[ancestors]
-        if self._shrink != 1.0:
-            moved = self._shrink * moved + (1.0 - self._shrink) * mean
-        moved = moved + self._jitter_scale() * self._rng.standard_normal((n, md))
-        self._cloud = moved.astype(self._dtype).reshape(n, self._m, self._d)
-        return ess, mean_error, prediction_std
 
 
 def check_move(u, chi_delta, *, prior: InverseJacobianPrior) -> tuple[np.ndarray, np.ndarray]:
