@@ -105,7 +105,7 @@ class DynamicSamplerConfig:
     pad_stiction: bool = True
 
     def __post_init__(self) -> None:
-        from ijpf_drake.prior_sampling.quasi_static import check_perturbation
+        from ijpf_drake.prior_sampling.quasi_static_jacobians import check_perturbation
 
         check_perturbation(self.perturbation)
         if not self.settle_time > 0.0:

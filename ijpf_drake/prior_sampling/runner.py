@@ -56,12 +56,11 @@ from ijpf_drake.cluster import chunk_failure
 from ijpf_drake.core.pose import task_space_dimension
 from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
 from ijpf_drake.prior_sampling.hand_model import HAND_NAME, HandModel
-from ijpf_drake.prior_sampling.quasi_static import (
-    QuasiStaticConfig,
+from ijpf_drake.prior_sampling.quasi_static import QuasiStaticConfig, sample_systems
+from ijpf_drake.prior_sampling.quasi_static_jacobians import (
     check_perturbation,
     finite_difference_jacobians,
     implicit_jacobians,
-    sample_systems,
 )
 
 HANDS = (HAND_NAME,)

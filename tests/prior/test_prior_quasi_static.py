@@ -11,11 +11,13 @@ import pytest
 from ijpf_drake.prior_sampling.quasi_static import (
     QuasiStaticConfig,
     _candidate_systems,
-    finite_difference_jacobians,
-    implicit_jacobians,
     sample_systems,
     solve_compliant_equilibrium,
     solve_equilibrium,
+)
+from ijpf_drake.prior_sampling.quasi_static_jacobians import (
+    finite_difference_jacobians,
+    implicit_jacobians,
 )
 
 
