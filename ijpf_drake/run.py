@@ -217,7 +217,8 @@ def _RunHardware(scenario: Scenario, out_dir, meshcat, progress: bool,
                  replay: bool) -> RunResult:
     """:func:`run` on the real (or emulated) hand: every way out switches the motors off."""
     from ijpf_drake.hardware.camera import CameraError
-    from ijpf_drake.hardware.dynamixel import CloseAllDrivers, DynamixelError
+    from ijpf_drake.hardware.dynamixel import CloseAllDrivers
+    from ijpf_drake.hardware.dynamixel_bus import DynamixelError
     from ijpf_drake.hardware.signals import StopOnSignals
 
     started = wall_clock.perf_counter()
@@ -274,7 +275,7 @@ def _RunHardware(scenario: Scenario, out_dir, meshcat, progress: bool,
 def _FaultFields(error) -> dict:
     """``fault``, ``fault_kind`` and ``fault_detail`` of a hardware run's summary."""
     from ijpf_drake.hardware.camera import CameraError
-    from ijpf_drake.hardware.dynamixel import DynamixelError
+    from ijpf_drake.hardware.dynamixel_bus import DynamixelError
 
     if error is None:
         return {"fault_kind": None, "fault_detail": None}

@@ -40,7 +40,7 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.analysis import SimulatorConfig
 
 from ijpf_drake.hardware.camera import UsbCameraConfig
-from ijpf_drake.hardware.dynamixel import DynamixelConfig
+from ijpf_drake.hardware.dynamixel_bus import DynamixelConfig
 from ijpf_drake.sim import HandSimulationConfig
 
 

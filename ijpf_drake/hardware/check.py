@@ -31,7 +31,7 @@ import logging
 import sys
 
 from ijpf_drake.hardware import dynamixel_protocol as dxl
-from ijpf_drake.hardware.dynamixel import DynamixelBus, DynamixelConfig, DynamixelError
+from ijpf_drake.hardware.dynamixel_bus import DynamixelBus, DynamixelConfig, DynamixelError
 
 _DEFAULT_MODEL = {2: "XM430-W350", 1: "MX-28"}
 

@@ -22,7 +22,7 @@ Recommended use (what :func:`ijpf_drake.run.run` does on hardware)::
   in ``received`` with a warning and otherwise ignored, so that the run can
   switch the motors off and write its files.
 - :class:`DeferSignals` (used by
-  :meth:`~ijpf_drake.hardware.dynamixel.DynamixelBus.shutdown`): SIGINT and
+  :meth:`~ijpf_drake.hardware.dynamixel_bus.DynamixelBus.shutdown`): SIGINT and
   SIGTERM that arrive inside the block are held and delivered to the
   previous handlers when it ends (a default SIGTERM then ends the process,
   as it would have), so a second Ctrl-C cannot interrupt a torque-off.

@@ -46,7 +46,7 @@ whose bus still answered: must be empty), ``torque_on_after_disconnect``
 motors the emulator had on), ``faults_injected`` (the emulators' counts,
 :data:`~ijpf_drake.hardware.emulator.FAULT_KINDS_INJECTED`) and
 ``faults_counted`` (the runs' ``bus_faults``,
-:data:`~ijpf_drake.hardware.dynamixel.FAULT_KINDS`), ``summary_written``
+:data:`~ijpf_drake.hardware.dynamixel_bus.FAULT_KINDS`), ``summary_written``
 (every run wrote ``summary.json`` with a ``fault`` key) and ``log_written``
 (every run that started wrote ``log.npz``), and ``ok``: all of these hold.
 The exit status is 0 when ``ok``, else 1. Each run's files are under
@@ -341,7 +341,11 @@ def Soak(
 
     ``on_run(record)`` is called with each run's record (a dict) as it ends.
     """
-    from ijpf_drake.hardware.dynamixel import FAULT_KINDS, DynamixelConfig, ValidateDynamixelConfig
+    from ijpf_drake.hardware.dynamixel_bus import (
+        FAULT_KINDS,
+        DynamixelConfig,
+        ValidateDynamixelConfig,
+    )
     from ijpf_drake.hardware.emulator import FAULT_KINDS_INJECTED
     from ijpf_drake.hardware.signals import StopOnSignals
 

@@ -30,7 +30,8 @@ port and starts the motors, and opens the camera. It returns a dict:
 from pydrake.systems.framework import DiagramBuilder
 
 from ijpf_drake.hardware.camera import UsbCamera, UsbCameraConfig
-from ijpf_drake.hardware.dynamixel import DynamixelConfig, DynamixelHandDriver
+from ijpf_drake.hardware.dynamixel import DynamixelHandDriver
+from ijpf_drake.hardware.dynamixel_bus import DynamixelConfig
 
 
 def AddHardwareHand(

@@ -3,7 +3,7 @@
 import math
 
 from ijpf_drake.hardware import dynamixel_protocol as dxl
-from ijpf_drake.hardware.dynamixel import DynamixelConfig
+from ijpf_drake.hardware.dynamixel_bus import DynamixelConfig
 from ijpf_drake.hardware.emulator import DynamixelEmulator
 
 # Generous: the SDK's status timeout is 2 * latency + 2 ms, and the machine is shared.

@@ -9,11 +9,11 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from ijpf_drake.hardware import dynamixel_protocol as dxl
-from ijpf_drake.hardware.dynamixel import (
+from ijpf_drake.hardware.dynamixel import DynamixelHandDriver
+from ijpf_drake.hardware.dynamixel_bus import (
     DynamixelBus,
     DynamixelCommunicationError,
     DynamixelError,
-    DynamixelHandDriver,
     DynamixelHardwareError,
 )
 from tests.hardware.emulated_hand import START_ANGLES, StartTicks
@@ -240,7 +240,7 @@ def test_protocol1_motors(bus_and_config_protocol1):
 
 
 def test_an_absent_port_is_a_clear_error(tmp_path):
-    from ijpf_drake.hardware.dynamixel import DynamixelConfig
+    from ijpf_drake.hardware.dynamixel_bus import DynamixelConfig
 
     config = DynamixelConfig(port=str(tmp_path / "ttyUSB9"))
     with pytest.raises(DynamixelCommunicationError, match="ttyUSB9"):

@@ -10,10 +10,10 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from ijpf_drake.hardware import dynamixel_protocol as dxl
-from ijpf_drake.hardware.dynamixel import (
+from ijpf_drake.hardware.dynamixel import DynamixelHandDriver
+from ijpf_drake.hardware.dynamixel_bus import (
     DynamixelBus,
     DynamixelCommunicationError,
-    DynamixelHandDriver,
     DynamixelRangeError,
 )
 from ijpf_drake.hardware.emulator import DynamixelEmulator, FaultSchedule
@@ -71,7 +71,7 @@ def test_a_dead_bus_is_reported_as_torque_still_on(bus_and_config, caplog):
     driver = DynamixelHandDriver(config=config)
     emulator.set_silent(2)
     emulator.set_silent(4)
-    with caplog.at_level(logging.ERROR, logger="ijpf_drake.hardware.dynamixel"):
+    with caplog.at_level(logging.ERROR, logger="ijpf_drake.hardware.dynamixel_bus"):
         assert driver.close() == [2, 4]
     assert driver.close() == [2, 4]  # idempotent
     assert emulator.torque_enabled() == [2, 4]
@@ -157,7 +157,7 @@ def test_faults_are_counted_per_motor_and_kind_and_warned_once_per_kind(bus_and_
     emulator, config = bus_and_config
     with DynamixelBus(config=config) as bus:
         bus.start()
-        with caplog.at_level(logging.WARNING, logger="ijpf_drake.hardware.dynamixel"):
+        with caplog.at_level(logging.WARNING, logger="ijpf_drake.hardware.dynamixel_bus"):
             for _ in range(2):
                 emulator.corrupt_replies(1)
                 assert bus.read_item(4, "present_temperature") == 35
@@ -196,7 +196,7 @@ def test_a_motor_that_never_answered_is_not_reported_on(caplog):
     _, config = MakeEmulatorAndConfig()
     with DynamixelEmulator(ids=[1, 2, 4], initial_positions_ticks=[2048] * 3) as emulator:
         config.port = emulator.port_name
-        with caplog.at_level(logging.WARNING, logger="ijpf_drake.hardware.dynamixel"):
+        with caplog.at_level(logging.WARNING, logger="ijpf_drake.hardware.dynamixel_bus"):
             with pytest.raises(
                 DynamixelCommunicationError, match="motor id 3 .* pinging"
             ) as caught:

@@ -16,7 +16,7 @@ from dynamixel_sdk import (
 )
 
 from ijpf_drake.hardware import dynamixel_protocol as dxl
-from ijpf_drake.hardware.dynamixel import MakePortHandler
+from ijpf_drake.hardware.dynamixel_bus import MakePortHandler
 from ijpf_drake.hardware.emulator import (
     DynamixelEmulator,
     FaultSchedule,
