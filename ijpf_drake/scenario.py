@@ -182,7 +182,7 @@ class ControllerConfig:
     (the thumb about 48). On the
     real hand the lag depends on the servos' gains. ``damping`` (m/rad; 0,
     the default, is the paper's ``J+``) steps with the damped least-squares
-    inverse (``damped_inverse_jacobian`` in ``systems/controller.py``): a
+    inverse (``damped_inverse_jacobian`` in ``core/control.py``): a
     direction the hand moves the POM along by less than ``damping`` per rad
     gets a smaller gain.
     Write YAML exponents with a sign (``1.0e+1``): YAML 1.1 reads ``1.0e1``
