@@ -240,7 +240,7 @@ class InverseJacobianController(LeafSystem):
         super().__init__()
         config = ControllerConfig() if config is None else config
         if not isinstance(config, ControllerConfig):
-            raise ValueError(f"config must be a ControllerConfig(...), got {config!r}")
+            raise ValueError(f"config must be ControllerConfig(...), got {config!r}")
         tolerance, max_step, period = config.tolerance, config.max_step, config.period
         relaxed_tolerance = (None if np.isnan(config.relaxed_tolerance)
                              else config.relaxed_tolerance)

@@ -221,7 +221,7 @@ class SelfIdentificationSystem(LeafSystem):
                                   ("exploration_config", exploration, ExplorationConfig),
                                   ("estimator_config", estimator_config, EstimatorConfig)):
             if not isinstance(value, kind):
-                raise ValueError(f"{name} must be a {kind.__name__}(...), got {value!r}")
+                raise ValueError(f"{name} must be {kind.__name__}(...), got {value!r}")
         amplitude, max_excursion = exploration.amplitude, exploration.max_excursion
         period, dwell, max_wait = exploration.period, exploration.dwell, exploration.max_wait
         settle_threshold = exploration.settle_threshold

@@ -123,7 +123,7 @@ class AprilTagPomEstimator(_SampledPoseSystem):
 
     def __init__(self, *, config: CameraPom, camera_info: CameraInfo):
         if not isinstance(config, CameraPom):
-            raise ValueError(f"config must be a CameraPom(...), got {config!r}")
+            raise ValueError(f"config must be CameraPom(...), got {config!r}")
         super().__init__(period=config.period)
         import pupil_apriltags
 
@@ -217,7 +217,7 @@ class GroundTruthPomEstimator(_SampledPoseSystem):
     def __init__(self, *, config: GroundTruthPom | None = None, random_seed: int = 0):
         config = GroundTruthPom() if config is None else config
         if not isinstance(config, GroundTruthPom):
-            raise ValueError(f"config must be a GroundTruthPom(...), got {config!r}")
+            raise ValueError(f"config must be GroundTruthPom(...), got {config!r}")
         super().__init__(period=config.period)
         position_noise, rotation_noise = config.position_noise, config.rotation_noise
         hidden_intervals = config.hidden_intervals

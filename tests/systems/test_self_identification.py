@@ -216,13 +216,14 @@ def test_bad_configuration_is_rejected():
         with pytest.raises(ValueError, match="average_samples must be an integer >= 1"):
             SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
                                      exploration_config=exploration_config(average_samples=bad))
-    with pytest.raises(ValueError, match=r"exploration_config must be a ExplorationConfig\(\.\.\.\)"):
+    with pytest.raises(ValueError,
+                       match=r"exploration_config must be ExplorationConfig\(\.\.\.\)"):
         SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
                                  exploration_config=dict(amplitude=0.02))
     with pytest.raises(ValueError, match="waypoints"):
         InverseJacobianController(waypoints=np.zeros((2, 2)), motor_lower=LOWER,
                                   motor_upper=UPPER)
-    with pytest.raises(ValueError, match="config must be a ControllerConfig"):
+    with pytest.raises(ValueError, match=r"config must be ControllerConfig\(\.\.\.\)"):
         InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
                                   motor_upper=UPPER, config=dict(tolerance=1e-3))
     with pytest.raises(ValueError, match="hidden interval"):
