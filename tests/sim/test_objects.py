@@ -254,9 +254,9 @@ def test_a_scenario_names_a_user_object_by_its_file(tmp_path):
     path = _write(tmp_path, BOX)
     scenario = LoadScenario(filename=REPOSITORY / "diagrams" / "simulation.yaml",
                             scenario_name="write_I_cylinder_truth",
-                            scenario_text=f"{{simulation: {{object_name: {path}}}}}")
-    assert scenario.simulation.object_name == str(path)
-    scene, _ = _scene(scenario.simulation.object_name)
+                            scenario_text=f"{{station: !SimulationStation {{object_name: {path}}}}}")
+    assert scenario.station.object_name == str(path)
+    scene, _ = _scene(scenario.station.object_name)
     assert scene.object_body.name() == "my_box"
 
 
