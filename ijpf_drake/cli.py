@@ -27,32 +27,32 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "write the Graphviz picture of a scenario's Diagram",
     ),
     ("bench", "filter"): (
-        "ijpf_drake.experiments.bench_filter",
+        "ijpf_drake.commands.bench_filter",
         "particle-filter iterations per second against a filterpy reference",
     ),
     ("bench", "identification"): (
-        "ijpf_drake.experiments.bench_identification",
+        "ijpf_drake.commands.bench_identification",
         "every estimator against the exact posterior on 240 synthetic stress problems",
     ),
     ("experiment", "writing"): (
-        "ijpf_drake.experiments.writing",
+        "ijpf_drake.commands.experiment_writing",
         "the paper's writing tests in simulation: Table II, waypoint error, iterations, Fig. 4/5",
     ),
     ("experiment", "convergence"): (
-        "ijpf_drake.experiments.convergence",
+        "ijpf_drake.commands.experiment_convergence",
         "particle filter against Broyden, RLS and Kalman on the same grasps",
     ),
     ("experiment", "residuals"): (
-        "ijpf_drake.experiments.residuals",
+        "ijpf_drake.commands.experiment_residuals",
         "exploratory moves against the central-difference and secant Jacobians: residuals, bias, "
         "history",
     ),
     ("experiment", "identification"): (
-        "ijpf_drake.experiments.identification_replay",
+        "ijpf_drake.commands.experiment_identification",
         "every estimator on recorded exploration of the simulated hand, against both truths",
     ),
     ("experiment", "frequency"): (
-        "ijpf_drake.experiments.frequency",
+        "ijpf_drake.commands.experiment_frequency",
         "the paper's Table III: filter iterations per second, CPU and GPU",
     ),
     ("sim", "grasp"): (
@@ -72,7 +72,7 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "score a prior against inverse Jacobians measured in the contact simulation",
     ),
     ("bench", "prior"): (
-        "ijpf_drake.experiments.bench_prior",
+        "ijpf_drake.commands.bench_prior",
         "quasi-static prior-sampling throughput (samples per second)",
     ),
     ("hardware", "check"): (

@@ -17,7 +17,7 @@ median and the spread (min, max and interquartile range) are over
 In the same run the same protocol times
 :class:`ijpf_drake.core.reference_filter.ReferenceParticleFilter`, the filter a
 user would write with NumPy and ``filterpy.monte_carlo.stratified_resample``.
-It is slow, so it runs ``--reference-iterations`` updates (a rate is a rate;
+It is slow, so it runs ``--reference_iterations`` updates (a rate is a rate;
 the table says how many); ``speedup`` is the ratio of the two medians. By
 default a run is the paper's 10,000 updates (2,000 for N = 100,000) and the
 reference's 500 (20 for N = 100,000), which keeps the full default table to
@@ -52,8 +52,6 @@ its table (or JSON records with ``--json``).
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import sys
 import time
@@ -61,12 +59,9 @@ import time
 import numpy as np
 
 from ijpf_drake.core.particle_filter import (
-    BACKENDS,
     DEFAULT_SIGMA,
-    DEVICES,
     JITTERS,
     LIKELIHOODS,
-    WEIGHTINGS,
     InverseJacobianParticleFilter,
 )
 from ijpf_drake.core.reference_filter import ReferenceParticleFilter
@@ -74,55 +69,6 @@ from ijpf_drake.core.synthetic import gaussian_posterior_mean, make_move_sequenc
 from ijpf_drake.core.tempered_filter import TemperedInverseJacobianFilter
 
 _TASK_SPACE = {3: "position", 6: "pose"}
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of ``ijpf bench filter``."""
-    parser.add_argument("--particles", type=int, nargs="+", default=[1_000, 10_000, 100_000],
-                        help="particle counts N (default: 1000 10000 100000)")
-    parser.add_argument("--dims", type=int, nargs="+", default=[3, 6], choices=[3, 6],
-                        help="task-space dimensions d (default: 3 6)")
-    parser.add_argument("--iterations", type=int, default=None,
-                        help="updates per timed run (default: the paper's 10000, "
-                             "2000 for N = 100000 to keep the full run short)")
-    parser.add_argument("--repeats", type=int, default=5, help="timed runs per cell (default: 5)")
-    parser.add_argument("--reference-iterations", type=int, default=None,
-                        help="updates per timed run of the slow reference "
-                             "(default: 500, 20 for N = 100000)")
-    parser.add_argument("--reference-repeats", type=int, default=None,
-                        help="timed runs of the reference (default: --repeats)")
-    parser.add_argument("--variant", choices=["classic", "tempered"], default="classic",
-                        help="the fast filter: classic (the Diagram's default, Algorithm 1's "
-                             "filter with --weighting, --dtype, --backend) or tempered "
-                             "(core/tempered_filter.py, --dims 3 only); default classic")
-    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32",
-                        help="particle storage of the fast filter (default: float32)")
-    parser.add_argument("--backend", choices=list(BACKENDS), default="numba",
-                        help="backend of the fast filter (default: numba; torch needs the "
-                             "gpu extra)")
-    parser.add_argument("--device", choices=list(DEVICES), default="auto",
-                        help="device of --backend torch: auto (CUDA where PyTorch sees it, "
-                             "else the CPU), cpu or cuda (default: auto)")
-    parser.add_argument("--weighting", choices=list(WEIGHTINGS), default="per_motor",
-                        help="weighting of the fast filter (default: per_motor; joint is "
-                             "Algorithm 1 as printed, one weight per particle)")
-    parser.add_argument("--threads", type=int, default=None,
-                        help="numba threads, and PyTorch's CPU threads for --backend torch "
-                             "(default: one per core); 1 is much faster on a machine that "
-                             "other jobs keep busy")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    parser.add_argument("--json", action="store_true", help="print JSON records instead of a table")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    parser.add_argument("--study", action="store_true",
-                        help="run the failure-rate study of jitter modes and likelihoods instead")
-    parser.add_argument("--study-seeds", type=int, default=25,
-                        help="problems per (task space, condition number) in --study (default: 25)")
-    parser.add_argument("--study-particles", type=int, default=10_000,
-                        help="particles in --study (default: 10000)")
-    parser.add_argument("--study-updates", type=int, default=20,
-                        help="updates per run in --study (default: 20)")
-    parser.add_argument("--study-sigma", type=float, default=None,
-                        help="sigma of every variant in --study (default: the filter's, 3e-3 rad)")
 
 
 def _progress(total: int, disable: bool, description: str):
@@ -218,17 +164,36 @@ def _warm_up(problem, dtype, backend: str, weighting: str = "per_motor",
             pf.update(u[k], chi[k])
 
 
-def _device_and_threads(args: argparse.Namespace) -> tuple[str, int | None]:
+def _device_and_threads(*, backend: str, variant: str, device: str) -> tuple[str, int | None]:
     """What the fast filter runs on (``"cpu"``, ``"cuda:0 (NVIDIA ...)"``) and its CPU
     threads (None on a GPU)."""
-    if args.backend != "torch" or args.variant == "tempered":
-        return "cpu", _threads() if args.backend == "numba" or args.variant == "tempered" else 1
+    if backend != "torch" or variant == "tempered":
+        return "cpu", _threads() if backend == "numba" or variant == "tempered" else 1
     from ijpf_drake.core import _torch_backend
 
-    resolved = _torch_backend.resolve_device(args.device)
+    resolved = _torch_backend.resolve_device(device)
     if resolved.type == "cuda":
         return _torch_backend.describe_device(str(resolved)), None
     return "cpu", _torch_backend.torch_threads()
+
+
+def set_threads(threads: int, *, backend: str = "numba") -> None:
+    """Sets numba's threads (and PyTorch's CPU threads for ``backend="torch"``).
+
+    Raises:
+        ValueError: ``threads`` outside 1..numba's maximum.
+        ImportError: ``backend="torch"`` without PyTorch.
+    """
+    import numba
+
+    if isinstance(threads, bool) or not 1 <= threads <= numba.config.NUMBA_NUM_THREADS:
+        raise ValueError(f"threads must be from 1 to {numba.config.NUMBA_NUM_THREADS}, "
+                         f"got {threads!r}")
+    numba.set_num_threads(threads)
+    if backend == "torch":
+        from ijpf_drake.core import _torch_backend
+
+        _torch_backend.import_torch().set_num_threads(threads)
 
 
 def default_iterations(n_particles: int) -> int:
@@ -237,55 +202,78 @@ def default_iterations(n_particles: int) -> int:
 
 
 def default_reference_iterations(n_particles: int) -> int:
-    """Updates per timed reference run when ``--reference-iterations`` is not given."""
+    """Updates per timed reference run when ``--reference_iterations`` is not given."""
     return int(min(500, max(10, 2_000_000 // n_particles)))
 
 
-def benchmark(args: argparse.Namespace) -> list[dict]:
-    """Run the timing table; returns the JSON records."""
-    for name, value in (("--iterations", args.iterations), ("--repeats", args.repeats),
-                        ("--reference-iterations", args.reference_iterations),
-                        ("--reference-repeats", args.reference_repeats)):
+def benchmark(*, particles=(1_000, 10_000, 100_000), dims=(3, 6), iterations: int | None = None,
+              repeats: int = 5, reference_iterations: int | None = None,
+              reference_repeats: int | None = None, variant: str = "classic",
+              dtype="float32", backend: str = "numba", device: str = "auto",
+              weighting: str = "per_motor", seed: int = 0, progress: bool = True) -> list[dict]:
+    """Runs the timing table (module docstring); returns the JSON records, one per
+    (particles, dims).
+
+    ``iterations`` and ``reference_iterations`` None: :func:`default_iterations`
+    and :func:`default_reference_iterations`; ``reference_repeats`` None: ``repeats``.
+
+    Raises:
+        ValueError: a count < 1, the tempered variant on pose problems, or a
+            ``device`` without the torch backend.
+        ImportError: ``backend="torch"`` without PyTorch.
+    """
+    particles, dims = list(particles), list(dims)
+    for name, value in (("iterations", iterations), ("repeats", repeats),
+                        ("reference_iterations", reference_iterations),
+                        ("reference_repeats", reference_repeats)):
         if value is not None and value < 1:
             raise ValueError(f"{name} must be >= 1, got {value!r}")
-    if any(n < 1 for n in args.particles):
-        raise ValueError(f"--particles must all be >= 1, got {args.particles!r}")
-    if args.variant == "tempered" and any(d != 3 for d in args.dims):
-        raise ValueError(f"--variant tempered needs --dims 3 (its forward model needs a square "
-                         f"inverse Jacobian), got --dims {' '.join(map(str, args.dims))}")
-    if args.device != "auto" and (args.backend != "torch" or args.variant == "tempered"):
-        raise ValueError(f"--device {args.device} needs --backend torch (and the classic "
-                         f"variant); got --backend {args.backend} --variant {args.variant}")
-    reference_repeats = args.reference_repeats or args.repeats
-    dtype = np.dtype(args.dtype)
-    device, threads = _device_and_threads(args)
-    cells = [(n, d) for n in args.particles for d in args.dims]
+    if not particles or any(n < 1 for n in particles):
+        raise ValueError(f"particles must all be >= 1, got {particles!r}")
+    unknown = [d for d in dims if d not in _TASK_SPACE]
+    if unknown or not dims:
+        raise ValueError(f"dims must be from {sorted(_TASK_SPACE)!r}, got {dims!r}")
+    if variant not in ("classic", "tempered"):
+        raise ValueError(f"variant must be 'classic' or 'tempered', got {variant!r}")
+    if variant == "tempered" and any(d != 3 for d in dims):
+        raise ValueError(f"variant tempered needs dims 3 (its forward model needs a square "
+                         f"inverse Jacobian), got dims {' '.join(map(str, dims))}")
+    if device != "auto" and (backend != "torch" or variant == "tempered"):
+        raise ValueError(f"device {device} needs backend torch (and the classic "
+                         f"variant); got backend {backend} and variant {variant}")
+    reference_repeats = reference_repeats or repeats
+    dtype = np.dtype(dtype)
+    device_name, threads = _device_and_threads(backend=backend, variant=variant, device=device)
+    cells = [(n, d) for n in particles for d in dims]
     records = []
-    total = len(cells) * (args.repeats + reference_repeats)
-    with _progress(total, args.no_progress, "bench filter") as bar:
+    total = len(cells) * (repeats + reference_repeats)
+    with _progress(total, not progress, "bench filter") as bar:
         for n, d in cells:
-            iterations = args.iterations or default_iterations(n)
-            reference_iterations = args.reference_iterations or default_reference_iterations(n)
-            rng = np.random.default_rng([args.seed, d])
+            cell_iterations = iterations or default_iterations(n)
+            cell_reference_iterations = (reference_iterations
+                                         or default_reference_iterations(n))
+            rng = np.random.default_rng([seed, d])
             problem = make_problem(task_space=_TASK_SPACE[d], rng=rng)
-            moves = make_move_sequence(problem, max(iterations, reference_iterations), rng)
-            reference_moves = (moves[0][:reference_iterations], moves[1][:reference_iterations])
-            moves = (moves[0][:iterations], moves[1][:iterations])
-            _warm_up(problem, dtype, args.backend, args.weighting, args.device,
-                     n_particles=n if args.backend == "torch" else 600)
+            moves = make_move_sequence(problem, max(cell_iterations, cell_reference_iterations),
+                                       rng)
+            reference_moves = (moves[0][:cell_reference_iterations],
+                               moves[1][:cell_reference_iterations])
+            moves = (moves[0][:cell_iterations], moves[1][:cell_iterations])
+            _warm_up(problem, dtype, backend, weighting, device,
+                     n_particles=n if backend == "torch" else 600)
             fast = []
-            for r in range(args.repeats):
+            for r in range(repeats):
                 fast.append(time_fast(problem, moves, n_particles=n, dtype=dtype,
-                                      backend=args.backend, seed=args.seed + r,
-                                      weighting=args.weighting, variant=args.variant,
-                                      device=args.device))
+                                      backend=backend, seed=seed + r,
+                                      weighting=weighting, variant=variant,
+                                      device=device))
                 bar.update(1)
             slow = []
             for r in range(reference_repeats):
                 slow.append(time_reference(problem, reference_moves, n_particles=n,
-                                           seed=args.seed + r, weighting=args.weighting))
+                                           seed=seed + r, weighting=weighting))
                 bar.update(1)
-            fast_hz = _rates(iterations, fast)
+            fast_hz = _rates(cell_iterations, fast)
             slow_hz = _rates(reference_moves[0].shape[0], slow)
             resampler = ReferenceParticleFilter(
                 problem.prior, n_particles=1, rng=np.random.default_rng(0), use_filterpy=True
@@ -294,13 +282,13 @@ def benchmark(args: argparse.Namespace) -> list[dict]:
                 "particles": n,
                 "dims": d,
                 "dtype": dtype.name,
-                "variant": args.variant,
-                "backend": args.backend,
-                "device": device,
-                "weighting": args.weighting,
+                "variant": variant,
+                "backend": backend,
+                "device": device_name,
+                "weighting": weighting,
                 "threads": threads,
-                "iterations": iterations,
-                "repeats": args.repeats,
+                "iterations": cell_iterations,
+                "repeats": repeats,
                 "hz_median": fast_hz["median"],
                 "hz_min": fast_hz["min"],
                 "hz_max": fast_hz["max"],
@@ -388,7 +376,13 @@ def failure_study(*, seeds: int, n_particles: int, updates: int, seed: int = 0,
     record per (task space, variant) with the failure rate, the fraction
     above 10 % (the issue's accuracy target), the median error, and the
     fraction that converged within ``updates``.
+
+    Raises:
+        ValueError: ``seeds``, ``n_particles`` or ``updates`` below 1.
     """
+    for name, value in (("seeds", seeds), ("n_particles", n_particles), ("updates", updates)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     options = {} if sigma is None else {"sigma": sigma}
     likelihood_sigma = DEFAULT_SIGMA if sigma is None else sigma
     results: dict[tuple, list] = {}
@@ -468,48 +462,47 @@ def format_study(records: list[dict], *, n_particles: int, updates: int,
     return "\n".join(lines)
 
 
-def run_cli(args: argparse.Namespace) -> int:
-    """Entry point of ``ijpf bench filter``; 2 (and a message) for a bad option or a
-    missing PyTorch (``--backend torch``)."""
-    try:
-        return _run(args)
-    except (ValueError, ImportError) as error:
-        print(f"ijpf bench filter: error: {error}", file=sys.stderr)
-        return 2
+def _number(value, digits: int) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
 
 
-def _run(args: argparse.Namespace) -> int:
-    if args.threads is not None:
-        import numba
+def markdown_table(records: list[dict]) -> str:
+    """:func:`benchmark` records as a Markdown table (a results page's)."""
+    from ijpf_drake.experiments.common import markdown_table as table
 
-        if not 1 <= args.threads <= numba.config.NUMBA_NUM_THREADS:
-            raise ValueError(
-                f"--threads must be from 1 to {numba.config.NUMBA_NUM_THREADS}, "
-                f"got {args.threads!r}"
-            )
-        numba.set_num_threads(args.threads)
-        if args.backend == "torch":
-            from ijpf_drake.core import _torch_backend
+    rows = [[r["particles"], r["dims"], r["variant"], r["backend"], r["device"], r["weighting"],
+             r["dtype"], "-" if r["threads"] is None else r["threads"], r["iterations"],
+             f"{_number(r['hz_median'], 1)} [{_number(r['hz_min'], 1)}, "
+             f"{_number(r['hz_max'], 1)}]", r["reference_iterations"],
+             f"{_number(r['reference_hz_median'], 1)} [{_number(r['reference_hz_min'], 1)}, "
+             f"{_number(r['reference_hz_max'], 1)}]", f"{_number(r['speedup'], 1)}x"]
+            for r in records]
+    first = records[0] if records else {"repeats": "-", "reference_repeats": "-",
+                                        "reference_resampler": "-"}
+    return (f"Iterations per second, median [min, max] over {first['repeats']} runs "
+            f"({first['reference_repeats']} for the reference, NumPy float64 with "
+            f"{first['reference_resampler']} stratified_resample); the clock runs from before "
+            "the initial particles are drawn to the last update.\n\n"
+            + table(["N", "d", "variant", "backend", "device", "weighting", "dtype", "threads",
+                     "updates", "Hz", "reference updates", "reference Hz", "speed-up"], rows))
 
-            _torch_backend.import_torch().set_num_threads(args.threads)
-    if args.study:
-        for name, value in (("--study-seeds", args.study_seeds),
-                            ("--study-particles", args.study_particles),
-                            ("--study-updates", args.study_updates)):
-            if value < 1:
-                raise ValueError(f"{name} must be >= 1, got {value!r}")
-        records = failure_study(seeds=args.study_seeds, n_particles=args.study_particles,
-                                updates=args.study_updates, seed=args.seed,
-                                sigma=args.study_sigma, progress=not args.no_progress)
-        if args.json:
-            print(json.dumps(records, indent=2))
-        else:
-            print(format_study(records, n_particles=args.study_particles,
-                               updates=args.study_updates, sigma=args.study_sigma))
-        return 0
-    records = benchmark(args)
-    if args.json:
-        print(json.dumps(records, indent=2))
-    else:
-        print(format_table(records))
-    return 0
+
+def markdown_study(records: list[dict], *, n_particles: int, updates: int,
+                   sigma: float | None = None) -> str:
+    """:func:`failure_study` records as a Markdown table (a results page's)."""
+    from ijpf_drake.experiments.common import markdown_table as table
+
+    sigma_text = "the filter's default sigma" if sigma is None else f"sigma = {sigma:g}"
+    rows = [[r["task_space"], r["weighting"], r["jitter"], r["likelihood"], r["runs"],
+             f"{r['failure_rate']:.1%}", f"{r['above_10_percent']:.1%}",
+             _number(r["median_error"], 3),
+             "-" if not math.isfinite(r["converged_fraction"]) else f"{r['converged_fraction']:.0%}",
+             _number(r["median_converged_at"], 1)] for r in records]
+    return (f"Failure rate: the fraction of runs whose estimate is more than "
+            f"{FAILURE_THRESHOLD:.0%} off after {updates} updates (N = {n_particles}, "
+            f"{sigma_text}, condition numbers "
+            f"{', '.join(f'{c:g}' for c in STUDY_CONDITION_NUMBERS)}; pose: the identifiable "
+            "motion error). Weighting 'exact': the exact Gaussian posterior mean of the same "
+            "data.\n\n"
+            + table(["task space", "weighting", "jitter", "likelihood", "runs", "failures",
+                     "> 10%", "median error", "converged", "at (median)"], rows))

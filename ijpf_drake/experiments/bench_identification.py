@@ -18,7 +18,7 @@ alternately position (3 x 3) and pose (3 x 6), with
 * the POM-delta noise of the simulated camera: 0.05 mm and 1 mrad per
   sample, ten samples averaged per pose, the difference of two poses
   (:data:`CHI_NOISE_POSITION_M`, :data:`CHI_NOISE_ROTATION_RAD`);
-* ``--max-moves`` (20) random moves of the paper's exploration (uniform, 0.02
+* ``--max_moves`` (20) random moves of the paper's exploration (uniform, 0.02
   rad per motor), exact motor moves.
 
 **The estimators** see the same moves and share one noise model, the truth's
@@ -71,7 +71,7 @@ within 0.005 of it), ``false_convergence_rate`` (the fraction declared
 converged, at the first update that declared it, with an error more than
 twice the exact posterior's after as many moves and above 0.01),
 ``converged_rate``, ``median_moves_to_converge`` (over the problems that
-converged within ``--max-moves``; null if none), ``median_error`` (after
+converged within ``--max_moves``; null if none), ``median_error`` (after
 ``--moves``), ``min_ess`` (the smallest effective sample size of any update,
 particle filters and ``exact_forward``; null otherwise),
 ``within_1p5x_exact_forward`` and ``false_convergence_rate_forward`` (against
@@ -84,10 +84,7 @@ for position and pose apart).
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
 import time
 
 import numpy as np
@@ -342,10 +339,15 @@ def _cell(value, fmt: str) -> str:
     return "-" if value is None else format(value, fmt)
 
 
-def format_table(records: list[dict], *, command: str) -> str:
-    """The records as a Markdown table (both task spaces, then each)."""
-    lines = [f"`{command}`", "",
-             "| estimator | problems | within 1.5x exact | false convergence | "
+#: The title of the results page.
+TITLE = "The identification stress benchmark"
+
+
+def format_table(records: list[dict], *, command: str | None) -> str:
+    """The records as a Markdown table (both task spaces, then each); ``command=None``:
+    without the line naming the command (a results page has it)."""
+    lines = [] if command is None else [f"`{command}`", ""]
+    lines += ["| estimator | problems | within 1.5x exact | false convergence | "
              "within 1.5x forward | false conv. (forward) | converged | "
              "median moves | median error | min ESS | updates/s |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -373,52 +375,3 @@ def format_table(records: list[dict], *, command: str) -> str:
                 f"{_cell(part['median_moves_to_converge'], '.1f')} | "
                 f"{_cell(part['median_error'], '.3f')} |")
     return "\n".join(lines)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--problems", type=int, default=240,
-                        help="synthetic problems, half position, half pose (default 240)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the problems (default 0)")
-    parser.add_argument("--moves", type=int, default=10,
-                        help="moves after which the errors are compared (default 10)")
-    parser.add_argument("--max-moves", type=int, default=20,
-                        help="moves per problem, the convergence budget (default 20)")
-    parser.add_argument("--particles", type=int, default=10_000,
-                        help="particles of the particle filters (default 10,000)")
-    parser.add_argument("--estimators", default=",".join(ESTIMATORS),
-                        help=f"comma-separated subset of {','.join(ESTIMATORS)}")
-    parser.add_argument("--threads", type=int, default=None,
-                        help="numba threads (default: numba's)")
-    parser.add_argument("--json", action="store_true", help="print JSON records")
-    parser.add_argument("--doc", default=None,
-                        help="also write the table to this Markdown file (e.g. "
-                             "docs/results/identification_bench.md)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    """Entry point of ``ijpf bench identification``; 2 (and a message) for a bad option."""
-    try:
-        if args.threads is not None:
-            import numba
-
-            if not 1 <= args.threads <= numba.config.NUMBA_NUM_THREADS:
-                raise ValueError(f"--threads must be from 1 to "
-                                 f"{numba.config.NUMBA_NUM_THREADS}, got {args.threads!r}")
-            numba.set_num_threads(args.threads)
-        estimators = tuple(name.strip() for name in args.estimators.split(",") if name.strip())
-        records = benchmark(problems=args.problems, seed=args.seed, moves=args.moves,
-                            max_moves=args.max_moves, n_particles=args.particles,
-                            estimators=estimators, progress=not args.no_progress)
-    except ValueError as error:
-        print(f"ijpf bench identification: error: {error}", file=sys.stderr)
-        return 2
-    command = ("ijpf bench identification " + " ".join(sys.argv[3:])).strip()
-    table = format_table(records, command=command)
-    print(json.dumps(records, indent=2) if args.json else table)
-    if args.doc:
-        from pathlib import Path
-
-        Path(args.doc).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.doc).write_text("# The identification stress benchmark\n\n" + table + "\n")
-    return 0

@@ -18,7 +18,7 @@ settings. ``--json`` prints ``{"source", "samples", "seconds",
 
 ``--source contact_simulation`` times the measurement of ``--grasps``
 random grasps (:func:`ijpf_drake.prior_sampling.dynamic.random_grasps`, seed
-``--grasp-seed``) in the contact simulation, what ``ijpf prior sample``
+``--grasp_seed``) in the contact simulation, what ``ijpf prior sample``
 spends nearly all its time on, with nothing cached; ``--json`` prints
 ``{"source", "grasps", "usable", "seconds", "workers",
 "seconds_per_grasp_per_core", "core_hours_per_500000_grasps"}``. A grasp
@@ -34,89 +34,66 @@ whose worker threads are then the ``workers``.
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import tempfile
 import time
 
-from ijpf_drake import cluster
-from ijpf_drake.prior_sampling.runner import acceptance_counts, build_prior, sample_jacobians
-from ijpf_drake.prior_sampling.sample_cli import add_sampling_arguments, config_from_args
-
 #: The paper's prior size, for the projection.
 PAPER_SAMPLES = 500_000
 
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of ``ijpf bench prior``."""
-    add_sampling_arguments(parser)
-    parser.set_defaults(samples=50_000)
-    parser.add_argument("--source", choices=("quasi_static", "contact_simulation"),
-                        default="quasi_static",
-                        help="time quasi-static samples (default) or contact-simulation grasps")
-    parser.add_argument("--grasps", type=int, default=8,
-                        help="contact_simulation: grasps to measure (default 8)")
-    parser.add_argument("--grasp-seed", type=int, default=1000,
-                        help="contact_simulation: seed of the grasps (default 1000)")
-    parser.add_argument("--json", action="store_true", help="print a JSON object")
+#: The title of the results page.
+TITLE = "Prior-sampling throughput"
 
 
-def _cores(args: argparse.Namespace, executor) -> int:
+def _cores(workers: int | None, executor) -> int:
     if executor is not None:
         return int(executor.cores)
-    return args.workers if args.workers is not None else (os.cpu_count() or 1)
+    return workers if workers is not None else (os.cpu_count() or 1)
 
 
-def run_cli(args: argparse.Namespace) -> int:
-    """Runs the benchmark and prints the rate."""
-    with cluster.executor_from_args(args) as executor:
-        if args.source == "contact_simulation":
-            record = _bench_grasps(args, executor)
-        else:
-            record = _bench_quasi_static(args, executor)
-    if args.json:
-        print(json.dumps(record))
-    elif args.source == "contact_simulation":
-        print(f"{record['grasps']} grasps in {record['seconds']:.1f} s on {record['workers']} "
-              f"workers: {record['seconds_per_grasp_per_core']:.2f} s per grasp per core, "
-              f"{record['core_hours_per_500000_grasps']:.0f} core-hours for 500,000 grasps")
-    else:
-        print(f"{record['samples']} samples in {record['seconds']:.1f} s: "
-              f"{record['samples_per_s']:.0f} samples/s ({record['workers']} workers)")
-    return 0
+def bench_grasps(*, grasps: int = 8, grasp_seed: int = 1000, workers: int | None = None,
+                 executor=None, progress: bool = True) -> dict:
+    """Times the contact-simulation measurement of ``grasps`` random grasps (module
+    docstring); returns the record ``--json`` prints.
 
-
-def _bench_grasps(args: argparse.Namespace, executor) -> dict:
+    Raises:
+        ValueError: ``grasps`` below 1.
+    """
     from ijpf_drake.prior_sampling.dynamic import DynamicSamplerConfig, random_grasps
     from ijpf_drake.prior_sampling.validation import measure_grasps, usable_measurements
 
-    if isinstance(args.grasps, bool) or args.grasps < 1:
-        raise ValueError(f"--grasps must be an integer >= 1, got {args.grasps!r}")
-    grasps = random_grasps(args.grasps, seed=args.grasp_seed)
+    if isinstance(grasps, bool) or grasps < 1:
+        raise ValueError(f"grasps must be an integer >= 1, got {grasps!r}")
+    chosen = random_grasps(grasps, seed=grasp_seed)
     start = time.perf_counter()
-    measurements = measure_grasps(grasps, config=DynamicSamplerConfig(), workers=args.workers,
-                                  executor=executor, progress=not args.no_progress)
+    measurements = measure_grasps(chosen, config=DynamicSamplerConfig(), workers=workers,
+                                  executor=executor, progress=progress)
     seconds = time.perf_counter() - start
-    cores = _cores(args, executor)
-    per_grasp = seconds * min(cores, len(grasps)) / len(grasps)
-    return {"source": "contact_simulation", "grasps": len(grasps),
+    cores = _cores(workers, executor)
+    per_grasp = seconds * min(cores, len(chosen)) / len(chosen)
+    return {"source": "contact_simulation", "grasps": len(chosen),
             "usable": len(usable_measurements(measurements)), "seconds": seconds,
             "workers": cores, "seconds_per_grasp_per_core": per_grasp,
             "core_hours_per_500000_grasps": per_grasp * PAPER_SAMPLES / 3600.0}
 
 
-def _bench_quasi_static(args: argparse.Namespace, executor) -> dict:
-    config = config_from_args(args)
+def bench_quasi_static(config, *, workers: int | None = None, executor=None,
+                       progress: bool = True) -> dict:
+    """Times :func:`~ijpf_drake.prior_sampling.runner.sample_jacobians` of ``config`` (a
+    :class:`~ijpf_drake.prior_sampling.runner.PriorSamplingConfig`) into a fresh
+    temporary workdir, both priors built (module docstring); returns the record
+    ``--json`` prints."""
+    from ijpf_drake.prior_sampling.runner import acceptance_counts, build_prior, sample_jacobians
+
     with tempfile.TemporaryDirectory(prefix="ijpf_bench_prior_") as workdir:
         start = time.perf_counter()
-        jacobians = sample_jacobians(config, workdir=workdir, workers=args.workers,
-                                     progress=not args.no_progress, executor=executor)
+        jacobians = sample_jacobians(config, workdir=workdir, workers=workers,
+                                     progress=progress, executor=executor)
         for task_space in ("position", "pose"):
             build_prior(jacobians, config=config, task_space=task_space)
         seconds = time.perf_counter() - start
         counts = acceptance_counts(config, workdir=workdir)
-    cores = _cores(args, executor)
+    cores = _cores(workers, executor)
     return {
         "source": "quasi_static",
         "samples": config.n_samples,
@@ -129,3 +106,25 @@ def _bench_quasi_static(args: argparse.Namespace, executor) -> dict:
         "acceptance_rate": config.n_samples / counts["candidates"],
         "seconds_per_sample_per_core": seconds * cores / config.n_samples,
     }
+
+
+def format_line(record: dict) -> str:
+    """The one line the command prints for a record."""
+    if record["source"] == "contact_simulation":
+        return (f"{record['grasps']} grasps in {record['seconds']:.1f} s on "
+                f"{record['workers']} workers: {record['seconds_per_grasp_per_core']:.2f} s per "
+                f"grasp per core, {record['core_hours_per_500000_grasps']:.0f} core-hours for "
+                "500,000 grasps")
+    return (f"{record['samples']} samples in {record['seconds']:.1f} s: "
+            f"{record['samples_per_s']:.0f} samples/s ({record['workers']} workers)")
+
+
+def format_table(record: dict) -> str:
+    """A record as a two-column Markdown table (a results page's)."""
+    from ijpf_drake.experiments.common import markdown_table
+
+    def cell(value):
+        return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+    return markdown_table(["quantity", "value"], [[key, cell(value)]
+                                                  for key, value in record.items()])

@@ -155,11 +155,20 @@ def resolve_pairs(objects=None, paths=None, *, cross: bool = False) -> list[tupl
       of one name goes with every name of the other, and ``cross=True``
       takes every combination.
 
+    A name given twice in one list is refused, except where the lists pair
+    element by element (same length, no ``cross``) with different partners:
+    what is refused is a pair that would run twice.
+
     Raises:
-        ValueError: an unknown object or path, or two lists of different
-            lengths (both longer than one) without ``cross``.
+        ValueError: an unknown object or path, a pair named twice, or two
+            lists of different lengths (both longer than one) without ``cross``.
     """
     objects, paths = _split(objects), _split(paths)
+    element_wise = (objects is not None and paths is not None and not cross
+                    and len(objects) == len(paths) > 1)
+    if not element_wise:
+        _refuse_repeats("objects", objects)
+        _refuse_repeats("paths", paths)
     if objects is None and paths is None:
         pairs = [(pair.object_name, pair.path_name) for pair in PAPER_PAIRS]
     elif objects is None:
@@ -184,14 +193,26 @@ def resolve_pairs(objects=None, paths=None, *, cross: bool = False) -> list[tupl
         raise ValueError(
             f"objects {objects!r} and paths {paths!r} differ in length; give lists of the "
             "same length (paired in order), one name for either, or cross=True (--cross)")
+    seen = set()
+    for pair in pairs:
+        if pair in seen:
+            raise ValueError(f"the pair object {pair[0]!r} with path {pair[1]!r} is named twice "
+                             f"(objects {objects!r}, paths {paths!r}); name each pair once")
+        seen.add(pair)
     for name, path in pairs:
         check_object_name(name)
         check_path_name(path)
     return pairs
 
 
+def _refuse_repeats(kind: str, names: list[str] | None) -> None:
+    for index, name in enumerate(names or ()):
+        if name in names[:index]:
+            raise ValueError(f"{kind}: {name!r} is named twice in {names!r}; name each once")
+
+
 def resolve_seeds(seeds) -> list[int]:
-    """``seeds``: an int K (seeds 0..K-1) or a sequence of seeds (ints >= 0)."""
+    """``seeds``: an int K (seeds 0..K-1) or a sequence of seeds (ints >= 0, each once)."""
     if isinstance(seeds, bool):
         raise ValueError(f"seeds must be a count or a list of seeds, got {seeds!r}")
     if isinstance(seeds, (int, np.integer)):
@@ -202,6 +223,9 @@ def resolve_seeds(seeds) -> list[int]:
     if not result or any(seed < 0 for seed in result) or any(
             float(seed) != float(given) for seed, given in zip(result, seeds)):
         raise ValueError(f"seeds must be non-negative integers, got {seeds!r}")
+    repeated = sorted({seed for index, seed in enumerate(result) if seed in result[:index]})
+    if repeated:
+        raise ValueError(f"seeds {repeated!r} are named twice in {result!r}; name each once")
     return result
 
 
@@ -526,19 +550,44 @@ def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence]) -> No
         writer.writerows(rows)
 
 
-def write_json(path: Path, value) -> None:
-    """Writes ``value`` as indented JSON (NaN written as JSON ``NaN``, as Python reads it)."""
-    path.write_text(json.dumps(value, indent=2, default=_json_default))
+def strict_json_value(value):
+    """``value`` as plain JSON data: NaN and infinities become None, NumPy arrays and
+    scalars Python lists and numbers, paths strings, tuples lists.
 
+    The one place the experiments clean data for strict JSON (:func:`dumps_json`).
 
-def _json_default(value):
+    Raises:
+        TypeError: a value JSON has no form for.
+    """
+    if isinstance(value, dict):
+        return {key if isinstance(key, (str, int, float, bool)) or key is None else str(key):
+                strict_json_value(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json_value(item) for item in value]
     if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return value.item()
+        return strict_json_value(value.tolist())
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer, int)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        return float(value) if np.isfinite(value) else None
     if isinstance(value, Path):
         return str(value)
+    if value is None or isinstance(value, str):
+        return value
     raise TypeError(f"cannot write {type(value).__name__} {value!r} as JSON")
+
+
+def dumps_json(value, **options) -> str:
+    """``value`` as strict JSON (``null``, never ``NaN``): :func:`strict_json_value`, then
+    ``json.dumps(..., allow_nan=False)`` with ``options`` (e.g. ``indent=2``)."""
+    return json.dumps(strict_json_value(value), allow_nan=False, **options)
+
+
+def write_json(path: Path, value) -> None:
+    """Writes ``value`` as indented strict JSON (:func:`dumps_json`)."""
+    Path(path).write_text(dumps_json(value, indent=2))
 
 
 def invoked_command() -> str:

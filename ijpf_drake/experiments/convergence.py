@@ -95,17 +95,13 @@ estimate) and ``sweep_priors/`` (the frozen estimates).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import math
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ijpf_drake import cluster
 from ijpf_drake.experiments import common
 from ijpf_drake.experiments.writing import RunJob, execute_run, write_figures
 
@@ -509,7 +505,9 @@ def _matches(run: dict, grasp: dict) -> bool | None:
 class ConvergenceResults:
     """What :func:`run_convergence` returns: ``records`` (``summary.json``), ``grasps``,
     ``aggregate`` (per estimator), ``tables`` (Markdown), ``out``, ``sweep``
-    (``sweep.json``: one record per grasp, estimator and k)."""
+    (``sweep.json``: one record per grasp, estimator and k), ``figures`` (the PNGs
+    written: ``figures/convergence.png`` first, then one path per run), ``body`` (the
+    tables without the title and the command: a results page's body)."""
 
     records: list[dict]
     grasps: list[dict]
@@ -517,6 +515,8 @@ class ConvergenceResults:
     tables: str
     out: Path | None
     sweep: list[dict] = dataclasses.field(default_factory=list)
+    figures: list[Path] = dataclasses.field(default_factory=list)
+    body: str = ""
 
 
 def _aggregate(records: list[dict], estimators: Sequence[str], checkpoints: Sequence[int],
@@ -560,15 +560,19 @@ def _aggregate(records: list[dict], estimators: Sequence[str], checkpoints: Sequ
     return rows
 
 
-def format_tables(stats: list[dict], grasps: list[dict], *, command: str,
+#: The title of ``tables.md`` and of the results page.
+TITLE = "Convergence: particle filter against Broyden, RLS and Kalman (simulated)"
+
+
+def format_tables(stats: list[dict], grasps: list[dict], *, command: str | None,
                   checkpoints: Sequence[int], threshold: float,
                   failures: Sequence[dict] = (), sweep: Sequence[dict] = (),
                   truth: str = DEFAULT_TRUTH) -> str:
     """The Markdown of ``tables.md`` (``failures``: run records that raised; ``sweep``:
-    the sweep's statistics; ``truth``: the kind the targets use)."""
-    lines = ["# Convergence: particle filter against Broyden, RLS and Kalman (simulated)", "",
-             f"Command: `{command}`", "",
-             f"{len(grasps)} grasps: "
+    the sweep's statistics; ``truth``: the kind the targets use); ``command=None``:
+    without the title and the command line (a results page has both)."""
+    lines = [] if command is None else [f"# {TITLE}", "", f"Command: `{command}`", ""]
+    lines += [f"{len(grasps)} grasps: "
              + ", ".join(f"{g['object']}/{g['path']}/seed {g['seed']}"
                          + (f" (failed: {g['error']})" if g.get("error") else
                             f" (cond(J) {g['condition_number']:.1f})")
@@ -857,10 +861,10 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
         executor=executor, resume_dir=resume, replay_html=replay_html and out is not None)
     stats = _aggregate(records, estimators, checkpoints, error_threshold)
     sweep_stats = _aggregate_sweep(sweep_records, estimators, sweep_moves)
-    tables = format_tables(stats, grasp_records, command=command, checkpoints=checkpoints,
-                           threshold=error_threshold,
-                           failures=[r for r in records + sweep_records if r.get("error")],
-                           sweep=sweep_stats, truth=truth_kind)
+    table_options = dict(checkpoints=checkpoints, threshold=error_threshold,
+                         failures=[r for r in records + sweep_records if r.get("error")],
+                         sweep=sweep_stats, truth=truth_kind)
+    tables = format_tables(stats, grasp_records, command=command, **table_options)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         common.write_json(out / "summary.json", records)
@@ -890,14 +894,20 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
                            r.get("replay_converged_at"), r.get("error") or ""]
                           for r in records))
         (out / "tables.md").write_text(tables)
+        written = []
         if figures:
             (out / "figures").mkdir(parents=True, exist_ok=True)
             _plot_curves(records, estimators, out / "figures" / "convergence.png",
                          error_threshold)
-            write_figures(runs + sweep_runs, out / "figures", combined=False)
+            written = [out / "figures" / "convergence.png"] + write_figures(
+                runs + sweep_runs, out / "figures", combined=False)
         common.remove_resume_dir(resume)
+    else:
+        written = []
     return ConvergenceResults(records=records, grasps=grasp_records, aggregate=stats,
-                              tables=tables, out=out, sweep=sweep_records)
+                              tables=tables, out=out, sweep=sweep_records, figures=written,
+                              body=format_tables(stats, grasp_records, command=None,
+                                                 **table_options))
 
 
 def _freeze_prior(estimate: np.ndarray, path: Path, task_space: str, note: str) -> None:
@@ -1005,75 +1015,3 @@ def _load_prior(scenario):
 
     return InverseJacobianPrior.load(ResolvePath(scenario.prior_file),
                                      n_task=task_space_dimension(scenario.task_space))
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of ``ijpf experiment convergence``."""
-    parser.add_argument("--objects", default=None,
-                        help="objects, comma-separated (default: the paper's pairs)")
-    parser.add_argument("--paths", default=None,
-                        help="paths, comma-separated (default: the paper's pairs)")
-    parser.add_argument("--cross", action="store_true", help="every object with every path")
-    parser.add_argument("--seeds", type=int, default=1, help="seeds 0..K-1 (default: 1)")
-    parser.add_argument("--estimators", default=",".join(ESTIMATOR_NAMES),
-                        help=f"comma-separated (default: {','.join(ESTIMATOR_NAMES)})")
-    parser.add_argument("--estimator-options", default="{}",
-                        help='JSON {name: {option: value}} for the baselines, e.g. '
-                             '\'{"rls": {"forgetting": 0.99}}\'')
-    parser.add_argument("--record-moves", type=int, default=20,
-                        help="length of the recorded exploration (default: 20)")
-    parser.add_argument("--truth", choices=TRUTH_KINDS, default=DEFAULT_TRUTH,
-                        help=f"the truth the targets use (default: {DEFAULT_TRUTH}; both are "
-                             "reported)")
-    parser.add_argument("--truth-step", type=float, default=PAPER_TRUTH_STEP,
-                        help=f"central-difference motor step, rad (default: the paper's "
-                             f"{PAPER_TRUTH_STEP})")
-    parser.add_argument("--truth-settle-time", type=float, default=None,
-                        help="hold time of each step, s (default: the scenario's control period)")
-    parser.add_argument("--error-threshold", type=float, default=0.2,
-                        help="relative error of 'moves to threshold' (default: 0.2)")
-    parser.add_argument("--sweep", default="",
-                        help="comma-separated k: also run the controller with each "
-                             "estimator's estimate after k recorded moves (default: none)")
-    parser.add_argument("--out", default="out/experiments/convergence",
-                        help="output folder (default: out/experiments/convergence)")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="worker processes (default: one per core)")
-    parser.add_argument("--scenario_file", default=None,
-                        help="scenario file the runs start from (default: diagrams/simulation.yaml)")
-    parser.add_argument("--scenario_text", default="{}", help="YAML overrides for every run")
-    parser.add_argument("--no-figures", action="store_true", help="write no PNGs")
-    parser.add_argument("--replay", action="store_true",
-                        help="each run also writes runs/<run>/replay.html (Meshcat)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    cluster.add_arguments(parser)
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    """Entry point of ``ijpf experiment convergence``."""
-    try:
-        options = json.loads(args.estimator_options)
-    except json.JSONDecodeError as error:
-        raise ValueError(f"--estimator-options must be JSON, got "
-                         f"{args.estimator_options!r}: {error}") from error
-    with cluster.executor_from_args(args) as executor:
-        results = run_convergence(
-            objects=args.objects, paths=args.paths, seeds=args.seeds, out=args.out,
-            workers=args.workers, estimators=args.estimators, estimator_options=options,
-            record_moves=args.record_moves, truth=args.truth, truth_step=args.truth_step,
-            truth_settle_time=args.truth_settle_time, error_threshold=args.error_threshold,
-            sweep_moves=[int(k) for k in args.sweep.split(",") if k.strip()],
-            cross=args.cross, scenario_file=args.scenario_file,
-            scenario_text=args.scenario_text,
-            progress=not args.no_progress, figures=not args.no_figures,
-            command=common.invoked_command(), executor=executor,
-            replay_html=args.replay)
-    print(results.tables)
-    print(f"wrote {results.out}/summary.json, tables.md and figures/", file=sys.stderr)
-    failed = [g for g in results.grasps if g["error"]] + [
-        r for r in results.records if r.get("error")]
-    for item in failed:
-        print(f"{item['object']}/{item['path']} seed {item['seed']}"
-              f"{' ' + item['estimator'] if 'estimator' in item else ''} failed: "
-              f"{item['error']}", file=sys.stderr)
-    return 0 if not failed else 1

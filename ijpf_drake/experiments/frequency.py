@@ -58,7 +58,6 @@ What ``out`` receives: ``summary.json`` (one record per implementation:
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import platform
@@ -147,12 +146,16 @@ class FrequencyResults:
     out: Path | None
 
 
-def format_tables(records: list[dict], *, command: str) -> str:
-    """The Markdown of ``tables.md``: Table III, ours next to the paper's."""
+#: The title of ``tables.md`` and of the results page.
+TITLE = "Table III: particle-filter frequency"
+
+
+def format_tables(records: list[dict], *, command: str | None) -> str:
+    """The Markdown of ``tables.md``: Table III, ours next to the paper's;
+    ``command=None``: without the title and the command line (a results page has both)."""
     first = next((r for r in records if r["available"]), records[0])
-    lines = ["# Table III: particle-filter frequency", "",
-             f"Command: `{command}`", "",
-             f"Protocol: {first['particles']:,} particles, clock from before the initial "
+    lines = [] if command is None else [f"# {TITLE}", "", f"Command: `{command}`", ""]
+    lines += [f"Protocol: {first['particles']:,} particles, clock from before the initial "
              f"particles are drawn to {first['iterations']:,} iterations, {first['repeats']} "
              "repetitions, mean ± std of iterations / second; precomputed synthetic moves "
              "(task space position, 3 motors). Load average (1 min) before / after each "
@@ -284,32 +287,3 @@ def _plot(records: list[dict], filename: Path) -> None:
     figure.tight_layout()
     figure.savefig(filename, dpi=130)
     plt.close(figure)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of ``ijpf experiment frequency``."""
-    parser.add_argument("--particles", type=int, default=10_000,
-                        help="particles N (default: 10000, the paper's)")
-    parser.add_argument("--iterations", type=int, default=10_000,
-                        help="updates per timed run (default: 10000, the paper's)")
-    parser.add_argument("--repeats", type=int, default=20,
-                        help="timed runs per implementation (default: 20, the paper's)")
-    parser.add_argument("--implementations", default="numba,torch-cuda",
-                        help=f"comma-separated of {','.join(IMPLEMENTATIONS)} "
-                             "(default: numba,torch-cuda)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    parser.add_argument("--out", default="out/experiments/frequency",
-                        help="output folder (default: out/experiments/frequency)")
-    parser.add_argument("--no-figures", action="store_true", help="write no PNGs")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    """Entry point of ``ijpf experiment frequency``."""
-    results = run_frequency(particles=args.particles, iterations=args.iterations,
-                            repeats=args.repeats, implementations=args.implementations,
-                            seed=args.seed, out=args.out, progress=not args.no_progress,
-                            figures=not args.no_figures, command=common.invoked_command())
-    print(results.tables)
-    print(f"wrote {results.out}/summary.json and tables.md", file=sys.stderr)
-    return 0

@@ -2,9 +2,9 @@
 
 ``ijpf experiment identification`` (``--help`` lists the options)::
 
-    ijpf experiment residuals --seeds 0,1,2,3,4,5,6,7 --pair-seeds --moves 20 \\
+    ijpf experiment residuals --seeds 0,1,2,3,4,5,6,7 --pair_seeds --moves 20 \\
         --out out/experiments/residuals              # records the grasps (minutes)
-    ijpf experiment identification --doc docs/results/identification.md
+    ijpf experiment identification --report docs/results/identification.md
                                                      # replays the shipped ones (seconds)
 
 The recordings are those of :mod:`ijpf_drake.experiments.residuals`: for each
@@ -35,15 +35,14 @@ the relative error against the other, whether the estimate after 10 moves is
 closer to the truth than the prior mean, and the move at which the estimator
 declared convergence (its own rule: the shared test of
 :mod:`ijpf_drake.core.convergence` for all but ``classic`` and ``paper``).
-``--doc`` writes the tables as Markdown with the command that wrote them.
+``--report PATH`` writes the tables as a results page
+(:mod:`ijpf_drake.experiments.report`).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +54,7 @@ _ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_PRIOR = _ROOT / "models" / "priors" / "model_o_position.npz"
 DEFAULT_RECORDINGS = _ROOT / "docs" / "results" / "data" / "residuals.json"
 """The shipped recordings: 8 grasps of the simulated hand, 20 moves each, written by
-``ijpf experiment residuals --seeds 0,1,2,3,4,5,6,7 --pair-seeds --moves 20 --dwells 0.25,1.0``."""
+``ijpf experiment residuals --seeds 0,1,2,3,4,5,6,7 --pair_seeds --moves 20 --dwells 0.25,1.0``."""
 SIGMA = 2e-3
 
 
@@ -139,11 +138,17 @@ def replay(path, *, recording: str = "recorded", truth: str = "secant", moves=(5
     return results
 
 
-def format_tables(results: list[dict], *, moves, estimators, truth: str, command: str) -> str:
-    """The replay as Markdown: per grasp, then medians."""
+#: The title of the results page.
+TITLE = "Identification on recorded exploration of the simulated hand"
+
+
+def format_tables(results: list[dict], *, moves, estimators, truth: str,
+                  command: str | None) -> str:
+    """The replay as Markdown: per grasp (named with its seed), then medians;
+    ``command=None``: without the line naming the command (a results page has it)."""
     other = "central" if truth == "secant" else "secant"
-    lines = [f"Written by `{command}`.", "",
-             f"Relative error against the {truth} truth after k moves (motion error in "
+    lines = [] if command is None else [f"Written by `{command}`.", ""]
+    lines += [f"Relative error against the {truth} truth after k moves (motion error in "
              f"brackets); the prior mean's in the second column; 'conv' is the move at which "
              f"the estimator declared convergence (- none in {max(moves)}).", ""]
     header = "| grasp | prior | " + " | ".join(
@@ -151,7 +156,7 @@ def format_tables(results: list[dict], *, moves, estimators, truth: str, command
         f"{name} conv" for name in estimators) + " |"
     lines += [header, "|" + " --- |" * (2 + len(estimators) * (len(moves) + 1))]
     for result in results:
-        cells = [f"{result['object']} / {result['path']}",
+        cells = [f"{result['object']} / {result['path']} / seed {result['seed']}",
                  f"{result['prior']:.3f} ({result['prior_motion']:.2f})"]
         for name in estimators:
             record = result["estimators"][name]
@@ -185,44 +190,3 @@ def format_tables(results: list[dict], *, moves, estimators, truth: str, command
     prior = [r["prior"] for r in results]
     lines += ["", f"The prior mean: median relative error {np.median(prior):.3f}."]
     return "\n".join(lines) + "\n"
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--recordings", default=str(DEFAULT_RECORDINGS),
-                        help="residuals.json of `ijpf experiment residuals` (default: the "
-                             "shipped docs/results/data/residuals.json, 8 grasps)")
-    parser.add_argument("--recording", default="recorded",
-                        help="which recording of each grasp (default: recorded, the noisy one)")
-    parser.add_argument("--truth", choices=["secant", "central"], default="secant",
-                        help="the truth of the tables (default: secant; the other in brackets)")
-    parser.add_argument("--moves", default="5,10,20",
-                        help="comma-separated move counts to report (default: 5,10,20)")
-    parser.add_argument("--estimators", default=",".join(ESTIMATORS),
-                        help=f"comma-separated subset of {','.join(ESTIMATORS)}")
-    parser.add_argument("--prior", default=None, help="prior .npz (default: the shipped one)")
-    parser.add_argument("--doc", default=None, help="also write the tables to this Markdown file")
-    parser.add_argument("--json", action="store_true", help="print the records as JSON")
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    """Entry point of ``ijpf experiment identification``; 2 for bad input."""
-    try:
-        moves = tuple(int(k) for k in args.moves.split(",") if k.strip())
-        estimators = tuple(name.strip() for name in args.estimators.split(",") if name.strip())
-        results = replay(args.recordings, recording=args.recording, truth=args.truth,
-                         moves=moves, estimators=estimators, prior_file=args.prior)
-    except ValueError as error:
-        print(f"ijpf experiment identification: error: {error}", file=sys.stderr)
-        return 2
-    if args.json:
-        print(json.dumps(results, indent=2))
-        return 0
-    command = "ijpf experiment identification " + " ".join(sys.argv[3:])
-    text = format_tables(results, moves=moves, estimators=estimators, truth=args.truth,
-                         command=command.strip())
-    print(text)
-    if args.doc:
-        Path(args.doc).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.doc).write_text("# Identification on recorded exploration of the simulated "
-                                  "hand\n\n" + text)
-    return 0

@@ -3,7 +3,7 @@
 ``ijpf experiment residuals`` (``--help`` lists the options)::
 
     ijpf experiment residuals --moves 30 --dwells 0.25,0.5,1.0 --workers 1 \\
-        --out out/experiments/residuals --doc docs/results/residuals.md
+        --out out/experiments/residuals --report docs/results/residuals.md
 
 or from Python::
 
@@ -53,17 +53,15 @@ scenario, the seed the exploratory moves and the POM noise):
    and on the dwell (the noise-free recordings side by side).
 
 What ``out`` receives: ``residuals.json`` (per grasp: the truths, the
-recordings ``(u, chi_delta)``, every fit), ``tables.md``; ``doc`` (a path)
-receives the same tables with the command that wrote them. ``--from-json
-out/.../residuals.json`` fits and tabulates recordings written before.
+recordings ``(u, chi_delta)``, every fit), ``fits.json`` and ``tables.md``;
+``--report PATH`` writes them as a results page (:mod:`ijpf_drake.experiments.report`).
+``--from_json out/.../residuals.json`` fits and tabulates recordings written before.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -348,16 +346,19 @@ def _grasp_record(grasp: dict) -> dict:
 
 @dataclasses.dataclass
 class ResidualResults:
-    """What :func:`run_residuals` returns: ``grasps`` (``residuals.json``), ``tables``, ``out``."""
+    """What :func:`run_residuals` returns: ``grasps`` (``residuals.json``), ``tables``,
+    ``out``, ``body`` (the tables without the title and the command: a results page's
+    body)."""
 
     grasps: list[dict]
     tables: str
     out: Path | None
+    body: str = ""
 
 
 def run_residuals(*, objects=DEFAULT_OBJECTS, paths=DEFAULT_PATHS, seeds=1, moves: int = 20,
                   dwells: Sequence[float] = (0.25, 0.5, 1.0),
-                  truth_step: float | None = None, out=None, doc=None,
+                  truth_step: float | None = None, out=None,
                   workers: int | None = None, scenario_file=None, scenario_text: str = "{}",
                   progress: bool = True, command: str = "(Python API)",
                   from_json=None, pair_seeds: bool = False) -> ResidualResults:
@@ -372,8 +373,7 @@ def run_residuals(*, objects=DEFAULT_OBJECTS, paths=DEFAULT_PATHS, seeds=1, move
         moves: exploratory moves per recording (>= 6).
         dwells: the dwells (s) of the noise-free recordings (each > 0).
         truth_step: the central difference's step (None: the paper's 0.00025 rad).
-        out: folder for ``residuals.json`` and ``tables.md`` (None: nowhere).
-        doc: a Markdown file that receives the tables (None: none).
+        out: folder for ``residuals.json``, ``fits.json`` and ``tables.md`` (None: nowhere).
         from_json: a ``residuals.json`` written before: fit and tabulate it
             instead of simulating (the grasp options are then ignored).
 
@@ -412,7 +412,9 @@ def run_residuals(*, objects=DEFAULT_OBJECTS, paths=DEFAULT_PATHS, seeds=1, move
                             dwells=dwells, truth_step=truth_step, scenario_file=file,
                             scenario_text=scenario_text)
                 for name, path, seed in keys]
-        grasps = [json.loads(json.dumps(_grasp_record(g), default=common._json_default))
+        # As residuals.json holds them (strict JSON), so that fitting these and fitting
+        # the file (from_json) is the same.
+        grasps = [json.loads(common.dumps_json(_grasp_record(g)))
                   for g in common.run_jobs(record_residual_grasp, jobs, workers=workers,
                                            progress=progress, description="residuals")]
     out = None if out is None else Path(out)
@@ -420,16 +422,16 @@ def run_residuals(*, objects=DEFAULT_OBJECTS, paths=DEFAULT_PATHS, seeds=1, move
         out.mkdir(parents=True, exist_ok=True)
         common.write_json(out / "residuals.json", {"command": command, "grasps": grasps})
     fits = fit_grasps(grasps)
+    source = None if from_json is None else str(from_json)
     tables = format_tables(grasps, fits, command=command, recorded_by=recorded_by,
-                           source=None if from_json is None else str(from_json))
+                           source=source)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         common.write_json(out / "fits.json", fits)
         (out / "tables.md").write_text(tables)
-    if doc is not None:
-        Path(doc).parent.mkdir(parents=True, exist_ok=True)
-        Path(doc).write_text(tables)
-    return ResidualResults(grasps=grasps, tables=tables, out=out)
+    return ResidualResults(grasps=grasps, tables=tables, out=out,
+                           body=format_tables(grasps, fits, command=None,
+                                              recorded_by=recorded_by, source=source))
 
 
 def fit_grasps(grasps: list[dict]) -> list[dict]:
@@ -478,15 +480,19 @@ def _mean_row(label: str, rows: list[list[str]]) -> list[str] | None:
     return cells
 
 
-def format_tables(grasps: list[dict], fits: list[dict], *, command: str,
+#: The title of ``tables.md`` and of the results page.
+TITLE = "Exploratory moves against the plant's Jacobians (simulated)"
+
+
+def format_tables(grasps: list[dict], fits: list[dict], *, command: str | None,
                   recorded_by: str | None = None, source: str | None = None) -> str:
     """The Markdown of ``tables.md`` (module docstring); ``source``: the
-    ``residuals.json`` fitted, ``recorded_by``: the command that wrote it."""
+    ``residuals.json`` fitted, ``recorded_by``: the command that wrote it;
+    ``command=None``: without the title and the command line (a results page has both)."""
     from ijpf_drake.experiments.convergence import DEFAULT_TRUTH
 
     ok = [g for g in grasps if not g.get("error") and "recordings" in g]
-    lines = ["# Exploratory moves against the plant's Jacobians (simulated)", "",
-             f"Command: `{command}`", ""]
+    lines = [] if command is None else [f"# {TITLE}", "", f"Command: `{command}`", ""]
     if source is not None:
         lines += [f"Recordings: `{source}`"
                   + (f", written by `{recorded_by}`" if recorded_by else "") + ".", ""]
@@ -495,8 +501,10 @@ def format_tables(grasps: list[dict], fits: list[dict], *, command: str,
     if not ok:
         return "\n".join(lines) + "\n"
     protocol = ok[0]["protocol"]
-    noise = noise_model_std(protocol["position_noise"], protocol["average_samples"]) \
-        if np.isfinite(protocol["position_noise"]) else float("nan")
+    # A POM without position noise is written as NaN, null once read back from JSON.
+    position_noise = protocol["position_noise"]
+    noise = noise_model_std(position_noise, protocol["average_samples"]) \
+        if position_noise is not None and np.isfinite(position_noise) else float("nan")
     lines += [f"Protocol (the scenario's): amplitude {protocol['amplitude']:g} rad uniform per "
               f"motor, dwell {protocol['dwell']:g} s, {protocol['average_samples']} POM samples "
               f"averaged per pose, POM noise {1e3 * protocol['position_noise']:g} mm per sample: "
@@ -600,68 +608,3 @@ def format_tables(grasps: list[dict], fits: list[dict], *, command: str,
             ["grasp", "direct a", "lag c", "reversing", "continuing", "closing", "opening",
              "size small", "size mid", "size large"], rows))
     return "\n".join(lines) + "\n"
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of ``ijpf experiment residuals``."""
-    parser.add_argument("--objects", default=",".join(DEFAULT_OBJECTS),
-                        help="objects, comma-separated (default: the eight of the catalogue)")
-    parser.add_argument("--paths", default=",".join(DEFAULT_PATHS),
-                        help="paths, comma-separated, paired with the objects in order "
-                             "(default: the paper's path of each)")
-    parser.add_argument("--seeds", default="1",
-                        help="a count K (seeds 0..K-1) or comma-separated seeds (default: 1)")
-    parser.add_argument("--pair-seeds", action="store_true",
-                        help="--seeds lists one seed per object/path pair, in order")
-    parser.add_argument("--moves", type=int, default=20,
-                        help="exploratory moves per recording (default: 20)")
-    parser.add_argument("--dwells", default="0.25,0.5,1.0",
-                        help="dwells of the noise-free recordings, s (default: 0.25,0.5,1.0)")
-    parser.add_argument("--truth-step", type=float, default=None,
-                        help="central-difference step, rad (default: the paper's 0.00025)")
-    parser.add_argument("--out", default="out/experiments/residuals",
-                        help="output folder (default: out/experiments/residuals)")
-    parser.add_argument("--doc", default=None,
-                        help="also write the tables here, e.g. docs/results/residuals.md")
-    parser.add_argument("--from-json", default=None,
-                        help="a residuals.json written before: fit it, simulate nothing")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="worker processes (default: one per core)")
-    parser.add_argument("--scenario_file", default=None,
-                        help="scenario file (default: diagrams/simulation.yaml)")
-    parser.add_argument("--scenario_text", default="{}", help="YAML overrides for every run")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def _parse_seeds(text: str):
-    items = [item.strip() for item in str(text).split(",") if item.strip()]
-    try:
-        values = [int(item) for item in items]
-    except ValueError as error:
-        raise ValueError(f"--seeds must be a count or comma-separated seeds, got "
-                         f"{text!r}") from error
-    if len(values) == 1 and "," not in str(text):
-        return values[0]
-    return values
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    """Entry point of ``ijpf experiment residuals``."""
-    try:
-        dwells = [float(d) for d in args.dwells.split(",") if d.strip()]
-    except ValueError as error:
-        raise ValueError(f"--dwells must be comma-separated seconds, got "
-                         f"{args.dwells!r}") from error
-    results = run_residuals(
-        objects=args.objects, paths=args.paths, seeds=_parse_seeds(args.seeds),
-        moves=args.moves, dwells=dwells, truth_step=args.truth_step, out=args.out,
-        doc=args.doc, workers=args.workers, scenario_file=args.scenario_file,
-        scenario_text=args.scenario_text, progress=not args.no_progress,
-        command=common.invoked_command(), from_json=args.from_json,
-        pair_seeds=args.pair_seeds)
-    print(results.tables)
-    failed = [g for g in results.grasps if g.get("error")]
-    for grasp in failed:
-        print(f"{grasp['object']}/{grasp['path']} seed {grasp['seed']} failed: "
-              f"{grasp['error']}", file=sys.stderr)
-    return 0 if not failed else 1

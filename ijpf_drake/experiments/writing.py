@@ -62,15 +62,12 @@ seeds; the iterations statistics count converged runs.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ijpf_drake import cluster
 from ijpf_drake.experiments import common
 
 #: How many points of a POM path a run hands back for the figures (at most).
@@ -200,6 +197,8 @@ class WritingResults:
         tables: the Markdown of ``tables.md``.
         out: the output folder (None if nothing was written).
         runs: the raw data of every run (:func:`execute_run`), same order.
+        figures: the PNGs written (:func:`write_figures`; empty without figures).
+        body: the tables without the title and the command (a results page's body).
     """
 
     records: list[dict]
@@ -207,6 +206,8 @@ class WritingResults:
     tables: str
     out: Path | None
     runs: list[dict]
+    figures: list[Path] = dataclasses.field(default_factory=list)
+    body: str = ""
 
 
 def _pair_statistics(runs: list[dict]) -> dict:
@@ -278,14 +279,16 @@ def aggregate(runs: list[dict]) -> dict:
     }
 
 
-def format_tables(stats: dict, *, command: str, seeds: Sequence[int],
+#: The title of ``tables.md`` and of the results page.
+TITLE = "Writing experiments (simulated Model O)"
+
+
+def format_tables(stats: dict, *, command: str | None, seeds: Sequence[int],
                   failures: Sequence[dict] = ()) -> str:
-    """The Markdown of ``tables.md`` (``failures``: the records of runs that raised)."""
-    lines = [
-        "# Writing experiments (simulated Model O)",
-        "",
-        f"Command: `{command}`",
-        "",
+    """The Markdown of ``tables.md`` (``failures``: the records of runs that raised);
+    ``command=None``: without the title and the command line (a results page has both)."""
+    lines = [] if command is None else [f"# {TITLE}", "", f"Command: `{command}`", ""]
+    lines += [
         f"Seeds: {', '.join(str(s) for s in seeds)}; {stats['completed']} of {stats['runs']} "
         "runs wrote their whole path (every waypoint within the controller's tolerance, "
         "0.3 mm by default; the paper's was 1 mm)"
@@ -502,60 +505,18 @@ def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | N
     runs = common.run_jobs(execute_run, jobs, workers=workers, progress=progress,
                            description="writing", executor=executor, resume_dir=resume)
     stats = aggregate(runs)
-    tables = format_tables(stats, command=command, seeds=seed_list,
-                           failures=[run["record"] for run in runs if run["record"]["error"]])
+    failures = [run["record"] for run in runs if run["record"]["error"]]
+    tables = format_tables(stats, command=command, seeds=seed_list, failures=failures)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         write_raw(runs, out)
         common.write_json(out / "aggregate.json", stats)
         (out / "tables.md").write_text(tables)
-        if figures:
-            write_figures(runs, out / "figures")
+        written = write_figures(runs, out / "figures") if figures else []
         common.remove_resume_dir(resume)
+    else:
+        written = []
     return WritingResults(records=[run["record"] for run in runs], aggregate=stats,
-                          tables=tables, out=out, runs=runs)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of ``ijpf experiment writing``."""
-    parser.add_argument("--objects", default=None,
-                        help="objects, comma-separated (default: the paper's pairs)")
-    parser.add_argument("--paths", default=None,
-                        help="paths, comma-separated, e.g. letter_I,heart_small,text:ICRA "
-                             "(default: the paper's pairs)")
-    parser.add_argument("--cross", action="store_true",
-                        help="every object with every path (default: paired in order)")
-    parser.add_argument("--seeds", type=int, default=3, help="seeds 0..K-1 (default: 3)")
-    parser.add_argument("--out", default="out/experiments/writing",
-                        help="output folder (default: out/experiments/writing)")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="worker processes (default: one per core)")
-    parser.add_argument("--scenario_file", default=None,
-                        help="scenario file the runs start from (default: diagrams/simulation.yaml)")
-    parser.add_argument("--scenario_text", default="{}",
-                        help="YAML overrides for every run, e.g. '{filter: {n_particles: 2000}}'")
-    parser.add_argument("--no-figures", action="store_true", help="write no PNGs")
-    parser.add_argument("--replay", action="store_true",
-                        help="each run also writes runs/<run>/replay.html (Meshcat)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    cluster.add_arguments(parser)
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    """Entry point of ``ijpf experiment writing``."""
-    with cluster.executor_from_args(args) as executor:
-        results = run_writing(objects=args.objects, paths=args.paths, seeds=args.seeds,
-                              out=args.out, workers=args.workers, cross=args.cross,
-                              scenario_file=args.scenario_file,
-                              scenario_text=args.scenario_text,
-                              progress=not args.no_progress, figures=not args.no_figures,
-                              command=common.invoked_command(), executor=executor,
-                              replay_html=args.replay)
-    print(results.tables)
-    print(f"wrote {results.out}/summary.json, tables.md and figures/", file=sys.stderr)
-    failed = [r for r in results.records if r["error"]]
-    for record in failed:
-        print(f"run {record['object']}/{record['path']} seed {record['seed']} failed: "
-              f"{record['error']}", file=sys.stderr)
-    return 0 if not failed else 1
-
+                          tables=tables, out=out, runs=runs, figures=written,
+                          body=format_tables(stats, command=None, seeds=seed_list,
+                                             failures=failures))

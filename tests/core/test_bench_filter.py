@@ -27,7 +27,7 @@ def _run(capsys, argv):
 
 def test_tiny_json_run_has_sane_records(capsys):
     out = _run(capsys, ["--particles", "1000", "--dims", "3", "--iterations", "50",
-                        "--repeats", "2", "--reference-iterations", "20", "--json"])
+                        "--repeats", "2", "--reference_iterations", "20", "--json"])
     records = json.loads(out)
     assert isinstance(records, list) and len(records) == 1
     record = records[0]
@@ -46,8 +46,8 @@ def test_table_float64_and_one_thread(capsys):
     threads = numba.get_num_threads()
     try:
         out = _run(capsys, ["--particles", "600", "--dims", "6", "--iterations", "10",
-                            "--repeats", "1", "--reference-iterations", "5", "--dtype",
-                            "float64", "--threads", "1", "--no-progress"])
+                            "--repeats", "1", "--reference_iterations", "5", "--dtype",
+                            "float64", "--threads", "1", "--no_progress"])
     finally:
         numba.set_num_threads(threads)
     assert "dtype=float64, 1 threads" in out and "speed-up" in out
@@ -55,8 +55,8 @@ def test_table_float64_and_one_thread(capsys):
 
 
 def test_study_runs_and_reports_every_variant(capsys):
-    out = _run(capsys, ["--study", "--study-seeds", "1", "--study-particles", "300",
-                        "--study-updates", "3", "--json", "--no-progress"])
+    out = _run(capsys, ["--study", "--study_seeds", "1", "--study_particles", "300",
+                        "--study_updates", "3", "--json", "--no_progress"])
     records = json.loads(out)
     variants = {(r["task_space"], r["weighting"], r["jitter"], r["likelihood"])
                 for r in records}
@@ -69,29 +69,29 @@ def test_study_runs_and_reports_every_variant(capsys):
 
 def test_weighting_option_reaches_the_filter_and_the_record(capsys):
     out = _run(capsys, ["--particles", "600", "--dims", "3", "--iterations", "5",
-                        "--repeats", "1", "--reference-iterations", "3", "--weighting",
-                        "joint", "--json", "--no-progress"])
+                        "--repeats", "1", "--reference_iterations", "3", "--weighting",
+                        "joint", "--json", "--no_progress"])
     assert json.loads(out)[0]["weighting"] == "joint"
     out = _run(capsys, ["--particles", "600", "--dims", "3", "--iterations", "5",
-                        "--repeats", "1", "--reference-iterations", "3", "--no-progress"])
+                        "--repeats", "1", "--reference_iterations", "3", "--no_progress"])
     assert "weighting='per_motor'" in out
 
 
 def test_the_tempered_variant_runs_on_square_problems_only(capsys):
     out = _run(capsys, ["--particles", "600", "--dims", "3", "--iterations", "5",
-                        "--repeats", "1", "--reference-iterations", "3", "--variant",
-                        "tempered", "--json", "--no-progress"])
+                        "--repeats", "1", "--reference_iterations", "3", "--variant",
+                        "tempered", "--json", "--no_progress"])
     assert json.loads(out)[0]["variant"] == "tempered"
     assert cli.main(["bench", "filter", "--variant", "tempered", "--dims", "6",
-                     "--no-progress"]) == 2
-    assert "--variant tempered needs --dims 3" in capsys.readouterr().err
+                     "--no_progress"]) == 2
+    assert "variant tempered needs dims 3" in capsys.readouterr().err
 
 
 def test_bad_options_are_refused(capsys):
-    assert cli.main(["bench", "filter", "--iterations", "0", "--no-progress"]) == 2
-    assert "--iterations must be >= 1, got 0" in capsys.readouterr().err
-    assert cli.main(["bench", "filter", "--threads", "0", "--no-progress"]) == 2
-    assert "--threads must be from 1 to" in capsys.readouterr().err
+    assert cli.main(["bench", "filter", "--iterations", "0", "--no_progress"]) == 2
+    assert "iterations must be >= 1, got 0" in capsys.readouterr().err
+    assert cli.main(["bench", "filter", "--threads", "0", "--no_progress"]) == 2
+    assert "threads must be from 1 to" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(importlib.util.find_spec("torch") is None,
@@ -102,8 +102,8 @@ def test_the_torch_backend_runs_on_its_device(capsys):
     threads = torch.get_num_threads()
     try:
         out = _run(capsys, ["--backend", "torch", "--particles", "700", "--dims", "6",
-                            "--iterations", "5", "--repeats", "1", "--reference-iterations",
-                            "3", "--threads", "1", "--json", "--no-progress"])
+                            "--iterations", "5", "--repeats", "1", "--reference_iterations",
+                            "3", "--threads", "1", "--json", "--no_progress"])
     finally:
         torch.set_num_threads(threads)
     record = json.loads(out)[0]
@@ -115,15 +115,15 @@ def test_the_torch_backend_runs_on_its_device(capsys):
     assert math.isfinite(record["hz_median"]) and record["hz_median"] > 0
     out = _run(capsys, ["--backend", "torch", "--device", "cpu", "--particles", "600",
                         "--dims", "3", "--iterations", "3", "--repeats", "1",
-                        "--reference-iterations", "2", "--no-progress"])
+                        "--reference_iterations", "2", "--no_progress"])
     assert "backend='torch'" in out and "threads)" in out
 
 
 def test_the_torch_backend_without_torch_is_one_line(capsys, monkeypatch):
     monkeypatch.setattr(_torch_backend, "torch", None)
-    assert cli.main(["bench", "filter", "--backend", "torch", "--no-progress"]) == 2
+    assert cli.main(["bench", "filter", "--backend", "torch", "--no_progress"]) == 2
     assert capsys.readouterr().err == (
         "ijpf bench filter: error: backend='torch' needs PyTorch, which is not installed: "
         "pip install -e '.[gpu]' (or pip install torch)\n")
-    assert cli.main(["bench", "filter", "--device", "cuda", "--no-progress"]) == 2
-    assert "--device cuda needs --backend torch" in capsys.readouterr().err
+    assert cli.main(["bench", "filter", "--device", "cuda", "--no_progress"]) == 2
+    assert "device cuda needs backend torch" in capsys.readouterr().err

@@ -48,11 +48,11 @@ def test_the_records_have_every_key_and_the_exact_posterior_is_its_own_limit():
 
 def test_the_command_prints_json_and_rejects_bad_options(capsys):
     assert main(["bench", "identification", "--problems", "2", "--moves", "2",
-                 "--max-moves", "3", "--particles", "200", "--estimators", "particle_filter,rls",
-                 "--json", "--no-progress"]) == 0
+                 "--max_moves", "3", "--particles", "200", "--estimators", "particle_filter,rls",
+                 "--json", "--no_progress"]) == 0
     records = json.loads(capsys.readouterr().out)
     assert [r["estimator"] for r in records] == ["particle_filter", "rls"]
-    assert main(["bench", "identification", "--estimators", "magic", "--no-progress"]) == 2
+    assert main(["bench", "identification", "--estimators", "magic", "--no_progress"]) == 2
     assert "unknown estimators ['magic']" in capsys.readouterr().err
     with pytest.raises(ValueError, match="at most max_moves"):
         benchmark(problems=1, moves=5, max_moves=3, progress=False)

@@ -46,16 +46,28 @@ def test_the_forward_model_beats_the_regression_of_moves_on_noisy_pom_deltas(tmp
     assert set(result["estimators"]["tempered"]["motion"]) == {3, 12}
 
 
-def test_the_command_writes_the_doc_and_rejects_bad_input(tmp_path, capsys):
+def test_the_command_writes_its_page_and_rejects_bad_input(tmp_path, capsys):
     path, _, _ = _recordings(tmp_path)
-    doc = tmp_path / "identification.md"
+    page = tmp_path / "results" / "identification.md"
     assert main(["experiment", "identification", "--recordings", str(path), "--moves", "2,4",
-                 "--estimators", "tempered,kalman", "--doc", str(doc)]) == 0
-    text = doc.read_text()
+                 "--estimators", "tempered,kalman", "--report", str(page)]) == 0
+    text = page.read_text()
+    assert text.startswith("# Identification on recorded exploration")
+    assert "| hand parameters | sha256 `" in text and "| commit |" in text
     assert "| tempered |" in text and "closer than the prior" in text
+    assert "| made_up / letter_I / seed 3 |" in text  # every row names the seed that ran
+    capsys.readouterr()
+    assert main(["experiment", "identification", "--recordings", str(path), "--moves", "2",
+                 "--estimators", "tempered", "--json"]) == 0
+    [record] = json.loads(capsys.readouterr().out, parse_constant=_refuse)
+    assert record["seed"] == 3
     assert main(["experiment", "identification", "--recordings", str(tmp_path / "none.json")]) == 2
     assert "cannot read the recordings" in capsys.readouterr().err
     with pytest.raises(ValueError, match="unknown estimators"):
         replay(path, estimators=("oracle",))
     with pytest.raises(ValueError, match="recording 'noise-free'"):
         replay(path, recording="noise-free")
+
+
+def _refuse(constant):
+    raise ValueError(f"not strict JSON: {constant}")

@@ -1,0 +1,55 @@
+"""The paper's writing tests in simulation: Table II, waypoint error, iterations, Fig. 4/5."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ijpf_drake import cluster
+from ijpf_drake.commands import _experiment_options as options
+
+#: The fixed caption of each combined figure on the results page.
+CAPTIONS = {
+    "writing.png": "Goal path (red) and the POM's path (green) of every pair, all seeds "
+                   "overlaid.",
+    "fig4_icra.png": "The layout of the paper's Fig. 4: the letters I, C, R and A.",
+    "fig5_shapes.png": "The layout of the paper's Fig. 5: the hearts, the star and the "
+                       "brushing pattern.",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``ijpf experiment writing``."""
+    options.add_grasp_arguments(parser, seeds="3")
+    options.add_run_arguments(parser, out="out/experiments/writing")
+    options.add_report_argument(parser, example="docs/results/writing.md")
+    cluster.add_arguments(parser)
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Entry point of ``ijpf experiment writing``: 0 when every run ran, 1 when one failed."""
+    from ijpf_drake.experiments import common, report, writing
+
+    seeds = options.parse_seeds(args.seeds)
+    command = common.invoked_command()
+    with cluster.executor_from_args(args) as executor:
+        results = writing.run_writing(
+            objects=args.objects, paths=args.paths, seeds=seeds, out=args.out,
+            workers=args.workers, cross=args.cross, scenario_file=args.scenario_file,
+            scenario_text=args.scenario_text, progress=not args.no_progress,
+            figures=not args.no_figures, command=command, executor=executor,
+            replay_html=args.replay)
+    print(results.tables)
+    print(f"wrote {results.out}/summary.json and tables.md"
+          + ("" if args.no_figures else f", figures in {results.out}/figures/"), file=sys.stderr)
+    if args.report:
+        figures = [(path, CAPTIONS[path.name]) for path in results.figures
+                   if path.name in CAPTIONS]
+        page = report.write_page(args.report, title=writing.TITLE, command=command,
+                                 body=results.body, figures=figures)
+        print(f"wrote {page}", file=sys.stderr)
+    failed = [r for r in results.records if r["error"]]
+    for record in failed:
+        print(f"run {record['object']}/{record['path']} seed {record['seed']} failed: "
+              f"{record['error']}", file=sys.stderr)
+    return 0 if not failed else 1
