@@ -4,6 +4,11 @@ Every multi-word flag is spelled with underscores (Drake's style). Values
 that argparse cannot check alone are parsed by the functions below, which
 raise ``ValueError`` with a one-line message naming the flag and what it
 expects.
+
+The Dask options (``--cluster``, ``--scheduler``) and the sampler's options
+of ``ijpf bench prior`` come from elsewhere; :func:`add_cluster_arguments`,
+:func:`executor_from_args`, :func:`add_sampling_arguments` and
+:func:`sampling_config` are the one place these commands reach them.
 """
 
 from __future__ import annotations
@@ -90,3 +95,31 @@ def add_report_argument(parser: argparse.ArgumentParser, *, example: str) -> Non
                         help=f"also write the results page (tables, figures, conditions) "
                              f"here, e.g. {example}")
 
+
+def add_cluster_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--scheduler ADDRESS`` or ``--cluster local:N`` (:mod:`ijpf_drake.cluster`)."""
+    from ijpf_drake import cluster
+
+    cluster.add_arguments(parser)
+
+
+def executor_from_args(args: argparse.Namespace):
+    """The Dask executor of the parsed ``--scheduler`` / ``--cluster`` (a context
+    manager; None for neither)."""
+    from ijpf_drake import cluster
+
+    return cluster.executor_from_args(args)
+
+
+def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of the prior sampler (as ``ijpf prior sample`` has them)."""
+    from ijpf_drake.prior_sampling.sample_cli import add_sampling_arguments as add
+
+    add(parser)
+
+
+def sampling_config(args: argparse.Namespace):
+    """The :class:`~ijpf_drake.prior_sampling.runner.PriorSamplingConfig` of those options."""
+    from ijpf_drake.prior_sampling.sample_cli import config_from_args
+
+    return config_from_args(args)

@@ -5,16 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ijpf_drake import cluster
 from ijpf_drake.commands import _experiment_options as options
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``ijpf bench prior``: those of the sampler (``ijpf prior sample``)
     and the benchmark's own."""
-    from ijpf_drake.prior_sampling.sample_cli import add_sampling_arguments
-
-    add_sampling_arguments(parser)
+    options.add_sampling_arguments(parser)
     parser.set_defaults(samples=50_000)
     parser.add_argument("--source", choices=("quasi_static", "contact_simulation"),
                         default="quasi_static",
@@ -30,16 +27,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run_cli(args: argparse.Namespace) -> int:
     """Runs the benchmark and prints the rate."""
     from ijpf_drake.experiments import bench_prior, common, report
-    from ijpf_drake.prior_sampling.sample_cli import config_from_args
 
     command = common.invoked_command()
-    with cluster.executor_from_args(args) as executor:
+    with options.executor_from_args(args) as executor:
         if args.source == "contact_simulation":
             record = bench_prior.bench_grasps(grasps=args.grasps, grasp_seed=args.grasp_seed,
                                               workers=args.workers, executor=executor,
                                               progress=not args.no_progress)
         else:
-            record = bench_prior.bench_quasi_static(config_from_args(args),
+            record = bench_prior.bench_quasi_static(options.sampling_config(args),
                                                     workers=args.workers, executor=executor,
                                                     progress=not args.no_progress)
     print(common.dumps_json(record) if args.json else bench_prior.format_line(record))

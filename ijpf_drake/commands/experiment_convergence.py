@@ -6,7 +6,6 @@ import argparse
 import json
 import sys
 
-from ijpf_drake import cluster
 from ijpf_drake.commands import _experiment_options as options
 
 #: The fixed caption of the replay figure on the results page.
@@ -46,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "estimator's estimate after k recorded moves (default: none)")
     options.add_run_arguments(parser, out="out/experiments/convergence")
     options.add_report_argument(parser, example="docs/results/convergence.md")
-    cluster.add_arguments(parser)
+    options.add_cluster_arguments(parser)
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -62,7 +61,7 @@ def run_cli(args: argparse.Namespace) -> int:
     seeds = options.parse_seeds(args.seeds)
     sweep = options.parse_numbers("--sweep", args.sweep)
     command = common.invoked_command()
-    with cluster.executor_from_args(args) as executor:
+    with options.executor_from_args(args) as executor:
         results = convergence.run_convergence(
             objects=args.objects, paths=args.paths, seeds=seeds, out=args.out,
             workers=args.workers, estimators=args.estimators,

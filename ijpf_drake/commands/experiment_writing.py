@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ijpf_drake import cluster
 from ijpf_drake.commands import _experiment_options as options
 
 #: The fixed caption of each combined figure on the results page.
@@ -23,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     options.add_grasp_arguments(parser, seeds="3")
     options.add_run_arguments(parser, out="out/experiments/writing")
     options.add_report_argument(parser, example="docs/results/writing.md")
-    cluster.add_arguments(parser)
+    options.add_cluster_arguments(parser)
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -32,7 +31,7 @@ def run_cli(args: argparse.Namespace) -> int:
 
     seeds = options.parse_seeds(args.seeds)
     command = common.invoked_command()
-    with cluster.executor_from_args(args) as executor:
+    with options.executor_from_args(args) as executor:
         results = writing.run_writing(
             objects=args.objects, paths=args.paths, seeds=seeds, out=args.out,
             workers=args.workers, cross=args.cross, scenario_file=args.scenario_file,

@@ -45,12 +45,59 @@ def test_resolve_pairs_rejects_bad_names(objects, paths, message):
         common.resolve_pairs(objects, paths)
 
 
+@pytest.mark.parametrize("objects, paths, message", [
+    (None, "letter_I,square,letter_I", "paths: 'letter_I' is named twice"),
+    ("blue_oval,blue_oval", None, "objects: 'blue_oval' is named twice"),
+    ("blue_oval", "letter_I,letter_I", "paths: 'letter_I' is named twice"),
+    ("blue_oval,white_cuboid,blue_oval", "letter_I", "objects: 'blue_oval' is named twice"),
+    ("blue_oval,blue_oval", "letter_I,letter_I", "pair object 'blue_oval' with path 'letter_I'"),
+])
+def test_a_name_or_pair_named_twice_is_refused(objects, paths, message):
+    with pytest.raises(ValueError, match=message):
+        common.resolve_pairs(objects, paths)
+    with pytest.raises(ValueError, match="named twice"):
+        common.resolve_pairs(objects or "blue_oval", paths or "letter_I,letter_I", cross=True)
+
+
+def test_paired_lists_may_share_a_name_with_different_partners():
+    # The residuals' default: two objects write letter_I.
+    assert common.resolve_pairs("yellow_cylinder,green_cube", "letter_I,letter_I") == [
+        ("yellow_cylinder", "letter_I"), ("green_cube", "letter_I")]
+
+
 def test_resolve_seeds():
     assert common.resolve_seeds(3) == [0, 1, 2]
     assert common.resolve_seeds([4, 7]) == [4, 7]
     for bad in (0, -1, [], [-2], True, [1.5]):
         with pytest.raises(ValueError):
             common.resolve_seeds(bad)
+    with pytest.raises(ValueError, match=r"seeds \[4\] are named twice"):
+        common.resolve_seeds([4, 7, 4])
+
+
+def test_seeds_option_takes_a_count_or_a_list():
+    from ijpf_drake.commands._experiment_options import parse_seeds
+
+    assert parse_seeds("3") == 3 and common.resolve_seeds(parse_seeds("3")) == [0, 1, 2]
+    assert parse_seeds("1,4,7") == [1, 4, 7]
+    assert parse_seeds("4,") == [4] and common.resolve_seeds(parse_seeds("4,")) == [4]
+    for bad in ("", ",", "three", "1,x"):
+        with pytest.raises(ValueError, match="--seeds must be a count"):
+            parse_seeds(bad)
+
+
+def test_json_is_strict():
+    import json
+
+    import numpy as np
+
+    text = common.dumps_json({"nan": float("nan"), "inf": np.float32("inf"),
+                              "array": np.array([1.0, np.nan]), "path": Path("a/b"),
+                              "tuple": (np.int64(2), True)})
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(c)) == {
+        "nan": None, "inf": None, "array": [1.0, None], "path": "a/b", "tuple": [2, True]}
+    with pytest.raises(TypeError, match="cannot write"):
+        common.dumps_json({"set": {1}})
 
 
 def test_build_scenario_layers_seed_object_path_then_overrides():

@@ -123,11 +123,11 @@ def test_tables_from_a_residuals_json(tmp_path):
     grasps = [_synthetic_grasp(rng, seed=0, gain=1.0), _synthetic_grasp(rng, seed=1, gain=1.5)]
     source = tmp_path / "residuals.json"
     source.write_text(json.dumps(grasps, default=lambda a: np.asarray(a).tolist()))
-    doc = tmp_path / "doc.md"
-    results = residuals.run_residuals(from_json=source, out=tmp_path / "out", doc=doc,
+    results = residuals.run_residuals(from_json=source, out=tmp_path / "out",
                                       command="ijpf experiment residuals --test")
-    assert doc.read_text() == results.tables
+    assert (tmp_path / "out" / "tables.md").read_text() == results.tables
     assert "ijpf experiment residuals --test" in results.tables
+    assert results.body in results.tables and "--test" not in results.body
     # The truths' table: the truths are the same Jacobian (0 apart), the secant's
     # return is 10 % off, its offsets 1 µm.
     condition = np.linalg.cond(JACOBIAN)
@@ -163,3 +163,23 @@ def test_replay_reports_every_truth():
     exact = error_curves([problem.inverse_jacobian], {"central": doubled, "secant": truth})
     assert exact["relative_error_curve_secant"] == [pytest.approx(0.0, abs=1e-12)]
     assert exact["motion_error_curve_central"] == [pytest.approx(1.0)]
+
+
+def test_the_command_writes_its_page_from_a_residuals_json(tmp_path):
+    from ijpf_drake.cli import main
+
+    rng = np.random.default_rng(4)
+    source = tmp_path / "residuals.json"
+    source.write_text(json.dumps([_synthetic_grasp(rng, seed=7, gain=1.0)],
+                                 default=lambda a: np.asarray(a).tolist()))
+    page = tmp_path / "results" / "residuals.md"
+    assert main(["experiment", "residuals", "--from_json", str(source), "--out",
+                 str(tmp_path / "out"), "--report", str(page), "--no_progress"]) == 0
+    text = page.read_text()
+    assert text.startswith(f"# {residuals.TITLE}\n")
+    assert "| hand parameters | sha256 `" in text
+    assert "| synthetic/letter_I/seed 7 |" in text  # the rows name the seed
+    assert text.count("Command: `") == 0  # the command is in the conditions, once
+    for name in ("fits.json",):
+        json.loads((tmp_path / "out" / name).read_text(),
+                   parse_constant=lambda c: pytest.fail(f"not strict JSON: {c}"))

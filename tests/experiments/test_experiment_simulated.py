@@ -4,18 +4,22 @@ One object (the yellow cylinder, the main job's), a short letter I, one
 seed, 2,000 particles, in this process (``workers=1``: the settled grasp is
 acquired once and cached). Where the default prior (``models/priors/model_o_position.npz``) is
 not there, the test makes one around the plant's own central-difference
-inverse Jacobian of this grasp (mean 20 % off, std covering it).
+inverse Jacobian of this grasp (mean 20 % off, std covering it). Each runs
+through its command (``ijpf experiment ...``), which also writes its results
+page; the library function's return value is kept for the checks.
 """
 
+import functools
 import json
 import math
 
 import numpy as np
 import pytest
 
+from ijpf_drake.cli import main
 from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
 from ijpf_drake.diagram import ResolvePath
-from ijpf_drake.experiments import common, run_convergence, run_writing
+from ijpf_drake.experiments import common, convergence, writing
 from ijpf_drake.experiments.convergence import true_inverse_jacobian
 from ijpf_drake.experiments.writing import format_tables
 from ijpf_drake.scenario import Scenario
@@ -55,10 +59,35 @@ def _finite(values) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
 
 
-def test_reduced_writing_follows_the_path(tmp_path, scenario_text):
-    results = run_writing(objects=OBJECT, paths=PATH, seeds=1, out=tmp_path, workers=1,
-                          scenario_text=_with_duration(scenario_text, 20.0), progress=False)
-    (record,) = json.loads((tmp_path / "summary.json").read_text())
+def _strict(path):
+    """The JSON file ``path``, which must be strict (no NaN or Infinity)."""
+    return json.loads(path.read_text(),
+                      parse_constant=lambda c: pytest.fail(f"{path.name} is not strict: {c}"))
+
+
+def _run_command(monkeypatch, module, function: str, argv: list[str]):
+    """Runs ``ijpf ARGV`` (exit 0) and returns what the library's ``function`` returned."""
+    returned = []
+    original = getattr(module, function)
+
+    def spy(**options):
+        returned.append(original(**options))
+        return returned[-1]
+
+    monkeypatch.setattr(module, function, spy)
+    assert main(argv) == 0
+    (results,) = returned
+    return results
+
+
+def test_reduced_writing_follows_the_path(tmp_path, scenario_text, monkeypatch, capsys):
+    out, page = tmp_path / "out", tmp_path / "results" / "writing.md"
+    results = _run_command(monkeypatch, writing, "run_writing", [
+        "experiment", "writing", "--objects", OBJECT, "--paths", PATH, "--seeds", "1",
+        "--out", str(out), "--workers", "1", "--no_progress", "--report", str(page),
+        "--scenario_text", _with_duration(scenario_text, 20.0)])
+    tmp_path = out
+    (record,) = _strict(tmp_path / "summary.json")
     assert record["error"] is None, record.get("traceback")
     assert "fault" in record and record["fault"] is None  # the run's summary.json "fault"
     assert (record["object"], record["path"], record["seed"]) == (OBJECT, PATH, SEED)
@@ -91,24 +120,40 @@ def test_reduced_writing_follows_the_path(tmp_path, scenario_text):
                  f"figures/{common.run_name(OBJECT, PATH, SEED)}.png",
                  f"runs/{common.run_name(OBJECT, PATH, SEED)}/summary.json"):
         assert (tmp_path / name).stat().st_size > 0, name
+    _strict(tmp_path / "aggregate.json")
+    # The results page: title, conditions, the tables, the figure beside it.
+    text = page.read_text()
+    assert text.startswith(f"# {writing.TITLE}\n")
+    assert "| hand parameters | sha256 `" in text and "| Drake |" in text
+    assert results.body in text and "Table II" in text and "Command: `" not in text
+    assert "![" in text and "(figures/writing/writing.png)" in text
+    assert (page.parent / "figures" / "writing" / "writing.png").stat().st_size > 0
+    assert "figures in" in capsys.readouterr().err
 
 
-def test_reduced_convergence_compares_on_identical_data(tmp_path, scenario_text):
-    results = run_convergence(objects=OBJECT, paths=PATH, seeds=1, out=tmp_path, workers=1,
-                              estimators="particle_filter,broyden", record_moves=5,
-                              checkpoints=(1, 3, 5),
-                              scenario_text=_with_duration(scenario_text, 8.0),
-                              progress=False)
-    (grasp,) = json.loads((tmp_path / "grasps.json").read_text())
+def test_reduced_convergence_compares_on_identical_data(tmp_path, scenario_text, monkeypatch,
+                                                        capsys):
+    out, page = tmp_path / "out", tmp_path / "results" / "convergence.md"
+    # A list of seeds (one seed: "0,"), no figures.
+    monkeypatch.setattr(convergence, "run_convergence", functools.partial(
+        convergence.run_convergence, checkpoints=(1, 3, 5)))
+    results = _run_command(monkeypatch, convergence, "run_convergence", [
+        "experiment", "convergence", "--objects", OBJECT, "--paths", PATH, "--seeds", f"{SEED},",
+        "--out", str(out), "--workers", "1", "--estimators", "particle_filter,broyden",
+        "--record_moves", "5", "--no_progress", "--no_figures", "--report", str(page),
+        "--scenario_text", _with_duration(scenario_text, 8.0)])
+    tmp_path = out
+    (grasp,) = _strict(tmp_path / "grasps.json")
     assert grasp["error"] is None
     jacobian = np.array(grasp["jacobian"])
     assert jacobian.shape == (3, 3) and np.all(np.isfinite(jacobian))
     assert 1.0 <= grasp["condition_number"] < 1e4
     assert np.array(grasp["moves"]).shape == (5, 3)
-    records = json.loads((tmp_path / "summary.json").read_text())
+    records = _strict(tmp_path / "summary.json")
     assert [r["estimator"] for r in records] == ["particle_filter", "broyden"]
     for record in records:
         assert record["error"] is None, record.get("traceback")
+        assert record["seed"] == SEED
         curve = record["relative_error_curve"]
         assert len(curve) == 6 and _finite(curve) and _finite(record["motion_error_curve"])
         # Every closed-loop run explored exactly as the recording did, up to its convergence.
@@ -122,6 +167,12 @@ def test_reduced_convergence_compares_on_identical_data(tmp_path, scenario_text)
     assert math.isfinite(particle_filter["relative_error_final"])
     tables = (tmp_path / "tables.md").read_text()
     assert "particle filter (paper)" in tables and "Broyden" in tables
-    for name in ("curves.csv", "runs.csv", "aggregate.json", "figures/convergence.png"):
+    for name in ("curves.csv", "runs.csv", "aggregate.json"):
         assert (tmp_path / name).stat().st_size > 0, name
     assert len(results.records) == 2
+    # --no_figures: no figures, none claimed, none on the page.
+    assert not (tmp_path / "figures").exists() and results.figures == []
+    assert "figures" not in capsys.readouterr().err
+    text = page.read_text()
+    assert text.startswith(f"# {convergence.TITLE}\n") and "## Figures" not in text
+    assert "| commit |" in text and "Broyden" in text and "seed 0" in text
