@@ -25,10 +25,16 @@ def _run(capsys, argv):
     return capsys.readouterr().out
 
 
-def test_tiny_json_run_has_sane_records(capsys):
+def test_tiny_json_run_has_sane_records(capsys, tmp_path):
+    page = tmp_path / "bench_filter.md"
     out = _run(capsys, ["--particles", "1000", "--dims", "3", "--iterations", "50",
-                        "--repeats", "2", "--reference_iterations", "20", "--json"])
-    records = json.loads(out)
+                        "--repeats", "2", "--reference_iterations", "20", "--json",
+                        "--report", str(page)])
+    records = json.loads(out, parse_constant=lambda c: pytest.fail(f"not strict: {c}"))
+    text = page.read_text()
+    assert text.startswith("# Particle-filter iterations per second\n")
+    assert "| hand parameters | sha256 `" in text
+    assert re.search(r"\| 1000 \| 3 \| classic \| numba \|", text), text
     assert isinstance(records, list) and len(records) == 1
     record = records[0]
     assert REQUIRED_KEYS <= record.keys()
@@ -54,10 +60,14 @@ def test_table_float64_and_one_thread(capsys):
     assert re.search(r"600\s+6 \|\s+10 .*\|\s+5 ", out), out
 
 
-def test_study_runs_and_reports_every_variant(capsys):
+def test_study_runs_and_reports_every_variant(capsys, tmp_path):
+    page = tmp_path / "study.md"
     out = _run(capsys, ["--study", "--study_seeds", "1", "--study_particles", "300",
-                        "--study_updates", "3", "--json", "--no_progress"])
-    records = json.loads(out)
+                        "--study_updates", "3", "--json", "--no_progress", "--report", str(page)])
+    # Strict JSON: the exact posterior's converged fraction (none) is null, not NaN.
+    records = json.loads(out, parse_constant=lambda c: pytest.fail(f"not strict: {c}"))
+    assert {r["converged_fraction"] for r in records if r["weighting"] == "exact"} == {None}
+    assert "| pose | exact | - | gaussian | 4 |" in page.read_text()
     variants = {(r["task_space"], r["weighting"], r["jitter"], r["likelihood"])
                 for r in records}
     # Per task space: 3 per-motor (Gaussian) + 6 joint variants + the exact posterior.

@@ -46,12 +46,17 @@ def test_the_records_have_every_key_and_the_exact_posterior_is_its_own_limit():
     json.dumps(records, allow_nan=False)
 
 
-def test_the_command_prints_json_and_rejects_bad_options(capsys):
+def test_the_command_prints_json_writes_its_page_and_rejects_bad_options(capsys, tmp_path):
+    page = tmp_path / "identification_bench.md"
     assert main(["bench", "identification", "--problems", "2", "--moves", "2",
                  "--max_moves", "3", "--particles", "200", "--estimators", "particle_filter,rls",
-                 "--json", "--no_progress"]) == 0
-    records = json.loads(capsys.readouterr().out)
+                 "--json", "--no_progress", "--report", str(page)]) == 0
+    records = json.loads(capsys.readouterr().out,
+                         parse_constant=lambda c: pytest.fail(f"not strict: {c}"))
     assert [r["estimator"] for r in records] == ["particle_filter", "rls"]
+    text = page.read_text()
+    assert text.startswith("# The identification stress benchmark\n")
+    assert "| commit |" in text and "| particle_filter | 1 |" in text
     assert main(["bench", "identification", "--estimators", "magic", "--no_progress"]) == 2
     assert "unknown estimators ['magic']" in capsys.readouterr().err
     with pytest.raises(ValueError, match="at most max_moves"):

@@ -52,3 +52,26 @@ def test_the_torch_rows_time_the_core_filters_torch_backend(tmp_path):
         assert len(gpu["hz"]) == 2 and gpu["device"] == torch.cuda.get_device_name(0)
     else:
         assert gpu["reason"] == f"no GPU: PyTorch {torch.__version__} sees no CUDA device"
+
+
+def test_the_command_writes_its_page_with_the_figure(tmp_path, capsys):
+    from ijpf_drake.cli import main
+
+    page = tmp_path / "results" / "frequency.md"
+    assert main(["experiment", "frequency", "--particles", "300", "--iterations", "10",
+                 "--repeats", "1", "--implementations", "numpy", "--out", str(tmp_path / "out"),
+                 "--no_progress", "--report", str(page)]) == 0
+    text = page.read_text()
+    assert text.startswith("# Table III: particle-filter frequency\n")
+    assert "| hand parameters | sha256 `" in text and "74.92 ± 2.76" in text
+    assert "(figures/frequency/frequency.png)" in text
+    assert (page.parent / "figures" / "frequency" / "frequency.png").stat().st_size > 0
+    [record] = json.loads((tmp_path / "out" / "summary.json").read_text(),
+                          parse_constant=lambda c: pytest.fail(f"not strict: {c}"))
+    assert record["implementation"] == "numpy" and record["seed"] == 0
+    assert "figures in" in capsys.readouterr().err
+    assert main(["experiment", "frequency", "--particles", "300", "--iterations", "10",
+                 "--repeats", "1", "--implementations", "numpy", "--out", str(tmp_path / "bare"),
+                 "--no_progress", "--no_figures"]) == 0
+    assert "figures" not in capsys.readouterr().err
+    assert not (tmp_path / "bare" / "figures").exists()

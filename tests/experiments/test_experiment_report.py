@@ -1,6 +1,7 @@
 """Results pages (ijpf_drake.experiments.report): conditions, figures, determinism."""
 
 import dataclasses
+import json
 import re
 import subprocess
 
@@ -100,3 +101,17 @@ def test_the_commit_is_marked_when_the_checkout_has_uncommitted_changes(tmp_path
     assert report.git_commit(ignore=[tmp_path / "results"]) == clean + " (uncommitted changes)"
     monkeypatch.setattr(report, "_REPOSITORY", tmp_path_factory.mktemp("not_a_checkout"))
     assert report.git_commit() == "unknown (not a git checkout)"
+
+
+def test_bench_prior_writes_its_page(tmp_path, capsys):
+    from ijpf_drake.cli import main
+
+    page = tmp_path / "bench_prior.md"
+    assert main(["bench", "prior", "--samples", "200", "--workers", "1", "--json",
+                 "--report", str(page)]) == 0
+    record = json.loads(capsys.readouterr().out,
+                        parse_constant=lambda c: pytest.fail(f"not strict: {c}"))
+    assert record["samples"] == 200
+    text = page.read_text()
+    assert text.startswith("# Prior-sampling throughput\n") and "| samples | 200 |" in text
+    assert "| hand parameters | sha256 `" in text
