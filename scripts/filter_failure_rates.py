@@ -1,7 +1,7 @@
 """Failure rates of the particle filter's jitter modes and likelihoods.
 
 The same as ``ijpf bench filter --study``; extra options are passed on, e.g.
-``python scripts/filter_failure_rates.py --study-seeds 25 --json``.
+``python scripts/filter_failure_rates.py --study_seeds 25 --json``.
 """
 
 from __future__ import annotations

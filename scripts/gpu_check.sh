@@ -80,11 +80,11 @@ stage "3/5 the torch backend's tests on CUDA"
 
 stage "4/5 ijpf experiment frequency (Table III)"
 ijpf experiment frequency --implementations numba,torch-cuda --out "$OUT/frequency" \
-    --no-progress
+    --no_progress
 
 stage "5/5 ijpf bench filter --backend torch"
-ijpf bench filter --backend torch --particles 10000 100000 1000000 --reference-repeats 1 \
-    --json --no-progress > "$OUT/bench_filter.json" 2> "$OUT/bench_filter.log"
+ijpf bench filter --backend torch --particles 10000 100000 1000000 --reference_repeats 1 \
+    --json --no_progress > "$OUT/bench_filter.json" 2> "$OUT/bench_filter.log"
 
 python - "$OUT" <<'EOF' | tee "$OUT/summary.md"
 import json
@@ -96,7 +96,7 @@ device = (out / "environment.txt").read_text().splitlines()[1]
 print(f"# GPU check ({device})\n")
 print((out / "frequency" / "tables.md").read_text())
 print("## ijpf bench filter --backend torch --particles 10000 100000 1000000 "
-      "--reference-repeats 1 --json\n")
+      "--reference_repeats 1 --json\n")
 print("| N | d | updates per run | updates/s median [min, max] | device |")
 print("|---|---|---|---|---|")
 for r in json.loads((out / "bench_filter.json").read_text()):
