@@ -61,13 +61,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_cli(args: argparse.Namespace) -> int:
-    """Entry point of ``ijpf bench filter``; 2 (and a message) for a bad option or a
-    missing PyTorch (``--backend torch``)."""
+    """Entry point of ``ijpf bench filter``.
+
+    Raises:
+        ValueError: a bad option, or ``--backend torch`` without PyTorch (bad input).
+    """
     try:
         return _run(args)
-    except (ValueError, ImportError) as error:
-        print(f"ijpf bench filter: error: {error}", file=sys.stderr)
-        return 2
+    except ImportError as error:  # PyTorch asked for and missing: the message says what to install
+        raise ValueError(str(error)) from error
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -31,21 +31,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_cli(args: argparse.Namespace) -> int:
-    """Entry point of ``ijpf bench identification``; 2 (and a message) for a bad option."""
+    """Entry point of ``ijpf bench identification``; ValueError for a bad option."""
     from ijpf_drake.experiments import bench_identification, common, report
 
-    try:
-        if args.threads is not None:
-            from ijpf_drake.experiments.bench_filter import set_threads
+    if args.threads is not None:
+        from ijpf_drake.experiments.bench_filter import set_threads
 
-            set_threads(args.threads)
-        records = bench_identification.benchmark(
-            problems=args.problems, seed=args.seed, moves=args.moves,
-            max_moves=args.max_moves, n_particles=args.particles,
-            estimators=options.parse_names(args.estimators), progress=not args.no_progress)
-    except ValueError as error:
-        print(f"ijpf bench identification: error: {error}", file=sys.stderr)
-        return 2
+        set_threads(args.threads)
+    records = bench_identification.benchmark(
+        problems=args.problems, seed=args.seed, moves=args.moves, max_moves=args.max_moves,
+        n_particles=args.particles, estimators=options.parse_names(args.estimators),
+        progress=not args.no_progress)
     command = common.invoked_command()
     print(common.dumps_json(records, indent=2) if args.json
           else bench_identification.format_table(records, command=command))

@@ -29,18 +29,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_cli(args: argparse.Namespace) -> int:
-    """Entry point of ``ijpf experiment identification``; 2 for bad input."""
+    """Entry point of ``ijpf experiment identification``; ValueError for bad input."""
     from ijpf_drake.experiments import common, identification_replay, report
 
-    try:
-        moves = tuple(options.parse_numbers("--moves", args.moves))
-        estimators = options.parse_names(args.estimators)
-        results = identification_replay.replay(
-            args.recordings, recording=args.recording, truth=args.truth, moves=moves,
-            estimators=estimators, prior_file=args.prior)
-    except ValueError as error:
-        print(f"ijpf experiment identification: error: {error}", file=sys.stderr)
-        return 2
+    moves = tuple(options.parse_numbers("--moves", args.moves))
+    estimators = options.parse_names(args.estimators)
+    results = identification_replay.replay(
+        args.recordings, recording=args.recording, truth=args.truth, moves=moves,
+        estimators=estimators, prior_file=args.prior)
     command = common.invoked_command()
     if args.json:
         print(common.dumps_json(results, indent=2))

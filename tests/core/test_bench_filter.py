@@ -12,6 +12,7 @@ import pytest
 
 from ijpf_drake import cli
 from ijpf_drake.core import _torch_backend
+from tests.experiments.command_input import Refuses
 
 REQUIRED_KEYS = {
     "particles", "dims", "dtype", "backend", "device", "threads", "iterations", "repeats",
@@ -92,16 +93,14 @@ def test_the_tempered_variant_runs_on_square_problems_only(capsys):
                         "--repeats", "1", "--reference_iterations", "3", "--variant",
                         "tempered", "--json", "--no_progress"])
     assert json.loads(out)[0]["variant"] == "tempered"
-    assert cli.main(["bench", "filter", "--variant", "tempered", "--dims", "6",
-                     "--no_progress"]) == 2
-    assert "variant tempered needs dims 3" in capsys.readouterr().err
+    Refuses(["bench", "filter", "--variant", "tempered", "--dims", "6", "--no_progress"],
+            "variant tempered needs dims 3")
 
 
-def test_bad_options_are_refused(capsys):
-    assert cli.main(["bench", "filter", "--iterations", "0", "--no_progress"]) == 2
-    assert "iterations must be >= 1, got 0" in capsys.readouterr().err
-    assert cli.main(["bench", "filter", "--threads", "0", "--no_progress"]) == 2
-    assert "threads must be from 1 to" in capsys.readouterr().err
+def test_bad_options_are_refused():
+    Refuses(["bench", "filter", "--iterations", "0", "--no_progress"],
+            "iterations must be >= 1, got 0")
+    Refuses(["bench", "filter", "--threads", "0", "--no_progress"], "threads must be from 1 to")
 
 
 @pytest.mark.skipif(importlib.util.find_spec("torch") is None,
@@ -129,11 +128,10 @@ def test_the_torch_backend_runs_on_its_device(capsys):
     assert "backend='torch'" in out and "threads)" in out
 
 
-def test_the_torch_backend_without_torch_is_one_line(capsys, monkeypatch):
+def test_the_torch_backend_without_torch_is_one_line(monkeypatch):
     monkeypatch.setattr(_torch_backend, "torch", None)
-    assert cli.main(["bench", "filter", "--backend", "torch", "--no_progress"]) == 2
-    assert capsys.readouterr().err == (
-        "ijpf bench filter: error: backend='torch' needs PyTorch, which is not installed: "
-        "pip install -e '.[gpu]' (or pip install torch)\n")
-    assert cli.main(["bench", "filter", "--device", "cuda", "--no_progress"]) == 2
-    assert "device cuda needs backend torch" in capsys.readouterr().err
+    assert Refuses(["bench", "filter", "--backend", "torch", "--no_progress"], "PyTorch") == (
+        "backend='torch' needs PyTorch, which is not installed: "
+        "pip install -e '.[gpu]' (or pip install torch)")
+    Refuses(["bench", "filter", "--device", "cuda", "--no_progress"],
+            "device cuda needs backend torch")

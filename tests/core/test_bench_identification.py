@@ -8,6 +8,7 @@ import pytest
 
 from ijpf_drake.cli import main
 from ijpf_drake.experiments.bench_identification import ESTIMATORS, benchmark, make_problems
+from tests.experiments.command_input import Refuses
 
 KEYS = {"estimator", "problems", "within_1p5x_exact", "false_convergence_rate",
         "median_moves_to_converge", "min_ess", "particles", "updates_per_s",
@@ -57,7 +58,7 @@ def test_the_command_prints_json_writes_its_page_and_rejects_bad_options(capsys,
     text = page.read_text()
     assert text.startswith("# The identification stress benchmark\n")
     assert "| commit |" in text and "| particle_filter | 1 |" in text
-    assert main(["bench", "identification", "--estimators", "magic", "--no_progress"]) == 2
-    assert "unknown estimators ['magic']" in capsys.readouterr().err
+    Refuses(["bench", "identification", "--estimators", "magic", "--no_progress"],
+            r"unknown estimators \['magic'\]")
     with pytest.raises(ValueError, match="at most max_moves"):
         benchmark(problems=1, moves=5, max_moves=3, progress=False)

@@ -10,6 +10,7 @@ import pytest
 from ijpf_drake.cli import main
 from ijpf_drake.core.prior import InverseJacobianPrior
 from ijpf_drake.experiments.identification_replay import DEFAULT_PRIOR, replay
+from tests.experiments.command_input import Refuses
 
 
 def _recordings(tmp_path, *, noise=2.24e-5, moves=12, scale=0.5):
@@ -61,8 +62,10 @@ def test_the_command_writes_its_page_and_rejects_bad_input(tmp_path, capsys):
                  "--estimators", "tempered", "--json"]) == 0
     [record] = json.loads(capsys.readouterr().out, parse_constant=_refuse)
     assert record["seed"] == 3
-    assert main(["experiment", "identification", "--recordings", str(tmp_path / "none.json")]) == 2
-    assert "cannot read the recordings" in capsys.readouterr().err
+    Refuses(["experiment", "identification", "--recordings", str(tmp_path / "none.json")],
+            "cannot read the recordings")
+    Refuses(["experiment", "identification", "--recordings", str(path), "--moves", "2,x"],
+            "--moves must be comma-separated integers")
     with pytest.raises(ValueError, match="unknown estimators"):
         replay(path, estimators=("oracle",))
     with pytest.raises(ValueError, match="recording 'noise-free'"):
