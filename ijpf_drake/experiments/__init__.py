@@ -9,8 +9,11 @@ The Python API mirrors ``ijpf experiment ...``::
     frequency = run_frequency(out="out/frequency")             # Table III
     print(writing.tables, convergence.tables, frequency.tables)
 
-Each function writes ``summary.json``, raw CSV/JSON, ``tables.md`` and
-figures into ``out`` and returns the records; see
+Each function writes ``summary.json``, raw CSV/JSON (strict: ``null``, never
+``NaN``), ``tables.md`` and figures into ``out`` and returns the records;
+:func:`ijpf_drake.experiments.report.write_page` (``--report PATH`` of every
+``ijpf experiment ...`` and ``ijpf bench ...`` command) turns them into a
+results page. See
 :mod:`ijpf_drake.experiments.writing`, :mod:`ijpf_drake.experiments.convergence`
 and :mod:`ijpf_drake.experiments.frequency`. The modules are imported on first
 use, so importing this package costs nothing (no Drake).

@@ -11,11 +11,12 @@ Recommended import::
   run (object, path, seed) from a scenario file plus YAML overrides;
 - :func:`run_jobs`: independent jobs over a process pool or a Dask cluster
   (:mod:`ijpf_drake.cluster`), in job order, with a progress bar, resumable;
-- :func:`format_pm`, :func:`markdown_table`, :func:`write_csv`: the output
-  files.
+- :func:`format_pm`, :func:`markdown_table`, :func:`write_csv`,
+  :func:`write_json` (strict JSON, :func:`dumps_json`): the output files.
 
 Seeds. A run's scenario ``random_seed`` is the experiment's seed itself, so
-``--seeds 3`` runs seeds 0, 1 and 2 and seed 1 of any experiment is the same
+``--seeds 3`` runs seeds 0, 1 and 2 (``--seeds 1,4,7`` those three) and every
+record names its seed; seed 1 of any experiment is the same
 grasp, the same exploratory moves and the same POM noise as seed 1 of any
 other (``ijpf run ... --scenario_text '{random_seed: 1}'`` reproduces it).
 A run does not depend on which worker runs it or on how many there are.
