@@ -166,7 +166,7 @@ is not identifiable, the motion error ``||rho J - I|| / sqrt(m)``), and
 prints beside them the exact Gaussian posterior mean of the same prior and
 data (:func:`ijpf_drake.core.synthetic.gaussian_posterior_mean`), the
 information limit. :data:`FAILURE_RATES` holds the table measured with
-``ijpf bench filter --study --study-seeds 25`` when this was written. In
+``ijpf bench filter --study --study_seeds 25`` when this was written. In
 short: the default (per-motor, roughened, Gaussian) is at the information
 limit: for position no run above 10 % (median error 0.033, the exact
 posterior's 0.032), converged in all 100 runs (median at update 6); for pose
@@ -180,7 +180,7 @@ condition numbers 20 and 50; with the paper's jitter as printed 82 % / 100 %
 ``paper_norm`` at the default ``sigma`` 77-96 % in every jitter mode (the
 norm makes the likelihood so peaked that the cloud collapses at the first
 update and "converges" at update 3-5 on a wrong particle). Given its own
-scale (``--study-sigma 0.04``, so that ``2 sigma^2`` is the size of a good
+scale (``--study_sigma 0.04``, so that ``2 sigma^2`` is the size of a good
 particle's residual) ``paper_norm`` with the roughened jitter was about as
 accurate as the joint Gaussian (failures 5 % / 27.5 % over 40 runs per row)
 but only about half its runs passed the convergence test within 20 updates.
@@ -276,7 +276,7 @@ pose       joint     paper      gaussian      100   100.0% 100.0%      1.348    
 pose       joint     paper      paper_norm    100    96.0% 100.0%      0.731       36%         3.5
 pose       exact     -          gaussian      100     4.0%  24.0%      0.063         -         nan
 """
-"""Output of ``ijpf bench filter --study --study-seeds 25`` (numba backend,
+"""Output of ``ijpf bench filter --study --study_seeds 25`` (numba backend,
 float32, seed 0) when this module was written: 25 problems per condition
 number, 4 condition numbers, so 100 runs per row."""
 
