@@ -39,7 +39,6 @@ The contract:
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import os
 
@@ -49,7 +48,8 @@ RETRIES = 2
 #: How long :func:`open_executor` waits for a scheduler to answer (s).
 CONNECT_TIMEOUT = 20.0
 
-_INSTALL = "pip install -e '.[cluster]'"
+#: How to install the cluster extra.
+INSTALL = "pip install -e '.[cluster]'"
 
 
 def parse_cluster(text: str) -> int:
@@ -65,42 +65,13 @@ def parse_cluster(text: str) -> int:
     return int(count)
 
 
-def _require_distributed() -> None:
+def require_distributed() -> None:
+    """Raises ValueError (how to install it) where Dask's distributed is missing."""
     try:
         import distributed  # noqa: F401
     except ImportError as error:
         raise ValueError(f"--scheduler and --cluster need Dask's distributed scheduler, "
-                         f"which is not installed: {_INSTALL}") from error
-
-
-def _cluster_argument(text: str) -> str:
-    try:
-        parse_cluster(text)
-        _require_distributed()
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
-    return text
-
-
-def _scheduler_argument(text: str) -> str:
-    if not text.strip():
-        raise argparse.ArgumentTypeError("--scheduler needs an address, e.g. tcp://host:8786")
-    try:
-        _require_distributed()
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
-    return text.strip()
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--scheduler ADDRESS`` and ``--cluster local:N`` (one or the other)."""
-    group = parser.add_mutually_exclusive_group()
-    group.add_argument("--scheduler", type=_scheduler_argument, default=None, metavar="ADDRESS",
-                       help="run the chunks on the Dask scheduler at ADDRESS, e.g. "
-                            f"tcp://10.0.0.5:8786 (needs {_INSTALL})")
-    group.add_argument("--cluster", type=_cluster_argument, default=None, metavar="local:N",
-                       help="run the chunks on a Dask LocalCluster of N worker processes "
-                            f"(needs {_INSTALL})")
+                         f"which is not installed: {INSTALL}") from error
 
 
 @contextlib.contextmanager
@@ -119,7 +90,7 @@ def open_executor(*, scheduler: str | None = None, cluster: str | None = None,
         return
     if scheduler is not None and cluster is not None:
         raise ValueError(f"give a scheduler or a cluster, not both: {scheduler!r}, {cluster!r}")
-    _require_distributed()
+    require_distributed()
     from distributed import Client, LocalCluster
 
     local = None
@@ -142,25 +113,6 @@ def open_executor(*, scheduler: str | None = None, cluster: str | None = None,
         executor.retries = int(retries)  # what chunk_failure reports
         executor.cores = sum(client.nthreads().values())  # worker threads, for rates per core
         yield executor
-
-
-@contextlib.contextmanager
-def executor_from_args(args: argparse.Namespace):
-    """:func:`open_executor` of parsed ``--scheduler`` / ``--cluster``, for a command:
-    a scheduler that cannot be reached ends the command with a one-line message."""
-    try:
-        manager = open_executor(scheduler=getattr(args, "scheduler", None),
-                                cluster=getattr(args, "cluster", None))
-        executor = manager.__enter__()
-    except ValueError as error:
-        raise SystemExit(f"ijpf: {error}") from None
-    try:
-        yield executor
-    except BaseException as error:
-        if not manager.__exit__(type(error), error, error.__traceback__):
-            raise
-    else:
-        manager.__exit__(None, None, None)
 
 
 class ChunkFailed(RuntimeError):

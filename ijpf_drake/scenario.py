@@ -377,7 +377,8 @@ def LoadScenario(*, filename: "str | os.PathLike | None" = None,
     Raises:
         FileNotFoundError: the file does not exist.
         ValueError: the scenario name is not in the file (the known names are
-            listed) or the YAML does not match the schema.
+            listed), the YAML does not match the schema, or the scenario is not
+            valid (:func:`ValidateScenario`).
     """
     result = Scenario()
     if filename is not None:
@@ -403,7 +404,7 @@ def LoadScenario(*, filename: "str | os.PathLike | None" = None,
             raise ValueError(
                 f"scenario {scenario_name!r} in {str(path)!r} does not match the schema: "
                 f"{error}") from error
-    return ApplyScenarioOverrides(result, scenario_text)
+    return ValidateScenario(ApplyScenarioOverrides(result, scenario_text))
 
 
 def ApplyScenarioOverrides(scenario: Scenario, scenario_text: str) -> Scenario:
@@ -427,10 +428,17 @@ def ApplyScenarioOverrides(scenario: Scenario, scenario_text: str) -> Scenario:
 
 
 def scenario_names(filename: "str | os.PathLike") -> list[str]:
-    """The top-level scenario names of a YAML file, in file order."""
+    """The top-level scenario names of a YAML file, in file order.
+
+    Raises:
+        ValueError: the file is not YAML, or not a mapping of names to scenarios.
+    """
     from pydrake.common.yaml import yaml_load
 
-    data = yaml_load(filename=str(filename))
+    try:
+        data = yaml_load(filename=str(filename))
+    except Exception as error:  # PyYAML's parser errors name the line and column
+        raise ValueError(f"{str(filename)!r} is not valid YAML: {error}") from error
     if not isinstance(data, dict):
         raise ValueError(f"{str(filename)!r} must map scenario names to scenarios")
     return list(data.keys())
@@ -466,3 +474,109 @@ def _check_station_keys(data, where: str) -> None:
     if station is not None and not isinstance(station, dict):
         raise ValueError(f"{where}: station must be !SimulationStation {{...}} or "
                          f"!HardwareStation {{...}}, got {station!r}")
+
+
+def ValidateScenario(scenario: Scenario) -> Scenario:
+    """Checks everything about ``scenario`` that is knowable before building or simulating
+    it, and returns it; :func:`LoadScenario` calls it on every scenario it loads.
+
+    It checks the choices (station type, task space, object (a catalogue name, or an object
+    file that loads), path and every glyph of a
+    ``text:`` path, estimator, filter variant and its options, weighting,
+    resampling, backend, exploration strategy, controller refine and at_limit, POM
+    source), the sizes and counts (positive path size and spacing, particle count,
+    periods, iteration and step counts, tolerances, duration) and the simulation
+    config (``sim.scene.CheckHandSimulationConfig``).
+
+    Raises:
+        ValueError: one line naming the field, the bad value and what is expected.
+    """
+    import math
+
+    from ijpf_drake.core.estimators import ESTIMATORS
+    from ijpf_drake.core.exploration import STRATEGIES
+    from ijpf_drake.core.filters import VARIANTS
+    from ijpf_drake.core.particle_filter import BACKENDS, DEVICES, JITTERS, LIKELIHOODS, WEIGHTINGS
+    from ijpf_drake.core.paths import make_path
+    from ijpf_drake.core.resampling import SCHEMES
+    from ijpf_drake.sim.objects import get_object
+    from ijpf_drake.sim.scene import CheckHandSimulationConfig
+    from ijpf_drake.systems.controller import AT_LIMIT
+
+    def choice(field: str, value, allowed) -> None:
+        if not isinstance(value, str) or value not in allowed:
+            raise ValueError(f"scenario {field} is {value!r}; expected one of {list(allowed)!r}")
+
+    def positive(field: str, value, *, integer: bool = False, zero: bool = False) -> None:
+        if integer:
+            ok = isinstance(value, int) and not isinstance(value, bool) and value >= (
+                0 if zero else 1)
+            expected = "an integer >= 0" if zero else "an integer >= 1"
+        else:
+            ok = isinstance(value, (int, float)) and math.isfinite(value) and (
+                value >= 0 if zero else value > 0)
+            expected = "a finite number >= 0" if zero else "a positive finite number"
+        if not ok:
+            raise ValueError(f"scenario {field} is {value!r}; expected {expected}")
+
+    if not isinstance(scenario.station, (SimulationStation, HardwareStation)):
+        raise ValueError(f"scenario station is {scenario.station!r}; expected "
+                         "!SimulationStation {...} or !HardwareStation {...}")
+    choice("task_space", scenario.task_space, ("position", "pose"))
+    positive("duration", scenario.duration)
+    if isinstance(scenario.station, SimulationStation):
+        try:
+            get_object(scenario.station.object_name)  # a catalogue name or an object file
+        except (ValueError, OSError) as error:
+            raise ValueError(f"scenario station.object_name: {error}") from None
+        try:
+            CheckHandSimulationConfig(scenario.station)
+        except ValueError as error:
+            raise ValueError(f"scenario station.{error}") from None
+
+    path = scenario.path
+    positive("path.size", path.size)
+    positive("path.spacing", path.spacing)
+    try:
+        make_path(path.name, size=path.size, spacing=path.spacing, plane=path.plane,
+                  offset=path.offset, anchor=path.anchor)
+    except ValueError as error:
+        raise ValueError(f"scenario path (name {path.name!r}): {error}") from None
+
+    choice("estimator.name", scenario.estimator.name, ("particle_filter", *ESTIMATORS))
+    config = scenario.filter
+    choice("filter.variant", config.variant, VARIANTS)
+    positive("filter.n_particles", config.n_particles, integer=True)
+    positive("filter.sigma", config.sigma)
+    choice("filter.weighting", config.weighting, WEIGHTINGS)
+    choice("filter.resampling", config.resampling, tuple(SCHEMES))
+    choice("filter.likelihood", config.likelihood, LIKELIHOODS)
+    choice("filter.jitter", config.jitter, JITTERS)
+    choice("filter.backend", config.backend, BACKENDS)
+    choice("filter.device", config.device, DEVICES)
+    choice("filter.dtype", config.dtype, ("float32", "float64"))
+
+    exploration = scenario.exploration
+    choice("exploration.strategy", exploration.strategy, STRATEGIES)
+    positive("exploration.amplitude", exploration.amplitude)
+    positive("exploration.period", exploration.period)
+    positive("exploration.max_iterations", exploration.max_iterations, integer=True)
+    positive("exploration.average_samples", exploration.average_samples, integer=True)
+    positive("exploration.candidates", exploration.candidates, integer=True)
+
+    controller = scenario.controller
+    choice("controller.refine", controller.refine, ("none", *ESTIMATORS))
+    choice("controller.at_limit", controller.at_limit, AT_LIMIT)
+    positive("controller.tolerance", controller.tolerance)
+    positive("controller.max_step", controller.max_step)
+    positive("controller.period", controller.period)
+    positive("controller.max_steps_per_waypoint", controller.max_steps_per_waypoint,
+             integer=True)
+    positive("controller.max_error", controller.max_error)
+    positive("controller.min_tension", controller.min_tension, zero=True)
+    positive("controller.damping", controller.damping, zero=True)
+
+    positive("pom.period", scenario.pom.period)
+    if scenario.estimator.name == "particle_filter":  # the options its variant takes
+        filter_options(scenario.filter, derived_chi_noise=derived_chi_noise(scenario))
+    return scenario

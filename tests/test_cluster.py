@@ -11,7 +11,7 @@ import json
 import numpy as np
 import pytest
 
-from ijpf_drake import cluster
+from ijpf_drake import cluster, commands
 from ijpf_drake.experiments import common
 from ijpf_drake.experiments.writing import run_writing
 from ijpf_drake.prior_sampling.dynamic import DynamicSamplerConfig, random_grasps
@@ -31,7 +31,7 @@ def test_bad_cluster_values_are_refused_in_one_line(text):
 
 def test_cluster_options_are_checked_by_the_parser(capsys):
     parser = argparse.ArgumentParser(prog="ijpf prior sample")
-    cluster.add_arguments(parser)
+    commands.add_cluster_arguments(parser)
     assert parser.parse_args([]).cluster is None
     with pytest.raises(SystemExit):
         parser.parse_args(["--cluster", "local:0"])
@@ -59,11 +59,11 @@ def executor():
 def test_an_unreachable_scheduler_ends_the_command_in_one_line(monkeypatch):
     monkeypatch.setattr(cluster, "CONNECT_TIMEOUT", 1.0)
     args = argparse.Namespace(scheduler="tcp://127.0.0.1:9", cluster=None)
-    with pytest.raises(SystemExit) as stop:
-        with cluster.executor_from_args(args):
+    with pytest.raises(commands.UsageError) as stop:
+        with commands.executor_from_args(args):
             pass
     message = str(stop.value)
-    assert message.startswith("ijpf: cannot reach the Dask scheduler at 'tcp://127.0.0.1:9'")
+    assert message.startswith("cannot reach the Dask scheduler at 'tcp://127.0.0.1:9'")
     assert "\n" not in message
 
 

@@ -7,9 +7,10 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
+from ijpf_drake.core.records import dumps_strict
 from ijpf_drake.diagram import BuildHandDiagram
 from ijpf_drake.run import run
-from ijpf_drake.scenario import LoadScenario, scenario_names
+from ijpf_drake.scenario import ApplyScenarioOverrides, LoadScenario, scenario_names
 from ijpf_drake.station import SIMULATION_ONLY_PORTS, STATION_PORTS, StationPortSizes
 
 SIMULATION = "diagrams/simulation.yaml"
@@ -49,8 +50,10 @@ def test_station_exports_the_station_ports():
     ("{controller: {relaxed_tolerance: 1.0e-4}}", ValueError, "relaxed_tolerance"),
 ])
 def test_bad_scenarios_fail_at_build_time(override, error, message):
-    scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_cylinder_truth",
-                            scenario_text=override)
+    # LoadScenario refuses most of these already (ValidateScenario,
+    # tests/test_scenario_validation.py); the Diagram checks what it is given too.
+    scenario = ApplyScenarioOverrides(
+        LoadScenario(filename=SIMULATION, scenario_name="write_I_cylinder_truth"), override)
     with pytest.raises(error, match=message):
         BuildHandDiagram(scenario, initial_goals=np.zeros(3))
 
@@ -124,7 +127,7 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     scenario = LoadScenario(filename=SIMULATION, scenario_name=name)
     result = run(scenario=scenario, out_dir=tmp_path, progress=False)
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary == json.loads(json.dumps(result.summary))
+    assert summary == json.loads(dumps_strict(result.summary))
     assert summary["station"] == "simulation"
     assert summary["scenario_object"] == scenario.station.object_name
     assert summary["converged"]
@@ -214,7 +217,7 @@ class _Logger:
 def test_following_error_min_is_the_settled_lag_before_each_step():
     from types import SimpleNamespace
 
-    from ijpf_drake.run import following_error_min
+    from ijpf_drake.report import following_error_min
     from ijpf_drake.systems.controller import ControlStep
 
     times = [0.0, 0.01, 0.02, 0.03, 0.04]

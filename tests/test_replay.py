@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from ijpf_drake.cli import main
+from ijpf_drake.core.records import dumps_strict
 from ijpf_drake.replay import GOAL_PATH, HAND_PATH, POM_MARKER_PATH, POM_TRAIL_PATH
 from ijpf_drake.run import run
 from ijpf_drake.scenario import LoadScenario
@@ -33,7 +34,7 @@ def replay_run(tmp_path_factory):
     """``ijpf run`` of a short main job: its folder and summary."""
     out = tmp_path_factory.mktemp("replay_run")
     main(["run", SIMULATION, "--scenario", SCENARIO, "--scenario_text", SHORT_RUN,
-          "--out", str(out), "--no-progress"])  # not complete in 5.5 s: exit status 1
+          "--out", str(out), "--no_progress"])  # not complete in 5.5 s: exit status 1
     summary = json.loads((out / "summary.json").read_text())
     assert summary["converged"] and summary["control_steps"] > 0
     return out, summary
@@ -83,7 +84,7 @@ def test_the_replay_does_not_change_the_run(replay_run, tmp_path):
     timings = ("wall_seconds", "realtime_rate")
     assert (json.dumps({k: v for k, v in with_replay.items() if k not in timings},
                        sort_keys=True)
-            == json.dumps({k: v for k, v in json.loads(json.dumps(without)).items()
+            == json.dumps({k: v for k, v in json.loads(dumps_strict(without)).items()
                            if k not in timings}, sort_keys=True))
 
 

@@ -98,28 +98,28 @@ def add_report_argument(parser: argparse.ArgumentParser, *, example: str) -> Non
 
 def add_cluster_arguments(parser: argparse.ArgumentParser) -> None:
     """``--scheduler ADDRESS`` or ``--cluster local:N`` (:mod:`ijpf_drake.cluster`)."""
-    from ijpf_drake import cluster
+    from ijpf_drake.commands import add_cluster_arguments as add
 
-    cluster.add_arguments(parser)
+    add(parser)
 
 
 def executor_from_args(args: argparse.Namespace):
     """The Dask executor of the parsed ``--scheduler`` / ``--cluster`` (a context
     manager; None for neither)."""
-    from ijpf_drake import cluster
+    from ijpf_drake.commands import executor_from_args as executor
 
-    return cluster.executor_from_args(args)
+    return executor(args)
 
 
 def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of the prior sampler (as ``ijpf prior sample`` has them)."""
-    from ijpf_drake.prior_sampling.sample_cli import add_sampling_arguments as add
+    from ijpf_drake.commands.prior_sample import add_sampling_arguments as add
 
     add(parser)
 
 
 def sampling_config(args: argparse.Namespace):
     """The :class:`~ijpf_drake.prior_sampling.runner.PriorSamplingConfig` of those options."""
-    from ijpf_drake.prior_sampling.sample_cli import config_from_args
+    from ijpf_drake.commands.prior_sample import config_from_args
 
     return config_from_args(args)

@@ -61,7 +61,7 @@ components outside are reflected (sign flipped), then clipped.
 :func:`compare_strategies` runs both on the problems of
 :mod:`ijpf_drake.core.synthetic` with an exact Bayesian linear-regression
 posterior per row (:func:`run_exploration`) and reports the relative error
-after k moves; ``python -m ijpf_drake.core.exploration`` prints its table.
+after k moves; ``python scripts/compare_exploration.py`` prints its table.
 On task space ``"position"`` (50 problems, seed 0) ``"information"`` about
 halves random's median error after 3 and 5 moves at condition numbers 1, 10
 and 100 (0.072 / 0.037 / 0.026 against 0.131 / 0.096 / 0.087 after 3), and a
@@ -84,7 +84,6 @@ Raises:
 
 from __future__ import annotations
 
-import argparse
 import math
 from collections.abc import Callable, Sequence
 
@@ -411,27 +410,3 @@ def format_comparison(rows: list[dict]) -> str:
         cells += [f"{row['beats_random'][k]:.2f}" for k in moves]
         lines.append("  ".join(cells))
     return "\n".join(lines)
-
-
-def main(argv=None) -> None:
-    """``python -m ijpf_drake.core.exploration``: print :func:`compare_strategies`' table."""
-    parser = argparse.ArgumentParser(description=main.__doc__)
-    parser.add_argument("--task_space", default="position", choices=("position", "pose"))
-    parser.add_argument("--condition_numbers", type=float, nargs="+", default=[1.0, 10.0, 100.0])
-    parser.add_argument("--moves", type=int, nargs="+", default=[3, 5, 10])
-    parser.add_argument("--n_problems", type=int, default=50)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--candidates", type=int, default=DEFAULT_CANDIDATES)
-    args = parser.parse_args(argv)
-    rows = compare_strategies(task_space=args.task_space,
-                              condition_numbers=args.condition_numbers, moves=args.moves,
-                              n_problems=args.n_problems, seed=args.seed,
-                              candidates=args.candidates)
-    print(f"relative error of the exact per-row Bayesian posterior after k moves; task space "
-          f"{args.task_space!r}, {args.n_problems} problems per condition number, "
-          f"{args.candidates} candidates, seed {args.seed}")
-    print(format_comparison(rows))
-
-
-if __name__ == "__main__":
-    main()

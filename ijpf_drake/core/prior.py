@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from ijpf_drake.core.pose import TASK_SPACE_DIMENSIONS, task_space_dimension
+from ijpf_drake.core.records import dumps_strict
 
 FORMAT_VERSION = 1
 """Version of the ``.npz`` layout written by :meth:`InverseJacobianPrior.save`."""
@@ -129,7 +130,7 @@ class PriorMetadata:
 
     def to_json(self) -> str:
         """The metadata as a JSON object string (what :meth:`InverseJacobianPrior.save` stores)."""
-        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+        return dumps_strict(dataclasses.asdict(self), sort_keys=True)
 
     @classmethod
     def from_json(cls, text: str) -> PriorMetadata:

@@ -18,8 +18,9 @@ so ``ijpf hardware emulate`` starts without loading Drake):
   goals, a record of every goal and a seeded fault schedule;
 - :mod:`ijpf_drake.hardware.signals`: SIGINT and SIGTERM stop a run, and wait
   for a torque-off;
-- the ``ijpf hardware check | emulate | calibrate | soak`` commands
-  (:mod:`~ijpf_drake.hardware.check`, :mod:`~ijpf_drake.hardware.emulate`,
-  :mod:`~ijpf_drake.hardware.calibrate`, :mod:`~ijpf_drake.hardware.soak`:
-  the hardware Diagram against an emulated bus with faults of every kind).
+- what the ``ijpf hardware check | calibrate | soak`` commands run
+  (:mod:`~ijpf_drake.hardware.check`, :mod:`~ijpf_drake.hardware.calibrate`,
+  :mod:`~ijpf_drake.hardware.soak`: the hardware Diagram against an emulated
+  bus with faults of every kind); the commands themselves, and ``ijpf
+  hardware emulate``, are in :mod:`ijpf_drake.commands`.
 """

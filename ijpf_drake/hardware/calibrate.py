@@ -1,16 +1,16 @@
-"""``ijpf hardware calibrate``: checkerboard camera calibration with OpenCV.
+"""Checkerboard camera calibration with OpenCV (``ijpf hardware calibrate``).
 
 Usage::
 
-    ijpf hardware calibrate --source 0 --rows 6 --cols 9 --square-size 0.025 \\
+    ijpf hardware calibrate --source 0 --rows 6 --cols 9 --square_size 0.025 \\
         --output my_c920.yaml              # live camera: move the board around
-    ijpf hardware calibrate --source shots/ --rows 6 --cols 9 --square-size 0.025 \\
+    ijpf hardware calibrate --source shots/ --rows 6 --cols 9 --square_size 0.025 \\
         --output my_c920.yaml              # a folder of images (or a video file)
 
 ``--rows`` and ``--cols`` count the *inner* corners of the board (a board of
-7 x 10 squares has 6 x 9 inner corners); ``--square-size`` is the edge of a
+7 x 10 squares has 6 x 9 inner corners); ``--square_size`` is the edge of a
 square in metres (it scales only the board poses, not the intrinsics). Views
-where the whole board is found are used (at most ``--max-views``, every
+where the whole board is found are used (at most ``--max_views``, every
 ``--every``-th frame of a camera or video); the result is written in the
 OpenCV/ROS ``camera_info`` layout read by
 :func:`ijpf_drake.hardware.camera.LoadCameraCalibration`, and the RMS
@@ -21,7 +21,6 @@ In Python, :func:`CalibrateCheckerboard` takes any iterable of BGR or gray
 images and returns ``(CameraCalibration, rms)``.
 """
 
-import argparse
 import logging
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -32,7 +31,6 @@ import numpy as np
 from ijpf_drake.hardware.camera import (
     CameraCalibration,
     OpenVideoSource,
-    SaveCameraCalibration,
 )
 
 _logger = logging.getLogger(__name__)
@@ -130,46 +128,3 @@ def IterateImages(source: str, *, every: int = 1) -> Iterator[np.ndarray]:
             index += 1
     finally:
         capture.release()
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--source", required=True, help="camera index, device path, video file or image folder"
-    )
-    parser.add_argument("--rows", type=int, required=True, help="inner corners per column")
-    parser.add_argument("--cols", type=int, required=True, help="inner corners per row")
-    parser.add_argument("--square-size", type=float, required=True, help="square edge in metres")
-    parser.add_argument("--output", required=True, help="calibration YAML to write")
-    parser.add_argument("--camera-name", default="palm_camera")
-    parser.add_argument("--max-views", type=int, default=40)
-    parser.add_argument(
-        "--every", type=int, default=10, help="use every N-th frame of a camera or video"
-    )
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.INFO)
-    if args.every < 1:
-        print(f"ijpf hardware calibrate: --every {args.every!r} must be >= 1")
-        return 2
-    try:
-        calibration, rms = CalibrateCheckerboard(
-            IterateImages(args.source, every=args.every),
-            rows=args.rows,
-            cols=args.cols,
-            square_size=args.square_size,
-            camera_name=args.camera_name,
-            max_views=args.max_views,
-        )
-    except (CalibrationError, ValueError, RuntimeError) as error:
-        print(f"ijpf hardware calibrate: {error}")
-        return 1
-    SaveCameraCalibration(calibration, args.output)
-    matrix = calibration.intrinsic_matrix()
-    print(
-        f"wrote {args.output}: {calibration.image_width}x{calibration.image_height}, "
-        f"fx={matrix[0, 0]:.1f} fy={matrix[1, 1]:.1f} cx={matrix[0, 2]:.1f} "
-        f"cy={matrix[1, 2]:.1f}, distortion {np.round(calibration.distortion(), 4).tolist()}, "
-        f"RMS reprojection error {rms:.3f} px"
-    )
-    return 0

@@ -1,4 +1,4 @@
-"""``ijpf hardware check``: ping and read every motor on a Dynamixel bus.
+"""Ping and read every motor on a Dynamixel bus (what ``ijpf hardware check`` does).
 
 Usage::
 
@@ -11,11 +11,12 @@ position, temperature, torque state and hardware error bits. It changes
 nothing on the motors. ``position_rad`` is the raw motor shaft angle
 (``ticks * 2 pi / ticks_per_turn``, direction +1, offset 0), since the check
 does not know the hand's calibration; ``position_ticks`` is the register.
-``--json`` prints a list of objects with ``id``, ``model_number``, ``model``,
+Each report (``--json`` prints the list) is a dict with ``id``, ``model_number``, ``model``,
 ``position_ticks``, ``position_rad``, ``temperature_c``, ``torque_enabled``,
 ``hardware_error`` (the bits), ``hardware_error_text`` and ``error`` (null,
-or why the motor could not be read). The exit status is 0 when every motor
-answered with the expected kind of model and no hardware error, else 1.
+or why the motor could not be read). The command exits 0 when every motor
+answered with the expected kind of model and no hardware error, else 1
+(3 when the port cannot be opened).
 
 When no motor answers, the bus may speak the other protocol or another
 baud rate: the check then pings the ids with the other protocol at the same
@@ -24,11 +25,6 @@ rate, then with both protocols at the other rates of :data:`PROBE_BAUD_RATES`
 which setting answered (and the options to rerun with) or that none did
 (:func:`ProbeBus`).
 """
-
-import argparse
-import json
-import logging
-import sys
 
 from ijpf_drake.hardware import dynamixel_protocol as dxl
 from ijpf_drake.hardware.dynamixel_bus import DynamixelBus, DynamixelConfig, DynamixelError
@@ -39,21 +35,6 @@ PROBE_BAUD_RATES = (57600, 1_000_000, 115200)
 """The rates tried when no motor answers: the Model O's 57600 (the driver's default)
 and the 1 Mbps and 115200 that ROBOTIS tools often leave set. (The open-source
 driver's other default, 57142, is not a rate the SDK can set.)"""
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyUSB0")
-    parser.add_argument("--baud", type=int, default=57600, help="baud rate (default 57600)")
-    parser.add_argument(
-        "--protocol", type=int, choices=(1, 2), default=2, help="Dynamixel protocol (default 2)"
-    )
-    parser.add_argument(
-        "--ids", type=int, nargs="+", default=[1, 2, 3, 4], help="motor ids (default 1 2 3 4)"
-    )
-    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    parser.add_argument(
-        "--latency-ms", type=float, default=16.0, help="USB latency timer (default 16 ms)"
-    )
 
 
 def CheckMotors(
@@ -164,65 +145,3 @@ def _CheckOne(bus: DynamixelBus, motor_id: int, protocol: int) -> dict:
     except (DynamixelError, ValueError) as error:
         report["error"] = str(error)
     return report
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.WARNING)
-    try:
-        reports = CheckMotors(
-            port=args.port,
-            baud_rate=args.baud,
-            protocol=args.protocol,
-            ids=args.ids,
-            latency_timer_ms=args.latency_ms,
-        )
-    except DynamixelError as error:
-        print(f"ijpf hardware check: {error}", file=sys.stderr)
-        return 1
-    if all(report["model_number"] is None for report in reports):
-        found = ProbeBus(
-            port=args.port,
-            baud_rate=args.baud,
-            protocol=args.protocol,
-            ids=args.ids,
-            latency_timer_ms=args.latency_ms,
-        )
-        setting = f"protocol {args.protocol}.0 at {args.baud} baud"
-        if found is None:
-            print(
-                f"ijpf hardware check: no motor answered on {args.port!r} with {setting}, nor "
-                f"with protocol 1.0 or 2.0 at {', '.join(map(str, PROBE_BAUD_RATES))} baud: "
-                "check the power, the cable and the ids",
-                file=sys.stderr,
-            )
-        else:
-            probe_protocol, rate, answered = found
-            print(
-                f"ijpf hardware check: no motor answered with {setting}, but motor id(s) "
-                f"{', '.join(map(str, answered))} answered with protocol {probe_protocol}.0 at "
-                f"{rate} baud: rerun with --protocol {probe_protocol} --baud {rate}",
-                file=sys.stderr,
-            )
-    if args.json:
-        print(json.dumps(reports, indent=2))
-    else:
-        print(
-            f"{'id':>3} {'model':<11} {'number':>6} {'ticks':>6} {'rad':>7} {'temp':>5} "
-            f"{'torque':>6}  errors"
-        )
-        for report in reports:
-            if report["error"]:
-                print(
-                    f"{report['id']:>3} {report['model'] or '?':<11} "
-                    f"{report['model_number'] if report['model_number'] is not None else '-':>6}"
-                    f"  {report['error']}"
-                )
-                continue
-            print(
-                f"{report['id']:>3} {report['model']:<11} {report['model_number']:>6} "
-                f"{report['position_ticks']:>6} {report['position_rad']:>7.3f} "
-                f"{report['temperature_c']:>4}C {'on' if report['torque_enabled'] else 'off':>6}  "
-                f"{report['hardware_error_text']}"
-            )
-    healthy = all(not r["error"] and not r["hardware_error"] for r in reports)
-    return 0 if healthy else 1

@@ -1,4 +1,4 @@
-"""``ijpf hardware soak``: the hardware Diagram against a faulty emulated bus, for a while.
+"""The hardware Diagram against a faulty emulated bus, for a while (``ijpf hardware soak``).
 
 Usage (from the repository root, like ``ijpf run``)::
 
@@ -65,19 +65,19 @@ soak's latency timer (2 s at the default 16 ms), so a 20-timeout burst fits.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import logging
 import math
 import os
 import signal
-import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
+
+from ijpf_drake.core.records import dumps_strict
 
 EPISODES = (
     "noise",
@@ -96,22 +96,6 @@ TAG_POSITION_M = (0.004, -0.002, 0.09)
 _MODEL = {2: "XM430-W350", 1: "MX-28"}
 _RUN_SECONDS = (4.0, 10.0)
 _FPS = 30.0
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--seconds", type=float, required=True, help="wall-clock seconds")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the faults and episodes")
-    parser.add_argument("--protocol", type=int, choices=(1, 2), default=2, help="default 2")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument(
-        "--out", default=None, help="output folder (default: out/soak_seed{SEED}_p{PROTOCOL})"
-    )
-    parser.add_argument(
-        "--scenario_file", default="diagrams/hardware.yaml", help="the hardware scenario"
-    )
-    parser.add_argument(
-        "--latency_ms", type=float, default=16.0, help="USB latency timer (default 16 ms)"
-    )
 
 
 def SyntheticTagFrame(*, camera_matrix, width: int = 640, height: int = 480) -> np.ndarray:
@@ -327,6 +311,20 @@ def _RunEpisode(index, episode, *, protocol, latency_ms, out, media, scenario_fi
     }
 
 
+def CheckSoakOptions(*, seconds: float, protocol: int = 2, latency_ms: float = 16.0,
+                     scenario_file="diagrams/hardware.yaml") -> None:
+    """Raises ValueError (FileNotFoundError for a missing ``scenario_file``) naming the
+    first option of :func:`Soak` that it cannot run with."""
+    if not seconds > 0:
+        raise ValueError(f"seconds {seconds!r} must be positive")
+    if protocol not in (1, 2):
+        raise ValueError(f"protocol {protocol!r} must be 1 or 2")
+    if not latency_ms > 0:
+        raise ValueError(f"latency_ms {latency_ms!r} must be positive")
+    if not Path(scenario_file).is_file():
+        raise FileNotFoundError(f"scenario file {str(scenario_file)!r} does not exist")
+
+
 def Soak(
     *,
     seconds: float,
@@ -349,10 +347,8 @@ def Soak(
     from ijpf_drake.hardware.emulator import FAULT_KINDS_INJECTED
     from ijpf_drake.hardware.signals import StopOnSignals
 
-    if not seconds > 0:
-        raise ValueError(f"seconds {seconds!r} must be positive")
-    if protocol not in (1, 2):
-        raise ValueError(f"protocol {protocol!r} must be 1 or 2")
+    CheckSoakOptions(seconds=seconds, protocol=protocol, latency_ms=latency_ms,
+                     scenario_file=scenario_file)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -462,39 +458,5 @@ def _Result(runs, *, seconds, seed, protocol, out, kinds, stopped_by) -> dict:
         and result["summary_written"]
         and result["log_written"]
     )
-    (out / "soak.json").write_text(json.dumps({**result, "run_records": runs}, indent=2))
+    (out / "soak.json").write_text(dumps_strict({**result, "run_records": runs}, indent=2))
     return result
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    out = args.out or f"out/soak_seed{args.seed}_p{args.protocol}"
-
-    def OnRun(record: dict) -> None:
-        print(
-            f"run {record['index']:3d} {record['kind']:<20} exit {record['exit_code']}  "
-            f"goals {record['goals_written']:5d} (outside {record['goals_outside_limits']})  "
-            f"torque on {record['torque_on_truth'] or '-'}  "
-            f"{(record['fault'] or record['interrupted'] or '')[:90]}",
-            file=sys.stderr,
-            flush=True,
-        )
-
-    try:
-        result = Soak(
-            seconds=args.seconds,
-            seed=args.seed,
-            protocol=args.protocol,
-            out_dir=out,
-            latency_ms=args.latency_ms,
-            scenario_file=args.scenario_file,
-            on_run=OnRun,
-        )
-    except (ValueError, FileNotFoundError) as error:
-        print(f"ijpf hardware soak: {error}", file=sys.stderr)
-        return 2
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key:<28} {value}")
-    return 0 if result["ok"] else 1

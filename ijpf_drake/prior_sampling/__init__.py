@@ -11,7 +11,7 @@ Recommended import::
 
 or from the shell::
 
-    ijpf prior sample --task-space position --samples 500000 --seed 0
+    ijpf prior sample --task_space position --samples 500000 --seed 0
     ijpf prior validate --prior models/priors/model_o_position.npz --grasps 200 --json
     ijpf bench prior --samples 50000 --json
 

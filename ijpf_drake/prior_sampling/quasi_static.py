@@ -58,7 +58,7 @@ Model O simulator; every hand number is read from the plant by
   shipped priors come from the contact simulation instead (``ijpf prior
   sample --source contact_simulation``, ``models/priors/README.md``).
 
-* ``passive_joints=True`` (compliant model only; ``--passive-joints on``)
+* ``passive_joints=True`` (compliant model only; ``--passive_joints on``)
   adds each finger's passive joints to the energy: the chain is palm ->
   swivel (about the base's ``z``; the thumb's is welded) -> lateral (``y``)
   -> proximal -> distal, and each passive joint has the spring of its SDF
@@ -97,7 +97,7 @@ attached to the contact triangle. The simulated hand holds its objects with
 nearly straight fingers, a corner of the joint limits: a prior for it comes
 from the ranges its grasps visit
 (:func:`ijpf_drake.prior_sampling.validation.calibrate_quasi_static`,
-``ijpf prior sample --calibration-grasps``; ``models/priors/README.md``).
+``ijpf prior sample --calibration_grasps``; ``models/priors/README.md``).
 
 The Jacobians of these systems (d POM pose / d motor goal, by the paper's
 finite differences or exactly by the implicit-function theorem) are in

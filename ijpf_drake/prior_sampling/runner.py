@@ -55,6 +55,7 @@ import numpy as np
 from ijpf_drake.cluster import chunk_failure
 from ijpf_drake.core.pose import task_space_dimension
 from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
+from ijpf_drake.core.records import dumps_strict
 from ijpf_drake.prior_sampling.hand_model import HAND_NAME, HandModel
 from ijpf_drake.prior_sampling.quasi_static import QuasiStaticConfig, sample_systems
 from ijpf_drake.prior_sampling.quasi_static_jacobians import (
@@ -165,6 +166,19 @@ def default_workdir(config: PriorSamplingConfig) -> pathlib.Path:
     return pathlib.Path(tempfile.gettempdir()) / "ijpf_prior_chunks" / config.fingerprint()
 
 
+def default_output(task_space: str, source: str = "contact_simulation") -> pathlib.Path:
+    """Where a prior is written by default (``ijpf prior sample --out``): for the contact simulation, the shipped
+    prior ``models/priors/model_o_<task_space>.npz`` in this repository (its
+    command regenerates it); for the quasi-static model
+    ``out/priors/model_o_<task_space>_quasi_static.npz`` under the working
+    directory, so that it never overwrites a shipped prior."""
+    if source == "quasi_static":
+        return pathlib.Path("out") / "priors" / f"model_o_{task_space}_quasi_static.npz"
+    from ijpf_drake.sim.objects import MODELS_DIR
+
+    return MODELS_DIR / "priors" / f"model_o_{task_space}.npz"
+
+
 def chunk_rng(seed: int, index: int) -> np.random.Generator:
     """The generator of chunk ``index``: ``SeedSequence(seed).spawn(index + 1)[index]``."""
     return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(index,)))
@@ -245,7 +259,7 @@ def _prepare_workdir(workdir: pathlib.Path, config: PriorSamplingConfig) -> None
                 f"workdir {str(workdir)!r} holds chunks of another configuration "
                 f"{stored!r}; expected {wanted!r} (use another --workdir or delete it)")
     else:
-        manifest.write_text(json.dumps(wanted, sort_keys=True, indent=1))
+        manifest.write_text(dumps_strict(wanted, sort_keys=True, indent=1))
 
 
 def sample_jacobians(config: PriorSamplingConfig, *, workdir=None, executor=None,

@@ -119,6 +119,24 @@ def measure_grasps(grasps: list[DynamicGrasp], *, config: DynamicSamplerConfig,
     return results
 
 
+def partial_measurements_folder(grasps: int, seed: int, config: DynamicSamplerConfig) -> Path:
+    """Where the finished grasps of ``ijpf prior validate`` wait until all are measured:
+    ``<tmp>/ijpf_prior_chunks/validate_<grasps>_<seed>_<hash>.partial``, the hash over the
+    hand, objects and sampler settings."""
+    import hashlib
+    import tempfile
+
+    from ijpf_drake.sim import HandSimulationConfig
+    from ijpf_drake.sim.model_o_parameters import MODEL_O
+    from ijpf_drake.sim.objects import CATALOGUE
+
+    catalogue = [(spec.name, spec.description) for spec in CATALOGUE]
+    text = repr((MODEL_O, catalogue, HandSimulationConfig(), config))
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    return (Path(tempfile.gettempdir()) / "ijpf_prior_chunks"
+            / f"validate_{grasps}_{seed}_{digest}.partial")
+
+
 def _cached_path(cache_dir: Path, index: int) -> Path:
     return cache_dir / f"grasp_{index:06d}.npz"
 

@@ -1,4 +1,4 @@
-"""Grasp quality of the simulated Model O: ``ijpf sim grasp --object NAME [--json]``.
+"""Grasp quality of the simulated Model O (what ``ijpf sim grasp --object NAME`` prints).
 
 For one object (a catalogue name or an object file, see
 :mod:`ijpf_drake.sim.objects`; or ``--object all``, the catalogue) this builds
@@ -34,27 +34,22 @@ measures, in this order:
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import time
 
 import numpy as np
 
 from ijpf_drake.sim.grasp import BuildGraspedScene, FindMotorGoalPort, FixMotorGoal
-from ijpf_drake.sim.model_o_parameters import MODEL_O
 from ijpf_drake.sim.objects import OBJECT_NAMES, get_object, is_object_file
 from ijpf_drake.sim.pom import (
     CalcPomPoseInCamera,
     CheckTagInView,
     DetectTagPose,
     ProjectTagCorners,
-    TagNotInViewError,
 )
 from ijpf_drake.sim.scene import (
     CAMERA_INTRINSICS,
     CalcTendonTensions,
-    CheckHandSimulationConfig,
     HandSimulationConfig,
 )
 
@@ -239,73 +234,3 @@ def FormatTable(results: list[GraspQuality]) -> str:
             f"{r.return_error_mm:.4f} | {r.settling_time_s:.3f} | {r.rise_time_s:.3f} | {tag} | "
             f"{r.realtime_rate:.2f} |")
     return "\n".join(lines)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The command's options."""
-    parser.add_argument("--object", default="white_cuboid",
-                        help=f"one of {', '.join(OBJECT_NAMES)}, all, or an object file "
-                             "(a .yaml path; format in ijpf_drake/sim/objects.py)")
-    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    parser.add_argument("--hold_time", type=float, default=10.0,
-                        help="seconds at constant goals for drift and holding (default 10)")
-    parser.add_argument("--step", type=float, default=0.02,
-                        help="motor step for the Jacobian (rad, default 0.02)")
-    parser.add_argument("--step_time", type=float, default=0.4,
-                        help="seconds each step and each return is held (default 0.4); "
-                             "settling time and return error are measured within it")
-    AddPlantArguments(parser)
-
-
-def AddPlantArguments(parser: argparse.ArgumentParser) -> None:
-    """The plant options shared by the ``ijpf sim`` commands: ``--time_step``,
-    ``--contact_model``, ``--pad_stiction`` and ``--grasp_tensions`` (read back
-    by :func:`PlantConfigFromArguments`)."""
-    defaults = HandSimulationConfig()
-    parser.add_argument("--time_step", type=float, default=defaults.time_step,
-                        help=f"plant time step (s, default {defaults.time_step})")
-    parser.add_argument("--contact_model", default=defaults.contact_model,
-                        help=f"plant contact model (default {defaults.contact_model})")
-    parser.add_argument("--pad_stiction", action=argparse.BooleanOptionalAction,
-                        default=defaults.pad_stiction,
-                        help="the stiction contact model: stiction springs between the pads "
-                             "and the object once the grasp has settled, and SAP's relaxation "
-                             f"time {MODEL_O.contact.stiction_relaxation_time:g} s "
-                             "(ijpf_drake.sim.stiction; default on; --no-pad_stiction leaves "
-                             "SAP's regularised friction alone)")
-    parser.add_argument("--grasp_tensions", type=float, nargs=3, metavar=("RIGHT", "LEFT", "THUMB"),
-                        default=list(defaults.grasp_tensions),
-                        help="tendon tensions the fingers close to (N; the thumb's goal "
-                             "centres the object instead, its entry is not used; default "
-                             f"{' '.join(f'{t:g}' for t in defaults.grasp_tensions)})")
-
-
-def PlantConfigFromArguments(args: argparse.Namespace) -> HandSimulationConfig:
-    """The :class:`HandSimulationConfig` of :func:`AddPlantArguments`' options."""
-    return HandSimulationConfig(time_step=args.time_step, contact_model=args.contact_model,
-                                pad_stiction=args.pad_stiction,
-                                grasp_tensions=list(args.grasp_tensions))
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    """Runs the report; returns 0."""
-    config = PlantConfigFromArguments(args)
-    try:
-        names = ObjectsToMeasure(args.object)
-        CheckHandSimulationConfig(config)
-        CheckMeasurementTimes(hold_time=args.hold_time, step=args.step,
-                              step_time=args.step_time)
-    except ValueError as error:
-        raise SystemExit(f"ijpf sim grasp: {error}") from None
-    try:
-        results = [MeasureGraspQuality(name, config=config, hold_time=args.hold_time,
-                                       step=args.step, step_time=args.step_time)
-                   for name in names]
-    except TagNotInViewError as error:
-        raise SystemExit(f"ijpf sim grasp: {error}") from None
-    if args.json:
-        payload = [dataclasses.asdict(r) for r in results]
-        print(json.dumps(payload if args.object == "all" else payload[0], indent=2))
-    else:
-        print(FormatTable(results))
-    return 0

@@ -1,4 +1,4 @@
-"""The time course of one motor step: ``ijpf sim step --object NAME --motor thumb``.
+"""The time course of one motor step of the simulated grasp (``ijpf sim step``).
 
 ``ijpf sim grasp`` summarises each 0.02 rad motor step by its displacement,
 settling time and return error. This command shows how the grasp gets
@@ -32,19 +32,12 @@ one that creeps keeps growing (docs/results/grasps.md).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 
 import numpy as np
 
 from ijpf_drake.sim.grasp import BuildGraspedScene, FindMotorGoalPort, FixMotorGoal
-from ijpf_drake.sim.grasp_report import (
-    AddPlantArguments,
-    CalcPomPositionMm,
-    PlantConfigFromArguments,
-)
-from ijpf_drake.sim.objects import OBJECT_NAMES
+from ijpf_drake.sim.grasp_report import CalcPomPositionMm
 from ijpf_drake.sim.scene import (
     FINGER_NAMES,
     CalcTendonTensions,
@@ -277,33 +270,3 @@ def FormatTrace(trace: StepTrace, *, num_joints: int = 4) -> str:
                  f"return error {trace.return_error_mm:.4f} mm; the object turned "
                  f"{np.linalg.norm(trace.object_rotation_mrad[last_step]):.3f} mrad in the step")
     return "\n".join(lines)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The command's options."""
-    parser.add_argument("--object", default="yellow_cylinder",
-                        help=f"one of {', '.join(OBJECT_NAMES)}")
-    parser.add_argument("--motor", default="thumb", help="right, left or thumb (default thumb)")
-    parser.add_argument("--step", type=float, default=0.02,
-                        help="goal step (rad, default 0.02)")
-    parser.add_argument("--duration", type=float, default=1.6,
-                        help="seconds the step is held, and then the return (default 1.6)")
-    parser.add_argument("--settle", type=float, default=1.0,
-                        help="seconds at the settled goals before the step (default 1)")
-    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    AddPlantArguments(parser)
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    """Runs the trace; returns 0."""
-    if args.object not in OBJECT_NAMES:
-        raise SystemExit(f"ijpf sim step: unknown object {args.object!r}; expected one of "
-                         f"{list(OBJECT_NAMES)}")
-    try:
-        trace = TraceMotorStep(args.object, motor=args.motor, step=args.step,
-                               duration=args.duration, settle=args.settle,
-                               config=PlantConfigFromArguments(args))
-    except ValueError as error:
-        raise SystemExit(f"ijpf sim step: {error}") from None
-    print(json.dumps(dataclasses.asdict(trace), indent=2) if args.json else FormatTrace(trace))
-    return 0

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from ijpf_drake.core.exploration import (
+    COMPARED,
     STRATEGIES,
     candidate_moves,
     check_candidates,
@@ -206,7 +207,7 @@ def test_run_exploration_is_the_conjugate_posterior():
 
 
 def test_information_beats_random_on_synthetic_position_problems():
-    # python -m ijpf_drake.core.exploration prints the full table (50 problems).
+    # python scripts/compare_exploration.py prints the full table (50 problems).
     rows = compare_strategies(condition_numbers=(10.0,), moves=(3, 10), n_problems=20, seed=1)
     by_name = {row["strategy"]: row for row in rows}
     for k in (3, 10):
@@ -215,3 +216,17 @@ def test_information_beats_random_on_synthetic_position_problems():
     assert by_name["random"]["beats_random"][3] == 0.0
     table = format_comparison(rows)
     assert "information" in table and "k=10 median (mean)" in table
+
+
+def test_the_comparison_script_prints_one_row_per_strategy(capsys):
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "scripts" / "compare_exploration.py"
+    spec = importlib.util.spec_from_file_location("compare_exploration", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.main(["--condition_numbers", "10", "--moves", "2", "--n_problems", "2"])
+    lines = capsys.readouterr().out.splitlines()
+    assert "2 problems per condition number" in lines[0]
+    assert len(lines) == 2 + len(COMPARED)

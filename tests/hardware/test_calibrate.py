@@ -83,7 +83,7 @@ def test_cli_writes_a_camera_info_yaml(views, tmp_path, capsys):
     status = cli.main(
         [
             "hardware", "calibrate", "--source", str(folder), "--rows", str(ROWS),
-            "--cols", str(COLS), "--square-size", str(SQUARE), "--output", str(output),
+            "--cols", str(COLS), "--square_size", str(SQUARE), "--output", str(output),
         ]
     )  # fmt: skip
     assert status == 0

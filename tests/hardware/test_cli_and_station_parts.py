@@ -24,7 +24,7 @@ def test_check_json(bus_and_config, capsys):
     emulator, config = bus_and_config
     emulator.poke(3, "present_temperature", 41)
     status = cli.main(
-        ["hardware", "check", "--port", config.port, "--json", "--latency-ms", str(LATENCY_MS)]
+        ["hardware", "check", "--port", config.port, "--json", "--latency_ms", str(LATENCY_MS)]
     )
     assert status == 0
     reports = json.loads(capsys.readouterr().out)
@@ -48,7 +48,7 @@ def test_check_reports_faults(bus_and_config, capsys):
     assert reports[2]["model_number"] is None and "motor id 7" in reports[2]["error"]
     status = cli.main(
         ["hardware", "check", "--port", config.port, "--ids", "1", "2",
-         "--latency-ms", str(LATENCY_MS)]
+         "--latency_ms", str(LATENCY_MS)]
     )  # fmt: skip
     assert status == 1
     assert "input voltage" in capsys.readouterr().out
@@ -123,7 +123,7 @@ def test_check_finds_the_protocol_that_answers(bus_and_config_protocol1, capsys)
     emulator, config = bus_and_config_protocol1
     status = cli.main(
         ["hardware", "check", "--port", config.port, "--protocol", "2",
-         "--latency-ms", str(LATENCY_MS)]
+         "--latency_ms", str(LATENCY_MS)]
     )  # fmt: skip
     assert status == 1
     captured = capsys.readouterr()
@@ -143,7 +143,7 @@ def test_check_says_when_no_motor_answers(capsys):
     with DynamixelEmulator(ids=[7]) as emulator:
         status = cli.main(
             ["hardware", "check", "--port", emulator.port_name, "--ids", "1", "2",
-             "--latency-ms", "5"]
+             "--latency_ms", "5"]
         )  # fmt: skip
     assert status == 1
     err = capsys.readouterr().err

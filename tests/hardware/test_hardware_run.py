@@ -37,8 +37,8 @@ def _RunCli(config, media, tmp_path, *, duration, extra=""):
             text,
             "--out",
             str(out),
-            "--no-progress",
-            "--no-replay",
+            "--no_progress",
+            "--no_replay",
         ]
     )
     summary_file = out / "summary.json"

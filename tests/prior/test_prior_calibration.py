@@ -18,6 +18,7 @@ from ijpf_drake.prior_sampling.validation import (
     measured_with_pad_stiction,
     save_measurements,
 )
+from tests.command_line import BadInput
 
 
 def _measurement(joint_angles, tensions, pom, *, held=True) -> DynamicMeasurement:
@@ -71,11 +72,11 @@ def test_prior_sample_calibrated_on_saved_grasps(tmp_path, capsys):
     save_measurements(measurements, [STRAIGHT, BENT], pad_stiction=True)
     out = tmp_path / "prior.npz"
     arguments = ["prior", "sample", "--source", "quasi_static", "--samples", "200",
-                 "--calibration-grasps", "2", "--grasp-seed", "5",
-                 "--measurements", str(measurements), "--passive-joints", "on",
-                 "--contact-rotational-stiffness", "3", "--workdir", str(tmp_path / "chunks"),
-                 "--workers", "1", "--chunk-size", "100", "--derivative", "implicit",
-                 "--no-progress", "--json", "--out", str(out)]
+                 "--calibration_grasps", "2", "--grasp_seed", "5",
+                 "--measurements", str(measurements), "--passive_joints", "on",
+                 "--contact_rotational_stiffness", "3", "--workdir", str(tmp_path / "chunks"),
+                 "--workers", "1", "--chunk_size", "100", "--derivative", "implicit",
+                 "--no_progress", "--json", "--out", str(out)]
     assert main(arguments) == 0
     assert json.loads(capsys.readouterr().out)["samples"] == 200
     prior = InverseJacobianPrior.load(out, n_motors=3, n_task=3)
@@ -83,31 +84,29 @@ def test_prior_sample_calibrated_on_saved_grasps(tmp_path, capsys):
     assert sampled["tension_range"] == [53.0, 194.0]
     assert sampled["pom_box"] == [[-0.002, -0.001, 0.042], [0.031, 0.017, 0.081]]
     assert prior.metadata.extra["calibration"]["grasps_used"] == 2
-    assert "--passive-joints on --calibration-grasps 2 --grasp-seed 5 --chunk-size" in (
+    assert "--passive_joints on --calibration_grasps 2 --grasp_seed 5 --chunk_size" in (
         prior.metadata.method)
     # A saved file of another size is refused, not silently reused.
-    with pytest.raises(ValueError, match="holds 2 measurements, not the 3 of "
-                                         "--calibration-grasps"):
-        main([("3" if item == "2" else item) for item in arguments])
+    BadInput(capsys, [("3" if item == "2" else item) for item in arguments],
+             "holds 2 measurements, not the 3 of --calibration_grasps")
 
 
 @pytest.mark.parametrize("arguments, match", [
-    (["--source", "quasi_static", "--calibration-grasps", "1"],
-     "--calibration-grasps must be 0 .* or an integer >= 2, got 1"),
-    (["--source", "contact_simulation", "--calibration-grasps", "4"],
-     "--calibration-grasps calibrates --source quasi_static"),
+    (["--source", "quasi_static", "--calibration_grasps", "1"],
+     "--calibration_grasps must be 0 .* or an integer >= 2, got 1"),
+    (["--source", "contact_simulation", "--calibration_grasps", "4"],
+     "--calibration_grasps calibrates --source quasi_static"),
 ])
-def test_bad_calibration_options_are_rejected(tmp_path, arguments, match):
-    with pytest.raises(ValueError, match=match):
-        main(["prior", "sample", *arguments, "--out", str(tmp_path / "p.npz"),
-              "--measurements", str(tmp_path / "none.npz"), "--no-progress"])
+def test_bad_calibration_options_are_rejected(tmp_path, arguments, match, capsys):
+    BadInput(capsys, ["prior", "sample", *arguments, "--out", str(tmp_path / "p.npz"),
+                      "--measurements", str(tmp_path / "none.npz"), "--no_progress"], match)
 
 
-@pytest.mark.parametrize("extra, stiction", [([], True), (["--pad-stiction"], True),
-                                             (["--no-pad-stiction"], False)])
+@pytest.mark.parametrize("extra, stiction", [([], True), (["--pad_stiction"], True),
+                                             (["--no_pad_stiction"], False)])
 def test_prior_validate_measures_and_records_the_contact_model(tmp_path, monkeypatch, capsys,
                                                                extra, stiction):
-    import ijpf_drake.prior_sampling.validate_cli as validate_cli
+    import ijpf_drake.commands.prior_validate as validate_cli
 
     seen = []
 
@@ -117,8 +116,8 @@ def test_prior_validate_measures_and_records_the_contact_model(tmp_path, monkeyp
 
     monkeypatch.setattr(validate_cli, "measure_grasps", measure)
     saved = tmp_path / "m.npz"
-    assert main(["prior", "validate", "--grasps", "2", "--save-measurements", str(saved),
-                 "--no-progress", "--json", *extra]) == 0
+    assert main(["prior", "validate", "--grasps", "2", "--save_measurements", str(saved),
+                 "--no_progress", "--json", *extra]) == 0
     assert json.loads(capsys.readouterr().out)["grasps"] == 2
     assert [config.pad_stiction for config in seen] == [stiction]
     assert measured_with_pad_stiction(saved) is stiction

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from ijpf_drake.cli import main
+from ijpf_drake.commands.prior_sample import add_arguments, default_measurements
 from ijpf_drake.core.prior import InverseJacobianPrior
 from ijpf_drake.prior_sampling.dynamic import (
     DynamicGrasp,
@@ -17,17 +18,14 @@ from ijpf_drake.prior_sampling.dynamic import (
     measure_dynamic_jacobian,
     random_grasps,
 )
-from ijpf_drake.prior_sampling.sample_cli import (
-    add_arguments,
-    default_measurements,
-    default_output,
-)
+from ijpf_drake.prior_sampling.runner import default_output
 from ijpf_drake.prior_sampling.validation import (
     load_measurements,
     prior_from_measurements,
     save_measurements,
     score_prior,
 )
+from tests.command_line import BadInput
 
 
 def test_measured_inverse_jacobian_is_covered_by_the_shipped_prior():
@@ -87,15 +85,15 @@ def test_prior_sample_from_the_contact_simulation(tmp_path, capsys):
     measurements = tmp_path / "grasps.npz"
     out = tmp_path / "prior.npz"
     arguments = ["prior", "sample", "--source", "contact_simulation", "--grasps", "2",
-                 "--grasp-seed", "7", "--measurements", str(measurements), "--workers", "1",
-                 "--no-progress", "--json"]
+                 "--grasp_seed", "7", "--measurements", str(measurements), "--workers", "1",
+                 "--no_progress", "--json"]
     assert main(arguments + ["--out", str(out)]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["samples"] == 2 and summary["source"] == "contact_simulation"
     prior = InverseJacobianPrior.load(out, n_motors=3, n_task=3)
     assert prior.metadata.extra["source"] == "contact_simulation"
     assert prior.metadata.extra["grasps_measured"] == 2
-    assert "--grasps 2 --grasp-seed 7" in prior.metadata.method
+    assert "--grasps 2 --grasp_seed 7" in prior.metadata.method
     saved = load_measurements(measurements)
     truths = np.stack([m.inverse("position") for m in saved])
     np.testing.assert_allclose(prior.mean, np.median(truths, axis=0))
@@ -103,26 +101,26 @@ def test_prior_sample_from_the_contact_simulation(tmp_path, capsys):
     # have written the measurement file again.
     pose_out = tmp_path / "pose.npz"
     written = measurements.stat().st_mtime_ns
-    assert main(arguments + ["--out", str(pose_out), "--task-space", "pose"]) == 0
+    assert main(arguments + ["--out", str(pose_out), "--task_space", "pose"]) == 0
     assert json.loads(capsys.readouterr().out)["measurements"] == str(measurements)
     assert measurements.stat().st_mtime_ns == written
     assert InverseJacobianPrior.load(pose_out, n_motors=3, n_task=6).metadata.n_samples == 2
     # A measurement file of another size is refused, not silently reused.
-    with pytest.raises(ValueError, match="holds 2 measurements, not the 3 of --grasps"):
-        main(arguments[:5] + ["3"] + arguments[6:] + ["--out", str(out)])
+    BadInput(capsys, arguments[:5] + ["3"] + arguments[6:] + ["--out", str(out)],
+             "holds 2 measurements, not the 3 of --grasps")
     # So is one of objects that --objects leaves out.
-    with pytest.raises(ValueError, match=r"measurements of \['white_cuboid', "
-                                         r"'yellow_cylinder'\], objects that --objects brush"):
-        main(arguments + ["--out", str(out), "--objects", "brush"])
+    BadInput(capsys, arguments + ["--out", str(out), "--objects", "brush"],
+             r"measurements of \['white_cuboid', 'yellow_cylinder'\], objects that "
+             r"--objects brush")
     # And so is one measured with the stiction contact model (the default)
     # for a prior that asks for none.
-    with pytest.raises(ValueError, match="measured with the stiction contact model, "
-                                         r"this run is without it \(--no-pad-stiction\)"):
-        main(arguments + ["--out", str(out), "--no-pad-stiction"])
+    BadInput(capsys, arguments + ["--out", str(out), "--no_pad_stiction"],
+             r"measured with the stiction contact model, this run is without it "
+             r"\(--no_pad_stiction\)")
     # --objects selects grasps, which the plain quasi-static model has none of.
-    with pytest.raises(ValueError, match="--objects selects the contact simulation's"):
-        main(["prior", "sample", "--source", "quasi_static", "--objects", "brush",
-              "--samples", "10", "--out", str(out)])
+    BadInput(capsys, ["prior", "sample", "--source", "quasi_static", "--objects", "brush",
+                      "--samples", "10", "--out", str(out)],
+             "--objects selects the contact simulation's")
 
 
 def test_the_stiction_contact_model_reaches_the_measured_scene(monkeypatch):
@@ -145,7 +143,7 @@ def test_the_stiction_contact_model_reaches_the_measured_scene(monkeypatch):
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     plain, stiction, default = (default_measurements(parser.parse_args(extra))
-                                for extra in (["--no-pad-stiction"], ["--pad-stiction"], []))
+                                for extra in (["--no_pad_stiction"], ["--pad_stiction"], []))
     assert plain != stiction and plain.parent == stiction.parent
     assert default == stiction
 

@@ -16,10 +16,11 @@ from ijpf_drake.prior_sampling.runner import (
     PriorSamplingConfig,
     build_prior,
     chunk_rng,
+    default_output,
     inverse_jacobians,
     sample_jacobians,
 )
-from ijpf_drake.prior_sampling.sample_cli import default_output
+from tests.command_line import BadInput
 
 SMALL = PriorSamplingConfig(n_samples=300, seed=11, chunk_size=100)
 
@@ -117,15 +118,15 @@ def test_bad_configuration_is_rejected(field, value, match):
 
 def test_prior_sample_command(tmp_path, capsys):
     out = tmp_path / "prior.npz"
-    code = main(["prior", "sample", "--source", "quasi_static", "--task-space", "pose",
+    code = main(["prior", "sample", "--source", "quasi_static", "--task_space", "pose",
                  "--samples", "200", "--seed", "3",
                  "--out", str(out), "--workdir", str(tmp_path / "chunks"), "--workers", "1",
-                 "--chunk-size", "100", "--derivative", "implicit", "--no-progress", "--json"])
+                 "--chunk_size", "100", "--derivative", "implicit", "--no_progress", "--json"])
     assert code == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["samples"] == 200
     prior = InverseJacobianPrior.load(out, n_motors=3, n_task=6)
-    assert "ijpf prior sample --task-space pose --samples 200 --seed 3" in prior.metadata.method
+    assert "ijpf prior sample --task_space pose --samples 200 --seed 3" in prior.metadata.method
     assert prior.metadata.extra["config"]["derivative"] == "implicit"
     assert prior.metadata.extra["statistic"] == "central90"
     assert "--statistic central90 --source quasi_static" in prior.metadata.method
@@ -135,10 +136,10 @@ def test_quasi_static_prior_without_out_leaves_the_shipped_prior_alone(tmp_path,
     shipped = default_output("pose")
     before = shipped.read_bytes()
     monkeypatch.chdir(tmp_path)
-    code = main(["prior", "sample", "--source", "quasi_static", "--task-space", "pose",
+    code = main(["prior", "sample", "--source", "quasi_static", "--task_space", "pose",
                  "--samples", "200", "--seed", "3", "--workdir", str(tmp_path / "chunks"),
-                 "--workers", "1", "--chunk-size", "100", "--derivative", "implicit",
-                 "--no-progress", "--json"])
+                 "--workers", "1", "--chunk_size", "100", "--derivative", "implicit",
+                 "--no_progress", "--json"])
     assert code == 0
     assert shipped.read_bytes() == before
     written = tmp_path / "out" / "priors" / "model_o_pose_quasi_static.npz"
@@ -149,54 +150,52 @@ def test_quasi_static_prior_without_out_leaves_the_shipped_prior_alone(tmp_path,
 def test_prior_sample_command_passes_the_contact_stiffnesses(tmp_path, capsys):
     out = tmp_path / "prior.npz"
     code = main(["prior", "sample", "--source", "quasi_static", "--samples", "200",
-                 "--contact-stiffness", "1e5", "--contact-rotational-stiffness", "3",
+                 "--contact_stiffness", "1e5", "--contact_rotational_stiffness", "3",
                  "--out", str(out), "--workdir", str(tmp_path / "chunks"), "--workers", "1",
-                 "--chunk-size", "100", "--derivative", "implicit", "--no-progress", "--json"])
+                 "--chunk_size", "100", "--derivative", "implicit", "--no_progress", "--json"])
     assert code == 0
     prior = InverseJacobianPrior.load(out, n_motors=3, n_task=3)
     quasi_static = prior.metadata.extra["config"]["quasi_static"]
     assert quasi_static["contact_stiffness"] == 1e5
     assert quasi_static["contact_rotational_stiffness"] == 3.0
-    assert "--contact-stiffness 100000.0 --contact-rotational-stiffness 3.0" in (
+    assert "--contact_stiffness 100000.0 --contact_rotational_stiffness 3.0" in (
         prior.metadata.method)
-    with pytest.raises(ValueError, match="contact_rotational_stiffness"):
-        main(["prior", "sample", "--source", "quasi_static", "--samples", "200",
-              "--contact-rotational-stiffness", "-1", "--out", str(out),
-              "--workdir", str(tmp_path / "other"), "--no-progress"])
+    BadInput(capsys, ["prior", "sample", "--source", "quasi_static", "--samples", "200",
+                      "--contact_rotational_stiffness", "-1", "--out", str(out),
+                      "--workdir", str(tmp_path / "other"), "--no_progress"],
+             "contact_rotational_stiffness")
 
 
 def test_prior_sample_command_passes_the_passive_joints(tmp_path, capsys):
     out = tmp_path / "prior.npz"
     code = main(["prior", "sample", "--source", "quasi_static", "--samples", "200",
-                 "--passive-joints", "on", "--out", str(out),
+                 "--passive_joints", "on", "--out", str(out),
                  "--workdir", str(tmp_path / "chunks"), "--workers", "1",
-                 "--chunk-size", "100", "--derivative", "implicit", "--no-progress", "--json"])
+                 "--chunk_size", "100", "--derivative", "implicit", "--no_progress", "--json"])
     assert code == 0
     prior = InverseJacobianPrior.load(out, n_motors=3, n_task=3)
     assert prior.metadata.extra["config"]["quasi_static"]["passive_joints"] is True
-    assert "--contact-rotational-stiffness 30.0 --passive-joints on --chunk-size" in (
+    assert "--contact_rotational_stiffness 30.0 --passive_joints on --chunk_size" in (
         prior.metadata.method)
-    with pytest.raises(ValueError, match="passive_joints needs contact_model 'compliant'"):
-        main(["prior", "sample", "--source", "quasi_static", "--samples", "200",
-              "--contact-model", "point", "--passive-joints", "on", "--out", str(out),
-              "--workdir", str(tmp_path / "other"), "--no-progress"])
-    capsys.readouterr()
-    with pytest.raises(SystemExit):
-        main(["prior", "sample", "--source", "quasi_static", "--passive-joints", "yes",
-              "--out", str(out), "--no-progress"])
-    assert "--passive-joints: invalid choice: 'yes'" in capsys.readouterr().err
+    BadInput(capsys, ["prior", "sample", "--source", "quasi_static", "--samples", "200",
+                      "--contact_model", "point", "--passive_joints", "on", "--out", str(out),
+                      "--workdir", str(tmp_path / "other"), "--no_progress"],
+             "passive_joints needs contact_model 'compliant'")
+    BadInput(capsys, ["prior", "sample", "--source", "quasi_static", "--passive_joints", "yes",
+                      "--out", str(out), "--no_progress"],
+             "argument --passive_joints: invalid choice: 'yes'")
 
 
-def test_prior_sample_command_rejects_one_sample(tmp_path):
-    with pytest.raises(ValueError, match="n_samples"):
-        main(["prior", "sample", "--source", "quasi_static", "--samples", "1",
-              "--out", str(tmp_path / "p.npz"),
-              "--workdir", str(tmp_path), "--no-progress"])
+def test_prior_sample_command_rejects_one_sample(tmp_path, capsys):
+    BadInput(capsys, ["prior", "sample", "--source", "quasi_static", "--samples", "1",
+                      "--out", str(tmp_path / "p.npz"),
+                      "--workdir", str(tmp_path), "--no_progress"],
+             "n_samples")
 
 
 def test_bench_prior_command(capsys):
-    code = main(["bench", "prior", "--samples", "200", "--chunk-size", "100", "--workers", "1",
-                 "--no-progress", "--json"])
+    code = main(["bench", "prior", "--samples", "200", "--chunk_size", "100", "--workers", "1",
+                 "--no_progress", "--json"])
     assert code == 0
     record = json.loads(capsys.readouterr().out)
     assert record["samples"] == 200

@@ -21,6 +21,7 @@ from ijpf_drake.sim import (
 from ijpf_drake.sim.grasp_report import MeasureGraspQuality
 from ijpf_drake.sim.model_o_parameters import MODEL_O
 from ijpf_drake.sim.pom import ProjectTagCorners, VectorToPose
+from tests.command_line import BadInput
 
 
 def _grasped(name):
@@ -96,22 +97,21 @@ def test_grasp_quality_of_the_green_cube():
     assert all(0.02 < step < 2.0 for step in quality.step_response_mm)
 
 
-def test_cli_rejects_an_unknown_object():
-    with pytest.raises(SystemExit, match="teapot"):
-        cli.main(["sim", "grasp", "--object", "teapot"])
+def test_cli_rejects_an_unknown_object(capsys):
+    BadInput(capsys, ["sim", "grasp", "--object", "teapot"], "unknown object 'teapot'")
 
 
 @pytest.mark.parametrize("option, value", [("--step_time", "0"), ("--step_time", "nan"),
                                            ("--hold_time", "-1"), ("--step", "0")])
-def test_cli_rejects_a_measurement_time_or_step_that_is_not_positive(option, value):
-    with pytest.raises(SystemExit, match=option.lstrip("-") + " must be greater than"):
-        cli.main(["sim", "grasp", "--object", "green_cube", option, value])
+def test_cli_rejects_a_measurement_time_or_step_that_is_not_positive(option, value, capsys):
+    BadInput(capsys, ["sim", "grasp", "--object", "green_cube", option, value],
+             option.lstrip("-") + " must be greater than")
 
 
 @pytest.mark.parametrize("tensions", [["80", "-1", "160"], ["80", "nan", "160"]])
-def test_cli_rejects_a_grasp_tension_that_is_not_positive(tensions):
-    with pytest.raises(SystemExit, match=r"grasp_tensions \[80.0, .*must be three finite"):
-        cli.main(["sim", "grasp", "--object", "green_cube", "--grasp_tensions", *tensions])
+def test_cli_rejects_a_grasp_tension_that_is_not_positive(tensions, capsys):
+    BadInput(capsys, ["sim", "grasp", "--object", "green_cube", "--grasp_tensions", *tensions],
+             r"grasp_tensions \[80.0, .*must be three finite")
 
 
 def test_grasp_tensions_reach_the_grasp():

@@ -13,7 +13,6 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
-from ijpf_drake import cli
 from ijpf_drake.scenario import LoadScenario
 from ijpf_drake.sim import AddModelOScene, ConfigureParser, HandSimulationConfig
 from ijpf_drake.sim.model_files import GenerateObjectSdf
@@ -25,6 +24,7 @@ from ijpf_drake.sim.objects import (
     load_objects,
 )
 from ijpf_drake.sim.pom import CheckTagInView, TagNotInViewError
+from tests.command_line import BadInput
 
 REPOSITORY = pathlib.Path(__file__).resolve().parents[2]
 
@@ -260,17 +260,17 @@ def test_a_scenario_names_a_user_object_by_its_file(tmp_path):
     assert scene.object_body.name() == "my_box"
 
 
-def test_sim_grasp_refuses_an_object_whose_tag_is_out_of_view(tmp_path):
+def test_sim_grasp_refuses_an_object_whose_tag_is_out_of_view(tmp_path, capsys):
     far = _write(tmp_path, _replace("  tag:", "  tag: {id: 12, size: 0.014, "
                                     "position: [0.06, 0.0, -0.025]}"))
-    with pytest.raises(SystemExit, match=r"ijpf sim grasp: .*my_box.tag: .* px outside"):
-        cli.main(["sim", "grasp", "--object", str(far), "--hold_time", "0.1"])
+    BadInput(capsys, ["sim", "grasp", "--object", str(far), "--hold_time", "0.1"],
+             r"^ijpf: error: .*my_box.tag: .* px outside")
 
 
-def test_sim_grasp_rejects_a_bad_object_file_before_simulating(tmp_path):
+def test_sim_grasp_rejects_a_bad_object_file_before_simulating(tmp_path, capsys):
     bad = _write(tmp_path, _replace("  mass:", "  mass: -1"))
-    with pytest.raises(SystemExit, match=r"ijpf sim grasp: .*my_box.mass: -1.0 is not positive"):
-        cli.main(["sim", "grasp", "--object", str(bad)])
+    BadInput(capsys, ["sim", "grasp", "--object", str(bad)],
+             r"^ijpf: error: .*my_box.mass: -1.0 is not positive")
 
 
 def test_sim_grasp_holds_a_user_object_from_outside_the_repository(tmp_path):

@@ -12,6 +12,7 @@ from pydrake.systems.framework import DiagramBuilder
 from ijpf_drake import cli
 from ijpf_drake.sim.scene import AddModelOScene, HandSimulationConfig
 from ijpf_drake.sim.step_trace import CalcObjectRotationMrad, FormatTrace, TraceMotorStep
+from tests.command_line import BadInput
 
 
 def test_the_cuboid_settles_from_a_thumb_step_and_returns(capsys):
@@ -131,6 +132,5 @@ def test_the_table_names_the_stepped_motor_and_summarises():
     ("--object", "teapot", "unknown object 'teapot'"),
     ("--time_step", "0", "time_step 0.0 must be positive"),
 ])
-def test_cli_rejects_bad_options(option, value, message):
-    with pytest.raises(SystemExit, match=message):
-        cli.main(["sim", "step", option, value])
+def test_cli_rejects_bad_options(option, value, message, capsys):
+    BadInput(capsys, ["sim", "step", option, value], message)

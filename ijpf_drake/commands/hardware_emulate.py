@@ -42,6 +42,7 @@ import signal
 import sys
 import threading
 
+from ijpf_drake.commands import UsageError, arguments_checked, checking
 from ijpf_drake.hardware import dynamixel_protocol as dxl
 from ijpf_drake.hardware.emulator import (
     DynamixelEmulator,
@@ -91,22 +92,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _Fail(message: str) -> int:
-    print(f"ijpf hardware emulate: {message}", file=sys.stderr)
-    return 2
-
-
 def run_cli(args: argparse.Namespace) -> int:
     if not 1 <= args.motors <= 252:
-        return _Fail(f"--motors {args.motors!r} must be in 1..252")
+        raise UsageError(f"--motors {args.motors!r} must be in 1..252")
     model = args.model or _DEFAULT_MODEL[args.protocol]
     if dxl.GetMotorModel(model).protocol != args.protocol:
-        return _Fail(f"{model} does not speak protocol {args.protocol}")
+        raise UsageError(f"--model {model} does not speak --protocol {args.protocol}")
     if args.start_ticks is not None and len(args.start_ticks) != args.motors:
-        return _Fail(
+        raise UsageError(
             f"--start_ticks {args.start_ticks!r} needs one value per motor ({args.motors})"
         )
-    try:
+    with checking():
         schedule = FaultSchedule(
             corrupt_every=args.corrupt_every,
             timeout_bursts=[ParseTimeoutBurst(text) for text in args.timeout_burst],
@@ -122,8 +118,7 @@ def run_cli(args: argparse.Namespace) -> int:
             faults=schedule,
             record_file=args.record,
         )
-    except (ValueError, OSError) as error:
-        return _Fail(str(error))
+    arguments_checked()
     stop = threading.Event()
     for signal_number in (signal.SIGINT, signal.SIGTERM):  # also when started with SIGINT ignored
         signal.signal(signal_number, lambda *_: stop.set())

@@ -1,13 +1,13 @@
-"""Sample the Model O inverse-Jacobian prior (``ijpf prior sample``).
+"""Sample the Model O inverse-Jacobian prior from the plant (``ijpf prior sample``).
 
 Usage::
 
-    ijpf prior sample [--task-space position|pose] [--source contact_simulation|quasi_static]
-                      [--grasps G] [--grasp-seed S] [--measurements FILE]
+    ijpf prior sample [--task_space position|pose] [--source contact_simulation|quasi_static]
+                      [--grasps G] [--grasp_seed S] [--measurements FILE]
                       [--samples N] [--seed S] [--out FILE] [--workdir DIR] [--workers K]
-                      [--derivative finite_difference|implicit] [--chunk-size C]
-                      [--statistic central90|robust|moments] [--passive-joints off|on]
-                      [--calibration-grasps G] [--objects NAME,...]
+                      [--derivative finite_difference|implicit] [--chunk_size C]
+                      [--statistic central90|robust|moments] [--passive_joints off|on]
+                      [--calibration_grasps G] [--objects NAME,...]
                       [--scheduler ADDRESS | --cluster local:N]
 
 Writes the :class:`ijpf_drake.core.prior.InverseJacobianPrior` ``.npz``
@@ -19,7 +19,7 @@ space>_quasi_static.npz`` for the quasi-static model) from one of two sources:
     ``--grasps`` random grasps of the eight objects (of those named by
     ``--objects`` only, for a per-object prior)
     (:func:`ijpf_drake.prior_sampling.dynamic.random_grasps` with
-    ``--grasp-seed``, 1000 by default, disjoint from ``ijpf prior validate``'s
+    ``--grasp_seed``, 1000 by default, disjoint from ``ijpf prior validate``'s
     seed 0) in the MultibodyPlant contact simulation, each Jacobian measured
     by central differences of 5 mrad motor steps. The measurements are kept
     in ``--measurements`` (default: a file under ``<tmp>/ijpf_prior_chunks``
@@ -32,11 +32,11 @@ space>_quasi_static.npz`` for the quasi-static model) from one of two sources:
 ``--source quasi_static``
     ``--samples`` hand-object systems of the quasi-static model of
     :mod:`ijpf_drake.prior_sampling.quasi_static` (the paper's 500,000
-    samples by default); ``--passive-joints on`` also models the fingers'
+    samples by default); ``--passive_joints on`` also models the fingers'
     passive swivel and lateral joints (``QuasiStaticConfig.passive_joints``,
-    the compliant contact model only); ``--calibration-grasps G`` draws the
+    the compliant contact model only); ``--calibration_grasps G`` draws the
     joint angles, tensions and POM within the ranges of ``G`` grasps of
-    the contact simulation (seed ``--grasp-seed``, kept in
+    the contact simulation (seed ``--grasp_seed``, kept in
     ``--measurements`` like the other source's;
     :func:`ijpf_drake.prior_sampling.validation.calibrate_quasi_static`)
     instead of the paper's whole ranges. The chunks go to
@@ -54,12 +54,19 @@ The chunks (grasps, or quasi-static chunks) run on the local cores
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import time
 
-from ijpf_drake import cluster
+from ijpf_drake.commands import (
+    UsageError,
+    add_cluster_arguments,
+    add_switch,
+    arguments_checked,
+    checking,
+    executor_from_args,
+)
 from ijpf_drake.core.prior import PRIOR_STATISTICS
+from ijpf_drake.core.records import dumps_strict
 from ijpf_drake.prior_sampling.dynamic import DynamicSamplerConfig
 from ijpf_drake.prior_sampling.quasi_static import CONTACT_MODELS, QuasiStaticConfig
 from ijpf_drake.prior_sampling.runner import (
@@ -69,22 +76,10 @@ from ijpf_drake.prior_sampling.runner import (
     PriorSamplingConfig,
     acceptance_counts,
     build_prior,
+    default_output,
     default_workdir,
     sample_jacobians,
 )
-
-
-def default_output(task_space: str, source: str = "contact_simulation") -> pathlib.Path:
-    """Where ``--out`` defaults to: for the contact simulation, the shipped
-    prior ``models/priors/model_o_<task_space>.npz`` in this repository (its
-    command regenerates it); for the quasi-static model
-    ``out/priors/model_o_<task_space>_quasi_static.npz`` under the working
-    directory, so that it never overwrites a shipped prior."""
-    if source == "quasi_static":
-        return pathlib.Path("out") / "priors" / f"model_o_{task_space}_quasi_static.npz"
-    from ijpf_drake.sim.objects import MODELS_DIR
-
-    return MODELS_DIR / "priors" / f"model_o_{task_space}.npz"
 
 
 def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
@@ -98,30 +93,30 @@ def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--derivative", choices=DERIVATIVES, default="finite_difference",
                         help="finite differences (the paper's) or the implicit-function theorem")
     defaults = QuasiStaticConfig()
-    parser.add_argument("--contact-model", choices=CONTACT_MODELS,
+    parser.add_argument("--contact_model", choices=CONTACT_MODELS,
                         default=defaults.contact_model,
                         help="fingertip contact model of the quasi-static equilibrium")
-    parser.add_argument("--contact-stiffness", type=float, default=defaults.contact_stiffness,
+    parser.add_argument("--contact_stiffness", type=float, default=defaults.contact_stiffness,
                         help="compliant model: translational stiffness of each fingertip "
                              f"contact, N/m (default {defaults.contact_stiffness:g})")
-    parser.add_argument("--contact-rotational-stiffness", type=float,
+    parser.add_argument("--contact_rotational_stiffness", type=float,
                         default=defaults.contact_rotational_stiffness,
                         help="compliant model: rotational stiffness of each fingertip "
                              f"contact, N m/rad (default {defaults.contact_rotational_stiffness:g})")
-    parser.add_argument("--passive-joints", choices=PASSIVE_JOINTS, default="off",
+    parser.add_argument("--passive_joints", choices=PASSIVE_JOINTS, default="off",
                         help="compliant model: also model the fingers' passive swivel and "
                              "lateral joints and their springs (on), or hold them at their "
                              "nominal angle (off, default)")
-    parser.add_argument("--chunk-size", type=int, default=10_000,
+    parser.add_argument("--chunk_size", type=int, default=10_000,
                         help="samples per chunk file (default 10000)")
     parser.add_argument("--workers", type=int, default=None,
                         help="worker processes (default: all local cores)")
-    cluster.add_arguments(parser)
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_cluster_arguments(parser)
+    parser.add_argument("--no_progress", action="store_true", help="no progress bar")
 
 
 PASSIVE_JOINTS = ("off", "on")
-"""The values of ``--passive-joints`` (``QuasiStaticConfig.passive_joints`` False, True)."""
+"""The values of ``--passive_joints`` (``QuasiStaticConfig.passive_joints`` False, True)."""
 
 
 def config_from_args(args: argparse.Namespace) -> PriorSamplingConfig:
@@ -138,24 +133,24 @@ def config_from_args(args: argparse.Namespace) -> PriorSamplingConfig:
 
 def canonical_command(args: argparse.Namespace, task_space: str) -> str:
     """The command line that reproduces the prior (paths and workers left out)."""
-    options = " --passive-joints on" if args.passive_joints == "on" else ""
+    options = " --passive_joints on" if args.passive_joints == "on" else ""
     if args.calibration_grasps:
-        options += (f" --calibration-grasps {args.calibration_grasps} "
-                    f"--grasp-seed {args.grasp_seed}")
+        options += (f" --calibration_grasps {args.calibration_grasps} "
+                    f"--grasp_seed {args.grasp_seed}")
         options += _objects_option(args)
         options += _pad_stiction_option(args)
-    return (f"ijpf prior sample --task-space {task_space} --samples {args.samples} "
+    return (f"ijpf prior sample --task_space {task_space} --samples {args.samples} "
             f"--seed {args.seed} --perturbation {args.perturbation!r} "
-            f"--derivative {args.derivative} --contact-model {args.contact_model} "
-            f"--contact-stiffness {args.contact_stiffness!r} "
-            f"--contact-rotational-stiffness {args.contact_rotational_stiffness!r}{options} "
-            f"--chunk-size {args.chunk_size} --statistic {args.statistic} "
+            f"--derivative {args.derivative} --contact_model {args.contact_model} "
+            f"--contact_stiffness {args.contact_stiffness!r} "
+            f"--contact_rotational_stiffness {args.contact_rotational_stiffness!r}{options} "
+            f"--chunk_size {args.chunk_size} --statistic {args.statistic} "
             "--source quasi_static")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``ijpf prior sample``."""
-    parser.add_argument("--task-space", choices=["position", "pose"], default="position",
+    parser.add_argument("--task_space", choices=["position", "pose"], default="position",
                         help="position (3 x 3 inverse Jacobians) or pose (3 x 6)")
     parser.add_argument("--out", type=pathlib.Path, default=None,
                         help="the prior .npz (default: models/priors/model_o_<task space>.npz, "
@@ -170,7 +165,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "sampled quasi-static model)")
     parser.add_argument("--grasps", type=int, default=300,
                         help="contact_simulation: grasps to measure (default 300)")
-    parser.add_argument("--grasp-seed", type=int, default=1000,
+    parser.add_argument("--grasp_seed", type=int, default=1000,
                         help="contact_simulation: seed of the grasp variety (default 1000)")
     parser.add_argument("--objects", default=None,
                         help="contact_simulation (and quasi_static's calibration): measure "
@@ -180,16 +175,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="contact_simulation (and quasi_static's calibration): load the "
                              "measurements from this .npz if it exists, else measure and "
                              "write them there")
-    parser.add_argument("--pad-stiction", "--pad_stiction", dest="pad_stiction",
-                        action=argparse.BooleanOptionalAction,
-                        default=DynamicSamplerConfig().pad_stiction,
-                        help="contact_simulation (and quasi_static's calibration): measure "
-                             "with the stiction contact model (HandSimulationConfig."
-                             "pad_stiction; default on, --no-pad-stiction without it)")
-    parser.add_argument("--calibration-grasps", type=int, default=0,
+    add_switch(parser, "pad_stiction", default=DynamicSamplerConfig().pad_stiction,
+               help="contact_simulation (and quasi_static's calibration): measure with the "
+                    "stiction contact model (HandSimulationConfig.pad_stiction)")
+    parser.add_argument("--calibration_grasps", type=int, default=0,
                         help="quasi_static: draw the joint angles, tensions and POM within "
                              "the ranges of this many contact-simulation grasps (seed "
-                             "--grasp-seed; 0, the default, samples the paper's whole "
+                             "--grasp_seed; 0, the default, samples the paper's whole "
                              "ranges)")
     parser.add_argument("--statistic", choices=PRIOR_STATISTICS, default="central90",
                         help="per-entry centre and spread of the samples: median and the "
@@ -227,7 +219,7 @@ def default_measurements(args: argparse.Namespace, grasps: int | None = None) ->
 
 
 def _sampler_config(args: argparse.Namespace) -> DynamicSamplerConfig:
-    """The contact simulation's measurement settings of ``--pad-stiction``."""
+    """The contact simulation's measurement settings of ``--pad_stiction``."""
     return DynamicSamplerConfig(pad_stiction=args.pad_stiction)
 
 
@@ -244,13 +236,13 @@ def _objects_option(args: argparse.Namespace) -> str:
 
 def _pad_stiction_option(args: argparse.Namespace) -> str:
     """The stiction option as the recorded commands write it: "" for the
-    default (on), ``--no-pad-stiction`` without it."""
-    return "" if args.pad_stiction else " --no-pad-stiction"
+    default (on), ``--no_pad_stiction`` without it."""
+    return "" if args.pad_stiction else " --no_pad_stiction"
 
 
 def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str, executor=None):
     """``grasps`` contact-simulation measurements of ``random_grasps(grasps,
-    seed=--grasp-seed, objects=--objects)``: loaded from ``--measurements`` (or
+    seed=--grasp_seed, objects=--objects)``: loaded from ``--measurements`` (or
     the default file of :func:`default_measurements`) if it exists (the
     number of measurements must match, and with ``--objects`` their objects
     too), else measured (on ``executor``, None: the local cores; each
@@ -272,23 +264,24 @@ def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str, exec
     if path.exists():
         measurements = load_measurements(path)
         if len(measurements) != grasps:
-            raise ValueError(f"{path} holds {len(measurements)!r} measurements, not the "
+            raise UsageError(f"{path} holds {len(measurements)!r} measurements, not the "
                              f"{grasps!r} of {option}; remove it or pass --measurements")
         objects = _objects(args)
         others = sorted({m.grasp.object_name for m in measurements} - set(objects or ()))
         if objects is not None and others:
-            raise ValueError(f"{path} holds measurements of {others!r}, objects that "
+            raise UsageError(f"{path} holds measurements of {others!r}, objects that "
                              f"--objects {args.objects} leaves out; remove it or pass "
                              "--measurements")
         measured = measured_with_pad_stiction(path)
         if measured != args.pad_stiction:
-            raise ValueError(
+            raise UsageError(
                 f"{path} was measured {'with' if measured else 'without'} the stiction "
                 f"contact model, this run is {'with' if args.pad_stiction else 'without'} "
-                f"it ({'--pad-stiction' if args.pad_stiction else '--no-pad-stiction'}); "
+                f"it ({'--pad_stiction' if args.pad_stiction else '--no_pad_stiction'}); "
                 "remove it or pass --measurements")
         return measurements, path, f"loaded {path}"
     partial = path.with_name(path.name + ".partial")
+    arguments_checked()
     measurements = measure_grasps(wanted,
                                   config=_sampler_config(args), workers=args.workers,
                                   progress=not args.no_progress, executor=executor,
@@ -302,14 +295,12 @@ def _grasp_measurements(args: argparse.Namespace, grasps: int, option: str, exec
 def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path, executor=None) -> int:
     from ijpf_drake.prior_sampling.validation import prior_from_measurements
 
-    if isinstance(args.grasps, bool) or args.grasps < 2:
-        raise ValueError(f"--grasps must be an integer >= 2, got {args.grasps!r}")
     config = _sampler_config(args)
     start = time.perf_counter()
     measurements, path, how = _grasp_measurements(args, args.grasps, "--grasps", executor)
     seconds = time.perf_counter() - start
-    command = (f"ijpf prior sample --task-space {args.task_space} --source contact_simulation "
-               f"--grasps {args.grasps} --grasp-seed {args.grasp_seed} "
+    command = (f"ijpf prior sample --task_space {args.task_space} --source contact_simulation "
+               f"--grasps {args.grasps} --grasp_seed {args.grasp_seed} "
                f"--statistic {args.statistic}{_objects_option(args)}"
                f"{_pad_stiction_option(args)}")
     prior = prior_from_measurements(measurements, task_space=args.task_space, config=config,
@@ -322,7 +313,7 @@ def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path, executo
                "samples": prior.metadata.n_samples, "seconds": seconds,
                "mean": prior.mean.tolist(), "std": prior.std.tolist()}
     if args.json:
-        print(json.dumps(summary))
+        print(dumps_strict(summary))
     else:
         print(f"wrote {out} ({prior!r}) from {prior.metadata.n_samples} of {args.grasps} "
               f"grasps in {seconds:.1f} s; {how}")
@@ -331,7 +322,7 @@ def _run_contact_simulation(args: argparse.Namespace, out: pathlib.Path, executo
 
 def _calibrated(args: argparse.Namespace, config: PriorSamplingConfig, model, executor=None):
     """``config`` with its quasi-static sampling ranges calibrated on
-    ``--calibration-grasps`` contact-simulation grasps (seed ``--grasp-seed``)
+    ``--calibration_grasps`` contact-simulation grasps (seed ``--grasp_seed``)
     for the hand ``model``, and the metadata that records it."""
     import dataclasses
 
@@ -341,10 +332,7 @@ def _calibrated(args: argparse.Namespace, config: PriorSamplingConfig, model, ex
     )
 
     grasps = args.calibration_grasps
-    if isinstance(grasps, bool) or grasps < 2:
-        raise ValueError(
-            f"--calibration-grasps must be 0 (no calibration) or an integer >= 2, got {grasps!r}")
-    measurements, path, how = _grasp_measurements(args, grasps, "--calibration-grasps",
+    measurements, path, how = _grasp_measurements(args, grasps, "--calibration_grasps",
                                                   executor)
     if not args.no_progress:
         print(f"calibration: {how}")
@@ -356,25 +344,39 @@ def _calibrated(args: argparse.Namespace, config: PriorSamplingConfig, model, ex
     return dataclasses.replace(config, quasi_static=calibrated), extra
 
 
-def run_cli(args: argparse.Namespace) -> int:
-    """Samples (or resumes) and writes the prior."""
-    out = args.out if args.out is not None else default_output(args.task_space, args.source)
+def _check(args: argparse.Namespace) -> None:
+    """Raises UsageError naming the first option that does not fit the others."""
     if args.source == "contact_simulation":
         if args.calibration_grasps:
-            raise ValueError("--calibration-grasps calibrates --source quasi_static; "
+            raise UsageError("--calibration_grasps calibrates --source quasi_static; "
                              "the contact_simulation source measures --grasps itself")
-        with cluster.executor_from_args(args) as executor:
-            return _run_contact_simulation(args, out, executor)
+        if isinstance(args.grasps, bool) or args.grasps < 2:
+            raise UsageError(f"--grasps must be an integer >= 2, got {args.grasps!r}")
+        return
     if args.objects is not None and not args.calibration_grasps:
-        raise ValueError("--objects selects the contact simulation's grasps: use it with "
-                         "--source contact_simulation or with --calibration-grasps")
-    with cluster.executor_from_args(args) as executor:
-        return _run_quasi_static(args, out, executor)
+        raise UsageError("--objects selects the contact simulation's grasps: use it with "
+                         "--source contact_simulation or with --calibration_grasps")
+    grasps = args.calibration_grasps
+    if isinstance(grasps, bool) or grasps < 0 or grasps == 1:
+        raise UsageError(
+            f"--calibration_grasps must be 0 (no calibration) or an integer >= 2, got {grasps!r}")
 
 
-def _run_quasi_static(args: argparse.Namespace, out: pathlib.Path, executor=None) -> int:
+def run_cli(args: argparse.Namespace) -> int:
+    """Samples (or resumes) and writes the prior."""
+    with checking():
+        _check(args)
+        out = args.out if args.out is not None else default_output(args.task_space, args.source)
+        config = config_from_args(args) if args.source == "quasi_static" else None
+    with executor_from_args(args) as executor:
+        if args.source == "contact_simulation":
+            return _run_contact_simulation(args, out, executor)
+        return _run_quasi_static(args, config, out, executor)
+
+
+def _run_quasi_static(args: argparse.Namespace, config: PriorSamplingConfig,
+                      out: pathlib.Path, executor=None) -> int:
     """``--source quasi_static``: samples (or resumes) on ``executor`` and writes the prior."""
-    config = config_from_args(args)
     start = time.perf_counter()
     calibration = {}
     model = None  # sample_jacobians reads the hand from the plant itself
@@ -384,6 +386,7 @@ def _run_quasi_static(args: argparse.Namespace, out: pathlib.Path, executor=None
         model = LoadModelOHandModel()
         config, calibration = _calibrated(args, config, model, executor)
     workdir = args.workdir if args.workdir is not None else default_workdir(config)
+    arguments_checked()
     jacobians = sample_jacobians(config, workdir=workdir, workers=args.workers,
                                  progress=not args.no_progress, model=model,
                                  executor=executor)
@@ -402,7 +405,7 @@ def _run_quasi_static(args: argparse.Namespace, out: pathlib.Path, executor=None
                "acceptance_rate": config.n_samples / counts["candidates"],
                "mean": prior.mean.tolist(), "std": prior.std.tolist()}
     if args.json:
-        print(json.dumps(summary))
+        print(dumps_strict(summary))
     else:
         print(f"wrote {out} ({prior!r}) in {seconds:.1f} s; chunks in {workdir}")
     return 0
