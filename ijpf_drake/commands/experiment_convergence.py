@@ -7,6 +7,7 @@ import json
 import sys
 
 from ijpf_drake.commands import _experiment_options as options
+from ijpf_drake.commands import arguments_checked
 
 #: The fixed caption of the replay figure on the results page.
 CAPTION = ("Relative and motion error against exploratory moves in the replay: thin lines one "
@@ -71,7 +72,8 @@ def run_cli(args: argparse.Namespace) -> int:
             sweep_moves=sweep, cross=args.cross, scenario_file=args.scenario_file,
             scenario_text=args.scenario_text, progress=not args.no_progress,
             figures=not args.no_figures, command=command, executor=executor,
-            replay_html=args.replay)
+            replay_html=args.replay,
+            on_checked=arguments_checked)
     print(results.tables)
     print(f"wrote {results.out}/summary.json and tables.md"
           + ("" if args.no_figures else f", figures in {results.out}/figures/"), file=sys.stderr)

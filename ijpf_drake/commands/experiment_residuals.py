@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from ijpf_drake.commands import _experiment_options as options
+from ijpf_drake.commands import arguments_checked
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,7 +42,8 @@ def run_cli(args: argparse.Namespace) -> int:
         moves=args.moves, dwells=dwells, truth_step=args.truth_step, out=args.out,
         workers=args.workers, scenario_file=args.scenario_file,
         scenario_text=args.scenario_text, progress=not args.no_progress,
-        command=command, from_json=args.from_json, pair_seeds=args.pair_seeds)
+        command=command, from_json=args.from_json, pair_seeds=args.pair_seeds,
+        on_checked=arguments_checked)
     print(results.tables)
     if args.report:
         page = report.write_page(args.report, title=residuals.TITLE, command=command,

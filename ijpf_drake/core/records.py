@@ -18,8 +18,9 @@ Both call :func:`clean` first and then :mod:`json` with ``allow_nan=False``:
   controlled) reads as missing, never as a number;
 - a NumPy scalar becomes the Python ``bool``, ``int`` or ``float``, a NumPy
   array a (nested) list, cleaned the same way;
-- tuples become lists and dataclass instances dicts; dict keys are kept
-  (they must be strings, ints or floats, as for :mod:`json`).
+- tuples become lists, paths strings and dataclass instances dicts; dict
+  keys that :mod:`json` takes are kept, any other (a tuple) becomes its
+  ``str``.
 
 Anything else that :mod:`json` cannot write raises ``TypeError``.
 """
@@ -29,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from pathlib import PurePath
 from typing import IO, Any
 
 import numpy as np
@@ -48,12 +50,21 @@ def clean(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return clean(value.tolist())
     if isinstance(value, dict):
-        return {key: clean(item) for key, item in value.items()}
+        return {_key(key): clean(item) for key, item in value.items()}
     if isinstance(value, (list, tuple)):
         return [clean(item) for item in value]
+    if isinstance(value, PurePath):
+        return str(value)
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return clean(dataclasses.asdict(value))
     return value  # json says what it cannot write
+
+
+def _key(key):
+    # json takes str, int, float, bool and None keys; any other (a tuple) as its str.
+    if key is None or isinstance(key, (str, bool, int, float)):
+        return key
+    return str(key)
 
 
 def dumps_strict(obj: Any, **kwargs) -> str:

@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ijpf_drake.core import records
+
 #: The repository's scenario file of simulated runs.
 SIMULATION_SCENARIOS = Path(__file__).resolve().parents[2] / "diagrams" / "simulation.yaml"
 
@@ -551,39 +553,10 @@ def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence]) -> No
         writer.writerows(rows)
 
 
-def strict_json_value(value):
-    """``value`` as plain JSON data: NaN and infinities become None, NumPy arrays and
-    scalars Python lists and numbers, paths strings, tuples lists.
-
-    The one place the experiments clean data for strict JSON (:func:`dumps_json`).
-
-    Raises:
-        TypeError: a value JSON has no form for.
-    """
-    if isinstance(value, dict):
-        return {key if isinstance(key, (str, int, float, bool)) or key is None else str(key):
-                strict_json_value(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [strict_json_value(item) for item in value]
-    if isinstance(value, np.ndarray):
-        return strict_json_value(value.tolist())
-    if isinstance(value, (np.bool_, bool)):
-        return bool(value)
-    if isinstance(value, (np.integer, int)):
-        return int(value)
-    if isinstance(value, (np.floating, float)):
-        return float(value) if np.isfinite(value) else None
-    if isinstance(value, Path):
-        return str(value)
-    if value is None or isinstance(value, str):
-        return value
-    raise TypeError(f"cannot write {type(value).__name__} {value!r} as JSON")
-
-
 def dumps_json(value, **options) -> str:
-    """``value`` as strict JSON (``null``, never ``NaN``): :func:`strict_json_value`, then
-    ``json.dumps(..., allow_nan=False)`` with ``options`` (e.g. ``indent=2``)."""
-    return json.dumps(strict_json_value(value), allow_nan=False, **options)
+    """``value`` as strict JSON (``null``, never ``NaN``; :func:`ijpf_drake.core.records.dumps_strict`)
+    with ``options`` (e.g. ``indent=2``)."""
+    return records.dumps_strict(value, **options)
 
 
 def write_json(path: Path, value) -> None:

@@ -702,7 +702,7 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
                     cross: bool = False, scenario_file=None, scenario_text: str = "{}",
                     progress: bool = True, figures: bool = True,
                     command: str = "(Python API)", executor=None,
-                    replay_html: bool = False) -> ConvergenceResults:
+                    replay_html: bool = False, on_checked=None) -> ConvergenceResults:
     """Runs the comparison (module docstring) and writes ``out``.
 
     Args:
@@ -731,6 +731,9 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
             processes. The sweep's frozen priors are files under ``out``:
             with ``sweep_moves``, remote workers need ``out`` on a shared disk.
         replay_html: each run also writes its ``replay.html``.
+        on_checked: called once every input has been checked, before the first
+            simulation (the command layer marks there that a later error is a
+            fault of the run, not bad input).
 
     An interrupted comparison resumes: the finished jobs are kept in
     ``out/.resume/`` until the outputs are written (as for ``run_writing``).
@@ -769,6 +772,8 @@ def run_convergence(*, objects=None, paths=None, seeds=1, out=None, workers: int
     for name, path in pairs:
         common.build_scenario(object_name=name, path_name=path, seed=seed_list[0],
                               scenario_file=scenario_file, scenario_text=scenario_text)
+    if on_checked is not None:
+        on_checked()
     grasp_keys = [(name, path, seed) for name, path in pairs for seed in seed_list]
 
     def run_dir(name, path, seed, suffix):

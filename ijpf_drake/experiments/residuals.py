@@ -361,7 +361,8 @@ def run_residuals(*, objects=DEFAULT_OBJECTS, paths=DEFAULT_PATHS, seeds=1, move
                   truth_step: float | None = None, out=None,
                   workers: int | None = None, scenario_file=None, scenario_text: str = "{}",
                   progress: bool = True, command: str = "(Python API)",
-                  from_json=None, pair_seeds: bool = False) -> ResidualResults:
+                  from_json=None, pair_seeds: bool = False,
+                  on_checked=None) -> ResidualResults:
     """Records, fits and tabulates (module docstring).
 
     Args:
@@ -370,6 +371,9 @@ def run_residuals(*, objects=DEFAULT_OBJECTS, paths=DEFAULT_PATHS, seeds=1, move
         pair_seeds: ``seeds`` is a list with one seed per pair, in order (so
             that no two grasps share their moves and POM noise), instead of
             every pair with every seed.
+        on_checked: called once every input has been checked, before the first
+            simulation or fit (the command layer marks there that a later error is a
+            fault of the run, not bad input).
         moves: exploratory moves per recording (>= 6).
         dwells: the dwells (s) of the noise-free recordings (each > 0).
         truth_step: the central difference's step (None: the paper's 0.00025 rad).
@@ -412,6 +416,8 @@ def run_residuals(*, objects=DEFAULT_OBJECTS, paths=DEFAULT_PATHS, seeds=1, move
                             dwells=dwells, truth_step=truth_step, scenario_file=file,
                             scenario_text=scenario_text)
                 for name, path, seed in keys]
+        if on_checked is not None:
+            on_checked()
         # As residuals.json holds them (strict JSON), so that fitting these and fitting
         # the file (from_json) is the same.
         grasps = [json.loads(common.dumps_json(_grasp_record(g)))

@@ -462,7 +462,7 @@ def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | N
                 cross: bool = False, scenario_file=None, scenario_text: str = "{}",
                 progress: bool = True, figures: bool = True,
                 command: str = "(Python API)", executor=None,
-                replay_html: bool = False) -> WritingResults:
+                replay_html: bool = False, on_checked=None) -> WritingResults:
     """Runs the writing experiments (module docstring) and writes ``out``.
 
     Args:
@@ -482,6 +482,9 @@ def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | N
         executor: run on this executor (e.g. a Dask cluster's,
             :func:`ijpf_drake.cluster.open_executor`) instead of local processes.
         replay_html: each run also writes its ``replay.html``.
+        on_checked: called once every input has been checked, before the first
+            simulation (the command layer marks there that a later error is a
+            fault of the run, not bad input).
 
     Raises:
         ValueError: unknown objects or paths, bad seeds or workers, or
@@ -494,6 +497,8 @@ def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | N
     for name, path in pairs:  # fail on a bad scenario before spending time on runs
         common.build_scenario(object_name=name, path_name=path, seed=seed_list[0],
                               scenario_file=scenario_file, scenario_text=scenario_text)
+    if on_checked is not None:
+        on_checked()
     jobs = [RunJob(object_name=name, path_name=path, seed=seed,
                    scenario_file=None if scenario_file is None else str(scenario_file),
                    scenario_text=scenario_text,

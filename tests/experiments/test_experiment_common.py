@@ -96,7 +96,7 @@ def test_json_is_strict():
                               "tuple": (np.int64(2), True)})
     assert json.loads(text, parse_constant=lambda c: pytest.fail(c)) == {
         "nan": None, "inf": None, "array": [1.0, None], "path": "a/b", "tuple": [2, True]}
-    with pytest.raises(TypeError, match="cannot write"):
+    with pytest.raises(TypeError, match="not JSON serializable"):
         common.dumps_json({"set": {1}})
 
 
@@ -181,3 +181,28 @@ def test_killed_run_takes_its_workers_with_it(tmp_path):
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+@pytest.mark.parametrize("argv, module", [
+    (["experiment", "writing", "--objects", "yellow_cylinder", "--paths", "letter_I",
+      "--seeds", "1", "--no_progress"], "writing"),
+    (["experiment", "convergence", "--objects", "yellow_cylinder", "--paths", "letter_I",
+      "--seeds", "1", "--no_progress"], "convergence"),
+    (["experiment", "residuals", "--objects", "yellow_cylinder", "--paths", "letter_I",
+      "--seeds", "1", "--no_progress"], "residuals"),
+])
+def test_an_error_after_the_checks_is_a_fault_not_bad_input(argv, module, tmp_path,
+                                                            monkeypatch, capsys):
+    # The checks pass; the first simulation then fails with a ValueError, which must end
+    # as a fault of the run (exit 3), not as 'ijpf: error:' bad input (exit 2).
+    from ijpf_drake.cli import main
+
+    def fail(*args, **kwargs):
+        raise ValueError("a crash inside the runs")
+
+    monkeypatch.setattr(common, "run_jobs", fail)
+    assert main(argv + ["--out", str(tmp_path / module)]) == 3
+    assert "ijpf: error:" not in capsys.readouterr().err
+    # and bad input before any run is still exit 2
+    assert main(argv[:2] + ["--objects", "no_such_object", "--paths", "letter_I",
+                            "--no_progress"]) == 2
