@@ -58,9 +58,11 @@ def test_a_12_timeout_burst_then_shutdown_leaves_every_torque_off(protocol, mode
         assert driver.torque_on_at_exit == []
         assert emulator.torque_enabled() == []
     counted = driver.fault_report()["by_kind"]
-    # Every timeout the emulator injected was seen and counted, and so was every
-    # corrupted status packet (none was discarded unread with this seed).
-    assert counted["timeout"] == emulator.faults_injected["timeout"] >= 8
+    # Every timeout the emulator injected was seen and counted (on a loaded machine the
+    # emulator's thread can also answer after the latency timer, a real timeout more:
+    # 12 counted against 11 injected under a load of 11), and so was every corrupted
+    # status packet (none was discarded unread with this seed).
+    assert counted["timeout"] >= emulator.faults_injected["timeout"] >= 8
     assert counted["checksum"] == emulator.faults_injected["checksum"]
     assert counted["retry"] >= 3  # the run's read was retried before it gave up
 
