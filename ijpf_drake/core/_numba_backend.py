@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from ijpf_drake.core import resampling
-from ijpf_drake.core._numpy_backend import jitter_scale, kernel_root
+from ijpf_drake.core._numpy_backend import jitter_scale, kernel_root, store_constants
 
 
 class NumbaCloud:
@@ -35,20 +35,12 @@ class NumbaCloud:
                  jitter_factor: float, noise_ratio, floor, floor_variance):
         from ijpf_drake.core import _filter_kernels
 
-        self._m, self._d = shape
-        self._n = n = int(n_particles)
+        store_constants(self, shape=shape, n_particles=n_particles, weighting=weighting,
+                        likelihood=likelihood, jitter=jitter, scheme=scheme,
+                        log_scale=log_scale, shrink=shrink, jitter_factor=jitter_factor,
+                        noise_ratio=noise_ratio, floor=floor, floor_variance=floor_variance)
+        n = self._n
         md = self._m * self._d
-        self._per_motor = weighting == "per_motor"
-        self._squared = likelihood == "gaussian"
-        self._paper_jitter = jitter == "paper"
-        self._scheme = scheme
-        self._log_scale = log_scale
-        self._shrink = shrink
-        self._jitter_factor = jitter_factor
-        self._noise_ratio = noise_ratio
-        self._floor = floor
-        self._floor_variance = floor_variance
-        self._jitter_std = np.empty(md)
         n_chunks = (n + _filter_kernels.CHUNK - 1) // _filter_kernels.CHUNK
         # Entry-major (m*d, N) double buffer.
         self._cloud = np.empty((md, n), dtype)

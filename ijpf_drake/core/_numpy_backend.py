@@ -57,6 +57,26 @@ def kernel_root(cov: np.ndarray, jitter_factor: float, floor_variance: np.ndarra
         return np.linalg.cholesky(0.5 * (repaired + repaired.transpose(0, 2, 1)))
 
 
+def store_constants(cloud, *, shape, n_particles: int, weighting: str, likelihood: str,
+                    jitter: str, scheme: str, log_scale: float, shrink: float,
+                    jitter_factor: float, noise_ratio, floor, floor_variance) -> None:
+    """Keeps the filter's constants on a backend's cloud (arguments as :class:`NumpyCloud`'s),
+    as every backend names them."""
+    cloud._m, cloud._d = shape
+    cloud._n = int(n_particles)
+    cloud._per_motor = weighting == "per_motor"
+    cloud._squared = likelihood == "gaussian"
+    cloud._paper_jitter = jitter == "paper"
+    cloud._scheme = scheme
+    cloud._log_scale = log_scale
+    cloud._shrink = shrink
+    cloud._jitter_factor = jitter_factor
+    cloud._noise_ratio = noise_ratio
+    cloud._floor = floor
+    cloud._floor_variance = floor_variance
+    cloud._jitter_std = np.empty(cloud._m * cloud._d)
+
+
 class NumpyCloud:
     """The NumPy filter's state: the ``(N, m, d)`` cloud and the filter's constants.
 
@@ -71,20 +91,11 @@ class NumpyCloud:
     def __init__(self, *, shape, n_particles: int, dtype, weighting: str, likelihood: str,
                  jitter: str, scheme: str, log_scale: float, shrink: float,
                  jitter_factor: float, noise_ratio, floor, floor_variance):
-        self._m, self._d = shape
-        self._n = int(n_particles)
         self._dtype = np.dtype(dtype)
-        self._per_motor = weighting == "per_motor"
-        self._squared = likelihood == "gaussian"
-        self._paper_jitter = jitter == "paper"
-        self._scheme = scheme
-        self._log_scale = log_scale
-        self._shrink = shrink
-        self._jitter_factor = jitter_factor
-        self._noise_ratio = noise_ratio
-        self._floor = floor
-        self._floor_variance = floor_variance
-        self._jitter_std = np.empty(self._m * self._d)
+        store_constants(self, shape=shape, n_particles=n_particles, weighting=weighting,
+                        likelihood=likelihood, jitter=jitter, scheme=scheme,
+                        log_scale=log_scale, shrink=shrink, jitter_factor=jitter_factor,
+                        noise_ratio=noise_ratio, floor=floor, floor_variance=floor_variance)
         self._cloud = np.empty((self._n, self._m, self._d), self._dtype)
 
     def load(self, draws: np.ndarray) -> None:
