@@ -79,6 +79,39 @@ def following_error_min(handles: HandDiagram, context, steps) -> list[float] | N
     return [float(value) for value in lag.min(axis=1)]
 
 
+STOP_REASONS = {
+    "max_error": "the POM left its waypoint by more than controller.max_error (a dropped "
+                 "or slipped object, or a wrong estimate); the motors were held",
+    "not_converged": "the self-identification gave up after exploration.max_iterations "
+                     "updates without converging; nothing was controlled",
+    "identifying_at_duration": "the run's duration ended while the filter was still "
+                               "identifying",
+    "waypoints_left": "the path ended with waypoints not reached within "
+                      "controller.max_steps steps each",
+    "duration": "the run's duration ended before the path did",
+    "fault": "the hardware (a motor or the camera) or the run itself failed: fault, "
+             "fault_kind and fault_detail say which",
+    "interrupted": "a signal (Ctrl-C, SIGTERM) stopped the hardware run",
+}
+"""Why a run that did not complete stopped (``summary.json`` ``stop_reason``; null when
+it completed)."""
+
+
+def stop_reason(identification_phase, control_phase, *, reached: int, total: int,
+                fault) -> str | None:
+    """The :data:`STOP_REASONS` key of a run that ended in these phases, or None when
+    every waypoint was reached."""
+    if fault:
+        return "max_error"
+    if control_phase == Phase.DONE:
+        return None if reached == total else "waypoints_left"
+    if identification_phase == Phase.GAVE_UP:
+        return "not_converged"
+    if identification_phase != Phase.CONVERGED:
+        return "identifying_at_duration"
+    return "duration"
+
+
 def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds: float) -> dict:
     """The run's ``summary.json`` content (lengths in mm where the key says so)."""
     control = handles.controller.get_state(handles.controller.GetMyContextFromRoot(context))
@@ -120,6 +153,9 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
         "tension_holds": int(control.tension_holds),
         "following_error_min_rad": following_error_min(handles, context, control.steps),
         "fault": control.fault,
+        "stop_reason": stop_reason(identification.phase, control.phase,
+                                   reached=len(control.waypoints),
+                                   total=len(handles.waypoints), fault=control.fault),
         "waypoint_error_mm_mean": mm(waypoint_mean)[0],
         "waypoint_error_mm_std": mm(waypoint_std)[0],
         "step_error_mm_mean": mm(step_mean) if step_error.size else [float("nan")] * 3,

@@ -223,6 +223,10 @@ def _RunHardware(scenario: Scenario, out_dir, meshcat, progress: bool,
                        bus_faults=driver.fault_report(), **_FaultFields(fault))
         if fault is None and summary["fault"] is not None:
             summary["fault_kind"] = "control"
+        if fault is not None:
+            summary["stop_reason"] = "fault"
+        elif stop.signal_name is not None and not summary["completed"]:
+            summary["stop_reason"] = "interrupted"
         if out is not None:
             write_outputs(handles, simulator.get_context(), summary, out)
             if trace is not None and summary["fault_kind"] == "exception":
@@ -252,8 +256,8 @@ def _StartFaultSummary(scenario: Scenario, error, interrupted, wall_seconds: flo
         "station": station_name(scenario), "scenario_object": None, "path": scenario.path.name,
         "random_seed": scenario.random_seed, "started": False, "converged": False,
         "iterations": 0, "completed": False, "waypoints_reached": 0,
-        "waypoints_total": None, "sim_seconds": 0.0, "wall_seconds": float(wall_seconds),
-        **_FaultFields(error), "interrupted": interrupted,
+        "waypoints_total": None, "stop_reason": "fault", "sim_seconds": 0.0,
+        "wall_seconds": float(wall_seconds), **_FaultFields(error), "interrupted": interrupted,
         "torque_on_at_exit": list(getattr(error, "torque_on_at_exit", None) or []),
         "bus_faults": getattr(error, "bus_faults", None),
     }

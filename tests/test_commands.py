@@ -101,6 +101,7 @@ def test_a_run_that_does_not_converge_writes_strict_json(tmp_path, capsys):
     assert status == cli.EXIT_NOT_COMPLETE
     summary = strict(tmp_path / "summary.json")
     assert not summary["converged"] and summary["waypoints_reached"] == 0
+    assert summary["stop_reason"] == "identifying_at_duration"
     assert summary["waypoint_error_mm_mean"] is None and summary["waypoint_error_mm_std"] is None
     assert summary["step_error_mm_mean"] == [None, None, None]
     strict(tmp_path / "estimate.json")

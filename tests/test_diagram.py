@@ -133,7 +133,7 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     assert summary["converged"]
     assert 3 <= summary["iterations"] <= 20
     assert summary["waypoints_reached"] == summary["waypoints_total"] > 5
-    assert summary["completed"] and summary["fault"] is None
+    assert summary["completed"] and summary["fault"] is None and summary["stop_reason"] is None
     assert 0 <= summary["waypoints_relaxed"] <= summary["waypoints_reached"]
     # A servo lags its goal under its tendon's pull and never leads it; a
     # smallest lag near 0 means that tendon went slack on the way.

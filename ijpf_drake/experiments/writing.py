@@ -161,7 +161,7 @@ def execute_run(job: RunJob) -> dict:
                 "waypoint_error_mm_mean", "waypoint_error_mm_std", "step_error_mm_mean",
                 "step_error_mm_std", "control_steps", "saturated_steps", "clipped_goals",
                 "tension_holds", "following_error_min_rad", "identification_seconds",
-                "sim_seconds", "wall_seconds", "fault"):
+                "sim_seconds", "wall_seconds", "fault", "stop_reason"):
         record[key] = summary.get(key)
     record["random_seed"] = scenario.random_seed
     record["estimator"] = scenario.estimator.name

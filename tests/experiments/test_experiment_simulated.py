@@ -94,6 +94,7 @@ def test_reduced_writing_follows_the_path(tmp_path, scenario_text, monkeypatch, 
     assert record["converged"] and 1 <= record["iterations"] <= 40
     assert record["waypoints_total"] >= 4
     assert record["completed"] and record["waypoints_reached"] == record["waypoints_total"]
+    assert record["stop_reason"] is None
     assert _finite(record["step_error_mm_mean"]) and _finite(record["step_error_mm_std"])
     # Each step starts up to a waypoint spacing (2 mm) from its target.
     assert all(0.0 <= value < 2.0 for value in record["step_error_mm_mean"])

@@ -70,6 +70,7 @@ def test_run_exits_1_when_not_complete(replay_media, tmp_path):
         status, summary, _ = _RunCli(config, replay_media, tmp_path, duration=1.0)
         assert emulator.torque_enabled() == []
     assert status == 1 and not summary["completed"] and summary["fault"] is None
+    assert summary["stop_reason"] in ("identifying_at_duration", "duration")
     # Recovered faults are counted, per kind and per motor. (A corrupted status packet
     # behind a failed one of the same sync read is discarded unread, so counted <= injected.)
     counted = summary["bus_faults"]["by_kind"]
@@ -95,6 +96,7 @@ def test_a_fatal_fault_exits_3_and_keeps_summary_and_log(
         assert emulator.torque_enabled() == []
     assert status == 3
     assert summary["fault_kind"] == "hardware" and summary["started"]
+    assert summary["stop_reason"] == "fault"
     detail = summary["fault_detail"]
     assert detail["port"] == config.port and detail["motor_id"] == 1
     assert detail["operation"].endswith("reading present_position")

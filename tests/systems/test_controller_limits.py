@@ -123,3 +123,22 @@ def test_damping_must_be_a_nonnegative_number():
         with pytest.raises(ValueError, match="damping"):
             InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
                                       motor_upper=UPPER, config=controller_config(damping=bad))
+
+
+def test_stop_reason_names_why_a_run_stopped():
+    from ijpf_drake.report import STOP_REASONS, stop_reason
+    from ijpf_drake.systems.particle_filter import Phase
+
+    def reason(identification, control, reached=3, total=3, fault=None):
+        return stop_reason(identification, control, reached=reached, total=total, fault=fault)
+
+    assert reason(Phase.CONVERGED, Phase.DONE) is None
+    assert reason(Phase.CONVERGED, Phase.DONE, reached=2) == "waypoints_left"
+    assert reason(Phase.CONVERGED, Phase.DONE, reached=1, fault="dropped") == "max_error"
+    assert reason(Phase.CONVERGED, Phase.CONTROL, reached=1) == "duration"
+    assert reason(Phase.GAVE_UP, Phase.WAIT, reached=0) == "not_converged"
+    assert reason(Phase.EXPLORE, Phase.WAIT, reached=0) == "identifying_at_duration"
+    for identification in Phase:
+        for control in Phase:
+            value = reason(identification, control, reached=0)
+            assert value in STOP_REASONS, (identification, control, value)
