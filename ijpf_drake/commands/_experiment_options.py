@@ -96,21 +96,6 @@ def add_report_argument(parser: argparse.ArgumentParser, *, example: str) -> Non
                              f"here, e.g. {example}")
 
 
-def add_cluster_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--scheduler ADDRESS`` or ``--cluster local:N`` (:mod:`ijpf_drake.cluster`)."""
-    from ijpf_drake.commands import add_cluster_arguments as add
-
-    add(parser)
-
-
-def executor_from_args(args: argparse.Namespace):
-    """The Dask executor of the parsed ``--scheduler`` / ``--cluster`` (a context
-    manager; None for neither)."""
-    from ijpf_drake.commands import executor_from_args as executor
-
-    return executor(args)
-
-
 def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of the prior sampler (as ``ijpf prior sample`` has them)."""
     from ijpf_drake.commands.prior_sample import add_sampling_arguments as add

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from ijpf_drake.commands import _experiment_options as options
+from ijpf_drake.core.records import dumps_strict
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -85,7 +86,7 @@ def _run(args: argparse.Namespace) -> int:
             progress=not args.no_progress)
         study = dict(n_particles=args.study_particles, updates=args.study_updates,
                      sigma=args.study_sigma)
-        print(common.dumps_json(records, indent=2) if args.json
+        print(dumps_strict(records, indent=2) if args.json
               else bench_filter.format_study(records, **study))
         title, body = "Failure rates of the particle-filter variants", \
             bench_filter.markdown_study(records, **study)
@@ -96,7 +97,7 @@ def _run(args: argparse.Namespace) -> int:
             reference_repeats=args.reference_repeats, variant=args.variant,
             dtype=args.dtype, backend=args.backend, device=args.device,
             weighting=args.weighting, seed=args.seed, progress=not args.no_progress)
-        print(common.dumps_json(records, indent=2) if args.json
+        print(dumps_strict(records, indent=2) if args.json
               else bench_filter.format_table(records))
         title, body = ("Particle-filter iterations per second",
                        bench_filter.markdown_table(records))

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from ijpf_drake.commands import _experiment_options as options
+from ijpf_drake.core.records import dumps_strict
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,7 +44,7 @@ def run_cli(args: argparse.Namespace) -> int:
         n_particles=args.particles, estimators=options.parse_names(args.estimators),
         progress=not args.no_progress)
     command = common.invoked_command()
-    print(common.dumps_json(records, indent=2) if args.json
+    print(dumps_strict(records, indent=2) if args.json
           else bench_identification.format_table(records, command=command))
     if args.report:
         page = report.write_page(args.report, title=bench_identification.TITLE,

@@ -6,6 +6,8 @@ import argparse
 import sys
 
 from ijpf_drake.commands import _experiment_options as options
+from ijpf_drake.commands import executor_from_args
+from ijpf_drake.core.records import dumps_strict
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,7 +31,7 @@ def run_cli(args: argparse.Namespace) -> int:
     from ijpf_drake.experiments import bench_prior, common, report
 
     command = common.invoked_command()
-    with options.executor_from_args(args) as executor:
+    with executor_from_args(args) as executor:
         if args.source == "contact_simulation":
             record = bench_prior.bench_grasps(grasps=args.grasps, grasp_seed=args.grasp_seed,
                                               workers=args.workers, executor=executor,
@@ -38,7 +40,7 @@ def run_cli(args: argparse.Namespace) -> int:
             record = bench_prior.bench_quasi_static(options.sampling_config(args),
                                                     workers=args.workers, executor=executor,
                                                     progress=not args.no_progress)
-    print(common.dumps_json(record) if args.json else bench_prior.format_line(record))
+    print(dumps_strict(record) if args.json else bench_prior.format_line(record))
     if args.report:
         page = report.write_page(args.report, title=bench_prior.TITLE, command=command,
                                  body=bench_prior.format_table(record))

@@ -7,7 +7,7 @@ import json
 import sys
 
 from ijpf_drake.commands import _experiment_options as options
-from ijpf_drake.commands import arguments_checked
+from ijpf_drake.commands import add_cluster_arguments, arguments_checked, executor_from_args
 
 #: The fixed caption of the replay figure on the results page.
 CAPTION = ("Relative and motion error against exploratory moves in the replay: thin lines one "
@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "estimator's estimate after k recorded moves (default: none)")
     options.add_run_arguments(parser, out="out/experiments/convergence")
     options.add_report_argument(parser, example="docs/results/convergence.md")
-    options.add_cluster_arguments(parser)
+    add_cluster_arguments(parser)
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -62,7 +62,7 @@ def run_cli(args: argparse.Namespace) -> int:
     seeds = options.parse_seeds(args.seeds)
     sweep = options.parse_numbers("--sweep", args.sweep)
     command = common.invoked_command()
-    with options.executor_from_args(args) as executor:
+    with executor_from_args(args) as executor:
         results = convergence.run_convergence(
             objects=args.objects, paths=args.paths, seeds=seeds, out=args.out,
             workers=args.workers, estimators=args.estimators,

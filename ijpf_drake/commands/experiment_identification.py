@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from ijpf_drake.commands import _experiment_options as options
+from ijpf_drake.core.records import dumps_strict
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,7 +40,7 @@ def run_cli(args: argparse.Namespace) -> int:
         estimators=estimators, prior_file=args.prior)
     command = common.invoked_command()
     if args.json:
-        print(common.dumps_json(results, indent=2))
+        print(dumps_strict(results, indent=2))
     else:
         print(identification_replay.format_tables(results, moves=moves, estimators=estimators,
                                                   truth=args.truth, command=command))

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from ijpf_drake.commands import _experiment_options as options
-from ijpf_drake.commands import arguments_checked
+from ijpf_drake.commands import add_cluster_arguments, arguments_checked, executor_from_args
 
 #: The fixed caption of each combined figure on the results page.
 CAPTIONS = {
@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     options.add_grasp_arguments(parser, seeds="3")
     options.add_run_arguments(parser, out="out/experiments/writing")
     options.add_report_argument(parser, example="docs/results/writing.md")
-    options.add_cluster_arguments(parser)
+    add_cluster_arguments(parser)
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -32,7 +32,7 @@ def run_cli(args: argparse.Namespace) -> int:
 
     seeds = options.parse_seeds(args.seeds)
     command = common.invoked_command()
-    with options.executor_from_args(args) as executor:
+    with executor_from_args(args) as executor:
         results = writing.run_writing(
             objects=args.objects, paths=args.paths, seeds=seeds, out=args.out,
             workers=args.workers, cross=args.cross, scenario_file=args.scenario_file,

@@ -58,25 +58,15 @@ def _PrintTable(reports: list[dict]) -> None:
 def run_cli(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING)
     arguments_checked()
+    bus = dict(port=args.port, baud_rate=args.baud, protocol=args.protocol, ids=args.ids,
+               latency_timer_ms=args.latency_ms)
     try:
-        reports = CheckMotors(
-            port=args.port,
-            baud_rate=args.baud,
-            protocol=args.protocol,
-            ids=args.ids,
-            latency_timer_ms=args.latency_ms,
-        )
+        reports = CheckMotors(**bus)
     except DynamixelError as error:
         print(f"ijpf hardware check: {error}", file=sys.stderr)
         return EXIT_FAULT
     if all(report["model_number"] is None for report in reports):
-        found = ProbeBus(
-            port=args.port,
-            baud_rate=args.baud,
-            protocol=args.protocol,
-            ids=args.ids,
-            latency_timer_ms=args.latency_ms,
-        )
+        found = ProbeBus(**bus)
         setting = f"protocol {args.protocol}.0 at {args.baud} baud"
         if found is None:
             print(

@@ -12,7 +12,7 @@ Recommended import::
 - :func:`run_jobs`: independent jobs over a process pool or a Dask cluster
   (:mod:`ijpf_drake.cluster`), in job order, with a progress bar, resumable;
 - :func:`format_pm`, :func:`markdown_table`, :func:`write_csv`,
-  :func:`write_json` (strict JSON, :func:`dumps_json`): the output files.
+  :func:`write_json` (strict JSON, :func:`ijpf_drake.core.records.dumps_strict`): the output files.
 
 Seeds. A run's scenario ``random_seed`` is the experiment's seed itself, so
 ``--seeds 3`` runs seeds 0, 1 and 2 (``--seeds 1,4,7`` those three) and every
@@ -553,15 +553,10 @@ def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence]) -> No
         writer.writerows(rows)
 
 
-def dumps_json(value, **options) -> str:
-    """``value`` as strict JSON (``null``, never ``NaN``; :func:`ijpf_drake.core.records.dumps_strict`)
-    with ``options`` (e.g. ``indent=2``)."""
-    return records.dumps_strict(value, **options)
-
-
 def write_json(path: Path, value) -> None:
-    """Writes ``value`` as indented strict JSON (:func:`dumps_json`)."""
-    Path(path).write_text(dumps_json(value, indent=2))
+    """Writes ``value`` as indented strict JSON (:func:`ijpf_drake.core.records.dumps_strict`:
+    ``null``, never ``NaN``)."""
+    Path(path).write_text(records.dumps_strict(value, indent=2))
 
 
 def invoked_command() -> str:

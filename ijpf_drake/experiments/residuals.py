@@ -67,6 +67,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ijpf_drake.core.records import dumps_strict
 from ijpf_drake.experiments import common
 
 #: The grasps of the default run: the paper's eight objects, each once.
@@ -420,7 +421,7 @@ def run_residuals(*, objects=DEFAULT_OBJECTS, paths=DEFAULT_PATHS, seeds=1, move
             on_checked()
         # As residuals.json holds them (strict JSON), so that fitting these and fitting
         # the file (from_json) is the same.
-        grasps = [json.loads(common.dumps_json(_grasp_record(g)))
+        grasps = [json.loads(dumps_strict(_grasp_record(g)))
                   for g in common.run_jobs(record_residual_grasp, jobs, workers=workers,
                                            progress=progress, description="residuals")]
     out = None if out is None else Path(out)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from ijpf_drake.core.records import dumps_strict
 from ijpf_drake.experiments import common
 
 
@@ -91,13 +92,13 @@ def test_json_is_strict():
 
     import numpy as np
 
-    text = common.dumps_json({"nan": float("nan"), "inf": np.float32("inf"),
+    text = dumps_strict({"nan": float("nan"), "inf": np.float32("inf"),
                               "array": np.array([1.0, np.nan]), "path": Path("a/b"),
                               "tuple": (np.int64(2), True)})
     assert json.loads(text, parse_constant=lambda c: pytest.fail(c)) == {
         "nan": None, "inf": None, "array": [1.0, None], "path": "a/b", "tuple": [2, True]}
     with pytest.raises(TypeError, match="not JSON serializable"):
-        common.dumps_json({"set": {1}})
+        dumps_strict({"set": {1}})
 
 
 def test_build_scenario_layers_seed_object_path_then_overrides():
