@@ -145,6 +145,10 @@ class ExplorationConfig:
     # row_covariance() and noise_variance()).
     strategy: str = "random"
     candidates: int = 32
+    # Where each move starts (core/exploration.py PATTERNS): "walk" (the
+    # paper's: from where the last move left the motors) or "return" (a move
+    # out from the initial goals, then the move back, both shown to the filter).
+    pattern: str = "walk"
 
 
 @dataclasses.dataclass
@@ -494,7 +498,7 @@ def ValidateScenario(scenario: Scenario) -> Scenario:
     import math
 
     from ijpf_drake.core.estimators import ESTIMATORS
-    from ijpf_drake.core.exploration import STRATEGIES
+    from ijpf_drake.core.exploration import PATTERNS, STRATEGIES
     from ijpf_drake.core.filters import VARIANTS
     from ijpf_drake.core.particle_filter import BACKENDS, DEVICES, JITTERS, LIKELIHOODS, WEIGHTINGS
     from ijpf_drake.core.paths import make_path
@@ -558,6 +562,7 @@ def ValidateScenario(scenario: Scenario) -> Scenario:
 
     exploration = scenario.exploration
     choice("exploration.strategy", exploration.strategy, STRATEGIES)
+    choice("exploration.pattern", exploration.pattern, PATTERNS)
     positive("exploration.amplitude", exploration.amplitude)
     positive("exploration.period", exploration.period)
     positive("exploration.max_iterations", exploration.max_iterations, integer=True)

@@ -92,6 +92,14 @@ import numpy as np
 STRATEGIES = ("random", "information")
 """Names of the exploration strategies; ``"random"`` is the paper's."""
 
+PATTERNS = ("walk", "return")
+"""Where each exploratory move starts (the self-identification system's
+``exploration.pattern``): ``"walk"`` (the paper's) from wherever the last move
+left the motors, a random walk within the excursion box; ``"return"``
+alternates a move out from the initial goals (chosen by the strategy) with the
+move back to them, so every move the filter sees is taken about one pose
+(the way the secant truth is measured) and reverses the one before it."""
+
 DEFAULT_CANDIDATES = 32
 """Candidate moves scored by ``"information"`` per exploratory move."""
 
@@ -100,6 +108,13 @@ def check_strategy(name) -> str:
     """``name`` if it is one of :data:`STRATEGIES`, else ``ValueError``."""
     if not isinstance(name, str) or name not in STRATEGIES:
         raise ValueError(f"unknown exploration strategy {name!r}; expected one of {STRATEGIES!r}")
+    return name
+
+
+def check_pattern(name) -> str:
+    """``name`` if it is one of :data:`PATTERNS`, else ``ValueError``."""
+    if not isinstance(name, str) or name not in PATTERNS:
+        raise ValueError(f"unknown exploration pattern {name!r}; expected one of {PATTERNS!r}")
     return name
 
 

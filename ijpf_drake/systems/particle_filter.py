@@ -4,8 +4,8 @@ The system runs the paper's Algorithm 1 against the hand: it samples the POM,
 commands a small exploratory move of the finger motors (random, as in the
 paper, or the most informative of a few candidates: ``strategy``), waits until
 the hand has settled, samples the POM again and feeds the pair to the core
-filter (:func:`ijpf_drake.core.filters.make_filter`: by default the tempered
-resample-move filter, or Algorithm 1 as printed), until the filter has
+filter (:func:`ijpf_drake.core.filters.make_filter`: by default the classic
+filter, or the tempered resample-move one, or Algorithm 1 as printed), until the filter has
 converged by its own test. All numerics live in ``core/``; this module only
 sequences them.
 
@@ -46,7 +46,12 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from ijpf_drake.core.estimators import ESTIMATORS, make_estimator
-from ijpf_drake.core.exploration import check_candidates, check_strategy, draw_move
+from ijpf_drake.core.exploration import (
+    check_candidates,
+    check_pattern,
+    check_strategy,
+    draw_move,
+)
 from ijpf_drake.core.filters import make_filter
 from ijpf_drake.core.pose import average_poses, pose_delta, task_space_dimension
 from ijpf_drake.core.prior import InverseJacobianPrior
@@ -198,6 +203,11 @@ class SelfIdentificationSystem(LeafSystem):
             expected information gain). ``"information"`` needs an estimator
             with ``row_covariance()`` and ``noise_variance()``.
         candidates: moves scored per exploratory move by ``"information"``, >= 1.
+        pattern: where each move starts (:data:`~ijpf_drake.core.exploration.PATTERNS`):
+            ``"walk"`` (the paper's, default: from the goals the last move
+            left) or ``"return"`` (odd moves go out from the initial goals by
+            the strategy's move, even moves bring the goals back to them; the
+            filter sees both).
     """
 
     def __init__(
@@ -248,6 +258,7 @@ class SelfIdentificationSystem(LeafSystem):
         self._average_samples = int(average_samples)
         self._strategy = check_strategy(exploration.strategy)
         self._candidates = check_candidates(exploration.candidates)
+        self._pattern = check_pattern(exploration.pattern)
         if initial_goals is not None:
             initial_goals = np.asarray(initial_goals, dtype=float).reshape(-1)
             if initial_goals.shape != (self._n_motors,):
@@ -343,8 +354,12 @@ class SelfIdentificationSystem(LeafSystem):
         ``"random"``: one uniform draw of ``state.rng`` (the paper's move);
         ``"information"``: the most informative of ``candidates`` moves
         (:func:`~ijpf_drake.core.exploration.choose_move`) for the filter's
-        current posterior, each candidate kept inside the same way.
+        current posterior, each candidate kept inside the same way. With
+        ``pattern="return"``, a move that follows one out is the move back to
+        ``state.origin`` (no draw).
         """
+        if self._pattern == "return" and not np.array_equal(state.goals, state.origin):
+            return state.origin - state.goals  # back to the pose every move is taken about
         low = np.maximum(self._lower, state.origin - self._max_excursion)
         high = np.minimum(self._upper, state.origin + self._max_excursion)
 

@@ -349,6 +349,41 @@ def test_random_strategy_draws_the_moves_it_drew_before(box):
         np.testing.assert_array_equal(moves, MOVES_BEFORE_STRATEGIES[box])
 
 
+@pytest.mark.parametrize("strategy", ["random", "information"])
+def test_return_pattern_alternates_a_move_out_with_the_move_back(monkeypatch, strategy):
+    import ijpf_drake.systems.particle_filter as module
+
+    problem = make_problem(task_space="position", condition_number=5.0,
+                           rng=np.random.default_rng(3))
+    monkeypatch.setattr(module, "make_estimator", lambda name, prior, **_: _FakeEstimator(prior))
+    system = SelfIdentificationSystem(
+        prior=problem.prior, estimator_config=EstimatorConfig(name="kalman"),
+        exploration_config=exploration_config(pattern="return", strategy=strategy),
+        motor_lower=LOWER, motor_upper=UPPER, initial_goals=START, random_seed=3)
+    moves, _ = _draw_moves(system, 8, jacobian=problem.jacobian)
+    out, back = moves[0::2], moves[1::2]
+    np.testing.assert_allclose(back, -out, rtol=0, atol=1e-15)  # each return undoes the last
+    goals = START + np.cumsum(moves, axis=0)
+    np.testing.assert_allclose(goals[1::2], np.tile(START, (4, 1)), atol=1e-15)
+    assert np.abs(out).max() <= 0.02 + 1e-15
+    assert len({tuple(move) for move in out}) == 4  # every move out is a new one
+    if strategy == "random":  # the moves out are the walk's draws from the same stream
+        walk = SelfIdentificationSystem(
+            prior=problem.prior, filter_config=filter_config(n_particles=100),
+            exploration_config=exploration_config(), motor_lower=LOWER, motor_upper=UPPER,
+            initial_goals=START, random_seed=3)
+        walk_moves, _ = _draw_moves(walk, 4)
+        np.testing.assert_array_equal(out, walk_moves)
+
+
+def test_bad_exploration_pattern_is_rejected():
+    problem = make_problem(task_space="position", rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match="unknown exploration pattern 'zigzag'; expected one "
+                                         r"of \('walk', 'return'\)"):
+        SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
+                                 exploration_config=exploration_config(pattern="zigzag"))
+
+
 def _information_system(problem, *, estimator, lower, upper, seed=0, strategy="information"):
     return SelfIdentificationSystem(
         prior=problem.prior, estimator_config=EstimatorConfig(name=estimator),
