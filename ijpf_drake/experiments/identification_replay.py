@@ -89,7 +89,7 @@ def replay_grasp(grasp: dict, prior, *, recording: str, truth: str, moves, estim
     protocol = grasp["protocol"]
     chi_noise = protocol["position_noise"] * math.sqrt(2.0 / protocol["average_samples"])
     out = {"object": grasp["object"], "path": grasp["path"], "seed": grasp["seed"],
-           "prior": relative_error(prior.mean, target), "prior_motion": motion_error(prior.mean, jacobian),
+           "protocol": protocol, "prior": relative_error(prior.mean, target), "prior_motion": motion_error(prior.mean, jacobian),
            "estimators": {}}
     for name in estimators:
         estimator = _estimator(name, prior, seed=int(grasp["seed"]), chi_noise=chi_noise)
@@ -138,6 +138,14 @@ def replay(path, *, recording: str = "recorded", truth: str = "secant", moves=(5
     return results
 
 
+def protocol_text(protocol: dict) -> str:
+    """A recording's exploration protocol in words (recordings made before the pattern and
+    strategy were recorded used the walk's random moves)."""
+    return (f"{protocol.get('strategy', 'random')} moves, pattern "
+            f"{protocol.get('pattern', 'walk')}, amplitude {protocol['amplitude']:g} rad, "
+            f"{protocol['average_samples']} POM samples averaged per pose")
+
+
 #: The title of the results page.
 TITLE = "Identification on recorded exploration of the simulated hand"
 
@@ -151,6 +159,10 @@ def format_tables(results: list[dict], *, moves, estimators, truth: str,
     lines += [f"Relative error against the {truth} truth after k moves (motion error in "
              f"brackets); the prior mean's in the second column; 'conv' is the move at which "
              f"the estimator declared convergence (- none in {max(moves)}).", ""]
+    protocols = sorted({protocol_text(result["protocol"]) for result in results
+                        if result.get("protocol")})
+    if protocols:
+        lines += ["Exploration recorded with " + "; ".join(protocols) + ".", ""]
     header = "| grasp | prior | " + " | ".join(
         f"{name} k={k}" for name in estimators for k in moves) + " | " + " | ".join(
         f"{name} conv" for name in estimators) + " |"

@@ -318,6 +318,7 @@ def record_residual_grasp(job: ResidualJob) -> dict:
         exploration = scenario.exploration
         result["protocol"] = {"amplitude": exploration.amplitude, "dwell": exploration.dwell,
                               "average_samples": exploration.average_samples,
+                              "pattern": exploration.pattern, "strategy": exploration.strategy,
                               "position_noise": float(getattr(scenario.pom, "position_noise",
                                                               float("nan")))}
         recordings = {"recorded": _record(job, {})}
@@ -512,7 +513,10 @@ def format_tables(grasps: list[dict], fits: list[dict], *, command: str | None,
     position_noise = protocol["position_noise"]
     noise = noise_model_std(position_noise, protocol["average_samples"]) \
         if position_noise is not None and np.isfinite(position_noise) else float("nan")
-    lines += [f"Protocol (the scenario's): amplitude {protocol['amplitude']:g} rad uniform per "
+    # Recordings made before the pattern and strategy were recorded used the walk's random moves.
+    moves = (f"{protocol.get('strategy', 'random')} moves, pattern "
+             f"{protocol.get('pattern', 'walk')}")  # as identification_replay.protocol_text
+    lines += [f"Protocol (the scenario's): {moves}, amplitude {protocol['amplitude']:g} rad per "
               f"motor, dwell {protocol['dwell']:g} s, {protocol['average_samples']} POM samples "
               f"averaged per pose, POM noise {1e3 * protocol['position_noise']:g} mm per sample: "
               f"noise model of a POM delta {1e6 * noise:.1f} µm per axis. Units: µm, mm/rad; "

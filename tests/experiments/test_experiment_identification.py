@@ -57,6 +57,15 @@ def test_the_command_writes_its_page_and_rejects_bad_input(tmp_path, capsys):
     assert "| hand parameters | sha256 `" in text and "| commit |" in text
     assert "| tempered |" in text and "closer than the prior" in text
     assert "| made_up / letter_I / seed 3 |" in text  # every row names the seed that ran
+    # A recording without its pattern and strategy was made by the walk's random moves.
+    assert ("Exploration recorded with random moves, pattern walk, amplitude 0.02 rad, "
+            "10 POM samples averaged per pose.") in text
+    content = json.loads(path.read_text())
+    content["grasps"][0]["protocol"].update(pattern="return", strategy="information")
+    path.write_text(json.dumps(content))
+    assert main(["experiment", "identification", "--recordings", str(path), "--moves", "2",
+                 "--estimators", "rls", "--report", str(page)]) == 0
+    assert "recorded with information moves, pattern return," in page.read_text()
     capsys.readouterr()
     assert main(["experiment", "identification", "--recordings", str(path), "--moves", "2",
                  "--estimators", "tempered", "--json"]) == 0

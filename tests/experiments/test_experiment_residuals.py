@@ -128,6 +128,9 @@ def test_tables_from_a_residuals_json(tmp_path):
     assert (tmp_path / "out" / "tables.md").read_text() == results.tables
     assert "ijpf experiment residuals --test" in results.tables
     assert results.body in results.tables and "--test" not in results.body
+    # Recordings without their pattern and strategy were the walk's random moves.
+    assert ("Protocol (the scenario's): random moves, pattern walk, amplitude 0.02 rad per "
+            "motor, dwell 0.25 s") in results.tables
     # The truths' table: the truths are the same Jacobian (0 apart), the secant's
     # return is 10 % off, its offsets 1 µm.
     condition = np.linalg.cond(JACOBIAN)
