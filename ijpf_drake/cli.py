@@ -102,6 +102,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "ijpf_drake.commands.sim_step",
         "the time course of one motor step of the simulated grasp: POM, motors, tendons, joints",
     ),
+    ("sim", "reach"): (
+        "ijpf_drake.commands.sim_reach",
+        "the reach of a settled grasp: how far its POM can go, every tendon taut (box, rays, plot)",
+    ),
     ("prior", "sample"): (
         "ijpf_drake.commands.prior_sample",
         "sample the Model O inverse-Jacobian prior from the plant (chunked, resumable, parallel)",

@@ -1,4 +1,10 @@
-"""The paper's writing tests in simulation: Table II, waypoint error, iterations, Fig. 4/5."""
+"""The paper's writing tests in simulation: Table II, waypoint error, iterations, Fig. 4/5.
+
+Before the runs start, each pair's path is checked against its object's reach
+(:mod:`ijpf_drake.commands._reach_check`): a warning line on stderr for a path
+that leaves the reach box or whose reach is unknown; ``--strict`` refuses
+(exit status 2) instead.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +12,13 @@ import argparse
 import sys
 
 from ijpf_drake.commands import _experiment_options as options
-from ijpf_drake.commands import add_cluster_arguments, arguments_checked, executor_from_args
+from ijpf_drake.commands import (
+    add_cluster_arguments,
+    arguments_checked,
+    checking,
+    executor_from_args,
+)
+from ijpf_drake.commands._reach_check import add_reach_arguments, check_scenarios
 
 #: The fixed caption of each combined figure on the results page.
 CAPTIONS = {
@@ -24,6 +36,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     options.add_run_arguments(parser, out="out/experiments/writing")
     options.add_report_argument(parser, example="docs/results/writing.md")
     add_cluster_arguments(parser)
+    add_reach_arguments(parser)
+
+
+def check_reach(args: argparse.Namespace) -> list:
+    """The reach check of every pair's path (module doc); the scenarios are built as
+    :func:`ijpf_drake.experiments.writing.run_writing` builds them (bad input raises
+    ``UsageError``)."""
+    from ijpf_drake.experiments import common
+
+    with checking():
+        pairs = common.resolve_pairs(args.objects, args.paths, cross=args.cross)
+        seed = common.resolve_seeds(options.parse_seeds(args.seeds))[0]
+        scenarios = [common.build_scenario(object_name=name, path_name=path, seed=seed,
+                                           scenario_file=args.scenario_file,
+                                           scenario_text=args.scenario_text)
+                     for name, path in pairs]
+        return check_scenarios(scenarios, args, prog="ijpf experiment writing")
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -31,6 +60,7 @@ def run_cli(args: argparse.Namespace) -> int:
     from ijpf_drake.experiments import common, report, writing
 
     seeds = options.parse_seeds(args.seeds)
+    check_reach(args)
     command = common.invoked_command()
     with executor_from_args(args) as executor:
         results = writing.run_writing(

@@ -9,8 +9,11 @@ Usage::
 
 The scenario is loaded and validated (:func:`ijpf_drake.scenario.ValidateScenario`)
 before anything is built, so a bad name, field or value ends the command at once
-with one line and exit status 2. The run itself is :func:`ijpf_drake.run.run`; its
-summary's headline numbers are printed as strict JSON, the files it wrote and any
+with one line and exit status 2. A simulated scenario's path is then checked
+against its object's reach (:mod:`ijpf_drake.commands._reach_check`: one warning
+line on stderr when it leaves the reach box or the reach is unknown; with
+``--strict`` exit status 2 instead; hardware scenarios are not checked). The
+run itself is :func:`ijpf_drake.run.run`; its summary's headline numbers are printed as strict JSON, the files it wrote and any
 fault to stderr. Exit status 0 done, 1 ran but did not complete, 3 fault.
 """
 
@@ -27,6 +30,7 @@ from ijpf_drake.commands import (
     load_scenario_from_args,
     scenario_file_from_args,
 )
+from ijpf_drake.commands._reach_check import add_reach_arguments, check_scenarios
 from ijpf_drake.core.records import dumps_strict
 
 #: The summary keys ``ijpf run`` prints.
@@ -45,6 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="do not write replay.html (the run's Meshcat recording)")
     parser.add_argument("--no_progress", action="store_true", help="no progress bar")
     parser.add_argument("--list", action="store_true", help="list the file's scenarios")
+    add_reach_arguments(parser)
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -58,6 +63,8 @@ def run_cli(args: argparse.Namespace) -> int:
             print("\n".join(scenario_names(filename)))
         return 0
     name, scenario = load_scenario_from_args(args)
+    with checking():
+        check_scenarios([scenario], args, prog="ijpf run")
     arguments_checked()
     meshcat = None
     if args.meshcat:

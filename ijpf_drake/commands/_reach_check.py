@@ -1,0 +1,92 @@
+"""The path-against-reach check of ``ijpf run`` and ``ijpf experiment writing``.
+
+Before a simulated scenario runs, its path (waypoint offsets from the POM
+where control starts) is compared with its object's reach box from a reach
+table (``--reach_table``, default the shipped ``models/reach.json``, written by
+``ijpf sim reach --object all --write models/reach.json``), looked up by
+object and by the sha256 of the hand's parameters, of the simulated station
+and of the object's files (:mod:`ijpf_drake.core.reach`,
+:func:`ijpf_drake.experiments.reach.scenario_verdicts`). Each path leaves one
+line on stderr unless it is inside:
+
+- outside the box: ``PROG: warning: path ... leaves the reach of ... on AXIS
+  by D mm (...)``; with ``--strict`` the command ends instead with that line as
+  its usage error (``ijpf: error: ...``, exit status 2) before anything runs;
+- no applicable record (the object is not in the table, or the hand, the
+  station or the object file changed since it was measured, or the table file
+  is missing): ``PROG: warning: the reach of ... is unknown (why) ...``; with
+  ``--strict`` the command refuses to run (exit 2): a strict run checks its
+  path, and measuring the reach takes about half a minute of simulation per
+  object, which ``ijpf sim reach --object NAME --write TABLE`` does once for
+  every later run (``--reach_table TABLE`` then reads it).
+
+A hardware scenario is not checked: its reach is the real hand's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ijpf_drake.commands import UsageError
+
+#: The shipped reach table.
+DEFAULT_REACH_TABLE = Path(__file__).resolve().parents[2] / "models" / "reach.json"
+
+
+def add_reach_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--strict`` and ``--reach_table PATH``."""
+    parser.add_argument("--strict", action="store_true",
+                        help="refuse to run (exit 2) a simulated path that leaves its object's "
+                             "reach box, or whose reach is unknown (default: warn on stderr and "
+                             "run); hardware scenarios are not checked")
+    parser.add_argument("--reach_table", default=None, metavar="PATH",
+                        help="the reach table the paths are checked against (default: the "
+                             "shipped models/reach.json; write one with ijpf sim reach --object "
+                             "NAME --write PATH)")
+
+
+def check_scenarios(scenarios, args: argparse.Namespace, *, prog: str, stream=None) -> list:
+    """Checks each simulated scenario of ``scenarios`` against the reach table of
+    ``args`` (module doc); returns the verdicts.
+
+    Raises:
+        UsageError: with ``args.strict``, the first path that leaves its reach or
+            whose reach is unknown; a table that is not a reach table.
+    """
+    from ijpf_drake.core import reach as core_reach
+    from ijpf_drake.experiments.reach import scenario_verdicts
+    from ijpf_drake.scenario import station_name
+
+    stream = sys.stderr if stream is None else stream
+    simulated = [scenario for scenario in scenarios if station_name(scenario) == "simulation"]
+    if not simulated:
+        return []
+    given = getattr(args, "reach_table", None)
+    path = Path(given) if given else DEFAULT_REACH_TABLE
+    table_name = str(given) if given else "models/reach.json"
+    try:
+        table = core_reach.load_table(path)
+    except FileNotFoundError:
+        if given:
+            raise UsageError(f"--reach_table {given!r} does not exist; write it with ijpf sim "
+                             "reach --object NAME --write PATH") from None
+        table = core_reach.empty_table()
+        table_name = f"{table_name} (missing)"
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    verdicts = []
+    for scenario in simulated:
+        verdicts += scenario_verdicts(scenario, table, table_name=table_name)
+    for verdict in verdicts:
+        if verdict.status == "inside":
+            continue
+        if args.strict:
+            advice = (" (--strict: measure it with ijpf sim reach --object NAME --write "
+                      "TABLE and pass --reach_table TABLE, or run without --strict)"
+                      if verdict.status == "unknown" else
+                      " (--strict: a smaller path or another object, or run without --strict)")
+            raise UsageError(verdict.message + advice)
+        print(f"{prog}: warning: {verdict.message}", file=stream)
+    return verdicts
