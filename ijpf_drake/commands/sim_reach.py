@@ -168,9 +168,8 @@ def run_cli(args: argparse.Namespace) -> int:
         with tempfile.TemporaryDirectory() as folder:
             if not figures:
                 figures = study.write_figures(records, folder)
-            combined = [path for path in figures if path.name == "reach.png"] or figures[:1]
             page = report.write_page(args.report, title=study.TITLE, command=command,
                                      body=study.page_body(records),
-                                     figures=[(path, study.CAPTION_ALL) for path in combined])
+                                     figures=study.figure_captions(figures, records))
         print(f"wrote {page}", file=sys.stderr)
     return 0

@@ -313,6 +313,20 @@ CAPTION_ALL = ("Each object's reach box (dashed), its rays' end points coloured 
                "stopped, and its paper paths, in the writing plane and from the side.")
 
 
+def figure_captions(figures: Sequence[Path], records: Sequence[Mapping]) -> list:
+    """``(figure, caption)`` of the files :func:`write_figures` wrote, for the page."""
+    names = {f"reach_{_safe(record['object'])}.png": record["object"] for record in records}
+    result = []
+    for path in figures:
+        path = Path(path)
+        if path.name in names:
+            result.append((path, f"{names[path.name]}: its reach box (dashed), its rays' end "
+                                 "points and its paper paths."))
+        else:
+            result.append((path, CAPTION_ALL))
+    return result
+
+
 def write_figures(records: Sequence[Mapping], target) -> list[Path]:
     """Writes the figure of ``records``: to ``target`` when it ends in ``.png`` (all
     objects in one figure), else into the folder ``target``: ``reach.png`` (all) and
