@@ -16,7 +16,7 @@ from ijpf_drake.core import reach as core_reach
 from ijpf_drake.experiments import common, writing
 from ijpf_drake.experiments import reach as study
 from ijpf_drake.scenario import HardwareStation, LoadScenario
-from ijpf_drake.sim.objects import OBJECT_NAMES
+from ijpf_drake.sim.objects import OBJECT_NAMES, get_object
 from ijpf_drake.sim.scene import HandSimulationConfig
 from tests.command_line import BadInput
 
@@ -90,6 +90,18 @@ def test_a_path_inside_its_box_runs_without_a_line(tmp_path, capsys, runs):
     assert len(runs) == 1 and _warnings(capsys.readouterr().err) == []
 
 
+def test_the_shipped_cuboid_s_letter_i_passes_corners_its_grasp_does_not_reach(capsys, runs,
+                                                                               tmp_path):
+    # In the box of models/reach.json, but its bottom bar is outside the ray polygon: a
+    # warning, and --strict (whose contract is the box) runs it.
+    assert main(["run", SIMULATION, "--scenario", SCENARIO, "--strict", "--no_progress",
+                 "--no_replay", "--out", str(tmp_path / "out")]) == 0
+    (line,) = _warnings(capsys.readouterr().err)
+    assert line.startswith("ijpf run: warning: path 'letter_I' lies in the reach box of "
+                           "'white_cuboid' but up to ")
+    assert "outside its ray polygon in the xy plane" in line and len(runs) == 1
+
+
 def test_an_unknown_reach_is_said_and_strict_refuses_it(tmp_path, capsys, runs):
     stale = _table(tmp_path, hand_parameters_sha256="000000000000")
     argv = ["run", SIMULATION, "--scenario", SCENARIO, "--reach_table", stale, "--no_progress",
@@ -150,10 +162,14 @@ def test_the_shipped_table_has_every_object_on_the_shipped_hand():
     # measured: rerun ijpf sim reach --object all models/examples/*.yaml --write
     # models/reach.json (docs/results/reach.md says how long it takes).
     table = core_reach.load_table(_reach_check.DEFAULT_REACH_TABLE)
-    for name in OBJECT_NAMES:
+    examples = sorted(str(path) for path in Path("models/examples").glob("*.yaml"))
+    assert len(examples) == 2
+    for name in [*OBJECT_NAMES, *examples]:
         keys = study.reach_keys(name, HandSimulationConfig(object_name=name))
-        record, why = core_reach.lookup(table, object_name=name, keys=keys)
+        record, why = core_reach.lookup(table, object_name=get_object(name).name, keys=keys)
         assert record is not None, why
-        assert record["contains_paper_path"] in (True, False)
         pairs = [pair.path_name for pair in common.PAPER_PAIRS if pair.object_name == name]
         assert [fit["path"] for fit in record["paper_paths"]] == pairs
+        assert record["contains_paper_path"] is (
+            None if not pairs else all(fit["inside_box"] for fit in record["paper_paths"]))
+        assert [ray["ray"] for ray in record["rays"]] == list(core_reach.ray_directions("xy"))

@@ -12,6 +12,10 @@ line on stderr unless it is inside:
 - outside the box: ``PROG: warning: path ... leaves the reach of ... on AXIS
   by D mm (...)``; with ``--strict`` the command ends instead with that line as
   its usage error (``ijpf: error: ...``, exit status 2) before anything runs;
+- in the box but outside the ray polygon of the writing plane (the diagonal
+  rays reach less far than the box's corners): ``PROG: warning: path ... lies in
+  the reach box of ... but up to D mm outside its ray polygon ...``, a warning
+  with or without ``--strict`` (the box is the contract);
 - no applicable record (the object is not in the table, or the hand, the
   station or the object file changed since it was measured, or the table file
   is missing): ``PROG: warning: the reach of ... is unknown (why) ...``; with
@@ -82,7 +86,7 @@ def check_scenarios(scenarios, args: argparse.Namespace, *, prog: str, stream=No
     for verdict in verdicts:
         if verdict.status == "inside":
             continue
-        if args.strict:
+        if args.strict and verdict.status != "corner":
             advice = (" (--strict: measure it with ijpf sim reach --object NAME --write "
                       "TABLE and pass --reach_table TABLE, or run without --strict)"
                       if verdict.status == "unknown" else

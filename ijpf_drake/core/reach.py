@@ -191,6 +191,22 @@ def inside_polygon(points: np.ndarray, vertices: np.ndarray, tolerance: float = 
     return inside | near
 
 
+def distance_to_polygon(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """The distance of each 2-D point (n, 2) to the closed polygon ``vertices``'s
+    boundary (0 for a point on it)."""
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    vertices = np.asarray(vertices, dtype=float)
+    distance = np.full(len(points), np.inf)
+    for start, end in zip(vertices, np.roll(vertices, -1, axis=0)):
+        edge = end - start
+        length = float(edge @ edge)
+        t = (np.clip(((points - start) @ edge) / length, 0.0, 1.0) if length > 0
+             else np.zeros(len(points)))
+        distance = np.minimum(distance, np.linalg.norm(points - (start + np.outer(t, edge)),
+                                                       axis=1))
+    return distance
+
+
 @dataclasses.dataclass
 class PathReach:
     """One path against one reach (:func:`path_in_reach`); lengths in mm.
@@ -207,6 +223,8 @@ class PathReach:
         path_min_mm, path_max_mm: the path's extent on each axis.
         inside_ray_polygon: every waypoint lies in the writing plane's ray
             polygon (None when the rays of the polygon were not all measured).
+        outside_ray_polygon_mm: how far the waypoint furthest outside that
+            polygon lies from it (0 inside; None with ``inside_ray_polygon``).
         scenario: the scenario the path was built from (None if not from one).
     """
 
@@ -221,6 +239,7 @@ class PathReach:
     path_min_mm: list[float]
     path_max_mm: list[float]
     inside_ray_polygon: bool | None
+    outside_ray_polygon_mm: float | None = None
     scenario: str | None = None
 
 
@@ -247,22 +266,26 @@ def path_in_reach(path: str, waypoints_mm, box_min_mm, box_max_mm,
                 worst_axis, worst_side, worst = axis, side, value
     out_of_box = np.any((waypoints < box_min - tolerance_mm) | (waypoints > box_max + tolerance_mm),
                         axis=1)
-    in_polygon = None
+    in_polygon = polygon_excess = None
     if extents is not None:
         try:
             vertices = ray_polygon(extents, plane)
         except ValueError:
-            in_polygon = None
-        else:
+            vertices = None
+        if vertices is not None:
             first, second = PLANES[plane]
-            in_polygon = bool(np.all(inside_polygon(waypoints[:, [first, second]], vertices,
-                                                    tolerance=tolerance_mm)))
+            flat = waypoints[:, [first, second]]
+            inside = inside_polygon(flat, vertices, tolerance=tolerance_mm)
+            in_polygon = bool(np.all(inside))
+            polygon_excess = (0.0 if in_polygon else
+                              float(np.max(distance_to_polygon(flat[~inside], vertices))))
     return PathReach(path=path, inside_box=bool(worst == 0.0), outside_mm=outside,
                      worst_axis=worst_axis, worst_side=worst_side, worst_mm=float(worst),
                      waypoints_outside_box=int(np.count_nonzero(out_of_box)),
                      waypoints=len(waypoints), path_min_mm=waypoints.min(axis=0).tolist(),
                      path_max_mm=waypoints.max(axis=0).tolist(),
-                     inside_ray_polygon=in_polygon, scenario=scenario)
+                     inside_ray_polygon=in_polygon, outside_ray_polygon_mm=polygon_excess,
+                     scenario=scenario)
 
 
 def contains_all(paths: Sequence[PathReach | Mapping]) -> bool | None:
@@ -377,8 +400,9 @@ class ReachVerdict:
     """A path checked against an object's reach (:func:`judge_path`).
 
     Attributes:
-        status: ``"inside"``, ``"outside"`` (the path leaves the box) or
-            ``"unknown"`` (no applicable record).
+        status: ``"inside"``, ``"corner"`` (in the box, outside the ray
+            polygon of the record's writing plane), ``"outside"`` (the path
+            leaves the box) or ``"unknown"`` (no applicable record).
         object: the object's name.
         path: the path's name.
         message: one line saying what was found.
@@ -404,7 +428,15 @@ def judge_path(record: Mapping | None, *, object_name: str, path_name: str, wayp
     box_min = np.asarray(record["box_min_mm"], dtype=float)
     box_max = np.asarray(record["box_max_mm"], dtype=float)
     waypoints_mm = 1e3 * np.asarray(waypoints_m, dtype=float)
-    fit = path_in_reach(path_name, waypoints_mm, box_min, box_max)
+    extents = {ray["ray"]: ray["extent_mm"] for ray in record.get("rays", [])} or None
+    plane = record.get("options", {}).get("plane", "xy")
+    fit = path_in_reach(path_name, waypoints_mm, box_min, box_max, extents, plane=plane)
+    if fit.inside_box and fit.inside_ray_polygon is False:
+        return ReachVerdict(
+            status="corner", object=object_name, path=path_name, fit=fit,
+            message=(f"path {path_name!r} lies in the reach box of {object_name!r} but up to "
+                     f"{fit.outside_ray_polygon_mm:.2f} mm outside its ray polygon in the "
+                     f"{plane} plane (the corners between the axis rays; {table_name})"))
     if fit.inside_box:
         return ReachVerdict(status="inside", object=object_name, path=path_name, fit=fit,
                             message=f"path {path_name!r} lies inside the reach of "

@@ -177,7 +177,8 @@ def _path_cell(fit: Mapping) -> str:
         verdict = f"out on {fit['worst_axis']} ({fit['worst_side']}) by {fit['worst_mm']:.2f} mm"
     polygon = fit.get("inside_ray_polygon")
     if polygon is not None:
-        verdict += ", in ray polygon" if polygon else ", outside ray polygon"
+        verdict += (", in ray polygon" if polygon else
+                    f", {fit['outside_ray_polygon_mm']:.2f} mm outside ray polygon")
     return f"{fit['path']}: {verdict}"
 
 
@@ -263,8 +264,10 @@ def page_body(records: Sequence[Mapping]) -> str:
 
 
 def draw_record(axes_plane, axes_side, record: Mapping) -> None:
-    """The box, the rays' end points and the paper paths of ``record`` in the writing
-    plane (``axes_plane``) and in the plane of its second axis and z (``axes_side``)."""
+    """The box (dashed), the rays' extents (dots coloured by stop reason), the ray
+    polygon (dotted, writing plane only) and the paper paths of ``record``, in the
+    writing plane (``axes_plane``) and in the plane of its second axis and the one out
+    of it (``axes_side``)."""
     plane = record["options"]["plane"]
     first, second = core_reach.PLANES[plane]
     out = 3 - first - second
@@ -280,8 +283,12 @@ def draw_record(axes_plane, axes_side, record: Mapping) -> None:
             if abs(end[a]) + abs(end[b]) < 1e-12 and ray["extent_mm"] > 0:
                 continue  # a ray along the axis out of this view
             axes.plot([0.0, end[a]], [0.0, end[b]], "-", color="0.75", linewidth=0.8)
-            axes.plot(ray["end_mm"][a], ray["end_mm"][b], "o", markersize=4,
-                      color=colours[ray["stop_reason"]])
+            axes.plot(end[a], end[b], "o", markersize=4, color=colours[ray["stop_reason"]])
+        extents = {ray["ray"]: ray["extent_mm"] for ray in record["rays"]}
+        if axes is axes_plane and all(label in extents for label in core_reach.ray_directions(plane)):
+            polygon = core_reach.ray_polygon(extents, plane)
+            closed = np.vstack([polygon, polygon[:1]])
+            axes.plot(closed[:, 0], closed[:, 1], ":", color="tab:blue", linewidth=0.8)
         for path, _, waypoints in paper_paths(record["object"]):
             mm = 1e3 * waypoints
             axes.plot(mm[:, a], mm[:, b], ".-", linewidth=0.8, markersize=2, label=path)
@@ -309,8 +316,9 @@ def _rectangle(box_min, box_max, a: int, b: int):
 
 
 #: The fixed captions of the figures (``write_figures``).
-CAPTION_ALL = ("Each object's reach box (dashed), its rays' end points coloured by why they "
-               "stopped, and its paper paths, in the writing plane and from the side.")
+CAPTION_ALL = ("Each object's reach box (dashed), its rays' extents coloured by why they "
+               "stopped, its ray polygon (dotted) and its paper paths, in the writing plane and "
+               "from the side.")
 
 
 def figure_captions(figures: Sequence[Path], records: Sequence[Mapping]) -> list:
@@ -320,8 +328,8 @@ def figure_captions(figures: Sequence[Path], records: Sequence[Mapping]) -> list
     for path in figures:
         path = Path(path)
         if path.name in names:
-            result.append((path, f"{names[path.name]}: its reach box (dashed), its rays' end "
-                                 "points and its paper paths."))
+            result.append((path, f"{names[path.name]}: its reach box (dashed), its rays' "
+                                 "extents, its ray polygon (dotted) and its paper paths."))
         else:
             result.append((path, CAPTION_ALL))
     return result

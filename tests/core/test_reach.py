@@ -74,6 +74,20 @@ def test_the_ray_polygon_catches_a_corner_the_box_lets_through():
     assert fit.inside_ray_polygon is None
 
 
+def test_how_far_a_corner_leaves_the_ray_polygon():
+    box_min, box_max = reach.reach_box(EXTENTS)
+    square = 1e3 * make_path("square", size=0.006, anchor="centre")
+    fit = reach.path_in_reach("square", square, box_min, box_max, SHORT_DIAGONALS)
+    # The corner (3, 3) lies beyond the polygon's vertex (2.83, 2.83), the nearest point of
+    # both edges that meet there.
+    assert fit.outside_ray_polygon_mm == pytest.approx(math.sqrt(2.0) * (3.0 - 2 * math.sqrt(2.0)))
+    inside = reach.path_in_reach("square", square, box_min, box_max, EXTENTS)
+    assert inside.outside_ray_polygon_mm == 0.0
+    unit = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    np.testing.assert_allclose(reach.distance_to_polygon([[2.0, 0.5], [0.5, 0.5]], unit),
+                               [1.0, 0.5])
+
+
 def test_inside_polygon_counts_edges_as_inside():
     square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     inside = reach.inside_polygon([[0.5, 0.5], [1.0, 0.5], [1.5, 0.5], [0.0, 0.0], [-0.1, 0.5]],
@@ -163,6 +177,13 @@ def test_the_verdict_names_the_object_the_path_the_axis_and_the_distance():
     inside = reach.judge_path(_record("white_cuboid"), object_name="white_cuboid",
                               path_name="letter_I", waypoints_m=waypoints)
     assert inside.status == "inside"
+    rays = [{"ray": label, "extent_mm": extent} for label, extent in SHORT_DIAGONALS.items()]
+    corner = reach.judge_path({**_record("white_cuboid"), "rays": rays, "options": {"plane": "xy"}},
+                              object_name="white_cuboid", path_name="letter_I",
+                              waypoints_m=waypoints)
+    assert corner.status == "corner" and corner.fit.inside_box
+    assert corner.message.startswith("path 'letter_I' lies in the reach box of 'white_cuboid' "
+                                     "but up to 0.78 mm outside its ray polygon in the xy plane")
     unknown = reach.judge_path(None, object_name="white_cuboid", path_name="letter_I",
                                waypoints_m=waypoints, why_unknown="T has no record")
     assert unknown.status == "unknown" and "(T has no record)" in unknown.message
