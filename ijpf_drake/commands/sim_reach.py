@@ -156,10 +156,6 @@ def run_cli(args: argparse.Namespace) -> int:
         print(dumps_strict(records if several else records[0], indent=2))
     else:
         print(study.format_tables(records), end="")
-    if args.write:
-        merged = core_reach.merge_records(table or core_reach.empty_table(), records)
-        core_reach.write_table(args.write, merged)
-        print(f"wrote {args.write} ({len(merged['records'])} records)", file=sys.stderr)
     figures = []
     if args.plot:
         figures = study.write_figures(records, args.plot)
@@ -172,4 +168,9 @@ def run_cli(args: argparse.Namespace) -> int:
                                      body=study.page_body(records),
                                      figures=study.figure_captions(figures, records))
         print(f"wrote {page}", file=sys.stderr)
+    # The table last: the page's conditions name the checkout as it was when it ran.
+    if args.write:
+        merged = core_reach.merge_records(table or core_reach.empty_table(), records)
+        core_reach.write_table(args.write, merged)
+        print(f"wrote {args.write} ({len(merged['records'])} records)", file=sys.stderr)
     return 0
