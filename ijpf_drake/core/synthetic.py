@@ -70,6 +70,7 @@ identifiable part.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -410,6 +411,43 @@ def _log_student(points: np.ndarray, centre: np.ndarray, root: np.ndarray, dof: 
             - np.log(np.abs(np.diag(root))).sum())
 
 
+def _propose_noise_scales(residual, var, motor_var, rng, *, prior_scale: float,
+                          largest: float, grid: int = 48):
+    """Noise scales ``lambda`` (n, d) for :func:`forward_posterior`'s samples, and the log
+    density of their proposal (n,) in ``t = log lambda`` (the scales' prior is exact in
+    ``t`` too, so no change of variables is needed).
+
+    Each entry's ``t`` is drawn from its conditional posterior given the sample's ``rho``
+    as it would be if the POM-delta noise were diagonal (``motor_var`` (n, d): the
+    diagonal of ``sigma^2 J J^T``): on ``grid`` cells of ``[0, largest]``, the prior
+    (exponential of mean ``prior_scale``) times ``prod_k N(residual_kc; 0, lambda var_c
+    + motor_var_c)``, piecewise constant; a cell by its mass, then a uniform point in it.
+    The importance weight then carries only the off-diagonal part of the noise.
+    """
+    n, moves, d = residual.shape
+    width = largest / grid
+    t = (np.arange(grid) + 0.5) * width  # cell centres
+    square = (residual**2).sum(axis=1)  # (n, d)
+    with np.errstate(all="ignore"):
+        total = np.exp(t)[None, None, :] * var[None, :, None] + motor_var[:, :, None]
+        log_cell = (-t / prior_scale - 0.5 * moves * np.log(total)
+                    - 0.5 * square[:, :, None] / total)  # (n, d, grid)
+    log_cell[~np.isfinite(log_cell)] = -np.inf
+    top = log_cell.max(axis=2, keepdims=True)
+    top[~np.isfinite(top)] = 0.0
+    mass = np.exp(log_cell - top)
+    mass_sum = mass.sum(axis=2, keepdims=True)
+    mass = np.where(mass_sum > 0, mass / np.where(mass_sum > 0, mass_sum, 1.0), 1.0 / grid)
+    cumulative = np.cumsum(mass, axis=2)
+    draw = rng.random((n, d, 1))
+    cell = np.minimum((cumulative < draw).sum(axis=2), grid - 1)  # (n, d)
+    chosen = np.take_along_axis(mass, cell[:, :, None], axis=2)[:, :, 0]
+    value = (cell + rng.random((n, d))) * width
+    with np.errstate(divide="ignore"):
+        log_q = (np.log(chosen) - math.log(width)).sum(axis=1)
+    return np.exp(value), log_q
+
+
 def _laplace(mean, std, u_moves, chi_moves, sigma2, var, start, iterations: int = 20):
     """The mode and inverse Hessian of the forward model's log posterior in ``rho``, by
     Gauss-Newton from ``start``: the likelihood is the Gaussian of ``J`` about the
@@ -436,29 +474,71 @@ def _laplace(mean, std, u_moves, chi_moves, sigma2, var, start, iterations: int 
     return rho.reshape(-1), 0.5 * (covariance + covariance.T)
 
 
+@dataclasses.dataclass(frozen=True)
+class ForwardPosterior:
+    """What :func:`forward_posterior` computes of the forward model's posterior.
+
+    Attributes:
+        mean: the posterior mean of ``rho``, ``(m, d)``.
+        control: the estimate for control of the tempered filter,
+            ``E[J]^T E[J J^T]^-1`` (``J = rho^-1``), ``(m, d)``: the ``rho``
+            that minimises the posterior expected motion error ``E ||rho J -
+            I||_F^2``; the same functional of the posterior as
+            :meth:`ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter.estimate`.
+        effective_sample_size: of the importance sampling.
+    """
+
+    mean: np.ndarray
+    control: np.ndarray
+    effective_sample_size: float
+
+
 def forward_posterior_mean(prior, u_moves, chi_moves, *, sigma: float, chi_noise,
                            rng: np.random.Generator, samples: int = 200_000,
                            inflation: float = 3.0, dof: float = 3.0):
-    """The posterior mean of a square ``rho`` under the model that made the data, by
-    importance sampling; returns ``(mean (m, d), effective sample size)``.
+    """``(mean (m, d), effective sample size)`` of :func:`forward_posterior` with the plain
+    model (a Gaussian prior, the noise scales fixed at 1)."""
+    posterior = forward_posterior(prior, u_moves, chi_moves, sigma=sigma, chi_noise=chi_noise,
+                                  rng=rng, samples=samples, inflation=inflation, dof=dof)
+    return posterior.mean, posterior.effective_sample_size
 
-    The model of :func:`make_move_sequence` (and of the tempered filter, with
-    its noise scales fixed at 1 and a plain Gaussian prior): ``chi = J (u +
-    e) + n``, ``J = rho^-1``, ``e ~ N(0, sigma^2 I)``, ``n ~ N(0,
-    diag(chi_noise^2))``, the prior's independent Gaussian entries. Unlike
-    :func:`gaussian_posterior_mean`, whose model regresses ``u`` on the noisy
-    ``chi`` (and so shrinks ``rho`` wherever a move shifts the POM by about
-    its noise), this is the exact posterior of the data's own model; an
-    estimator of that model is judged against it.
 
-    The proposal is a multivariate t (``dof``) mixture: 80 % about the
-    Laplace approximation of the posterior (Gauss-Newton from the
-    Gaussian-regression posterior mean, covariance inflated
-    ``inflation^2``), 20 % about the prior (inflated alike); the effective
-    sample size says how well it covered the posterior.
+def forward_posterior(prior, u_moves, chi_moves, *, sigma: float, chi_noise,
+                      rng: np.random.Generator, samples: int = 200_000,
+                      inflation: float = 3.0, dof: float = 3.0,
+                      defensive_fraction: float = 0.0, defensive_scale: float = 5.0,
+                      noise_prior_scale: float | None = None,
+                      noise_scale_max: float = 10.0) -> ForwardPosterior:
+    """The posterior of a square ``rho`` under the forward model, by importance sampling.
+
+    The model of :func:`make_move_sequence` (and of the tempered filter):
+    ``chi = J (u + e) + n``, ``J = rho^-1``, ``e ~ N(0, sigma^2 I)``, ``n ~
+    N(0, diag(lambda_c chi_noise_c^2))``. With the defaults it is the model
+    that made the data: the prior's independent Gaussian entries and
+    ``lambda = 1``. The tempered filter's own model is selected by its
+    options: ``defensive_fraction`` > 0 makes each row's prior the mixture
+    ``(1 - f) N(mu, std^2) + f N(mu, (defensive_scale std)^2)``, and
+    ``noise_prior_scale`` (not None) learns each ``lambda_c`` in ``[1,
+    noise_scale_max]`` with an exponential prior of that mean on ``log
+    lambda_c``. Unlike :func:`gaussian_posterior_mean`, whose model regresses
+    ``u`` on the noisy ``chi`` (and so shrinks ``rho`` wherever a move shifts
+    the POM by about its noise), this is the exact posterior of a forward
+    model; an estimator of that model is judged against it.
+
+    The proposal for ``rho`` is a multivariate t (``dof``) mixture: 80 % about
+    the Laplace approximation of the posterior (Gauss-Newton from the
+    Gaussian-regression posterior mean, covariance inflated ``inflation^2``),
+    20 % about the prior (inflated alike); with a defensive prior the 80 % is
+    shared by the Laplace approximations under each assignment of the rows to
+    the narrow or the wide prior, and half of the 20 % is about the wide prior
+    (inflated alike). The noise scales
+    are drawn from their (nearly) conditional posterior given each sample's
+    ``rho`` (:func:`_propose_noise_scales`).
+    The effective sample size says how well it covered the posterior.
 
     Raises:
-        ValueError: a non-square prior, shapes that do not match it, or bad noise.
+        ValueError: a non-square prior, shapes that do not match it, or bad noise
+        or model options.
     """
     mean = np.asarray(prior.mean, dtype=np.float64)
     std = np.asarray(prior.std, dtype=np.float64)
@@ -478,27 +558,69 @@ def forward_posterior_mean(prior, u_moves, chi_moves, *, sigma: float, chi_noise
                          f"{chi_noise!r}")
     if sigma2 == 0.0 and not (var > 0).all():
         raise ValueError("with sigma 0, chi_noise must be > 0 on every entry")
+    if not (0.0 <= defensive_fraction < 1.0) or not (defensive_scale > 1.0):
+        raise ValueError(f"defensive_fraction must lie in [0, 1) and defensive_scale be > 1, "
+                         f"got {defensive_fraction!r} and {defensive_scale!r}")
+    if noise_prior_scale is not None and not (noise_prior_scale > 0 and noise_scale_max > 1):
+        raise ValueError(f"noise_prior_scale must be > 0 and noise_scale_max > 1, got "
+                         f"{noise_prior_scale!r} and {noise_scale_max!r}")
     _check_rng(rng)
     size = m * d
-    # The proposal's two components: the Laplace approximation and the prior.
+    # The proposal's components: the Laplace approximation, the prior, the wide prior.
     row_sigma = np.sqrt(sigma2 + mean**2 @ var)
     start = gaussian_posterior_mean(prior, u_moves, chi_moves, row_sigma)
     centre, cov = _laplace(mean, std, u_moves, chi_moves, sigma2, var, start)
     roots = [inflation * np.linalg.cholesky(cov), inflation * np.diag(std.reshape(-1))]
     centres = [centre, mean.reshape(-1)]
-    shares = (0.8, 0.2)
-    counts = [int(samples * shares[0]), samples - int(samples * shares[0])]
+    shares = [0.8, 0.2]
+    if defensive_fraction > 0.0:
+        # Each row's prior is narrow or wide: the Laplace approximation under each of the
+        # 2^m assignments shares the Laplace component's 80 %, and the wide prior takes
+        # half of the prior's 20 %.
+        roots, centres = [], []
+        for wide in itertools.product((False, True), repeat=m):
+            scaled = std * np.where(wide, defensive_scale, 1.0)[:, np.newaxis]
+            centre, cov = _laplace(mean, scaled, u_moves, chi_moves, sigma2, var, start)
+            roots.append(inflation * np.linalg.cholesky(cov))
+            centres.append(centre)
+        prior_root = inflation * np.diag(std.reshape(-1))
+        roots += [prior_root, defensive_scale * prior_root]
+        centres += [mean.reshape(-1)] * 2
+        shares = [0.8 / 2**m] * 2**m + [0.1, 0.1]
+    counts = [int(samples * share) for share in shares[:-1]]
+    counts.append(samples - sum(counts))
     points = np.concatenate([
         centres[c] + (rng.standard_normal((counts[c], size)) @ roots[c].T)
-        / np.sqrt(rng.chisquare(dof, counts[c]) / dof)[:, np.newaxis] for c in range(2)])
-    log_q = np.logaddexp(*[math.log(shares[c]) + _log_student(points, centres[c], roots[c], dof)
-                           for c in range(2)])
+        / np.sqrt(rng.chisquare(dof, counts[c]) / dof)[:, np.newaxis]
+        for c in range(len(shares))])
+    log_q = np.logaddexp.reduce(
+        [math.log(shares[c]) + _log_student(points, centres[c], roots[c], dof)
+         for c in range(len(shares))], axis=0)
     rho = points.reshape(-1, m, d)
-    log_p = -0.5 * (((rho - mean) / std) ** 2).sum(axis=(1, 2))
+    quad = (((rho - mean) / std) ** 2).sum(axis=2)  # (n, m), per row
+    if defensive_fraction > 0.0:
+        log_p = np.logaddexp(math.log1p(-defensive_fraction) - 0.5 * quad,
+                             math.log(defensive_fraction) - d * math.log(defensive_scale)
+                             - 0.5 * quad / defensive_scale**2).sum(axis=1)
+    else:
+        log_p = -0.5 * quad.sum(axis=1)
     with np.errstate(all="ignore"):
         jacobian = np.linalg.inv(rho)
-        noise = sigma2 * jacobian @ jacobian.transpose(0, 2, 1) + np.diag(var)
         residual = chi_moves[np.newaxis] - np.einsum("ncj,kj->nkc", jacobian, u_moves)
+    if noise_prior_scale is None:
+        scales = np.ones((samples, d))
+    else:
+        with np.errstate(all="ignore"):
+            motor_var = sigma2 * (jacobian**2).sum(axis=2)  # diag(sigma^2 J J^T), (n, d)
+        scales, log_q_scales = _propose_noise_scales(
+            residual, var, np.nan_to_num(motor_var, nan=0.0, posinf=0.0), rng,
+            prior_scale=float(noise_prior_scale), largest=math.log(noise_scale_max))
+        log_q = log_q_scales + log_q
+        # The scales' prior (exponential in log lambda, cut at the largest scale).
+        log_p = log_p - np.log(scales).sum(axis=1) / noise_prior_scale
+    with np.errstate(all="ignore"):
+        noise = (sigma2 * jacobian @ jacobian.transpose(0, 2, 1)
+                 + scales[:, :, np.newaxis] * np.diag(var))
         sign, log_det = np.linalg.slogdet(noise)
         form = np.einsum("nkc,ncb,nkb->n", residual, np.linalg.inv(noise), residual)
     log_w = log_p - 0.5 * form - 0.5 * len(u_moves) * log_det - log_q
@@ -506,4 +628,9 @@ def forward_posterior_mean(prior, u_moves, chi_moves, *, sigma: float, chi_noise
     log_w -= log_w.max()
     weights = np.exp(log_w)
     weights /= weights.sum()
-    return (weights @ points).reshape(m, d), float(1.0 / (weights**2).sum())
+    used = weights > 0.0
+    forward = np.einsum("n,ncj->cj", weights[used], jacobian[used])
+    second = np.einsum("n,ncj,nbj->cb", weights[used], jacobian[used], jacobian[used])
+    control = np.linalg.solve(second, forward).T
+    return ForwardPosterior(mean=(weights @ points).reshape(m, d), control=control,
+                            effective_sample_size=float(1.0 / (weights**2).sum()))

@@ -92,14 +92,20 @@ import numpy as np
 from ijpf_drake.core.estimators import make_estimator
 from ijpf_drake.core.filters import make_filter
 from ijpf_drake.core.synthetic import (
-    forward_posterior_mean,
+    forward_posterior,
     gaussian_posterior_mean,
     make_move_sequence,
     make_problem,
 )
+from ijpf_drake.core.tempered_filter import (
+    DEFAULT_DEFENSIVE_FRACTION,
+    DEFAULT_DEFENSIVE_SCALE,
+    DEFAULT_NOISE_PRIOR_SCALE,
+    DEFAULT_NOISE_SCALE_MAX,
+)
 
 ESTIMATORS = ("particle_filter", "tempered_plain", "paper", "broyden", "rls", "kalman", "exact",
-              "exact_forward")
+              "exact_forward", "exact_default")
 """The estimators of the benchmark, in table order."""
 
 SIGMA = 1e-4
@@ -118,6 +124,22 @@ WITHIN_FACTOR = 1.5
 FALSE_FACTOR = 2.0
 _WITHIN_SLACK = 0.005
 _FALSE_FLOOR = 0.01
+
+
+FORWARD_MODELS = {
+    "exact_forward": {},
+    "exact_default": dict(defensive_fraction=DEFAULT_DEFENSIVE_FRACTION,
+                          defensive_scale=DEFAULT_DEFENSIVE_SCALE,
+                          noise_prior_scale=DEFAULT_NOISE_PRIOR_SCALE,
+                          noise_scale_max=DEFAULT_NOISE_SCALE_MAX),
+}
+"""The forward models' exact posteriors (:func:`~ijpf_drake.core.synthetic.forward_posterior`
+options): the data's own (``exact_forward``) and the default tempered filter's
+(``exact_default``: its defensive prior and learnt noise scales)."""
+
+OWN_MODEL = {"particle_filter": "exact_default", "tempered_plain": "exact_forward"}
+"""The exact posterior of each particle filter's own model: what its ``*_own_model`` keys
+measure the sampler against."""
 
 
 def make_problems(n: int, seed: int) -> list:
@@ -184,7 +206,7 @@ def run_problem(problem, moves, *, estimators, n_particles: int, seed: int,
         for k in range(1, n_moves + 1)]
     out["exact"] = {"errors": exact, "converged_at": None, "min_ess": None}
     for name in estimators:
-        if name in ("exact", "exact_forward") or (
+        if name in ("exact", *FORWARD_MODELS) or (
                 name in ("particle_filter", "tempered_plain")
                 and problem.n_task != problem.n_motors):
             continue  # the tempered filter's forward model needs a square inverse Jacobian
@@ -207,19 +229,21 @@ def run_problem(problem, moves, *, estimators, n_particles: int, seed: int,
         total[1] += elapsed
         out[name] = {"errors": errors, "converged_at": converged_at,
                      "min_ess": None if math.isinf(min_ess) else min_ess}
-    if "exact_forward" in estimators and problem.n_task == problem.n_motors:
-        counts = {k for k in [compared_at] + [out[name]["converged_at"] for name in out
-                                              if isinstance(out[name], dict)
-                                              and name != "exact"] if k}
+    counts = {k for k in [compared_at] + [out[name]["converged_at"] for name in out
+                                          if isinstance(out[name], dict) and name != "exact"]
+              if k}
+    for reference, model in FORWARD_MODELS.items():
+        if reference not in estimators or problem.n_task != problem.n_motors:
+            continue
         errors_at, smallest = {}, math.inf
         for k in sorted(counts):
-            mean, ess = forward_posterior_mean(
+            posterior = forward_posterior(
                 problem.prior, u_moves[:k], chi_moves[:k], sigma=SIGMA,
-                chi_noise=problem.noise_std, rng=np.random.default_rng([seed, k]))
-            errors_at[k] = error_of(problem, mean)
-            smallest = min(smallest, ess)
-        out["exact_forward"] = {"errors_at": errors_at,
-                                "min_ess": None if math.isinf(smallest) else smallest}
+                chi_noise=problem.noise_std, rng=np.random.default_rng([seed, k]), **model)
+            errors_at[k] = error_of(problem, posterior.control)
+            smallest = min(smallest, posterior.effective_sample_size)
+        out[reference] = {"errors_at": errors_at,
+                          "min_ess": None if math.isinf(smallest) else smallest}
     return out
 
 
@@ -234,7 +258,7 @@ def _against(name: str, results: list[dict], *, moves: int, reference: str):
             at = result["exact"]["errors"]
             reference_at = lambda k, at=at: at[k - 1]  # noqa: E731
         else:
-            table = result["exact_forward"]["errors_at"]
+            table = result[reference]["errors_at"]
             reference_at = table.get
         mine = result[name]
         error = mine["errors"][moves - 1] if "errors" in mine else mine["errors_at"][moves]
@@ -257,7 +281,7 @@ def _summarise(name: str, results: list[dict], *, moves: int) -> dict:
     for result in results:
         exact = result["exact"]["errors"]
         mine = result[name]
-        if name == "exact_forward":
+        if name in FORWARD_MODELS:
             error = mine["errors_at"][moves]
             errors.append(error)
             reference = exact[moves - 1]
@@ -278,9 +302,13 @@ def _summarise(name: str, results: list[dict], *, moves: int) -> dict:
         if mine["min_ess"] is not None:
             min_ess = mine["min_ess"] if min_ess is None else min(min_ess, mine["min_ess"])
     n = len(results)
-    has_rule = name not in ("exact", "exact_forward")
+    has_rule = name not in ("exact", *FORWARD_MODELS)
     forward_n, forward_within, forward_false = _against(name, results, moves=moves,
                                                         reference="exact_forward")
+    own_n = own_within = own_false = 0
+    if name in OWN_MODEL:
+        own_n, own_within, own_false = _against(name, results, moves=moves,
+                                                reference=OWN_MODEL[name])
     return {
         "problems": n,
         "within_1p5x_exact": within / n if n else None,
@@ -293,6 +321,8 @@ def _summarise(name: str, results: list[dict], *, moves: int) -> dict:
                                       if forward_n and name != "exact_forward" else None),
         "false_convergence_rate_forward": (forward_false / forward_n
                                            if forward_n and has_rule else None),
+        "within_1p5x_own_model": own_within / own_n if own_n else None,
+        "false_convergence_rate_own_model": own_false / own_n if own_n else None,
     }
 
 
@@ -348,9 +378,10 @@ def format_table(records: list[dict], *, command: str | None) -> str:
     without the line naming the command (a results page has it)."""
     lines = [] if command is None else [f"`{command}`", ""]
     lines += ["| estimator | problems | within 1.5x exact | false convergence | "
-             "within 1.5x forward | false conv. (forward) | converged | "
-             "median moves | median error | min ESS | updates/s |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "within 1.5x forward | false conv. (forward) | within 1.5x own model | "
+             "false conv. (own model) | converged | median moves | median error | min ESS | "
+             "updates/s |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for record in records:
         lines.append(
             f"| {record['estimator']} | {record['problems']} | "
@@ -358,6 +389,8 @@ def format_table(records: list[dict], *, command: str | None) -> str:
             f"{_cell(record['false_convergence_rate'], '.1%')} | "
             f"{_cell(record['within_1p5x_exact_forward'], '.1%')} | "
             f"{_cell(record['false_convergence_rate_forward'], '.1%')} | "
+            f"{_cell(record['within_1p5x_own_model'], '.1%')} | "
+            f"{_cell(record['false_convergence_rate_own_model'], '.1%')} | "
             f"{_cell(record['converged_rate'], '.1%')} | "
             f"{_cell(record['median_moves_to_converge'], '.1f')} | "
             f"{_cell(record['median_error'], '.3f')} | {_cell(record['min_ess'], '.0f')} | "

@@ -12,7 +12,8 @@ from tests.experiments.command_input import Refuses
 
 KEYS = {"estimator", "problems", "within_1p5x_exact", "false_convergence_rate",
         "median_moves_to_converge", "min_ess", "particles", "updates_per_s",
-        "within_1p5x_exact_forward", "false_convergence_rate_forward"}
+        "within_1p5x_exact_forward", "false_convergence_rate_forward", "within_1p5x_own_model",
+        "false_convergence_rate_own_model"}
 
 
 def test_the_problems_are_fixed_by_the_seed_and_alternate_task_spaces():
@@ -30,7 +31,8 @@ def test_the_records_have_every_key_and_the_exact_posterior_is_its_own_limit():
     for record in records:
         assert KEYS <= set(record)
         # The tempered filter and the forward model's posterior: square (position) only.
-        square = record["estimator"] in ("particle_filter", "tempered_plain", "exact_forward")
+        square = record["estimator"] in ("particle_filter", "tempered_plain", "exact_forward",
+                                         "exact_default")
         assert record["problems"] == (2 if square else 4)
     by_name = {r["estimator"]: r for r in records}
     assert by_name["exact"]["within_1p5x_exact"] == 1.0
@@ -44,6 +46,11 @@ def test_the_records_have_every_key_and_the_exact_posterior_is_its_own_limit():
     assert by_name["exact_forward"]["min_ess"] > 1000
     assert 0.0 <= by_name["particle_filter"]["within_1p5x_exact_forward"] <= 1.0
     assert by_name["rls"]["false_convergence_rate_forward"] is not None
+    # Each particle filter is also judged against the exact posterior of its own model.
+    assert by_name["exact_default"]["min_ess"] > 20
+    for name in ("particle_filter", "tempered_plain"):
+        assert 0.0 <= by_name[name]["within_1p5x_own_model"] <= 1.0
+    assert by_name["rls"]["within_1p5x_own_model"] is None
     json.dumps(records, allow_nan=False)
 
 

@@ -253,6 +253,57 @@ def test_the_forward_posterior_matches_a_grid_on_a_one_by_one_problem():
                                rng=rng)
 
 
+def test_the_forward_posterior_of_the_filters_own_model_matches_a_grid():
+    # The tempered filter's default model on a 1 x 1 problem whose truth is 6 prior std
+    # out, 20 moves: a defensive prior (10 % at 5 times the std) and a learnt noise scale lambda in
+    # [1, 10] (exponential prior of mean 0.5 on log lambda), against a grid in (rho,
+    # log lambda); and the estimate for control, E[J] / E[J^2] with J = 1 / rho.
+    from ijpf_drake.core.synthetic import forward_posterior
+
+    rng = np.random.default_rng(7)
+    mu, std, noise, sigma = 2.0, 0.1, 0.01, 0.005
+    truth = mu + 6 * std
+    u = rng.uniform(-0.2, 0.2, 20)
+    chi = u / truth + noise * rng.standard_normal(20)
+    grid = np.linspace(mu - 40 * std, mu + 40 * std, 20_000)[:, None]  # misses rho = 0
+    log_scale = np.linspace(0.0, math.log(10.0), 101)[None, :]
+    scale = np.exp(log_scale)
+    log_density = (np.logaddexp(math.log(0.9) - 0.5 * ((grid - mu) / std) ** 2,
+                                math.log(0.1) - math.log(5.0)
+                                - 0.5 * ((grid - mu) / (5.0 * std)) ** 2)
+                   - log_scale / 0.5)
+    for move, delta in zip(u, chi):
+        total = scale * noise**2 + sigma**2 / grid**2
+        log_density = log_density - 0.5 * (delta - move / grid) ** 2 / total - 0.5 * np.log(total)
+    density = np.exp(log_density - log_density.max())
+    density /= density.sum()
+    marginal = density.sum(axis=1)
+    rho = grid[:, 0]
+    expected = float(rho @ marginal)
+    control = float((marginal @ (1 / rho)) / (marginal @ (1 / rho**2)))
+    spread = math.sqrt(float(((rho - expected) ** 2) @ marginal))
+    prior = InverseJacobianPrior.__new__(InverseJacobianPrior)
+    prior._mean, prior._std, prior._metadata = np.array([[mu]]), np.array([[std]]), None
+    posterior = forward_posterior(prior, u[:, None], chi[:, None], sigma=sigma, chi_noise=noise,
+                                  rng=np.random.default_rng(8), defensive_fraction=0.1,
+                                  defensive_scale=5.0, noise_prior_scale=0.5)
+    ess = posterior.effective_sample_size
+    assert ess > 5_000
+    assert abs(posterior.mean[0, 0] - expected) < 5 * spread / math.sqrt(ess)
+    assert abs(posterior.control[0, 0] - control) < 5 * spread / math.sqrt(ess)
+    assert abs(expected - truth) < abs(mu - truth) / 2  # the defensive part reached the truth
+    # The plain model's posterior stays near the prior mean on the same data.
+    plain = forward_posterior(prior, u[:, None], chi[:, None], sigma=sigma, chi_noise=noise,
+                              rng=np.random.default_rng(8))
+    assert abs(plain.mean[0, 0] - truth) > 2 * abs(posterior.mean[0, 0] - truth)
+    with pytest.raises(ValueError, match="defensive_fraction must lie in"):
+        forward_posterior(prior, u[:, None], chi[:, None], sigma=sigma, chi_noise=noise,
+                          rng=rng, defensive_fraction=1.0)
+    with pytest.raises(ValueError, match="noise_prior_scale must be > 0"):
+        forward_posterior(prior, u[:, None], chi[:, None], sigma=sigma, chi_noise=noise,
+                          rng=rng, noise_prior_scale=0.0)
+
+
 def _square_free_prior():
     from ijpf_drake.core.synthetic import make_problem
 
