@@ -58,6 +58,20 @@ to the shared convergence test (:mod:`ijpf_drake.core.convergence`):
     so it is judged against both (``within_1p5x_exact_forward``,
     ``false_convergence_rate_forward``: the same tests against this
     reference, over the position problems).
+``exact_default``
+    the exact posterior of the default tempered filter's own model: the same
+    forward model with its defensive prior mixture and learnt noise scales
+    (:data:`FORWARD_MODELS`). The truths are not drawn from the prior (some lie
+    6 prior std out), so no one posterior is "the" exact one: each filter is
+    held to the exact posterior of the model it samples
+    (``within_1p5x_own_model``, ``false_convergence_rate_own_model``:
+    ``particle_filter`` against ``exact_default``, ``tempered_plain`` against
+    ``exact_forward``), which checks the sampler, while ``median_error``
+    against the truth compares the models.
+
+Both forward references score the estimate for control ``E[J]^T E[J
+J^T]^-1`` of their posterior (:func:`ijpf_drake.core.synthetic.forward_posterior`),
+the functional the tempered filter reports, not the posterior mean.
 
 **The error** of an estimate is the relative Frobenius error for position and
 the relative motion error ``||B J - I||_F / sqrt(m)`` for pose (the
@@ -75,8 +89,10 @@ converged within ``--max_moves``; null if none), ``median_error`` (after
 ``--moves``), ``min_ess`` (the smallest effective sample size of any update,
 particle filters and ``exact_forward``; null otherwise),
 ``within_1p5x_exact_forward`` and ``false_convergence_rate_forward`` (against
-``exact_forward``, position problems; null where none), ``particles`` (null
-for the others),
+``exact_forward``, position problems; null where none),
+``within_1p5x_own_model`` and ``false_convergence_rate_own_model`` (the particle
+filters against the exact posterior of their own model; null for the others),
+``particles`` (null for the others),
 ``updates_per_s`` (the updates of this run over their wall time, the
 estimator's construction included) and ``by_task_space`` (the same numbers
 for position and pose apart).

@@ -35,7 +35,12 @@ scenario, the seed the exploratory moves and the POM noise):
    moves long: one with the scenario's POM noise at the scenario's dwell
    (``recorded``: the data the estimators see) and, for each dwell of
    ``dwells``, one with a noise-free POM (``noise-free, dwell d``): the same
-   moves (the same seed), and what the plant alone does with them.
+   moves (the same seed), and what the plant alone does with them. With
+   ``exploration.strategy: information`` the moves are chosen from the
+   posterior of the scenario's filter, run as the tempered variant (the
+   classic one has no row covariance to choose by), so each recording's
+   moves follow what its own filter saw and the noise-free ones differ from
+   the noisy one.
 3. **Fits**, for each recording and truth (functions below, pure NumPy):
    per axis, the residual ``chi - J u`` (rms and mean, the bias) against the
    POM-delta noise model ``position_noise * sqrt(2 / average_samples)``;
@@ -280,10 +285,18 @@ def _record(job: ResidualJob, late_overrides: dict) -> tuple[np.ndarray, np.ndar
     from ijpf_drake.experiments.writing import RunJob, execute_run
     from ijpf_drake.scenario import FilterConfig
 
-    # A small filter that never converges (the moves do not depend on it).
-    never = {"n_particles": 100, "epsilon": 1e-300, "patience": 1_000_000_000}
-    if "variant" in {field.name for field in dataclasses.fields(FilterConfig)}:
-        never["variant"] = "classic"  # the variant that takes epsilon
+    scenario = common.build_scenario(object_name=job.object_name, path_name=job.path_name,
+                                     seed=job.seed, scenario_file=job.scenario_file,
+                                     scenario_text=job.scenario_text)
+    if scenario.exploration.strategy == "information":
+        # The moves are chosen from the posterior: the scenario's tempered filter, told
+        # never to converge (the classic filter has no row covariance to choose them by).
+        never = {"variant": "tempered", "tolerance": 1e-300, "patience": 1_000_000_000}
+    else:
+        # A small filter that never converges (the moves do not depend on it).
+        never = {"n_particles": 100, "epsilon": 1e-300, "patience": 1_000_000_000}
+        if "variant" in {field.name for field in dataclasses.fields(FilterConfig)}:
+            never["variant"] = "classic"  # the variant that takes epsilon
     overrides = {"filter": never}
     for key, value in late_overrides.items():
         overrides[key] = {**overrides.get(key, {}), **value}
