@@ -281,22 +281,31 @@ class ResidualJob:
     scenario_text: str = "{}"
 
 
+def recording_filter(scenario) -> dict:
+    """The filter overrides of a recording: a filter that never converges.
+
+    With ``exploration.strategy: information`` the moves are chosen from the posterior:
+    the scenario's filter as the tempered variant (the classic one has no row covariance
+    to choose them by); otherwise a 100-particle classic filter (the moves do not depend
+    on it).
+    """
+    from ijpf_drake.scenario import FilterConfig
+
+    if scenario.exploration.strategy == "information":
+        return {"variant": "tempered", "tolerance": 1e-300, "patience": 1_000_000_000}
+    never = {"n_particles": 100, "epsilon": 1e-300, "patience": 1_000_000_000}
+    if "variant" in {field.name for field in dataclasses.fields(FilterConfig)}:
+        never["variant"] = "classic"  # the variant that takes epsilon
+    return never
+
+
 def _record(job: ResidualJob, late_overrides: dict) -> tuple[np.ndarray, np.ndarray]:
     from ijpf_drake.experiments.writing import RunJob, execute_run
-    from ijpf_drake.scenario import FilterConfig
 
     scenario = common.build_scenario(object_name=job.object_name, path_name=job.path_name,
                                      seed=job.seed, scenario_file=job.scenario_file,
                                      scenario_text=job.scenario_text)
-    if scenario.exploration.strategy == "information":
-        # The moves are chosen from the posterior: the scenario's tempered filter, told
-        # never to converge (the classic filter has no row covariance to choose them by).
-        never = {"variant": "tempered", "tolerance": 1e-300, "patience": 1_000_000_000}
-    else:
-        # A small filter that never converges (the moves do not depend on it).
-        never = {"n_particles": 100, "epsilon": 1e-300, "patience": 1_000_000_000}
-        if "variant" in {field.name for field in dataclasses.fields(FilterConfig)}:
-            never["variant"] = "classic"  # the variant that takes epsilon
+    never = recording_filter(scenario)
     overrides = {"filter": never}
     for key, value in late_overrides.items():
         overrides[key] = {**overrides.get(key, {}), **value}

@@ -186,3 +186,19 @@ def test_the_command_writes_its_page_from_a_residuals_json(tmp_path):
     for name in ("fits.json",):
         json.loads((tmp_path / "out" / name).read_text(),
                    parse_constant=lambda c: pytest.fail(f"not strict JSON: {c}"))
+
+
+def test_recordings_with_information_moves_choose_them_with_the_tempered_filter():
+    from ijpf_drake.experiments.common import build_scenario
+
+    random = build_scenario(object_name="yellow_cylinder", path_name="letter_I", seed=0)
+    assert residuals.recording_filter(random)["variant"] == "classic"
+    informed = build_scenario(object_name="yellow_cylinder", path_name="letter_I", seed=0,
+                              scenario_text="{exploration: {strategy: information}}")
+    overrides = residuals.recording_filter(informed)
+    assert overrides["variant"] == "tempered" and "n_particles" not in overrides
+    # The scenario accepts them (the check refuses an option the variant does not take).
+    recorded = build_scenario(object_name="yellow_cylinder", path_name="letter_I", seed=0,
+                              scenario_text="{exploration: {strategy: information}}",
+                              late_overrides={"filter": overrides})
+    assert recorded.filter.variant == "tempered" and recorded.filter.patience == 1_000_000_000
