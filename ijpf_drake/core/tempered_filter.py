@@ -454,6 +454,50 @@ class TemperedInverseJacobianFilter:
         self._last = record
         return record
 
+    def forget(self, factor: float) -> float:
+        """Discount every move seen so far by ``factor`` in (0, 1]: a Jacobian that drifts.
+
+        The posterior becomes ``prior * likelihood^factor`` of the moves so far (the
+        exponential forgetting of the sufficient statistics, the usual stand-in for a
+        random-walk transition of a static parameter: a memory of about ``1 / (1 -
+        factor)`` moves), so the next moves can pull the estimate to where the
+        Jacobian has gone. The likelihood is linear in the statistics, so the cloud is
+        reweighted exactly, by ``likelihood_i^(factor - 1)``; where that leaves the
+        effective sample size below its target, the cloud is resampled and moved
+        against the discounted posterior. Returns the effective sample size after it
+        (N where nothing was seen yet or ``factor`` is 1).
+
+        Raises:
+            ValueError: ``factor`` not a number in (0, 1].
+        """
+        if isinstance(factor, bool) or not isinstance(factor, (int, float, np.floating)) or not (
+                0.0 < factor <= 1.0):
+            raise ValueError(f"factor must be a number in (0, 1], got {factor!r}")
+        if factor == 1.0 or self._st == 0.0:
+            return float(self._n)
+        common = (self._m, self._d, self._mu, self._inv_var, self._log_narrow, self._log_wide,
+                  self._inv_c2, self._mixture, self._learn, self._log_lambda_max,
+                  self._inv_noise_prior, self._var_chi, self._sigma2)
+        d, m = self._d, self._m
+        kernels.log_target(self._x, *common, self._scc, self._suc, self._suu, self._st,
+                           self._inc)
+        kernels.log_target(self._x, *common, np.zeros((d, d)), np.zeros((m, d)),
+                           np.zeros((m, m)), 0.0, self._logt)
+        self._inc -= self._logt  # each particle's log likelihood of the moves so far
+        self._scc *= factor
+        self._suc *= factor
+        self._suu *= factor
+        self._st *= factor
+        ess = kernels.commit(self._x, self._log_w, self._inc, float(factor) - 1.0, self._w,
+                             self._mean, self._blocks, d)
+        if ess < self._ess_fraction * self._n:
+            self._resample_move((self._scc, self._suc, self._suu, self._st))
+            ess = kernels.commit(self._x, self._log_w, np.zeros(self._n), 0.0, self._w,
+                                 self._mean, self._blocks, d)
+        self._inc[:] = 0.0
+        self._refresh_estimate()
+        return float(ess)
+
     def _statistics(self, u: np.ndarray, chi: np.ndarray, phi: float):
         return (self._scc + phi * np.outer(chi, chi), self._suc + phi * np.outer(u, chi),
                 self._suu + phi * np.outer(u, u), self._st + phi)

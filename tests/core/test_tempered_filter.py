@@ -135,6 +135,62 @@ def test_the_filter_follows_the_exact_posterior_of_a_one_by_one_problem(sigma):
     assert abs(pf.row_covariance()[0, 0, 0] / variance - 1.0) < 0.08
 
 
+def test_forgetting_follows_the_discounted_posterior_of_a_one_by_one_problem():
+    # After 8 moves, forget(0.5), then 4 more: the target is prior * L(first 8)^0.5 *
+    # L(last 4), whose moments are known on a grid (the likelihood is linear in the
+    # sufficient statistics, so the reweighting is exact).
+    rng = np.random.default_rng(4)
+    mu, std, noise = 2.0, 0.6, 0.05
+    u = rng.uniform(-0.2, 0.2, 12)
+    chi = u / np.r_[np.full(8, 2.5), np.full(4, 1.8)] + noise * rng.standard_normal(12)
+    prior = InverseJacobianPrior.__new__(InverseJacobianPrior)
+    prior._mean, prior._std, prior._metadata = np.array([[mu]]), np.array([[std]]), None
+    n = 20_000
+    pf = TemperedInverseJacobianFilter(prior, n_particles=n, chi_noise=noise, sigma=0.0,
+                                       learn_noise=False, defensive_fraction=0.0,
+                                       rng=np.random.default_rng(6))
+    assert pf.forget(0.5) == n  # nothing to forget yet
+    for k in range(8):
+        pf.update(np.array([u[k]]), np.array([chi[k]]))
+    assert pf.forget(0.5) >= 0.5 * n * 0.99
+    for k in range(8, 12):
+        pf.update(np.array([u[k]]), np.array([chi[k]]))
+    grid, first, _, _ = _grid_posterior(mu, std, u[:8], chi[:8], noise**2)
+    _, last, _, _ = _grid_posterior(mu, std, u[8:], chi[8:], noise**2)
+    prior_density = np.exp(-0.5 * ((grid - mu) / std) ** 2)
+    density = np.sqrt(first / prior_density) * last  # prior^0.5 L8^0.5 * prior L4 / prior
+    density /= density.sum()
+    mean = float(grid @ density)
+    variance = float(((grid - mean) ** 2) @ density)
+    assert abs(pf.posterior_mean()[0, 0] - mean) < 5 * math.sqrt(variance / (n / 2))
+    assert abs(pf.row_covariance()[0, 0, 0] / variance - 1.0) < 0.08
+
+
+def test_forgetting_tracks_a_jacobian_that_changes():
+    # One motor's column of J doubles after 15 moves (its tendon's stiffness changed):
+    # seven moves later a filter that forgets (0.8 a move) is much closer to the new
+    # inverse Jacobian than one that does not; forget(1) changes nothing.
+    problem = _problem(2, condition_number=5.0)
+    changed = problem.jacobian.copy()
+    changed[:, 0] *= 2.0
+    target = np.linalg.inv(changed)
+    errors = {}
+    for factor in (1.0, 0.8):
+        pf = TemperedInverseJacobianFilter(problem.prior, n_particles=2000, chi_noise=NOISE,
+                                           rng=np.random.default_rng(1))
+        moves = np.random.default_rng(5)
+        for k in range(22):
+            u = moves.uniform(-0.02, 0.02, 3)
+            jacobian = problem.jacobian if k < 15 else changed
+            assert pf.forget(factor) >= 0.5 * 2000 * 0.99
+            pf.update(u, jacobian @ u + NOISE * moves.standard_normal(3))
+        errors[factor] = np.linalg.norm(pf.estimate() - target) / np.linalg.norm(target)
+    assert errors[0.8] < 0.6 * errors[1.0]
+    for bad in (0.0, 1.5, True, "0.9"):
+        with pytest.raises(ValueError, match=r"factor must be a number in \(0, 1\]"):
+            pf.forget(bad)
+
+
 def test_a_truth_six_prior_std_out_is_reached():
     problem = _problem(8, condition_number=5.0, prior_std_factor=1.0 / 6.0)
     u, chi = make_move_sequence(problem, 15, np.random.default_rng(9))
