@@ -181,6 +181,9 @@ def ConnectIdentificationAndControl(builder, *, pom, self_id, controller, measur
         builder.Connect(measured_port, system.GetInputPort("hand.position_measured"))
     for name in ("ijpf.inverse_jacobian", "ijpf.converged", "ijpf.motor_goals"):
         builder.Connect(self_id.GetOutputPort(name), controller.GetInputPort(name))
+    if controller.HasInputPort("ijpf.posterior"):  # refine: particle_filter
+        builder.Connect(self_id.GetOutputPort("ijpf.posterior"),
+                        controller.GetInputPort("ijpf.posterior"))
     builder.Connect(controller.GetOutputPort("controller.motor_goals"), goal_port)
 
 

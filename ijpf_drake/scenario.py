@@ -570,7 +570,7 @@ def ValidateScenario(scenario: Scenario) -> Scenario:
     positive("exploration.candidates", exploration.candidates, integer=True)
 
     controller = scenario.controller
-    choice("controller.refine", controller.refine, ("none", *ESTIMATORS))
+    choice("controller.refine", controller.refine, ("none", *ESTIMATORS, "particle_filter"))
     choice("controller.at_limit", controller.at_limit, AT_LIMIT)
     positive("controller.tolerance", controller.tolerance)
     positive("controller.max_step", controller.max_step)
@@ -580,6 +580,13 @@ def ValidateScenario(scenario: Scenario) -> Scenario:
     positive("controller.max_error", controller.max_error)
     positive("controller.min_tension", controller.min_tension, zero=True)
     positive("controller.damping", controller.damping, zero=True)
+    if controller.refine == "particle_filter" and (
+            scenario.estimator.name != "particle_filter" or scenario.filter.variant != "tempered"):
+        raise ValueError(
+            "scenario controller.refine 'particle_filter' keeps the identifying filter learning "
+            "and needs one that can forget: estimator.name 'particle_filter' with "
+            f"filter.variant 'tempered' (got estimator.name {scenario.estimator.name!r}, "
+            f"filter.variant {scenario.filter.variant!r})")
 
     positive("pom.period", scenario.pom.period)
     if scenario.estimator.name == "particle_filter":  # the options its variant takes

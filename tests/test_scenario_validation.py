@@ -59,7 +59,11 @@ def test_every_shipped_scenario_is_valid(filename):
                                            r"integer >= 1"),
     ("{exploration: {average_samples: 0}}", r"exploration.average_samples is 0"),
     ("{controller: {refine: magic}}", r"controller.refine is 'magic'; expected one of "
-                                      r"\['none', 'broyden', 'rls', 'kalman'\]"),
+                                      r"\['none', 'broyden', 'rls', 'kalman', 'particle_filter'\]"),
+    ("{controller: {refine: particle_filter}}", r"controller.refine 'particle_filter' keeps "
+                                                r"the identifying filter learning and needs "
+                                                r".*got estimator.name 'particle_filter', "
+                                                r"filter.variant 'classic'"),
     ("{controller: {at_limit: wrap}}", r"controller.at_limit is 'wrap'; expected one of "
                                        r"\['redistribute', 'clip'\]"),
     ("{controller: {tolerance: 0.0}}", r"controller.tolerance is 0.0; expected a positive"),

@@ -46,6 +46,16 @@ contact that changed) is left out. This tracks a Jacobian that changes along
 a path of several millimetres (the paper's closing remark: the filter is
 fast enough to update itself as the system changes).
 
+With ``refine: particle_filter`` it is the identifying filter itself that
+keeps learning: the controller copies the self-identification system's
+posterior (``ijpf.posterior``, the tempered filter, ``filter.variant:
+tempered``) when control starts, and before each step's move is folded in
+it forgets the moves before by ``refine_options.forgetting`` (0.9 by
+default: a memory of about ten moves,
+:meth:`~ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter.forget`),
+the transition of a Jacobian that drifts along the path; the same innovation
+gate leaves out steps that miss the prediction.
+
 Waypoints are offsets (m, camera frame) from the POM position at the moment
 control starts, so that a path is written around wherever the grasp settled.
 With the ``pose`` task space the orientation target is the orientation at
@@ -58,6 +68,7 @@ the final context (see :mod:`ijpf_drake.core.metrics`).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 
@@ -78,6 +89,7 @@ _logger = logging.getLogger(__name__)
 REFINE_DEFAULTS: dict[str, dict[str, float]] = {
     "rls": dict(forgetting=0.9, initial_covariance=1.0, max_covariance=10.0),
     "kalman": dict(measurement_noise=3e-4),
+    "particle_filter": dict(forgetting=0.9),
 }
 """Options of the refining estimator that ``refine_options`` are merged over.
 
@@ -94,6 +106,41 @@ experiments: a faster refinement (``initial_covariance`` 10 and bound 100, a
 memory of about ten steps) followed the moves of a grasp pushed to its edge
 and lost the white cuboid's square even from its true inverse Jacobian. ``"kalman"`` needs ``initial_std`` (m/rad).
 """
+
+
+class PosteriorRefiner:
+    """The identifying filter, kept learning during control (``refine: particle_filter``).
+
+    The refiner interface of the controller (``estimate()`` the forward Jacobian,
+    ``update(chi_delta, u)``) over a copy of the self-identification system's
+    filter: each update forgets the moves before by ``forgetting`` and folds in
+    the control step's move.
+    """
+
+    def __init__(self, posterior, *, forgetting: float = 0.9):
+        if not callable(getattr(posterior, "forget", None)):
+            raise ValueError(
+                f"controller.refine 'particle_filter' needs a filter that can forget "
+                f"(filter.variant 'tempered', TemperedInverseJacobianFilter); the "
+                f"self-identification's estimator is {type(posterior).__name__}")
+        if isinstance(forgetting, bool) or not (0.0 < forgetting <= 1.0):
+            raise ValueError(f"refine_options.forgetting must be a number in (0, 1], got "
+                             f"{forgetting!r}")
+        self._filter = copy.deepcopy(posterior)
+        self._forgetting = float(forgetting)
+
+    @property
+    def posterior(self):
+        """The filter being updated."""
+        return self._filter
+
+    def estimate(self) -> np.ndarray:
+        """The forward Jacobian ``(d, m)`` of the filter's estimate."""
+        return np.linalg.pinv(self._filter.estimate())
+
+    def update(self, chi_delta, u) -> None:
+        self._filter.forget(self._forgetting)
+        self._filter.update(np.asarray(u, dtype=float), np.asarray(chi_delta, dtype=float))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,6 +214,7 @@ class InverseJacobianController(LeafSystem):
         - ijpf.converged
         - ijpf.motor_goals
         - hand.position_measured
+        - ijpf.posterior (only with ``refine: particle_filter``)
         output_ports:
         - controller.motor_goals
         - controller.waypoint_index
@@ -205,12 +253,14 @@ class InverseJacobianController(LeafSystem):
         at_limit: ``"redistribute"`` (the other motors take over from one at
             its limit) or ``"clip"`` (the goal is only clipped); see
             :func:`ijpf_drake.core.control.limited_command`.
-        refine: ``"none"`` (the estimate is kept) or the name of a
+        refine: ``"none"`` (the estimate is kept), the name of a
             :data:`~ijpf_drake.core.estimators.ESTIMATORS` entry that refines
-            it from each control step (see the module doc).
+            it from each control step, or ``"particle_filter"`` (the
+            identifying filter keeps learning; see the module doc).
         refine_options: keyword arguments of that estimator, merged over
             :data:`REFINE_DEFAULTS` (for ``"rls"``: ``forgetting``,
             ``initial_covariance`` and ``max_covariance`` in rad^-2;
+            ``"particle_filter"``: ``forgetting`` per step, in (0, 1];
             ``"kalman"``: ``initial_std``, ``process_noise`` in m/rad,
             ``measurement_noise`` in m).
         refine_min_move: a step whose POM moved by at most this (m) is left
@@ -281,9 +331,9 @@ class InverseJacobianController(LeafSystem):
         if at_limit not in AT_LIMIT:
             raise ValueError(f"at_limit must be one of {AT_LIMIT!r}, got {at_limit!r}")
         self._at_limit = at_limit
-        if refine != "none" and refine not in ESTIMATORS:
-            raise ValueError(f"refine must be 'none' or one of {sorted(ESTIMATORS)!r}, "
-                             f"got {refine!r}")
+        if refine not in ("none", "particle_filter") and refine not in ESTIMATORS:
+            raise ValueError(f"refine must be 'none', 'particle_filter' or one of "
+                             f"{sorted(ESTIMATORS)!r}, got {refine!r}")
         self._refine = refine
         self._refine_options = {**REFINE_DEFAULTS.get(refine, {}), **(refine_options or {})}
         if not (np.isfinite(refine_min_move) and refine_min_move >= 0):
@@ -300,7 +350,13 @@ class InverseJacobianController(LeafSystem):
         if not (np.isfinite(damping) and damping >= 0):
             raise ValueError(f"damping must be a number >= 0 (m/rad for position), got {damping!r}")
         self._damping = float(damping)
-        if refine != "none":  # a bad option fails here, not when control starts
+        if refine == "particle_filter":
+            unknown = sorted(set(self._refine_options) - {"forgetting"})
+            forgetting = self._refine_options["forgetting"]
+            if unknown or isinstance(forgetting, bool) or not (0.0 < forgetting <= 1.0):
+                raise ValueError(f"refine_options {self._refine_options!r} do not fit refine "
+                                 f"'particle_filter': it takes forgetting, a number in (0, 1]")
+        elif refine != "none":  # a bad option fails here, not when control starts
             try:
                 ESTIMATORS[refine](np.eye(self._n_task, self._n_motors), **self._refine_options)
             except TypeError as error:
@@ -322,6 +378,9 @@ class InverseJacobianController(LeafSystem):
         self.DeclareVectorInputPort("ijpf.motor_goals", self._n_motors)
         self._measured_port = self.DeclareVectorInputPort("hand.position_measured",
                                                           self._n_motors)
+        self._posterior_port = (
+            self.DeclareAbstractInputPort("ijpf.posterior", AbstractValue.Make(object()))
+            if refine == "particle_filter" else None)
         ticket = {self.abstract_state_ticket(self._state_index), self.all_input_ports_ticket()}
         self.DeclareVectorOutputPort("controller.motor_goals", self._n_motors, self._calc_goals,
                                      prerequisites_of_calc=ticket)
@@ -365,7 +424,10 @@ class InverseJacobianController(LeafSystem):
             state.goals = np.array(self.get_input_port(4).Eval(context), dtype=float)
             state.anchor = pose.copy()
             state.inverse_jacobian = estimate.reshape(self._n_motors, self._n_task)
-            if self._refine != "none":
+            if self._refine == "particle_filter":
+                state.refiner = PosteriorRefiner(self._posterior_port.Eval(context),
+                                                 **self._refine_options)
+            elif self._refine != "none":
                 state.refiner = ESTIMATORS[self._refine](
                     np.linalg.pinv(state.inverse_jacobian), **self._refine_options)
             state.next_step_time = time

@@ -137,12 +137,16 @@ class SelfIdentificationSystem(LeafSystem):
         - ijpf.converged
         - ijpf.iterations
         - ijpf.phase
+        - ijpf.posterior
 
     ``pom.pose`` is ``[x, y, z, qw, qx, qy, qz]`` in the camera frame and
     ``pom.valid`` a 1-vector (1.0 when the tag is seen). ``ijpf.inverse_jacobian``
     is the current weighted-mean estimate, an (m, d) matrix flattened row by
     row (``np.reshape(value, (m, d))`` recovers it). Flags are 1-vectors of
     0.0 / 1.0 so that they can be logged with Drake's vector loggers.
+    ``ijpf.posterior`` (abstract) is the estimator itself, the filter whose
+    posterior the estimate is (the controller's ``refine: particle_filter``
+    copies it at the hand-over and keeps updating it).
 
     Args:
         prior: the :class:`InverseJacobianPrior` the particles are drawn from;
@@ -315,6 +319,9 @@ class SelfIdentificationSystem(LeafSystem):
         self.DeclareVectorOutputPort(
             "ijpf.inverse_jacobian", self._n_motors * self._n_task, self._calc_estimate,
             prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
+        self.DeclareAbstractOutputPort(
+            "ijpf.posterior", lambda: AbstractValue.Make(object()), self._calc_posterior,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
         for name, calc in (("ijpf.converged", self._calc_converged),
                            ("ijpf.iterations", self._calc_iterations),
                            ("ijpf.phase", self._calc_phase)):
@@ -485,6 +492,10 @@ class SelfIdentificationSystem(LeafSystem):
     # -------------------------------------------------------------- outputs
     def _calc_goals(self, context, output: BasicVector):
         output.SetFromVector(self._held_goals(self.get_state(context), context))
+
+    def _calc_posterior(self, context, output) -> None:
+        # The estimator itself (not a copy): a consumer that changes it copies it first.
+        output.set_value(self.get_state(context).filter)
 
     def _calc_estimate(self, context, output: BasicVector):
         output.SetFromVector(np.asarray(self.get_state(context).estimate).reshape(-1))

@@ -106,7 +106,7 @@ def test_the_default_refinement_moves_the_identified_estimate_slowly():
 
 def test_bad_refinement_settings_are_rejected_at_construction():
     common = dict(waypoints=np.zeros((1, 3)), motor_lower=LOWER, motor_upper=UPPER)
-    with pytest.raises(ValueError, match="refine must be 'none' or one of"):
+    with pytest.raises(ValueError, match="refine must be 'none', 'particle_filter' or one of"):
         InverseJacobianController(config=controller_config(refine="newton"), **common)
     with pytest.raises(ValueError, match="forgetting"):
         InverseJacobianController(config=controller_config(
@@ -229,3 +229,72 @@ def test_bad_relaxed_settings_are_rejected(options, match):
         InverseJacobianController(waypoints=np.zeros((1, 3)), motor_lower=LOWER,
                                   motor_upper=UPPER,
                                   config=controller_config(tolerance=2e-4, **options))
+
+
+def _wrong_posterior(n_particles=2000):
+    """A tempered filter whose posterior (its prior: no move yet) is about the wrong estimate."""
+    from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
+    from ijpf_drake.core.tempered_filter import TemperedInverseJacobianFilter
+
+    mean = np.linalg.inv(WRONG)
+    prior = InverseJacobianPrior(mean=mean, std=0.3 * np.abs(mean) + 0.05 * np.abs(mean).max(),
+                                 metadata=PriorMetadata(hand="linear", task_space="position",
+                                                        units="rad/m", n_samples=1,
+                                                        perturbation_rad=0.0, method="test"))
+    return TemperedInverseJacobianFilter(prior, n_particles=n_particles, chi_noise=2.8e-5,
+                                         rng=np.random.default_rng(3))
+
+
+def run_with_posterior(posterior, options=None, *, seed=0):
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.primitives import ConstantValueSource
+
+    builder = DiagramBuilder()
+    hand = builder.AddNamedSystem("hand", LinearHand(jacobian=JACOBIAN, initial_motors=START))
+    pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
+        config=GroundTruthPom(position_noise=2e-5, period=0.01), random_seed=seed))
+    controller = builder.AddNamedSystem("controller", InverseJacobianController(
+        waypoints=PATH, motor_lower=LOWER, motor_upper=UPPER, config=controller_config(
+            period=0.1, tolerance=2e-4, max_step=0.05, max_steps_per_waypoint=40,
+            refine="particle_filter", refine_options=options or {})))
+    _connect(builder, hand, pom, controller, estimate=np.linalg.inv(WRONG))
+    source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(posterior)))
+    builder.Connect(source.get_output_port(), controller.GetInputPort("ijpf.posterior"))
+    simulator = Simulator(builder.Build())
+    context = controller.GetMyContextFromRoot(simulator.get_context())
+    while (controller.get_state(context).phase != Phase.DONE
+           and simulator.get_context().get_time() < 40.0):
+        simulator.AdvanceTo(simulator.get_context().get_time() + 0.5)
+    return controller.get_state(context)
+
+
+def test_the_identifying_filter_keeps_learning_during_control():
+    # refine: particle_filter copies the self-identification's posterior (here one about
+    # the wrong estimate, 80 % off) and folds in every control step, forgetting 0.9 a
+    # step: it ends far closer to the truth than the estimate it started from, and the
+    # posterior handed over is left as it was.
+    posterior = _wrong_posterior(500)
+    kept = run("none")
+    state = run_with_posterior(posterior)
+    assert state.phase == Phase.DONE and state.fault is None
+    assert len(state.waypoints) == len(PATH)
+    assert state.refinements >= len(state.steps) - 5
+    assert relative_error(state.inverse_jacobian) < 0.3
+    assert len(state.steps) < 0.8 * len(kept.steps)
+    assert posterior.iterations == 0 and state.refiner.posterior.iterations == state.refinements
+
+
+def test_refine_particle_filter_needs_a_filter_that_forgets_and_good_options():
+    from ijpf_drake.core.filters import make_filter
+    from ijpf_drake.systems.controller import PosteriorRefiner
+
+    classic = make_filter("classic", _wrong_posterior(100).prior, n_particles=100,
+                          rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match="needs a filter that can forget .*filter.variant "
+                                         "'tempered'.* is InverseJacobianParticleFilter"):
+        PosteriorRefiner(classic)
+    for options in ({"forgetting": 0.0}, {"forgetting": 1.5}, {"window": 3}):
+        with pytest.raises(ValueError, match="do not fit refine 'particle_filter'"):
+            InverseJacobianController(waypoints=PATH, motor_lower=LOWER, motor_upper=UPPER,
+                                      config=controller_config(refine="particle_filter",
+                                                               refine_options=options))
