@@ -580,6 +580,13 @@ def ValidateScenario(scenario: Scenario) -> Scenario:
     positive("controller.max_error", controller.max_error)
     positive("controller.min_tension", controller.min_tension, zero=True)
     positive("controller.damping", controller.damping, zero=True)
+    if (exploration.strategy == "information" and scenario.estimator.name == "particle_filter"
+            and scenario.filter.variant != "tempered"):
+        raise ValueError(
+            "scenario exploration.strategy 'information' chooses moves by the posterior's row "
+            "covariance, which filter.variant "
+            f"{scenario.filter.variant!r} does not have: use filter.variant 'tempered' (or "
+            "estimator.name 'rls' or 'kalman')")
     if controller.refine == "particle_filter" and (
             scenario.estimator.name != "particle_filter" or scenario.filter.variant != "tempered"):
         raise ValueError(

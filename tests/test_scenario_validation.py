@@ -53,6 +53,9 @@ def test_every_shipped_scenario_is_valid(filename):
                                     r"\['particle_filter', 'broyden'"),
     ("{exploration: {strategy: greedy}}", r"exploration.strategy is 'greedy'; expected one of "
                                           r"\['random', 'information'\]"),
+    ("{exploration: {strategy: information}}", r"exploration.strategy 'information' chooses "
+                                               r"moves by the posterior's row covariance, "
+                                               r"which filter.variant 'classic' does not"),
     ("{exploration: {pattern: zigzag}}", r"exploration.pattern is 'zigzag'; expected one of "
                                          r"\['walk', 'return'\]"),
     ("{exploration: {max_iterations: 0}}", r"exploration.max_iterations is 0; expected an "

@@ -194,11 +194,11 @@ def test_recordings_with_information_moves_choose_them_with_the_tempered_filter(
     random = build_scenario(object_name="yellow_cylinder", path_name="letter_I", seed=0)
     assert residuals.recording_filter(random)["variant"] == "classic"
     informed = build_scenario(object_name="yellow_cylinder", path_name="letter_I", seed=0,
-                              scenario_text="{exploration: {strategy: information}}")
+                              scenario_text="{exploration: {strategy: information}, filter: {variant: tempered}}")
     overrides = residuals.recording_filter(informed)
     assert overrides["variant"] == "tempered" and "n_particles" not in overrides
     # The scenario accepts them (the check refuses an option the variant does not take).
     recorded = build_scenario(object_name="yellow_cylinder", path_name="letter_I", seed=0,
-                              scenario_text="{exploration: {strategy: information}}",
+                              scenario_text="{exploration: {strategy: information}, filter: {variant: tempered}}",
                               late_overrides={"filter": overrides})
     assert recorded.filter.variant == "tempered" and recorded.filter.patience == 1_000_000_000
