@@ -42,7 +42,12 @@ def _connect(builder, hand, pom, controller, *, estimate):
                     hand.GetInputPort("hand.position"))
 
 
-def run(refine: str, options: dict | None = None, *, seed: int = 0):
+def run(refine: str, options: dict | None = None, *, seed: int = 0, posterior=None):
+    """The controller on the linear hand from the wrong estimate; ``posterior`` (refine
+    ``particle_filter``): the self-identification's filter it is handed."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.primitives import ConstantValueSource
+
     builder = DiagramBuilder()
     hand = builder.AddNamedSystem("hand", LinearHand(jacobian=JACOBIAN, initial_motors=START))
     pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
@@ -52,6 +57,9 @@ def run(refine: str, options: dict | None = None, *, seed: int = 0):
             period=0.1, tolerance=2e-4, max_step=0.05, max_steps_per_waypoint=40,
             refine=refine, refine_options=options or {})))
     _connect(builder, hand, pom, controller, estimate=np.linalg.inv(WRONG))
+    if posterior is not None:
+        source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(posterior)))
+        builder.Connect(source.get_output_port(), controller.GetInputPort("ijpf.posterior"))
     simulator = Simulator(builder.Build())
     context = controller.GetMyContextFromRoot(simulator.get_context())
     while (controller.get_state(context).phase != Phase.DONE
@@ -245,29 +253,6 @@ def _wrong_posterior(n_particles=2000):
                                          rng=np.random.default_rng(3))
 
 
-def run_with_posterior(posterior, options=None, *, seed=0):
-    from pydrake.common.value import AbstractValue
-    from pydrake.systems.primitives import ConstantValueSource
-
-    builder = DiagramBuilder()
-    hand = builder.AddNamedSystem("hand", LinearHand(jacobian=JACOBIAN, initial_motors=START))
-    pom = builder.AddNamedSystem("pom", GroundTruthPomEstimator(
-        config=GroundTruthPom(position_noise=2e-5, period=0.01), random_seed=seed))
-    controller = builder.AddNamedSystem("controller", InverseJacobianController(
-        waypoints=PATH, motor_lower=LOWER, motor_upper=UPPER, config=controller_config(
-            period=0.1, tolerance=2e-4, max_step=0.05, max_steps_per_waypoint=40,
-            refine="particle_filter", refine_options=options or {})))
-    _connect(builder, hand, pom, controller, estimate=np.linalg.inv(WRONG))
-    source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(posterior)))
-    builder.Connect(source.get_output_port(), controller.GetInputPort("ijpf.posterior"))
-    simulator = Simulator(builder.Build())
-    context = controller.GetMyContextFromRoot(simulator.get_context())
-    while (controller.get_state(context).phase != Phase.DONE
-           and simulator.get_context().get_time() < 40.0):
-        simulator.AdvanceTo(simulator.get_context().get_time() + 0.5)
-    return controller.get_state(context)
-
-
 def test_the_identifying_filter_keeps_learning_during_control():
     # refine: particle_filter copies the self-identification's posterior (here one about
     # the wrong estimate, 80 % off) and folds in every control step, forgetting 0.9 a
@@ -275,7 +260,7 @@ def test_the_identifying_filter_keeps_learning_during_control():
     # posterior handed over is left as it was.
     posterior = _wrong_posterior(500)
     kept = run("none")
-    state = run_with_posterior(posterior)
+    state = run("particle_filter", posterior=posterior)
     assert state.phase == Phase.DONE and state.fault is None
     assert len(state.waypoints) == len(PATH)
     assert state.refinements >= len(state.steps) - 5
