@@ -10,7 +10,7 @@ A diagnostic, not a prior for real use: the mean is the central-difference
 inverse Jacobian of the settled grasp (``true_inverse_jacobian`` of
 :mod:`ijpf_drake.experiments.convergence`, each motor stepped by
 ``--step`` rad and held for one control period), and the std is
-``--std-fraction`` of each entry plus that fraction of the largest entry, so
+``--std_fraction`` of each entry plus that fraction of the largest entry, so
 the filter hands the controller (almost) the true inverse Jacobian. A run
 with it separates what identification gets wrong from what the grasp or the
 controller cannot do. The grasp is the one a run of ``--scenario`` (with
@@ -38,13 +38,13 @@ def main(argv=None) -> int:
                         help="path whose base scenario is used (default: square)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the scenario")
     parser.add_argument("--step", type=float, default=0.01, help="motor step (rad, > 0)")
-    parser.add_argument("--std-fraction", type=float, default=1e-3,
+    parser.add_argument("--std_fraction", type=float, default=1e-3,
                         help="prior std as a fraction of each entry (> 0, default 1e-3)")
     parser.add_argument("--scenario_text", default="{}", help="YAML overrides")
     parser.add_argument("--out", required=True, help="the prior file to write (.npz)")
     args = parser.parse_args(argv)
     if not (args.std_fraction > 0 and np.isfinite(args.std_fraction)):
-        parser.error(f"--std-fraction must be a positive number, got {args.std_fraction!r}")
+        parser.error(f"--std_fraction must be a positive number, got {args.std_fraction!r}")
     scenario = common.build_scenario(object_name=args.object, path_name=args.path,
                                      seed=args.seed, scenario_text=args.scenario_text)
     if scenario.task_space != "position":

@@ -20,7 +20,7 @@ def _script():
 
 def test_bad_std_fraction_is_rejected(tmp_path):
     with pytest.raises(SystemExit):
-        _script().main(["--std-fraction", "0", "--out", str(tmp_path / "p.npz")])
+        _script().main(["--std_fraction", "0", "--out", str(tmp_path / "p.npz")])
 
 
 def test_oracle_prior_is_the_grasp_inverse_jacobian(tmp_path, monkeypatch):
