@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from ijpf_drake.commands import _experiment_options as options
+from ijpf_drake.commands import arguments_checked
 from ijpf_drake.core.records import dumps_strict
 
 
@@ -42,7 +43,7 @@ def run_cli(args: argparse.Namespace) -> int:
     records = bench_identification.benchmark(
         problems=args.problems, seed=args.seed, moves=args.moves, max_moves=args.max_moves,
         n_particles=args.particles, estimators=options.parse_names(args.estimators),
-        progress=not args.no_progress)
+        progress=not args.no_progress, on_checked=arguments_checked)
     command = common.invoked_command()
     print(dumps_strict(records, indent=2) if args.json
           else bench_identification.format_table(records, command=command))

@@ -344,8 +344,12 @@ def _summarise(name: str, results: list[dict], *, moves: int) -> dict:
 
 def benchmark(*, problems: int = 240, seed: int = 0, moves: int = 10, max_moves: int = 20,
               n_particles: int = 10_000, estimators=ESTIMATORS,
-              progress: bool = True) -> list[dict]:
-    """Run the benchmark; returns one record per estimator (module docstring)."""
+              progress: bool = True, on_checked=None) -> list[dict]:
+    """Run the benchmark; returns one record per estimator (module docstring).
+
+    ``on_checked`` (no arguments) is called once the options are checked, before any
+    problem runs (the command layer's ``arguments_checked``: an error after it is a fault).
+    """
     for name, value in (("problems", problems), ("moves", moves), ("max_moves", max_moves),
                         ("n_particles", n_particles)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -356,6 +360,8 @@ def benchmark(*, problems: int = 240, seed: int = 0, moves: int = 10, max_moves:
     if unknown or not estimators:
         raise ValueError(f"unknown estimators {unknown!r}; expected names from "
                          f"{list(ESTIMATORS)!r}")
+    if on_checked is not None:
+        on_checked()
     from tqdm import tqdm
 
     timings: dict = {}

@@ -69,3 +69,16 @@ def test_the_command_prints_json_writes_its_page_and_rejects_bad_options(capsys,
             r"unknown estimators \['magic'\]")
     with pytest.raises(ValueError, match="at most max_moves"):
         benchmark(problems=1, moves=5, max_moves=3, progress=False)
+
+
+def test_an_error_inside_the_benchmark_is_a_fault_not_bad_input(capsys, monkeypatch):
+    from ijpf_drake.experiments import bench_identification
+
+    def run_problem(*args, **kwargs):
+        raise ValueError("a bug deep inside an estimator")
+
+    monkeypatch.setattr(bench_identification, "run_problem", run_problem)
+    assert main(["bench", "identification", "--problems", "1", "--no_progress"]) == 3
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        "ijpf: fault: ValueError: a bug deep inside an estimator")
+    assert main(["bench", "identification", "--problems", "0", "--no_progress"]) == 2
