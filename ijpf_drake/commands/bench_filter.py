@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--variant", choices=["classic", "tempered"], default="classic",
                         help="the fast filter: classic (the Diagram's default, Algorithm 1's "
                              "filter with --weighting, --dtype, --backend) or tempered "
-                             "(core/tempered_filter.py, --dims 3 only); default classic")
+                             "(core/tempered_filter.py); default classic")
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32",
                         help="particle storage of the fast filter (default: float32)")
     parser.add_argument("--backend", choices=list(BACKENDS), default="numba",

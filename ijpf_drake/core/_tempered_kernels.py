@@ -19,7 +19,8 @@ the POM along the directions the hand moves it in (a weak direction gets
 little of it), the POM's noise ``n`` is on every entry (``var_c`` the POM
 delta's noise variance per entry, ``lambda_c >= 1`` its scale: the plant's
 own unrepeatability on top of the camera's). The commanded motor move ``u``
-is the regressor; ``J = rho^-1`` for ``d = m``. The log likelihood of every
+is the regressor; ``J = rho^-1`` for ``d = m``, and ``rho`` must have full
+row rank (``m <= d``). The log likelihood of every
 move seen, each weighted by ``t`` (1 for a move folded in, the tempering
 exponent for the one being folded in), depends on the data only through
 ``scc = sum t chi chi^T`` (d, d), ``suc = sum t u chi^T`` (m, d), ``suu =
@@ -36,6 +37,15 @@ prior mean ``mu_k`` with per-entry std ``std_k``: weight ``1 - eps`` on
 ``N(mu_k, std_k^2)`` and ``eps`` on ``N(mu_k, (c std_k)^2)`` (``eps = 0``: the
 plain Gaussian); ``log lambda_c`` is exponential with mean ``noise_prior_scale``,
 cut at ``log_lambda_max``.
+
+The Markov moves: :func:`metropolis` (a Gaussian in ``rho``, fitted to the
+cloud, or a random walk), :func:`metropolis_forward` (``J`` from the
+likelihood's Gaussian, ``rho = pinv(J)``; its docstring derives the change
+of variables ``|det dJ/drho| = det(rho rho^T)^(-d)``) and, for ``d > m``,
+:func:`metropolis_mixture` (an independence mixture of the prior and
+Gaussians in ``rho`` and in ``J``). Each leaves the target of its statistics
+invariant (``tests/core/test_tempered_filter*.py`` check them on posteriors
+known on a grid or by importance sampling).
 
 Random numbers come from the counter-based generator of
 :mod:`ijpf_drake.core._filter_kernels` (a pure function of a per-call key
@@ -907,9 +917,11 @@ def _log_abs_det(matrix, work, m):
 @njit(fastmath=_FAST, inline="always", **_JIT)
 def _forward_proposal_density(jacobian, values, m, d, centre, suu, root, scratch, square):
     """``log q(rho)`` of the data-driven proposal up to a constant that depends on the noise
-    scales alone: the matrix Gaussian of the forward Jacobian ``J = rho^-1`` about
-    ``centre``, row covariance ``root root^T`` and column precision ``suu``, times ``|det
-    dJ/drho| = |det rho|^(-2m)``. ``scratch`` (d, m) and ``square`` (m, m) are workspace."""
+    scales alone: the matrix Gaussian of the forward Jacobian ``J = pinv(rho)`` about
+    ``centre``, row covariance ``root root^T`` and column precision ``suu``, times the
+    change of variables ``|det dJ/drho| = det(rho rho^T)^(-d)`` (``|det rho|^(-2m)`` for a
+    square ``rho``; the derivation is :func:`metropolis_forward`'s). ``scratch`` (d, m) and
+    ``square`` (m, d) are workspace."""
     for j in range(m):  # scratch = root^-1 (J - centre), column by column
         for c in range(d):
             value = jacobian[c, j] - centre[c, j]
@@ -923,27 +935,62 @@ def _forward_proposal_density(jacobian, values, m, d, centre, suu, root, scratch
             for q in range(m):
                 row += suu[j, q] * scratch[c, q]
             form += scratch[c, j] * row
-    for a in range(m):
-        for b in range(d):
-            square[a, b] = values[a * d + b]
-    return -0.5 * form - 2.0 * m * _log_abs_det(square, square, m)
+    if m == d:
+        for a in range(m):
+            for b in range(d):
+                square[a, b] = values[a * d + b]
+        return -0.5 * form - 2.0 * m * _log_abs_det(square, square, m)
+    for a in range(m):  # square[:, :m] = rho rho^T
+        for b in range(m):
+            total = 0.0
+            for c in range(d):
+                total += values[a * d + c] * values[b * d + c]
+            square[a, b] = total
+    return -0.5 * form - d * _log_abs_det(square, square, m)
 
 
 @njit(parallel=True, fastmath=_FAST, **_JIT)
 def metropolis_forward(x, logt, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture, learn,
                        log_lambda_max, inv_noise_prior, var_chi, sigma2, scc, suc, suu, st,
-                       centre, root, seed, accepted):
-    """One data-driven Metropolis-Hastings step of every particle (square ``rho`` only).
+                       centre, root, partial, keep, seed, accepted):
+    """One data-driven Metropolis-Hastings step of every particle (``m <= d``).
 
     The proposal draws the forward Jacobian from the (tempered) likelihood's
     Gaussian about the least-squares ``J`` (``centre``, d x m): ``J' = centre +
     L Z root^T`` with ``Z`` standard normal (d x m), ``root root^T = suu^-1``
     and ``L L^T = sigma2 centre centre^T + diag(lambda_c var_c)``, the noise
     covariance at ``centre`` with the particle's own noise scales (which this
-    step keeps); it proposes ``rho' = J'^-1``, and the Hastings ratio carries
-    the change of variables ``|det rho|^(-2m)``. Where the likelihood rules,
-    it accepts most proposals whatever the shape of the posterior in ``rho``.
-    Returns the number accepted.
+    step keeps); it proposes ``rho' = pinv(J')`` (``J'^-1`` for ``d = m``),
+    and the Hastings ratio carries the change of variables. Where the
+    likelihood rules, it accepts most proposals whatever the shape of the
+    posterior in ``rho``. Returns the number accepted.
+
+    The change of variables. ``pinv`` maps the full-rank ``(m, d)`` matrices
+    one to one onto the full-rank ``(d, m)`` ones (``pinv(pinv(A)) = A``), so
+    the proposal's density in ``rho`` is the Gaussian's in ``J = pinv(rho)``
+    times ``|det dJ/drho|``. For a full-row-rank ``rho`` (``rho pinv(rho) =
+    I``) the differential of the pseudo-inverse is ``dJ = -J drho J + (I - J
+    rho) drho^T (rho rho^T)^-1``. Rotations on either side (``rho -> U rho
+    V^T``, ``J -> V J U^T``) have unit Jacobians, so take ``rho = [Sigma 0]``
+    (its singular values): ``J = [Sigma^-1; 0]``, and with ``drho = [dA dB]``
+    (``dA`` m x m, ``dB`` m x (d - m)) ``dJ = [-Sigma^-1 dA Sigma^-1; dB^T
+    Sigma^-2]``. Entry ``(a, b)`` of ``dA`` is scaled by ``1 / (s_a s_b)``,
+    entry ``(a, e)`` of ``dB`` by ``1 / s_a^2``, so ``|det dJ/drho| = prod_a
+    s_a^(-2m) * prod_a s_a^(-2(d - m)) = det(rho rho^T)^(-d)``, which is
+    ``|det rho|^(-2m)`` for a square ``rho``
+    (``test_the_pseudo_inverse_change_of_variables`` checks it against finite
+    differences).
+
+    ``partial`` (``keep`` (m, m) then): before ``m`` independent moves ``suu``
+    is singular and the likelihood fixes ``J`` only on the motor moves seen,
+    ``P = suu suu^+``. The step then keeps the particle's ``J (I - P)``
+    (``keep = I - P``) and draws ``J P`` alone: ``J' = J keep + centre + L Z
+    root^T`` with ``root root^T = suu^+`` (``root`` (m, m) full, not
+    triangular) and ``centre = suc^T suu^+``. The proposal moves along the
+    affine slice ``J (I - P) = const`` of ``J``, on which it is the Gaussian
+    whose density :func:`_forward_proposal_density` gives (its form sees ``J``
+    through ``J P`` alone), and the reverse move lies on the same slice: the
+    Hastings ratio is the full step's.
     """
     size, n = x.shape
     base = hash_seed(seed)
@@ -982,7 +1029,7 @@ def metropolis_forward(x, logt, m, d, mu, inv_var, log_narrow, log_wide, inv_c2,
             for c in range(d):  # scratch = Z root^T
                 for j in range(m):
                     step = 0.0
-                    for q in range(j + 1):
+                    for q in range(m if partial else j + 1):
                         step += root[j, q] * z[c * m + q]
                     scratch[c, j] = step
             for c in range(d):  # J' = centre + L (Z root^T)
@@ -991,15 +1038,22 @@ def metropolis_forward(x, logt, m, d, mu, inv_var, log_narrow, log_wide, inv_c2,
                     for q in range(c + 1):
                         step += noise_root[c, q] * scratch[q, j]
                     fresh[c, j] = centre[c, j] + step
-            # rho' = J'^-1: J'^T read as a particle has the forward Jacobian
-            # pinv(J'^T) = inv(J')^T (square J').
+            if partial:  # J' += J (I - P): the part no move has seen is kept
+                for c in range(d):
+                    for j in range(m):
+                        kept = 0.0
+                        for q in range(m):
+                            kept += jacobian[c, q] * keep[q, j]
+                        fresh[c, j] += kept
+            # rho' = pinv(J'): J'^T read as a particle has the forward Jacobian
+            # pinv(J'^T) = pinv(J')^T (inv(J')^T for a square J').
             for j in range(m):
                 for c in range(d):
                     values[j * d + c] = fresh[c, j]
             if not forward_jacobian(values, m, d, inverse_t, gram):
                 accepted[i] = 0
                 continue
-            # inverse_t = pinv(J'^T) (d, m) = inv(J')^T: rho'[k, c] = inverse_t[c, k].
+            # inverse_t = pinv(J'^T) (d, m) = pinv(J')^T: rho'[k, c] = inverse_t[c, k].
             for k in range(m):
                 for c in range(d):
                     proposal[k * d + c] = inverse_t[c, k]
@@ -1015,3 +1069,191 @@ def metropolis_forward(x, logt, m, d, mu, inv_var, log_narrow, log_wide, inv_c2,
             counts[chunk] += _accept(x, logt, accepted, i, proposal, new, log_ratio,
                                      uniform53(base, np.uint64(pairs * n + i)))
     return counts.sum()
+
+
+@njit(fastmath=_FAST, inline="always", **_JIT)
+def _log_det_gram(values, m, d, square):
+    """``log det(rho rho^T)`` of the particle ``values`` (``square`` (m, d) workspace)."""
+    for a in range(m):
+        for b in range(m):
+            total = 0.0
+            for c in range(d):
+                total += values[a * d + c] * values[b * d + c]
+            square[a, b] = total
+    return _log_abs_det(square, square, m)
+
+
+@njit(fastmath=_FAST, inline="always", **_JIT)
+def _log_gaussian(point, centre, root_inverse, log_det_root, size):
+    """``log N(point; centre, root root^T)`` but ``-size/2 log(2 pi)``, ``root_inverse``
+    lower triangular."""
+    total = 0.0
+    for a in range(size):
+        white = 0.0
+        for b in range(a + 1):
+            white += root_inverse[a, b] * (point[b] - centre[b])
+        total += white * white
+    return -0.5 * total - log_det_root
+
+
+@njit(parallel=True, fastmath=_FAST, **_JIT)
+def metropolis_mixture(x, logt, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture, learn,
+                       log_lambda_max, inv_noise_prior, var_chi, sigma2, scc, suc, suu, st,
+                       defensive_fraction, defensive_scale, prior_constant, centre, root,
+                       root_inverse, forward_centres, forward_roots, forward_root_inverses, seed,
+                       accepted):
+    """One independence Metropolis-Hastings step of every particle (``d > m``) whose
+    proposal is an even mixture of the prior itself, a Gaussian in ``x = (rho, log
+    lambda)`` (``centre``, ``root``) and ``K`` Gaussians in ``y = (J, log lambda)``, ``J =
+    pinv(rho)`` (entry ``(c, j)`` at ``c * m + j``; ``forward_centres`` (K, D),
+    ``forward_roots`` (K, D, D)), mapped back by ``rho = pinv(J)``.
+
+    The density in ``x`` of a Gaussian in ``y`` is its density in ``y`` times ``|det
+    dJ/drho| = det(rho rho^T)^(-d)`` (:func:`metropolis_forward`), so the proposal's
+    density is ``q(x) = (p(x) + N_x(x) + sum_k N_k(y(x)) det(rho rho^T)^(-d)) / (K + 2)``
+    (``p`` the prior, normalised: ``prior_constant`` is what :func:`_log_prior` leaves
+    out) and the Hastings ratio is ``pi(x') q(x) / (pi(x) q(x'))``. The filter passes
+    the prior, the cloud's Gaussian in ``x``, the cloud's Gaussian in ``y`` and the
+    Laplace approximation of the target in ``y``. Which fits is the posterior's affair:
+    the prior while it rules (a defensive mixture in ``rho``, an exponential in ``log
+    lambda``: no Gaussian fits it in 24 dimensions), the Gaussians once the moves do
+    (each move's constraints are linear in ``J`` and, for ``d > m``, half of them curved
+    in ``rho``: ``chi`` in the row space of ``rho``), the Laplace approximation where the
+    cloud has not yet found the posterior. A mixture accepts where one of its components
+    fits, and the cloud's own components keep ``q`` from vanishing where the particles
+    are (an independence proposal alone is stuck wherever its density is far below the
+    target's). Returns the number accepted.
+    """
+    size, n = x.shape
+    count = d * m
+    components = forward_centres.shape[0] + 2
+    base = hash_seed(seed)
+    pairs = (size + 1) // 2
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    counts = np.zeros(n_chunks, np.int64)
+    log_det_x = 0.0
+    for a in range(size):
+        log_det_x += np.log(abs(root[a, a]))
+    log_det_y = np.zeros(components - 2)
+    for k in range(components - 2):
+        for a in range(size):
+            log_det_y[k] += np.log(abs(forward_roots[k, a, a]))
+    gaussian_constant = -0.5 * size * np.log(2.0 * np.pi)
+    top = 1.0 - np.exp(-log_lambda_max * inv_noise_prior)  # the exponential's mass kept
+    for chunk in prange(n_chunks):
+        z = np.empty(2 * pairs)
+        current_y = np.empty(size)
+        fresh_y = np.empty(size)
+        proposal = np.empty(size)
+        values = np.empty(size)
+        jacobian = np.empty((d, m))
+        inverse_t = np.empty((d, m))
+        gram = np.empty((m, 2 * m))
+        work = np.empty((3, d, d))
+        square = np.empty((m, d))
+        transposed = np.empty(count)
+        terms = np.empty(components)
+        for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
+            for e in range(size):
+                values[e] = x[e, i]
+            if not forward_jacobian(values, m, d, jacobian, gram):
+                accepted[i] = 0
+                continue
+            for c in range(d):
+                for j in range(m):
+                    current_y[c * m + j] = jacobian[c, j]
+            for e in range(count, size):
+                current_y[e] = values[e]
+            for p in range(pairs):
+                a, b = normal_pair(base, np.uint64(p * n + i))
+                z[2 * p] = a
+                z[2 * p + 1] = b
+            pick = min(int(uniform53(base, np.uint64((pairs + 1) * n + i)) * components),
+                       components - 1)
+            if pick == 0:  # the prior: each row narrow or wide, each log lambda
+                for k in range(m):
+                    wide = uniform53(base, np.uint64((pairs + 2 + k) * n + i)) < defensive_fraction
+                    spread = defensive_scale if wide else 1.0
+                    for c in range(d):
+                        proposal[k * d + c] = (mu[k * d + c] + spread * z[k * d + c]
+                                               / np.sqrt(inv_var[k * d + c]))
+                for c in range(count, size):
+                    draw = uniform53(base, np.uint64((pairs + 2 + m + c - count) * n + i))
+                    proposal[c] = -np.log1p(-draw * top) / inv_noise_prior
+            elif pick == 1:
+                for a in range(size):
+                    step = 0.0
+                    for b in range(a + 1):
+                        step += root[a, b] * z[b]
+                    proposal[a] = centre[a] + step
+            else:
+                for a in range(size):
+                    step = 0.0
+                    for b in range(a + 1):
+                        step += forward_roots[pick - 2, a, b] * z[b]
+                    fresh_y[a] = forward_centres[pick - 2, a] + step
+                # rho' = pinv(J'): J'^T read as a particle has the forward Jacobian pinv(J')^T.
+                for c in range(d):
+                    for j in range(m):
+                        transposed[j * d + c] = fresh_y[c * m + j]
+                if not forward_jacobian(transposed, m, d, inverse_t, gram):
+                    accepted[i] = 0
+                    continue
+                for k in range(m):
+                    for c in range(d):
+                        proposal[k * d + c] = inverse_t[c, k]
+                for e in range(count, size):
+                    proposal[e] = fresh_y[e]
+            if pick < 2:
+                if not forward_jacobian(proposal, m, d, inverse_t, gram):
+                    accepted[i] = 0
+                    continue
+                for c in range(d):
+                    for j in range(m):
+                        fresh_y[c * m + j] = inverse_t[c, j]
+                for e in range(count, size):
+                    fresh_y[e] = proposal[e]
+            new = _log_target_one(proposal, m, d, jacobian, gram, work, mu, inv_var,
+                                  log_narrow, log_wide, inv_c2, mixture, learn, log_lambda_max,
+                                  inv_noise_prior, var_chi, sigma2, scc, suc, suu, st)
+            if new == -np.inf:
+                accepted[i] = 0
+                continue
+            behind = _log_mixture_proposal(
+                values, current_y, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture,
+                learn, log_lambda_max, inv_noise_prior, prior_constant, gaussian_constant,
+                centre, root_inverse, log_det_x, forward_centres, forward_root_inverses,
+                log_det_y, square, size, terms)
+            ahead = _log_mixture_proposal(
+                proposal, fresh_y, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture,
+                learn, log_lambda_max, inv_noise_prior, prior_constant, gaussian_constant,
+                centre, root_inverse, log_det_x, forward_centres, forward_root_inverses,
+                log_det_y, square, size, terms)
+            log_ratio = new - logt[i] + behind - ahead
+            counts[chunk] += _accept(x, logt, accepted, i, proposal, new, log_ratio,
+                                     uniform53(base, np.uint64(pairs * n + i)))
+    return counts.sum()
+
+
+@njit(fastmath=_FAST, inline="always", **_JIT)
+def _log_mixture_proposal(values, y, m, d, mu, inv_var, log_narrow, log_wide, inv_c2, mixture,
+                          learn, log_lambda_max, inv_noise_prior, prior_constant,
+                          gaussian_constant, centre, root_inverse, log_det_x, forward_centres,
+                          forward_root_inverses, log_det_y, square, size, terms):
+    """``log q(x)`` of :func:`metropolis_mixture`'s proposal (up to ``log (K + 2)``) at
+    the particle ``values`` whose ``(J, log lambda)`` is ``y`` (``terms`` (K + 2,)
+    workspace)."""
+    terms[0] = prior_constant + _log_prior(values, m, d, mu, inv_var, log_narrow, log_wide,
+                                           inv_c2, mixture, learn, log_lambda_max,
+                                           inv_noise_prior)
+    terms[1] = gaussian_constant + _log_gaussian(values, centre, root_inverse, log_det_x, size)
+    jacobian_term = d * _log_det_gram(values, m, d, square)
+    for k in range(forward_centres.shape[0]):
+        terms[k + 2] = (gaussian_constant - jacobian_term
+                        + _log_gaussian(y, forward_centres[k], forward_root_inverses[k],
+                                        log_det_y[k], size))
+    top = terms.max()
+    total = 0.0
+    for k in range(terms.shape[0]):
+        total += exp_nonpositive(terms[k] - top)
+    return top + np.log(total)

@@ -15,7 +15,8 @@ Three variants, one interface (``update(u, chi_delta)`` returning a
     adaptive tempering with resample-move against the posterior of every move,
     the POM noise in the likelihood, a defensive prior mixture and the shared
     convergence test (:mod:`ijpf_drake.core.convergence`), on the forward
-    model ``chi_delta = rho^-1 u + noise`` (square inverse Jacobians only). It
+    model ``chi_delta = pinv(rho) u + noise`` (task spaces ``"position"`` and
+    ``"pose"``; at most as many motors as task dimensions). It
     also offers ``row_covariance()`` and ``noise_variance()`` (active
     exploration needs them).
 ``"paper"``

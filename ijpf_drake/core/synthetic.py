@@ -75,6 +75,7 @@ import math
 
 import numpy as np
 
+from ijpf_drake.core.forward import control_estimate, pinv_derivative
 from ijpf_drake.core.pose import task_space_dimension
 from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
 
@@ -474,6 +475,114 @@ def _laplace(mean, std, u_moves, chi_moves, sigma2, var, start, iterations: int 
     return rho.reshape(-1), 0.5 * (covariance + covariance.T)
 
 
+def _forward_weights(rho, jacobian, log_q, mean, std, u_moves, chi_moves, sigma2, var, rng,
+                     defensive_fraction, defensive_scale, noise_prior_scale, noise_scale_max,
+                     extra=None):
+    """The normalised importance weights of :func:`forward_posterior`'s samples ``rho`` (n,
+    m, d) with forward Jacobians ``jacobian`` (n, d, m) and proposal log density ``log_q``
+    (n,), the noise scales drawn here where they are learnt; ``extra`` (n,), added to the
+    log target: the change of variables of a sample drawn in ``J``."""
+    d = mean.shape[1]
+    quad = (((rho - mean) / std) ** 2).sum(axis=2)  # (n, m), per row
+    if defensive_fraction > 0.0:
+        log_p = np.logaddexp(math.log1p(-defensive_fraction) - 0.5 * quad,
+                             math.log(defensive_fraction) - d * math.log(defensive_scale)
+                             - 0.5 * quad / defensive_scale**2).sum(axis=1)
+    else:
+        log_p = -0.5 * quad.sum(axis=1)
+    if extra is not None:
+        log_p = log_p + extra
+    with np.errstate(all="ignore"):
+        residual = chi_moves[np.newaxis] - np.einsum("ncj,kj->nkc", jacobian, u_moves)
+    if noise_prior_scale is None:
+        scales = np.ones((rho.shape[0], d))
+    else:
+        with np.errstate(all="ignore"):
+            motor_var = sigma2 * (jacobian**2).sum(axis=2)  # diag(sigma^2 J J^T), (n, d)
+        scales, log_q_scales = _propose_noise_scales(
+            residual, var, np.nan_to_num(motor_var, nan=0.0, posinf=0.0), rng,
+            prior_scale=float(noise_prior_scale), largest=math.log(noise_scale_max))
+        log_q = log_q_scales + log_q
+        # The scales' prior (exponential in log lambda, cut at the largest scale).
+        log_p = log_p - np.log(scales).sum(axis=1) / noise_prior_scale
+    with np.errstate(all="ignore"):
+        noise = (sigma2 * jacobian @ jacobian.transpose(0, 2, 1)
+                 + scales[:, :, np.newaxis] * np.diag(var))
+        sign, log_det = np.linalg.slogdet(noise)
+        form = np.einsum("nkc,ncb,nkb->n", residual, np.linalg.inv(noise), residual)
+    log_w = log_p - 0.5 * form - 0.5 * len(u_moves) * log_det - log_q
+    log_w[~np.isfinite(log_w) | (sign <= 0)] = -np.inf
+    log_w -= log_w.max()
+    weights = np.exp(log_w)
+    weights /= weights.sum()
+    return weights
+
+
+def _log_forward_posterior(jacobians, mean, std, u_moves, chi_moves, sigma2, var):
+    """The log posterior density in ``J`` (n, d, m) of the forward model (up to a
+    constant): the prior's Gaussian at ``rho = pinv(J)`` times ``|det drho/dJ| =
+    det(J^T J)^-d``, times the likelihood; ``-inf`` where ``J`` has no full column rank."""
+    d = jacobians.shape[1]
+    with np.errstate(all="ignore"):
+        gram = np.einsum("ncj,nck->njk", jacobians, jacobians)
+        gram_sign, gram_log_det = np.linalg.slogdet(gram)
+        rho = np.linalg.solve(gram, jacobians.transpose(0, 2, 1))
+        noise = sigma2 * jacobians @ jacobians.transpose(0, 2, 1) + np.diag(var)
+        sign, log_det = np.linalg.slogdet(noise)
+        residual = chi_moves[np.newaxis] - np.einsum("ncj,kj->nkc", jacobians, u_moves)
+        form = np.einsum("nkc,ncb,nkb->n", residual, np.linalg.inv(noise), residual)
+        log_p = (-0.5 * (((rho - mean) / std) ** 2).sum(axis=(1, 2)) - d * gram_log_det
+                 - 0.5 * form - 0.5 * len(u_moves) * log_det)
+    log_p[~np.isfinite(log_p) | (sign <= 0) | (gram_sign <= 0)] = -np.inf
+    return log_p, rho
+
+
+def _laplace_forward(mean, std, u_moves, chi_moves, sigma2, var, starts, iterations: int = 50):
+    """The mode and inverse Hessian of the forward model's log posterior in ``J`` (d, m),
+    by Gauss-Newton with step halving from each of ``starts`` (the best mode is kept):
+    the likelihood is Gaussian in ``J`` (precision ``S^-1 (x) sum u u^T``, ``S`` at the
+    current ``J``), the prior linearised through :func:`~ijpf_drake.core.forward.pinv_derivative`."""
+    m, d = mean.shape
+    suu = u_moves.T @ u_moves
+    suc = u_moves.T @ chi_moves
+    prior = 1.0 / std.reshape(-1) ** 2
+
+    def log_posterior(jacobian):
+        return float(_log_forward_posterior(jacobian[np.newaxis], mean, std, u_moves,
+                                            chi_moves, sigma2, var)[0][0])
+
+    best = None
+    for start in starts:
+        jacobian = np.array(start, dtype=np.float64)
+        value = log_posterior(jacobian)
+        if not np.isfinite(value):
+            continue
+        for _ in range(iterations):
+            rho = np.linalg.pinv(jacobian)
+            inverse_noise = np.linalg.inv(sigma2 * jacobian @ jacobian.T + np.diag(var))
+            linear = pinv_derivative(jacobian, rho)
+            hessian = np.kron(inverse_noise, suu) + linear.T @ (prior[:, np.newaxis] * linear)
+            gradient = ((inverse_noise @ (suc.T - jacobian @ suu)).reshape(-1)
+                        - linear.T @ (prior * (rho - mean).reshape(-1)))
+            step = np.linalg.solve(hessian, gradient).reshape(d, m)
+            for _ in range(30):
+                trial = log_posterior(jacobian + step)
+                if trial >= value:
+                    break
+                step = 0.5 * step
+            else:
+                break
+            jacobian, value = jacobian + step, trial
+            if np.abs(step).max() <= 1e-10 * np.abs(jacobian).max():
+                break
+        if best is None or value > best[0]:
+            best = (value, jacobian, hessian)
+    if best is None:
+        raise ValueError("the forward posterior found no start of finite density")
+    covariance = np.linalg.inv(best[2])
+    return best[1].reshape(-1), 0.5 * (covariance + covariance.T)
+
+
 @dataclasses.dataclass(frozen=True)
 class ForwardPosterior:
     """What :func:`forward_posterior` computes of the forward model's posterior.
@@ -481,10 +590,14 @@ class ForwardPosterior:
     Attributes:
         mean: the posterior mean of ``rho``, ``(m, d)``.
         control: the estimate for control of the tempered filter,
-            ``E[J]^T E[J J^T]^-1`` (``J = rho^-1``), ``(m, d)``: the ``rho``
-            that minimises the posterior expected motion error ``E ||rho J -
-            I||_F^2``; the same functional of the posterior as
-            :meth:`ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter.estimate`.
+            ``E[J]^T E[J J^T]^-1`` (``J = pinv(rho)``; for ``d > m``
+            :func:`ijpf_drake.core.forward.control_estimate`), ``(m, d)``: the
+            ``rho`` that minimises the posterior expected motion error ``E ||rho J
+            - I||_F^2``; the same functional of the posterior as
+            :meth:`ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter.estimate`
+            (the Bayes estimate for the relative motion error, as ``mean`` is for
+            the relative Frobenius error; the mean of a pose ``rho`` misses the
+            motions the hand can make by several times this estimate's error).
         effective_sample_size: of the importance sampling.
     """
 
@@ -493,9 +606,61 @@ class ForwardPosterior:
     effective_sample_size: float
 
 
+def _forward_posterior_tall(mean, std, prior, u_moves, chi_moves, sigma2, var, rng, *,
+                            samples, inflation, dof, defensive_fraction, defensive_scale,
+                            noise_prior_scale, noise_scale_max) -> ForwardPosterior:
+    """:func:`forward_posterior` for ``d > m``, sampled in ``J``: a multivariate t mixture
+    about the Laplace approximation in ``J`` (one per assignment of the rows to the narrow
+    or the wide prior with a defensive prior, sharing 80 %; 20 % about the first, its scale
+    three times), the density in ``rho`` carried to ``J`` by ``|det drho/dJ| = det(J^T
+    J)^-d``."""
+    m, d = mean.shape
+    size = d * m
+    row_sigma = np.sqrt(sigma2 + mean**2 @ var)
+    starts = [np.linalg.pinv(gaussian_posterior_mean(prior, u_moves, chi_moves, row_sigma)),
+              np.linalg.pinv(mean)]
+    if np.linalg.matrix_rank(u_moves) == m:
+        starts.append(np.linalg.lstsq(u_moves, chi_moves, rcond=None)[0].T)
+    assignments = (list(itertools.product((False, True), repeat=m)) if defensive_fraction > 0.0
+                   else [(False,) * m])
+    centres, roots = [], []
+    for wide in assignments:
+        scaled = std * np.where(wide, defensive_scale, 1.0)[:, np.newaxis]
+        centre, cov = _laplace_forward(mean, scaled, u_moves, chi_moves, sigma2, var, starts)
+        centres.append(centre)
+        roots.append(inflation * np.linalg.cholesky(cov))
+    centres.append(centres[0])
+    roots.append(3.0 * roots[0])
+    shares = [0.8 / len(assignments)] * len(assignments) + [0.2]
+    counts = [int(samples * share) for share in shares[:-1]]
+    counts.append(samples - sum(counts))
+    points = np.concatenate([
+        centres[c] + (rng.standard_normal((counts[c], size)) @ roots[c].T)
+        / np.sqrt(rng.chisquare(dof, counts[c]) / dof)[:, np.newaxis]
+        for c in range(len(shares))])
+    log_q = np.logaddexp.reduce(
+        [math.log(shares[c]) + _log_student(points, centres[c], roots[c], dof)
+         for c in range(len(shares))], axis=0)
+    jacobian = points.reshape(-1, d, m)
+    with np.errstate(all="ignore"):
+        gram = np.einsum("ncj,nck->njk", jacobian, jacobian)
+        sign, log_det_gram = np.linalg.slogdet(gram)
+        rho = np.linalg.solve(gram, jacobian.transpose(0, 2, 1))
+    extra = np.where(sign > 0, -d * log_det_gram, -np.inf)
+    weights = _forward_weights(rho, jacobian, log_q, mean, std, u_moves, chi_moves, sigma2,
+                               var, rng, defensive_fraction, defensive_scale, noise_prior_scale,
+                               noise_scale_max, extra)
+    used = weights > 0.0
+    forward = np.einsum("n,ncj->cj", weights[used], jacobian[used])
+    second = np.einsum("n,ncj,nbj->cb", weights[used], jacobian[used], jacobian[used])
+    return ForwardPosterior(mean=np.einsum("n,nkc->kc", weights[used], rho[used]),
+                            control=control_estimate(forward, second),
+                            effective_sample_size=float(1.0 / (weights**2).sum()))
+
+
 def forward_posterior_mean(prior, u_moves, chi_moves, *, sigma: float, chi_noise,
                            rng: np.random.Generator, samples: int = 200_000,
-                           inflation: float = 3.0, dof: float = 3.0):
+                           inflation: float | None = None, dof: float = 3.0):
     """``(mean (m, d), effective sample size)`` of :func:`forward_posterior` with the plain
     model (a Gaussian prior, the noise scales fixed at 1)."""
     posterior = forward_posterior(prior, u_moves, chi_moves, sigma=sigma, chi_noise=chi_noise,
@@ -505,14 +670,15 @@ def forward_posterior_mean(prior, u_moves, chi_moves, *, sigma: float, chi_noise
 
 def forward_posterior(prior, u_moves, chi_moves, *, sigma: float, chi_noise,
                       rng: np.random.Generator, samples: int = 200_000,
-                      inflation: float = 3.0, dof: float = 3.0,
+                      inflation: float | None = None, dof: float = 3.0,
                       defensive_fraction: float = 0.0, defensive_scale: float = 5.0,
                       noise_prior_scale: float | None = None,
                       noise_scale_max: float = 10.0) -> ForwardPosterior:
-    """The posterior of a square ``rho`` under the forward model, by importance sampling.
+    """The posterior of ``rho`` (``m <= d``) under the forward model, by importance sampling.
 
     The model of :func:`make_move_sequence` (and of the tempered filter):
-    ``chi = J (u + e) + n``, ``J = rho^-1``, ``e ~ N(0, sigma^2 I)``, ``n ~
+    ``chi = J (u + e) + n``, ``J = pinv(rho)`` (``rho^-1`` for ``d = m``),
+    ``e ~ N(0, sigma^2 I)``, ``n ~
     N(0, diag(lambda_c chi_noise_c^2))``. With the defaults it is the model
     that made the data: the prior's independent Gaussian entries and
     ``lambda = 1``. The tempered filter's own model is selected by its
@@ -525,27 +691,36 @@ def forward_posterior(prior, u_moves, chi_moves, *, sigma: float, chi_noise,
     the POM by about its noise), this is the exact posterior of a forward
     model; an estimator of that model is judged against it.
 
-    The proposal for ``rho`` is a multivariate t (``dof``) mixture: 80 % about
-    the Laplace approximation of the posterior (Gauss-Newton from the
-    Gaussian-regression posterior mean, covariance inflated ``inflation^2``),
-    20 % about the prior (inflated alike); with a defensive prior the 80 % is
-    shared by the Laplace approximations under each assignment of the rows to
-    the narrow or the wide prior, and half of the 20 % is about the wide prior
-    (inflated alike). The noise scales
-    are drawn from their (nearly) conditional posterior given each sample's
-    ``rho`` (:func:`_propose_noise_scales`).
-    The effective sample size says how well it covered the posterior.
+    For ``d = m`` the proposal for ``rho`` is a multivariate t (``dof``)
+    mixture: 80 % about the Laplace approximation of the posterior
+    (Gauss-Newton from the Gaussian-regression posterior mean, covariance
+    inflated ``inflation^2``, 3 by default), 20 % about the prior (inflated
+    alike); with a defensive prior the 80 % is shared by the Laplace
+    approximations under each assignment of the rows to the narrow or the wide
+    prior, and half of the 20 % is about the wide prior (inflated alike). For
+    ``d > m`` (task space ``"pose"``) half of each move's constraints are
+    curved in ``rho`` (``chi`` in its row space) and all are linear in ``J``,
+    so the sample is drawn in ``J`` (:func:`_forward_posterior_tall`): the
+    Laplace approximations there (Gauss-Newton with step halving from the
+    best of the pseudo-inverses of the regression mean and of the prior mean
+    and the least-squares ``J``; ``inflation`` 1.5 by default, for 18
+    dimensions), the density in ``rho`` carried to ``J`` by ``|det drho/dJ| =
+    det(J^T J)^-d``. The noise scales are drawn from their (nearly)
+    conditional posterior given each sample's ``rho``
+    (:func:`_propose_noise_scales`). The effective sample size says how well
+    it covered the posterior.
 
     Raises:
-        ValueError: a non-square prior, shapes that do not match it, or bad noise
-        or model options.
+        ValueError: a prior with more motors than task dimensions, shapes that do
+        not match it, bad noise (for ``d > m`` every ``chi_noise`` entry must be
+        > 0) or model options.
     """
     mean = np.asarray(prior.mean, dtype=np.float64)
     std = np.asarray(prior.std, dtype=np.float64)
     m, d = mean.shape
-    if m != d:
-        raise ValueError(f"the forward posterior needs a square inverse Jacobian, got "
-                         f"{mean.shape!r}")
+    if m > d:
+        raise ValueError(f"the forward posterior needs at most as many motors as task "
+                         f"dimensions (m <= d), got a prior of shape {mean.shape!r}")
     u_moves = np.asarray(u_moves, dtype=np.float64)
     chi_moves = np.asarray(chi_moves, dtype=np.float64)
     if u_moves.ndim != 2 or u_moves.shape[1] != m or chi_moves.shape != (u_moves.shape[0], d):
@@ -558,6 +733,9 @@ def forward_posterior(prior, u_moves, chi_moves, *, sigma: float, chi_noise,
                          f"{chi_noise!r}")
     if sigma2 == 0.0 and not (var > 0).all():
         raise ValueError("with sigma 0, chi_noise must be > 0 on every entry")
+    if d > m and not (var > 0).all():
+        raise ValueError(f"with more task dimensions than motors (d = {d} > m = {m}), "
+                         f"chi_noise must be > 0 on every entry")
     if not (0.0 <= defensive_fraction < 1.0) or not (defensive_scale > 1.0):
         raise ValueError(f"defensive_fraction must lie in [0, 1) and defensive_scale be > 1, "
                          f"got {defensive_fraction!r} and {defensive_scale!r}")
@@ -565,6 +743,13 @@ def forward_posterior(prior, u_moves, chi_moves, *, sigma: float, chi_noise,
         raise ValueError(f"noise_prior_scale must be > 0 and noise_scale_max > 1, got "
                          f"{noise_prior_scale!r} and {noise_scale_max!r}")
     _check_rng(rng)
+    if d > m:
+        return _forward_posterior_tall(
+            mean, std, prior, u_moves, chi_moves, sigma2, var, rng, samples=samples,
+            inflation=1.5 if inflation is None else inflation, dof=dof,
+            defensive_fraction=defensive_fraction, defensive_scale=defensive_scale,
+            noise_prior_scale=noise_prior_scale, noise_scale_max=noise_scale_max)
+    inflation = 3.0 if inflation is None else inflation
     size = m * d
     # The proposal's components: the Laplace approximation, the prior, the wide prior.
     row_sigma = np.sqrt(sigma2 + mean**2 @ var)
@@ -597,37 +782,11 @@ def forward_posterior(prior, u_moves, chi_moves, *, sigma: float, chi_noise,
         [math.log(shares[c]) + _log_student(points, centres[c], roots[c], dof)
          for c in range(len(shares))], axis=0)
     rho = points.reshape(-1, m, d)
-    quad = (((rho - mean) / std) ** 2).sum(axis=2)  # (n, m), per row
-    if defensive_fraction > 0.0:
-        log_p = np.logaddexp(math.log1p(-defensive_fraction) - 0.5 * quad,
-                             math.log(defensive_fraction) - d * math.log(defensive_scale)
-                             - 0.5 * quad / defensive_scale**2).sum(axis=1)
-    else:
-        log_p = -0.5 * quad.sum(axis=1)
     with np.errstate(all="ignore"):
         jacobian = np.linalg.inv(rho)
-        residual = chi_moves[np.newaxis] - np.einsum("ncj,kj->nkc", jacobian, u_moves)
-    if noise_prior_scale is None:
-        scales = np.ones((samples, d))
-    else:
-        with np.errstate(all="ignore"):
-            motor_var = sigma2 * (jacobian**2).sum(axis=2)  # diag(sigma^2 J J^T), (n, d)
-        scales, log_q_scales = _propose_noise_scales(
-            residual, var, np.nan_to_num(motor_var, nan=0.0, posinf=0.0), rng,
-            prior_scale=float(noise_prior_scale), largest=math.log(noise_scale_max))
-        log_q = log_q_scales + log_q
-        # The scales' prior (exponential in log lambda, cut at the largest scale).
-        log_p = log_p - np.log(scales).sum(axis=1) / noise_prior_scale
-    with np.errstate(all="ignore"):
-        noise = (sigma2 * jacobian @ jacobian.transpose(0, 2, 1)
-                 + scales[:, :, np.newaxis] * np.diag(var))
-        sign, log_det = np.linalg.slogdet(noise)
-        form = np.einsum("nkc,ncb,nkb->n", residual, np.linalg.inv(noise), residual)
-    log_w = log_p - 0.5 * form - 0.5 * len(u_moves) * log_det - log_q
-    log_w[~np.isfinite(log_w) | (sign <= 0)] = -np.inf
-    log_w -= log_w.max()
-    weights = np.exp(log_w)
-    weights /= weights.sum()
+    weights = _forward_weights(rho, jacobian, log_q, mean, std, u_moves, chi_moves, sigma2, var,
+                               rng, defensive_fraction, defensive_scale, noise_prior_scale,
+                               noise_scale_max)
     used = weights > 0.0
     forward = np.einsum("n,ncj->cj", weights[used], jacobian[used])
     second = np.einsum("n,ncj,nbj->cb", weights[used], jacobian[used], jacobian[used])

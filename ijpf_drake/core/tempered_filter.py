@@ -16,12 +16,15 @@ for the paper's behaviour and as the Diagram's default): a static ``(m, d)``
 inverse Jacobian ``rho`` from exploratory moves. It does so as a sequential
 Monte Carlo sampler for a static parameter (IBIS, the resample-move scheme of
 Chopin 2002, with the adaptive tempering of the ``particles`` library's
-``smc_samplers``), which neither collapses nor stops learning. Square inverse
-Jacobians only (``d = m``: task space ``"position"`` with three motors).
+``smc_samplers``), which neither collapses nor stops learning. Task space
+``"position"`` (``d = m = 3``) and ``"pose"`` (``d = 6``, three motors; any
+``m <= d``): the forward Jacobian is ``J = pinv(rho)``, so a prior with more
+motors than task dimensions is refused.
 
 **The model is the forward one, with the noise where it is.** A commanded
 move ``u`` (the regressor) moves the POM by ``chi_delta = J (u + e) + n``
-with ``J = rho^-1``, the motors' own noise ``e ~ N(0, sigma^2 I)`` and the
+with ``J = pinv(rho)`` (``rho^-1`` for ``d = m``), the motors' own noise
+``e ~ N(0, sigma^2 I)`` and the
 POM's ``n ~ N(0, diag(lambda_c var_c))``: each particle's POM delta has the
 covariance ``sigma^2 J J^T + diag(lambda_c var_c)``, so the motors' noise
 moves the POM along the directions the hand moves it in and a weak
@@ -57,12 +60,31 @@ stage stops short of the whole move, or the weights accumulated over updates
 fall below that size, the cloud is resampled (systematic) and every particle
 is moved by ``move_steps`` (3) Metropolis-Hastings steps whose target is the
 posterior given *all* moves so far (the current stage's at its exponent).
-Once there are enough moves, the first and third steps draw ``J`` from the
-likelihood's own Gaussian (least squares of ``chi_delta`` on ``u``) and
-propose ``rho = J^-1``, with the change of variables in the Hastings ratio;
-the second proposes from a Gaussian fitted to the weighted cloud; before
-that, one independence step and random walks scaled from the cloud's
-covariance (``2.38 / sqrt(D)``). The likelihood of all moves costs O(d m^2)
+For ``d = m``, once there are enough moves, the first and third steps draw
+``J`` from the likelihood's own Gaussian (least squares of ``chi_delta`` on
+``u``) and propose ``rho = J^-1``, with the change of variables in the
+Hastings ratio; the second proposes from a Gaussian fitted to the weighted
+cloud; before that, one independence step and random walks scaled from the
+cloud's covariance (``2.38 / sqrt(D)``).
+
+**A pose (``d > m``) moves otherwise.** Each move's ``d`` constraints are
+linear in ``J`` (``J u = chi``), but in ``rho`` only ``m`` of them are
+(``rho chi = u``): the rest say that ``chi`` lies in the row space of
+``rho``, a curved set, on which a Gaussian step in ``rho`` lands rarely,
+and the prior (Gaussian in ``rho``, heavy-tailed in ``J``) is no Gaussian in
+24 dimensions. So the steps cycle through three kinds
+(:mod:`~ijpf_drake.core._tempered_kernels` derives each Hastings ratio): the
+data-driven step from the first move on (``suu`` singular: it draws the part
+of ``J`` the moves have seen and keeps the rest, proposing ``rho =
+pinv(J)`` with the change of variables ``|det dJ/drho| = det(rho
+rho^T)^-d``); an independence step from an even mixture of the prior, the
+cloud's Gaussian in ``rho``, its Gaussian in ``(J, log lambda)`` and the
+Laplace approximation of the target in ``J`` (Gauss-Newton from the cloud's
+mean and the least-squares ``J``); and a random walk in ``rho``.
+``ijpf bench identification`` judges the result against the exact
+posterior of the pose problems (``exact_forward``).
+
+The likelihood of all moves costs O(d m^2)
 per particle, whatever their number, because it depends on the data only
 through sufficient statistics (sums of ``chi chi^T``, ``u chi^T`` and ``u
 u^T``; :mod:`ijpf_drake.core._tempered_kernels`). A move that 50 stages
@@ -81,7 +103,8 @@ and the posterior std of the motor error of a 1 mm step.
 
 :meth:`~TemperedInverseJacobianFilter.estimate` is the estimate for control,
 ``E[J]^T E[J J^T]^-1`` (the ``rho`` of least posterior expected motion
-error); :meth:`posterior_mean` is the posterior mean of ``rho``,
+error; for ``d > m`` the minimiser of least norm, :func:`~ijpf_drake.core.forward.control_estimate`);
+:meth:`posterior_mean` is the posterior mean of ``rho``,
 :meth:`row_covariance` the posterior covariance of each row,
 :meth:`noise_scale` the learnt ``lambda``, and :meth:`noise_variance` the
 POM noise carried to each motor, which active exploration
@@ -89,9 +112,11 @@ POM noise carried to each motor, which active exploration
 
 Cost: an update that needs no stage is a few passes over the particles
 (their forward Jacobians are cached); one that does costs a bisection (about
-14 passes) and ``move_steps`` Metropolis passes per stage. ``ijpf bench
-filter --variant tempered --dims 3`` times it and ``ijpf bench
-identification`` judges it against the exact posterior.
+14 passes) and ``move_steps`` Metropolis passes per stage (for a pose,
+with general ``6 x 6`` kernels and a Gauss-Newton solve per stage, several
+times a position's). ``ijpf bench filter --variant tempered --dims 3 6``
+times it and ``ijpf bench identification`` judges it against the exact
+posterior.
 """
 
 from __future__ import annotations
@@ -108,6 +133,7 @@ from ijpf_drake.core.convergence import (
     ConvergenceTest,
 )
 from ijpf_drake.core.estimators import DEFAULT_SIGMA
+from ijpf_drake.core.forward import control_estimate, pinv_derivative
 from ijpf_drake.core.particle_filter import (
     FilterUpdate,
     _chi_noise,
@@ -141,6 +167,8 @@ _BISECTION_STEPS = 14
 _SMALLEST_EXPONENT = 1e-10
 _MAX_STAGES = 50
 _PROPOSAL_INFLATION = 1.2
+_LAPLACE_STEPS = 10
+_LAPLACE_HALVINGS = 20
 
 
 def _fraction(value, *, name: str, allow_zero: bool) -> float:
@@ -172,7 +200,7 @@ class TemperedInverseJacobianFilter:
             each particle's forward Jacobian.
         chi_noise: the POM delta's noise std per entry of ``chi_delta`` (a
             number or ``d`` numbers, >= 0); every entry's must be positive
-            where ``sigma`` is 0.
+            where ``sigma`` is 0 or ``d > m``.
         learn_noise: learn a scale ``lambda_c`` in ``[1, noise_scale_max]`` of
             each entry's noise variance (the plant's unrepeatability on top
             of the POM's noise); False keeps ``lambda_c = 1``.
@@ -187,7 +215,10 @@ class TemperedInverseJacobianFilter:
         rng: the ``numpy.random.Generator`` every draw comes from.
 
     Raises:
-        ValueError: any bad option (the message shows it).
+        ValueError: any bad option (the message shows it); a prior with more motors
+            than task dimensions; for ``d > m``, a ``chi_noise`` of 0 on some entry (the
+            motors' noise ``sigma^2 J J^T`` has rank ``m``, so the POM delta's covariance
+            would be singular).
     """
 
     def __init__(
@@ -213,10 +244,10 @@ class TemperedInverseJacobianFilter:
             raise ValueError(f"prior must be an InverseJacobianPrior, got {prior!r}")
         self._prior = prior
         self._m, self._d = prior.shape
-        if self._m != self._d:
-            raise ValueError(f"the tempered filter's forward model needs a square inverse "
-                             f"Jacobian (as many motors as task dimensions: task space "
-                             f"'position' with 3 motors), got a prior of shape {prior.shape!r}")
+        if self._m > self._d:
+            raise ValueError(f"the tempered filter's forward model needs at most as many motors "
+                             f"as task dimensions (m <= d: J = pinv(rho) needs a full-row-rank "
+                             f"rho), got a prior of shape {prior.shape!r}")
         self._n = _positive_integer(n_particles, name="n_particles")
         if self._n < 2:
             raise ValueError(f"n_particles must be >= 2, got {n_particles!r}")
@@ -249,6 +280,11 @@ class TemperedInverseJacobianFilter:
             raise ValueError(
                 f"the POM delta's noise must be positive: with sigma 0, chi_noise must be > 0 "
                 f"on every entry, got {self._chi_noise.tolist()!r}")
+        if d > m and not (self._var_chi > 0.0).all():
+            raise ValueError(
+                f"the POM delta's noise must be positive: with more task dimensions than motors "
+                f"(d = {d} > m = {m}) the motors' noise sigma^2 J J^T has rank {m}, so "
+                f"chi_noise must be > 0 on every entry, got {self._chi_noise.tolist()!r}")
         self._size = m * d + (d if self._learn else 0)
         self._mu = np.ascontiguousarray(prior.mean, dtype=np.float64).reshape(-1)
         self._inv_var = np.ascontiguousarray(1.0 / prior.std**2, dtype=np.float64).reshape(-1)
@@ -261,6 +297,13 @@ class TemperedInverseJacobianFilter:
         self._log_lambda_max = math.log(self._noise_scale_max)
         # The proposal's floor: a millionth of the prior std per entry (squared).
         self._floor = np.concatenate([1e-12 / self._inv_var, np.full(self._size - m * d, 1e-12)])
+        self._forward_floor = None  # the same in (J, log lambda), d > m: _forward_cloud
+        self._no_keep = np.zeros((m, m))
+        # What _log_prior leaves out of the normalised prior density (metropolis_mixture).
+        self._prior_constant = float(-np.log(prior.std).sum() - 0.5 * m * d * math.log(2 * math.pi))
+        if self._learn:
+            self._prior_constant += d * (math.log(self._inv_noise_prior) - math.log(
+                -math.expm1(-self._log_lambda_max * self._inv_noise_prior)))
         self._x = np.empty((self._size, n))  # entry-major (the kernels' layout)
         self._jacobians = np.empty((d * m, n))  # each particle's pinv(rho), cached
         self._spare = np.empty((self._size, n))
@@ -367,9 +410,12 @@ class TemperedInverseJacobianFilter:
         """The estimate for control, a new ``(m, d)`` float64 array.
 
         The ``rho`` that minimises the posterior expected motion error ``E ||rho
-        J - I||_F^2``, ``E[J]^T E[J J^T]^-1`` (``J = rho_i^-1``): the posterior
-        mean of ``rho`` itself is ruled by the heavy tail that an uncertain weak
-        direction gives an inverse.
+        J - I||_F^2``, ``E[J]^T E[J J^T]^-1`` (``J = pinv(rho_i)``; for ``d > m``
+        the minimiser of least norm,
+        :func:`~ijpf_drake.core.forward.control_estimate`): the posterior mean of
+        ``rho`` itself is ruled by the heavy tail that an uncertain weak direction
+        gives an inverse (for a pose it misses the motions the hand can make by
+        several times this estimate's error).
         """
         return self._estimate.copy()
 
@@ -383,6 +429,9 @@ class TemperedInverseJacobianFilter:
         second = np.empty((d, d))
         if not kernels.forward_moments(self._jacobians, self._w, m, d, mean, second):
             self._estimate = self.posterior_mean()
+            return
+        if d > m:
+            self._estimate = control_estimate(mean, second)
             return
         ridge = 1e-12 * max(float(np.trace(second)), 1e-300) * np.eye(d)
         self._estimate = np.linalg.solve(second + ridge, mean).T
@@ -560,9 +609,127 @@ class TemperedInverseJacobianFilter:
                 high = middle
         return math.exp(low)
 
+    def _forward_cloud(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The weighted mean and covariance of the cloud read as ``y = (J, log lambda)``
+        (:func:`~ijpf_drake.core._tempered_kernels.metropolis_mixture`'s coordinates, from the
+        cached forward Jacobians; a singular particle weighs nothing) and the proposal's floor
+        there."""
+        m, d = self._m, self._d
+        jacobians = self._jacobians
+        usable = ~np.isnan(jacobians[0])
+        w = np.where(usable, self._w, 0.0)
+        w /= w.sum()
+        y = np.concatenate([np.where(usable, jacobians, 0.0), self._x[m * d:]])
+        centre = y @ w
+        cov = np.empty((self._size, self._size))
+        kernels.full_covariance(y, w, centre, cov)
+        if self._forward_floor is None:  # a millionth of the prior mean's J per task row
+            rows = (np.linalg.pinv(np.asarray(self._prior.mean)) ** 2).mean(axis=1)
+            self._forward_floor = np.concatenate([1e-12 * np.repeat(rows, m),
+                                                  np.full(self._size - m * d, 1e-12)])
+        return centre, cov, self._forward_floor
+
+    def _log_target_forward(self, jacobian: np.ndarray, log_lambda: np.ndarray, statistics):
+        """The log target in ``J`` (d, m) at the noise scales ``log_lambda`` (the filter's
+        up to a constant, times ``|det drho/dJ| = det(J^T J)^-d``), its gradient (d, m) and
+        Gauss-Newton Hessian (d m, d m); None where ``J`` has no full column rank."""
+        m, d = self._m, self._d
+        scc, suc, suu, st = statistics
+        if not np.isfinite(jacobian).all():
+            return None
+        gram = jacobian.T @ jacobian
+        sign, log_det_gram = np.linalg.slogdet(gram)
+        noise = self._sigma2 * jacobian @ jacobian.T + np.diag(np.exp(log_lambda) * self._var_chi)
+        noise_sign, log_det_noise = np.linalg.slogdet(noise)
+        if sign <= 0 or noise_sign <= 0 or not np.isfinite(log_det_gram + log_det_noise):
+            return None
+        rho = np.linalg.solve(gram, jacobian.T)
+        inverse_noise = np.linalg.inv(noise)
+        residual = scc - jacobian @ suc - suc.T @ jacobian.T + jacobian @ suu @ jacobian.T
+        value = (-0.5 * float(np.sum(inverse_noise * residual)) - 0.5 * st * log_det_noise
+                 - d * log_det_gram)
+        # The prior of each row: its two components, weighted by their responsibilities.
+        quad = (((rho.reshape(-1) - self._mu) ** 2) * self._inv_var).reshape(m, d).sum(axis=1)
+        narrow = self._log_narrow - 0.5 * quad
+        wide = self._log_wide - 0.5 * quad * self._inv_c2
+        value += float(np.logaddexp(narrow, wide).sum())
+        if not np.isfinite(value):
+            return None
+        share = np.exp(narrow - np.logaddexp(narrow, wide))
+        precision = (np.repeat(share + (1.0 - share) * self._inv_c2, d) * self._inv_var)
+        linear = pinv_derivative(jacobian, rho)
+        gradient = (inverse_noise @ (suc.T - jacobian @ suu) - 2.0 * d * rho.T
+                    - (linear.T @ (precision * (rho.reshape(-1) - self._mu))).reshape(d, m))
+        hessian = np.kron(inverse_noise, suu) + linear.T @ (precision[:, np.newaxis] * linear)
+        return value, gradient, hessian
+
+    def _laplace(self, statistics, starts, log_lambda):
+        """The Laplace approximation in ``J`` of the target of ``statistics`` at the noise
+        scales ``log_lambda`` (the cloud's mean): the mode (d m,) by Gauss-Newton with step
+        halving from the best of ``starts`` and the inverse of its Gauss-Newton Hessian;
+        None if no start has a finite target."""
+        m, d = self._m, self._d
+        best = None
+        for start in starts:
+            at = self._log_target_forward(start, log_lambda, statistics)
+            if at is not None and np.isfinite(at[0]) and (best is None or at[0] > best[1][0]):
+                best = (start, at)
+        if best is None:
+            return None
+        jacobian, (value, gradient, hessian) = best
+        for _ in range(_LAPLACE_STEPS):
+            try:
+                step = np.linalg.solve(hessian, gradient.reshape(-1)).reshape(d, m)
+            except np.linalg.LinAlgError:
+                break
+            for _ in range(_LAPLACE_HALVINGS):
+                trial = self._log_target_forward(jacobian + step, log_lambda, statistics)
+                if trial is not None and trial[0] >= value:
+                    break
+                step = 0.5 * step
+            else:
+                break
+            jacobian = jacobian + step
+            value, gradient, hessian = trial
+            if np.abs(step).max() <= 1e-8 * np.abs(jacobian).max():
+                break
+        try:
+            covariance = np.linalg.inv(hessian)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.isfinite(covariance).all():
+            return None
+        return jacobian.reshape(-1).copy(), 0.5 * (covariance + covariance.T)
+
+    def _forward_components(self, statistics, starts, centre, cov, floor):
+        """The Gaussians in ``(J, log lambda)`` of
+        :func:`~ijpf_drake.core._tempered_kernels.metropolis_mixture`: the cloud's
+        (``centre``, ``cov``) and, where :meth:`_laplace` finds one, the Laplace
+        approximation of the target in ``J`` with the cloud's ``log lambda``; their centres
+        (K, D), roots (K, D, D) and the roots' inverses, all inflated ``1.2^2``."""
+        count = self._m * self._d
+        centres = [centre]
+        covariances = [cov]
+        log_lambda = centre[count:] if self._learn else np.zeros(self._d)
+        laplace = self._laplace(statistics, starts, log_lambda)
+        if laplace is not None:
+            mode, covariance = laplace
+            joint = np.zeros_like(cov)
+            joint[:count, :count] = covariance
+            joint[count:, count:] = cov[count:, count:]
+            centres.append(np.concatenate([mode, centre[count:]]))
+            covariances.append(joint)
+        roots = np.array([_cholesky(_PROPOSAL_INFLATION**2 * c, floor) for c in covariances])
+        return np.array(centres), roots, np.linalg.inv(roots)
+
     def _resample_move(self, statistics) -> tuple[int, int]:
         """Resample by the weights and move every particle ``move_steps`` times against the
-        posterior of ``statistics``; the weights and the mean must be current."""
+        posterior of ``statistics``; the weights and the mean must be current.
+
+        For ``d > m`` the independence step proposes from an even mixture of the prior,
+        the cloud's Gaussian in ``rho``, its Gaussian in ``(J, log lambda)`` and the
+        Laplace approximation of the target in ``J``
+        (:func:`~ijpf_drake.core._tempered_kernels.metropolis_mixture`)."""
         x = self._x
         centre = self._mean.copy()
         cov = np.empty((self._size, self._size))
@@ -570,6 +737,9 @@ class TemperedInverseJacobianFilter:
         root = _cholesky(_PROPOSAL_INFLATION**2 * cov, self._floor)
         root_inverse = np.linalg.inv(root)
         walk = _cholesky((2.38**2 / self._size) * cov, self._floor)
+        if self._d > self._m:
+            forward_centre, forward_cov, forward_floor = self._forward_cloud()
+            starts = [forward_centre[: self._m * self._d].reshape(self._d, self._m)]
         kernels.systematic(self._w, float(self._rng.random()), self._ancestors)
         kernels.gather(x, self._ancestors, self._spare)
         self._log_w[...] = 0.0
@@ -579,12 +749,31 @@ class TemperedInverseJacobianFilter:
                   self._inv_noise_prior, self._var_chi, self._sigma2, scc, suc, suu, st)
         kernels.log_target(x, *common, self._logt)
         driven = self._data_driven(suc, suu)
+        if self._d > self._m:
+            if driven is not None and np.abs(driven[3]).max() < 1e-8:
+                starts.append(driven[0])
+            forward = self._forward_components(statistics, starts, forward_centre, forward_cov,
+                                               forward_floor)
         accepted = 0
         for step in range(self._move_steps):
             seed = int(self._rng.integers(0, 2**62))
+            if self._d > self._m:  # the data-driven step, the mixture, a random walk, ...
+                kind = step % 3
+                if kind == 0 and driven is not None:
+                    accepted += kernels.metropolis_forward(
+                        x, self._logt, *common, *driven, seed, self._accepted)
+                elif kind == 2:
+                    accepted += kernels.metropolis(x, self._logt, *common, False, centre, walk,
+                                                   root_inverse, seed, self._accepted)
+                else:
+                    accepted += kernels.metropolis_mixture(
+                        x, self._logt, *common, self._defensive_fraction,
+                        self._defensive_scale, self._prior_constant, centre, root,
+                        root_inverse, *forward, seed, self._accepted)
+                continue
             if driven is not None and step % 2 == 0:
                 accepted += kernels.metropolis_forward(
-                    x, self._logt, *common, driven[0], driven[1], seed, self._accepted)
+                    x, self._logt, *common, *driven, seed, self._accepted)
                 continue
             independent = step == (1 if driven is not None else 0)
             accepted += kernels.metropolis(
@@ -594,9 +783,23 @@ class TemperedInverseJacobianFilter:
         return self._move_steps * self._n, accepted
 
     def _data_driven(self, suc: np.ndarray, suu: np.ndarray):
-        """The least-squares forward Jacobian (d, m) and a root of ``suu^-1`` (m, m) for
-        :func:`~ijpf_drake.core._tempered_kernels.metropolis_forward`, or None while too
-        few moves make ``suu`` invertible."""
+        """The arguments ``centre, root, partial, keep`` of
+        :func:`~ijpf_drake.core._tempered_kernels.metropolis_forward`: the least-squares
+        forward Jacobian (d, m) and a root of ``suu^-1`` (m, m, lower triangular), or
+        None while too few moves make ``suu`` invertible; for ``d > m`` from the first
+        move on, with ``suu^+`` (``root`` full) and the projector ``keep`` onto the motor
+        moves not seen yet."""
+        if self._d > self._m:
+            values, vectors = np.linalg.eigh(0.5 * (suu + suu.T))
+            seen = values > 1e-12 * max(float(values.max()), 0.0)
+            if not seen.any() or not np.isfinite(values).all():
+                return None
+            basis = vectors[:, seen]
+            root = np.zeros((self._m, self._m))
+            root[:, : basis.shape[1]] = basis / np.sqrt(values[seen])
+            inverse = root @ root.T
+            keep = np.eye(self._m) - basis @ basis.T
+            return np.ascontiguousarray(suc.T @ inverse), root, True, keep
         try:
             inverse = np.linalg.inv(suu)
             root = np.linalg.cholesky(0.5 * (inverse + inverse.T))
@@ -604,4 +807,4 @@ class TemperedInverseJacobianFilter:
             return None
         if not np.isfinite(root).all() or np.linalg.cond(suu) > 1e12:
             return None
-        return np.ascontiguousarray(suc.T @ inverse), root
+        return np.ascontiguousarray(suc.T @ inverse), root, False, self._no_keep

@@ -92,7 +92,7 @@ def time_fast(problem, moves, *, n_particles: int, dtype, backend: str, seed: in
     with those options (``device`` for ``backend="torch"``); ``"tempered"``
     :class:`~ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter`
     (float64 numba, told the problem's POM noise; ``dtype``, ``backend``,
-    ``device`` and ``weighting`` do not apply to it; square problems only).
+    ``device`` and ``weighting`` do not apply to it).
     """
     u_moves, chi_moves = moves
     start = time.perf_counter()
@@ -149,12 +149,11 @@ def _warm_up(problem, dtype, backend: str, weighting: str = "per_motor",
     """Compile (or load from the cache) the kernels outside every timed region (the
     torch backend's at the timed N)."""
     u, chi = make_move_sequence(problem, 3, np.random.default_rng(1))
-    if problem.n_task == problem.n_motors:
-        tempered = TemperedInverseJacobianFilter(problem.prior, n_particles=600,
-                                                 chi_noise=problem.noise_std,
-                                                 rng=np.random.default_rng(1))
-        for k in range(3):
-            tempered.update(u[k], chi[k])
+    tempered = TemperedInverseJacobianFilter(problem.prior, n_particles=600,
+                                             chi_noise=problem.noise_std,
+                                             rng=np.random.default_rng(1))
+    for k in range(3):
+        tempered.update(u[k], chi[k])
     for scheme in ("stratified",):
         pf = InverseJacobianParticleFilter(
             problem.prior, n_particles=n_particles, dtype=dtype, backend=backend, device=device,
@@ -218,8 +217,7 @@ def benchmark(*, particles=(1_000, 10_000, 100_000), dims=(3, 6), iterations: in
     and :func:`default_reference_iterations`; ``reference_repeats`` None: ``repeats``.
 
     Raises:
-        ValueError: a count < 1, the tempered variant on pose problems, or a
-            ``device`` without the torch backend.
+        ValueError: a count < 1 or a ``device`` without the torch backend.
         ImportError: ``backend="torch"`` without PyTorch.
     """
     particles, dims = list(particles), list(dims)
@@ -235,9 +233,6 @@ def benchmark(*, particles=(1_000, 10_000, 100_000), dims=(3, 6), iterations: in
         raise ValueError(f"dims must be from {sorted(_TASK_SPACE)!r}, got {dims!r}")
     if variant not in ("classic", "tempered"):
         raise ValueError(f"variant must be 'classic' or 'tempered', got {variant!r}")
-    if variant == "tempered" and any(d != 3 for d in dims):
-        raise ValueError(f"variant tempered needs dims 3 (its forward model needs a square "
-                         f"inverse Jacobian), got dims {' '.join(map(str, dims))}")
     if device != "auto" and (backend != "torch" or variant == "tempered"):
         raise ValueError(f"device {device} needs backend torch (and the classic "
                          f"variant); got backend {backend} and variant {variant}")

@@ -27,14 +27,11 @@ to the shared convergence test (:mod:`ijpf_drake.core.convergence`):
 
 ``particle_filter``
     the tempered filter, :class:`~ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter`
-    (its estimate for control); its forward model needs a square inverse
-    Jacobian, so it runs on the position problems only (its ``problems``
-    count says so, and its pose row is empty).
+    (its estimate for control), on both task spaces.
 ``tempered_plain``
-    the same filter with the model of the data (position problems): its
-    noise scales fixed at 1 and the plain Gaussian prior (no defensive
-    part); what it scores against ``exact_forward`` is the sampler's own
-    error.
+    the same filter with the model of the data: its noise scales fixed at 1
+    and the plain Gaussian prior (no defensive part); what it scores against
+    ``exact_forward`` is the sampler's own error.
 ``paper``
     Algorithm 1 as printed: :class:`~ijpf_drake.core.particle_filter.InverseJacobianParticleFilter`
     with one weight per particle, the paper's jitter and Eq. 9 (epsilon
@@ -48,16 +45,16 @@ to the shared convergence test (:mod:`ijpf_drake.core.convergence`):
     information limit the others are measured against; it has no convergence
     rule.
 ``exact_forward``
-    the exact posterior mean of the model that made the data (position
-    problems): ``chi = J (u + e) + n``, ``J = rho^-1``, the prior's
-    Gaussian, by importance sampling from the Laplace approximation
-    (:func:`ijpf_drake.core.synthetic.forward_posterior_mean`; ``min_ess`` is
-    the smallest effective sample size of it). ``exact`` regresses ``u`` on
-    the noisy ``chi``, a different model that shrinks ``rho`` wherever a move
-    shifts the POM by about its noise; the tempered filter samples this one,
-    so it is judged against both (``within_1p5x_exact_forward``,
+    the exact posterior of the model that made the data: ``chi = J (u + e) +
+    n``, ``J = pinv(rho)``, the prior's Gaussian, by importance sampling from
+    the Laplace approximation (:func:`ijpf_drake.core.synthetic.forward_posterior`,
+    in ``rho`` for position, in ``J`` for pose; ``min_ess`` is the smallest
+    effective sample size of it). ``exact`` regresses ``u`` on the noisy
+    ``chi``, a different model that shrinks ``rho`` wherever a move shifts
+    the POM by about its noise; the tempered filter samples this one, so it
+    is judged against both (``within_1p5x_exact_forward``,
     ``false_convergence_rate_forward``: the same tests against this
-    reference, over the position problems).
+    reference).
 ``exact_default``
     the exact posterior of the default tempered filter's own model: the same
     forward model with its defensive prior mixture and learnt noise scales
@@ -70,8 +67,11 @@ to the shared convergence test (:mod:`ijpf_drake.core.convergence`):
     against the truth compares the models.
 
 Both forward references score the estimate for control ``E[J]^T E[J
-J^T]^-1`` of their posterior (:func:`ijpf_drake.core.synthetic.forward_posterior`),
-the functional the tempered filter reports, not the posterior mean.
+J^T]^-1`` of their posterior (:func:`ijpf_drake.core.synthetic.forward_posterior`;
+for pose the minimiser of least norm, :func:`ijpf_drake.core.forward.control_estimate`),
+the functional the tempered filter reports, not the posterior mean (for a
+pose ``rho`` the mean misses the motions the hand can make by several times
+it).
 
 **The error** of an estimate is the relative Frobenius error for position and
 the relative motion error ``||B J - I||_F / sqrt(m)`` for pose (the
@@ -89,7 +89,7 @@ converged within ``--max_moves``; null if none), ``median_error`` (after
 ``--moves``), ``min_ess`` (the smallest effective sample size of any update,
 particle filters and ``exact_forward``; null otherwise),
 ``within_1p5x_exact_forward`` and ``false_convergence_rate_forward`` (against
-``exact_forward``, position problems; null where none),
+``exact_forward``; null where none),
 ``within_1p5x_own_model`` and ``false_convergence_rate_own_model`` (the particle
 filters against the exact posterior of their own model; null for the others),
 ``particles`` (null for the others),
@@ -208,11 +208,11 @@ def run_problem(problem, moves, *, estimators, n_particles: int, seed: int,
                 timings: dict, compared_at: int | None = None) -> dict:
     """Every estimator on one problem's moves: their error curves and convergence.
 
-    With ``exact_forward`` among ``estimators`` (position problems), the forward
-    model's exact posterior is computed after ``compared_at`` moves and at every
-    move where an estimator declared convergence: ``out["exact_forward"]``
-    holds ``errors_at`` (move count to error) and ``min_ess`` (of its
-    importance sampling).
+    With a forward reference (``exact_forward``, ``exact_default``) among
+    ``estimators``, its exact posterior is computed after ``compared_at`` moves and
+    at every move where an estimator declared convergence: ``out[reference]``
+    holds ``errors_at`` (move count to error) and ``min_ess`` (of its importance
+    sampling).
     """
     u_moves, chi_moves = moves
     n_moves = u_moves.shape[0]
@@ -222,10 +222,8 @@ def run_problem(problem, moves, *, estimators, n_particles: int, seed: int,
         for k in range(1, n_moves + 1)]
     out["exact"] = {"errors": exact, "converged_at": None, "min_ess": None}
     for name in estimators:
-        if name in ("exact", *FORWARD_MODELS) or (
-                name in ("particle_filter", "tempered_plain")
-                and problem.n_task != problem.n_motors):
-            continue  # the tempered filter's forward model needs a square inverse Jacobian
+        if name in ("exact", *FORWARD_MODELS):
+            continue
         start = time.perf_counter()
         estimator = _make(name, problem, n_particles=n_particles, seed=seed)
         errors = []
@@ -249,7 +247,7 @@ def run_problem(problem, moves, *, estimators, n_particles: int, seed: int,
                                           if isinstance(out[name], dict) and name != "exact"]
               if k}
     for reference, model in FORWARD_MODELS.items():
-        if reference not in estimators or problem.n_task != problem.n_motors:
+        if reference not in estimators:
             continue
         errors_at, smallest = {}, math.inf
         for k in sorted(counts):

@@ -88,13 +88,13 @@ def test_weighting_option_reaches_the_filter_and_the_record(capsys):
     assert "weighting='per_motor'" in out
 
 
-def test_the_tempered_variant_runs_on_square_problems_only(capsys):
-    out = _run(capsys, ["--particles", "600", "--dims", "3", "--iterations", "5",
+def test_the_tempered_variant_runs_on_both_task_spaces(capsys):
+    out = _run(capsys, ["--particles", "600", "--dims", "3", "6", "--iterations", "5",
                         "--repeats", "1", "--reference_iterations", "3", "--variant",
                         "tempered", "--json", "--no_progress"])
-    assert json.loads(out)[0]["variant"] == "tempered"
-    Refuses(["bench", "filter", "--variant", "tempered", "--dims", "6", "--no_progress"],
-            "variant tempered needs dims 3")
+    records = json.loads(out)
+    assert [(r["variant"], r["dims"]) for r in records] == [("tempered", 3), ("tempered", 6)]
+    assert all(r["hz_median"] > 0 for r in records)
 
 
 def test_bad_options_are_refused():

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import functools
 import json
 
 import pytest
 
 from ijpf_drake.cli import main
+from ijpf_drake.core import synthetic
+from ijpf_drake.experiments import bench_identification
 from ijpf_drake.experiments.bench_identification import ESTIMATORS, benchmark, make_problems
 from tests.experiments.command_input import Refuses
 
@@ -24,26 +27,30 @@ def test_the_problems_are_fixed_by_the_seed_and_alternate_task_spaces():
     assert (make_problems(6, 3)[3].jacobian == first[3].jacobian).all()
 
 
-def test_the_records_have_every_key_and_the_exact_posterior_is_its_own_limit():
+def test_the_records_have_every_key_and_the_exact_posterior_is_its_own_limit(monkeypatch):
+    # A fifth of the forward references' samples (a pose's default model costs seconds).
+    monkeypatch.setattr(bench_identification, "forward_posterior",
+                        functools.partial(synthetic.forward_posterior, samples=40_000))
     records = benchmark(problems=4, seed=1, moves=4, max_moves=6, n_particles=400,
                         progress=False)
     assert [r["estimator"] for r in records] == list(ESTIMATORS)
     for record in records:
         assert KEYS <= set(record)
-        # The tempered filter and the forward model's posterior: square (position) only.
-        square = record["estimator"] in ("particle_filter", "tempered_plain", "exact_forward",
-                                         "exact_default")
-        assert record["problems"] == (2 if square else 4)
+        assert record["problems"] == 4  # every estimator on both task spaces
+        assert record["by_task_space"]["pose"]["problems"] == 2
     by_name = {r["estimator"]: r for r in records}
     assert by_name["exact"]["within_1p5x_exact"] == 1.0
     assert by_name["exact"]["false_convergence_rate"] is None
     assert by_name["particle_filter"]["min_ess"] >= 0.5 * 400 * 0.99
     assert by_name["rls"]["min_ess"] is None and by_name["rls"]["particles"] is None
     assert by_name["particle_filter"]["particles"] == 400
-    assert by_name["particle_filter"]["by_task_space"]["pose"]["problems"] == 0
+    pose = by_name["particle_filter"]["by_task_space"]["pose"]
+    assert pose["median_error"] is not None and pose["within_1p5x_exact_forward"] is not None
+    assert pose["within_1p5x_own_model"] is not None
+    assert by_name["exact_forward"]["by_task_space"]["pose"]["min_ess"] > 200
     # The forward model's exact posterior: judged against the Gaussian one, never itself.
     assert by_name["exact_forward"]["within_1p5x_exact_forward"] is None
-    assert by_name["exact_forward"]["min_ess"] > 1000
+    assert by_name["exact_forward"]["min_ess"] > 200
     assert 0.0 <= by_name["particle_filter"]["within_1p5x_exact_forward"] <= 1.0
     assert by_name["rls"]["false_convergence_rate_forward"] is not None
     # Each particle filter is also judged against the exact posterior of its own model.
@@ -64,7 +71,7 @@ def test_the_command_prints_json_writes_its_page_and_rejects_bad_options(capsys,
     assert [r["estimator"] for r in records] == ["particle_filter", "rls"]
     text = page.read_text()
     assert text.startswith("# The identification stress benchmark\n")
-    assert "| commit |" in text and "| particle_filter | 1 |" in text
+    assert "| commit |" in text and "| particle_filter | 2 |" in text
     Refuses(["bench", "identification", "--estimators", "magic", "--no_progress"],
             r"unknown estimators \['magic'\]")
     with pytest.raises(ValueError, match="at most max_moves"):

@@ -245,8 +245,9 @@ def test_the_forward_posterior_matches_a_grid_on_a_one_by_one_problem():
                                        chi_noise=noise, rng=np.random.default_rng(6))
     assert ess > 10_000
     assert abs(mean[0, 0] - expected) < 5 * spread / math.sqrt(ess)
-    with pytest.raises(ValueError, match="square"):
-        forward_posterior_mean(_square_free_prior(), u[:, None], chi[:, None], sigma=sigma,
+    with pytest.raises(ValueError, match="at most as many motors"):
+        forward_posterior_mean(_bare_prior(np.ones((2, 1)), np.ones((2, 1))),
+                               np.zeros((3, 2)), np.zeros((3, 1)), sigma=sigma,
                                chi_noise=noise, rng=rng)
     with pytest.raises(ValueError, match="chi_noise must be > 0"):
         forward_posterior_mean(prior, u[:, None], chi[:, None], sigma=0.0, chi_noise=0.0,
@@ -304,7 +305,26 @@ def test_the_forward_posterior_of_the_filters_own_model_matches_a_grid():
                           rng=rng, noise_prior_scale=0.0)
 
 
-def _square_free_prior():
-    from ijpf_drake.core.synthetic import make_problem
+def _bare_prior(mean, std):
+    prior = InverseJacobianPrior.__new__(InverseJacobianPrior)
+    prior._mean, prior._std, prior._metadata = mean, std, None
+    return prior
 
-    return make_problem(task_space="pose", rng=np.random.default_rng(1)).prior
+
+def test_the_forward_posterior_of_a_pose_problem_agrees_with_its_square_counterpart():
+    # forward_posterior samples a pose rho in J; its estimate for control identifies the
+    # motions of a well-conditioned problem after ten moves, about as well as its mean
+    # does the position problem's rho (the Bayes estimates of the two errors).
+    from ijpf_drake.core.synthetic import forward_posterior
+
+    for task_space, estimate in (("pose", "control"), ("position", "mean")):
+        problem = make_problem(task_space=task_space, condition_number=3.0,
+                               noise_position_m=2.24e-5, noise_rotation_rad=4.5e-4,
+                               rng=np.random.default_rng(17))
+        u, chi = make_move_sequence(problem, 10, np.random.default_rng(18))
+        result = forward_posterior(problem.prior, u, chi, sigma=1e-4,
+                                   chi_noise=problem.noise_std, rng=np.random.default_rng(19))
+        assert result.effective_sample_size > 1000
+        error = (problem.relative_motion_error if task_space == "pose"
+                 else problem.relative_error)(getattr(result, estimate))
+        assert error < 0.05, task_space

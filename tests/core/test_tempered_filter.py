@@ -258,12 +258,6 @@ def test_a_correct_posterior_converges_and_reports_its_uncertainty():
     assert pf.noise_variance().shape == (3,) and np.all(pf.noise_variance() > 1e-8)
 
 
-def test_a_pose_prior_is_refused_with_the_reason():
-    problem = _problem(17, task_space="pose", condition_number=5.0)
-    with pytest.raises(ValueError, match="needs a square inverse Jacobian"):
-        TemperedInverseJacobianFilter(problem.prior, rng=np.random.default_rng(0))
-
-
 def test_a_seed_gives_the_same_result_and_reset_starts_over():
     problem = _problem(21)
     u, chi = make_move_sequence(problem, 5, np.random.default_rng(22))
