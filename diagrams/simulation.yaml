@@ -103,3 +103,33 @@ brush_pattern_truth:
   station: !SimulationStation {object_name: brush}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: brush, size: 0.01}
+
+# The grasp changes in the middle of the letter I (sim/disturbances.py): the
+# identifying filter keeps learning during control (refine: particle_filter,
+# the tempered filter, returning moves, 30 POM samples a pose) and the
+# controller re-identifies when a control step's POM move is left out by the
+# innovation gate or the error to the waypoint grows (reidentify.after: 1).
+# grasp_change_tendon: after 4 waypoints the thumb's springs lose half their
+# stiffness (the held POM moves 1.2 mm). grasp_change_push: after 4 waypoints a 12 N push
+# across the fingers for 0.2 s slides the object in the grasp.
+grasp_change_tendon:
+  random_seed: 1
+  station: !SimulationStation {object_name: yellow_cylinder}
+  pom: !GroundTruthPom {position_noise: 5.0e-5}
+  path: {name: letter_I, size: 0.01}
+  filter: {variant: tempered, tolerance: 0.5}
+  exploration: {pattern: return, average_samples: 30}
+  controller: {refine: particle_filter, reidentify: {after: 1}}
+  disturbances:
+    - !SpringChange {after_waypoints: 4, finger: thumb, factor: 0.5}
+
+grasp_change_push:
+  random_seed: 1
+  station: !SimulationStation {object_name: yellow_cylinder}
+  pom: !GroundTruthPom {position_noise: 5.0e-5}
+  path: {name: letter_I, size: 0.01}
+  filter: {variant: tempered, tolerance: 0.5}
+  exploration: {pattern: return, average_samples: 30}
+  controller: {refine: particle_filter, reidentify: {after: 1}}
+  disturbances:
+    - !Push {after_waypoints: 4, force: [12.0, 0.0, 0.0], duration: 0.2}

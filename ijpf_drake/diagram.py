@@ -167,7 +167,10 @@ def ApplyControllerConfig(scenario: Scenario, builder: DiagramBuilder, station: 
     return builder.AddNamedSystem("controller", InverseJacobianController(
         waypoints=waypoints, task_space=scenario.task_space,
         n_motors=len(station.motor_lower), motor_lower=station.motor_lower,
-        motor_upper=station.motor_upper, config=scenario.controller))
+        motor_upper=station.motor_upper, config=scenario.controller,
+        random_seed=scenario.random_seed, step_noise=derived_chi_noise(dataclasses.replace(
+            scenario, exploration=dataclasses.replace(scenario.exploration,
+                                                      average_samples=1)))))
 
 
 def ConnectIdentificationAndControl(builder, *, pom, self_id, controller, measured_port,

@@ -16,7 +16,12 @@ What the output folder receives:
   ``step_error_mm_mean`` / ``_std`` (x, y, z), ``sim_seconds``,
   ``wall_seconds``, and more (see :func:`summarise`);
 - ``log.npz``: every signal of :data:`ijpf_drake.diagram.LOGGED_SIGNALS`
-  against time; ``steps.csv`` (one row per control step), ``waypoints.csv``
+  against time, and ``control_inverse_jacobian`` (k, m, d), the estimate each
+  control step was made with (at ``control_inverse_jacobian_time``);
+  ``steps.csv`` (one row per control step: its ``kind``, ``control`` or
+  ``explore`` for a re-identification's move, the posterior-predictive
+  statistic of the previous step's POM move with ``refine: particle_filter``,
+  and the estimate ``rho_k_c``), ``waypoints.csv``
   (one row per reached waypoint), ``filter.csv`` (one row per filter update),
   ``estimate.json`` (the identified inverse Jacobian);
 - ``path.png``: goal path (red) against the POM's path (green), in mm;
@@ -44,13 +49,16 @@ from ijpf_drake.scenario import SimulationStation, station_name
 from ijpf_drake.systems.particle_filter import Phase
 
 
-def _step_errors(steps) -> np.ndarray:
-    """|target_k - position_(k+1)| for consecutive steps (see module docstring)."""
-    if len(steps) < 2:
+def control_step_errors(steps) -> np.ndarray:
+    """|target_k - position_(k+1)| for consecutive steps (see module docstring), (n, 3) m;
+    a re-identification's exploratory moves (``kind`` ``explore``) aim at no target and
+    are left out."""
+    pairs = [(step, after) for step, after in zip(steps[:-1], steps[1:])
+             if step.kind == "control"]
+    if not pairs:
         return np.zeros((0, 3))
-    targets = np.array([step.target for step in steps[:-1]])
-    reached = np.array([step.position for step in steps[1:]])
-    return metrics.step_errors(targets, reached)
+    return metrics.step_errors(np.array([step.target for step, _ in pairs]),
+                               np.array([after.position for _, after in pairs]))
 
 
 def following_error_min(handles: HandDiagram, context, steps) -> list[float] | None:
@@ -119,7 +127,7 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
         handles.self_identification.GetMyContextFromRoot(context))
     converged = identification.phase == Phase.CONVERGED
     converged_time = (identification.phase_start_time if converged else None)
-    step_error = _step_errors(control.steps)
+    step_error = control_step_errors(control.steps)
     residuals = np.array([result.error for result in control.waypoints]).reshape(-1, 3)
     waypoint_error = metrics.waypoint_errors(residuals) if len(residuals) else np.zeros(0)
     step_mean, step_std = metrics.mean_std(step_error)
@@ -147,10 +155,14 @@ def summarise(handles: HandDiagram, context, *, start_time: float, wall_seconds:
         "waypoints_relaxed": int(sum(result.relaxed for result in control.waypoints)),
         "completed": bool(control.phase == Phase.DONE
                           and len(control.waypoints) == len(handles.waypoints)),
-        "control_steps": len(control.steps),
+        "control_steps": int(sum(step.kind == "control" for step in control.steps)),
         "saturated_steps": int(sum(step.saturated for step in control.steps)),
         "clipped_goals": int(control.clipped_goals),
         "tension_holds": int(control.tension_holds),
+        # Re-identifications of a grasp that changed (controller.reidentify): how many,
+        # and each one's start and end time (s), waypoint, failed steps and moves.
+        "re_identifications": len(control.re_identifications),
+        "re_identification_events": [dict(event) for event in control.re_identifications],
         "following_error_min_rad": following_error_min(handles, context, control.steps),
         "fault": control.fault,
         "stop_reason": stop_reason(identification.phase, control.phase,
@@ -219,22 +231,30 @@ def write_outputs(handles: HandDiagram, context, summary: dict, out: Path) -> No
         log = logger.FindLog(context)
         logs[name.replace(".", "_")] = log.data().T.copy()
         logs[name.replace(".", "_") + "_time"] = log.sample_times().copy()
-    np.savez_compressed(out / "log.npz", waypoints=handles.waypoints, **logs)
     control = handles.controller.get_state(handles.controller.GetMyContextFromRoot(context))
     identification = handles.self_identification.get_state(
         handles.self_identification.GetMyContextFromRoot(context))
+    n_motors, n_task = handles.prior.n_motors, handles.prior.n_task
+    estimates = np.array([np.full((n_motors, n_task), np.nan) if step.inverse_jacobian is None
+                          else step.inverse_jacobian for step in control.steps]).reshape(
+                              -1, n_motors, n_task)
+    # The estimate along the path: the inverse Jacobian each control step was made with.
+    logs["control_inverse_jacobian"] = estimates
+    logs["control_inverse_jacobian_time"] = np.array([step.time for step in control.steps])
+    np.savez_compressed(out / "log.npz", waypoints=handles.waypoints, **logs)
     _write_csv(out / "steps.csv",
                ["time", "waypoint", "target_x", "target_y", "target_z", "pom_x", "pom_y",
-                "pom_z"] + [f"command_{i}" for i in range(len(handles.station.motor_lower))]
-               + ["saturated"],
-               ([s.time, s.waypoint_index, *s.target, *s.position, *s.command, int(s.saturated)]
-                for s in control.steps))
+                "pom_z"] + [f"command_{i}" for i in range(n_motors)]
+               + ["saturated", "kind", "predictive"]
+               + [f"rho_{k}_{c}" for k in range(n_motors) for c in range(n_task)],
+               ([s.time, s.waypoint_index, *s.target, *s.position, *s.command, int(s.saturated),
+                 s.kind, s.predictive, *estimate.ravel()]
+                for s, estimate in zip(control.steps, estimates, strict=True)))
     _write_csv(out / "waypoints.csv", ["time", "waypoint", "error_x", "error_y", "error_z",
                                        "error_norm_mm", "steps", "relaxed"],
                ([w.time, w.waypoint_index, *w.error, 1e3 * np.linalg.norm(w.error), w.steps,
                  int(w.relaxed)]
                 for w in control.waypoints))
-    n_task = handles.prior.n_task
     _write_csv(out / "filter.csv",
                ["time", "iteration", "effective_sample_size", "spread", "prediction_error"]
                + list(_POSTERIOR_COLUMNS)

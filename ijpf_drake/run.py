@@ -40,6 +40,7 @@ from ijpf_drake.diagram import BuildHandDiagram, HandDiagram
 from ijpf_drake.replay import RecordReplay
 from ijpf_drake.report import summarise, write_outputs, write_summary
 from ijpf_drake.scenario import Scenario, SimulationStation, station_name
+from ijpf_drake.sim.disturbances import DisturbanceSchedule
 from ijpf_drake.systems.particle_filter import Phase
 
 _logger = logging.getLogger(__name__)
@@ -151,17 +152,19 @@ def run(*, scenario: Scenario, out_dir=None, meshcat=None, progress: bool = True
         CopyStationState(grasp_simulator.get_system(), grasp_simulator.get_context(),
                          handles.station, context)
     start_time = context.get_time()
+    disturbances = DisturbanceSchedule(scenario.disturbances, handles.station)
     try:
         with RecordReplay(handles=handles, simulator=simulator,
                           meshcat=None if hardware else meshcat,
                           filename=(Path(out_dir) / "replay.html"
                                     if replay and out_dir is not None else None)):
-            _advance(handles, simulator, scenario, progress)
+            _advance(handles, simulator, scenario, progress, disturbances)
     finally:
         handles.station.close()
     wall_seconds = wall_clock.perf_counter() - started
     summary = summarise(handles, simulator.get_context(), start_time=start_time,
                         wall_seconds=wall_seconds)
+    summary["disturbances"] = disturbances.applied
     if grasp is not None:
         summary["grasp_motor_goals"] = grasp.motor_goals.tolist()
     out = None
@@ -263,7 +266,8 @@ def _StartFaultSummary(scenario: Scenario, error, interrupted, wall_seconds: flo
     }
 
 
-def _advance(handles: HandDiagram, simulator: Simulator, scenario: Scenario, progress: bool):
+def _advance(handles: HandDiagram, simulator: Simulator, scenario: Scenario, progress: bool,
+             disturbances: DisturbanceSchedule | None = None):
     context = simulator.get_mutable_context()
     controller = handles.controller
     self_id = handles.self_identification
@@ -278,6 +282,9 @@ def _advance(handles: HandDiagram, simulator: Simulator, scenario: Scenario, pro
             simulator.AdvanceTo(min(end, context.get_time() + 0.1))
             control = controller.get_state(controller.GetMyContextFromRoot(context))
             identification = self_id.get_state(self_id.GetMyContextFromRoot(context))
+            if disturbances is not None:
+                disturbances.Apply(context, waypoints_reached=len(control.waypoints),
+                                   controlling=control.phase == Phase.CONTROL)
             if bar is not None:
                 bar.n = len(control.waypoints)
                 bar.set_postfix_str(

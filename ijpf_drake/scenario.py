@@ -42,6 +42,7 @@ from pydrake.systems.analysis import SimulatorConfig
 from ijpf_drake.hardware.camera import UsbCameraConfig
 from ijpf_drake.hardware.dynamixel_bus import DynamixelConfig
 from ijpf_drake.sim import HandSimulationConfig
+from ijpf_drake.sim.disturbances import Push, SpringChange
 
 
 @dataclasses.dataclass
@@ -152,6 +153,37 @@ class ExplorationConfig:
 
 
 @dataclasses.dataclass
+class ReidentificationConfig:
+    """When and how the controller re-identifies a grasp that changed (``systems/controller.py``).
+
+    ``after`` (0, the default, is off) the number of control steps in a row the
+    estimate fails (a POM move that the innovation gate ``refine_max_innovation``
+    leaves out, an error to the waypoint that grew by more than ``tolerance``,
+    or, with ``quantile`` below 1, a POM move whose posterior-predictive
+    statistic exceeds that quantile of chi-square with d degrees of freedom)
+    before the controller holds the path and re-explores; it needs
+    ``controller.refine: particle_filter``. The predictive check is off by
+    default (``quantile`` 1): on the simulated hand a control step's POM move
+    misses the identified estimate's prediction by 50 to 180 % of the
+    predicted move with no change of the grasp, so it fires on every few
+    steps. ``broaden``
+    the factor in (0, 1] the posterior's evidence is discounted by when it
+    starts (the filter's ``forget``); ``moves`` exploratory moves (an even
+    number: each move out, chosen by expected information gain within
+    ``amplitude`` rad per motor and the motor limits, is followed by the move
+    back), one per control period; control then resumes at the waypoint it
+    was on. ``max_count`` bounds the re-identifications of one run.
+    """
+
+    after: int = 0
+    quantile: float = 1.0
+    broaden: float = 0.3
+    moves: int = 6
+    amplitude: float = 0.03
+    max_count: int = 5
+
+
+@dataclasses.dataclass
 class ControllerConfig:
     """The inverse-Jacobian controller (``systems/controller.py``).
 
@@ -188,7 +220,9 @@ class ControllerConfig:
     the default, is the paper's ``J+``) steps with the damped least-squares
     inverse (``damped_inverse_jacobian`` in ``core/control.py``): a
     direction the hand moves the POM along by less than ``damping`` per rad
-    gets a smaller gain.
+    gets a smaller gain. ``reidentify`` (:class:`ReidentificationConfig`; off
+    by default) holds the path and re-explores when the estimate keeps failing
+    to predict the control steps' POM moves.
     Write YAML exponents with a sign (``1.0e+1``): YAML 1.1 reads ``1.0e1``
     as a string.
     """
@@ -207,6 +241,8 @@ class ControllerConfig:
     refine_max_innovation: float = 1e-3
     min_tension: float = 0.0
     damping: float = 0.0
+    reidentify: ReidentificationConfig = dataclasses.field(
+        default_factory=ReidentificationConfig)
 
 
 @dataclasses.dataclass
@@ -288,6 +324,9 @@ class Scenario:
                                                 publish_every_time_step=False))
     # Longest simulated time of a run (s); the run also stops when the path is done.
     duration: float = 150.0
+    # Grasp changes in the middle of the path (simulation only; sim/disturbances.py):
+    # !SpringChange {after_waypoints, finger, factor}, !Push {after_waypoints, force, duration}.
+    disturbances: list[SpringChange | Push] = dataclasses.field(default_factory=list)
 
 
 def station_name(scenario: Scenario) -> str:
@@ -490,7 +529,8 @@ def ValidateScenario(scenario: Scenario) -> Scenario:
     resampling, backend, exploration strategy, controller refine and at_limit, POM
     source), the sizes and counts (positive path size and spacing, particle count,
     periods, iteration and step counts, tolerances, duration) and the simulation
-    config (``sim.scene.CheckHandSimulationConfig``).
+    config (``sim.scene.CheckHandSimulationConfig``) and its disturbances
+    (``sim.disturbances.CheckDisturbance``; none on the hardware station).
 
     Raises:
         ValueError: one line naming the field, the bad value and what is expected.
@@ -503,6 +543,7 @@ def ValidateScenario(scenario: Scenario) -> Scenario:
     from ijpf_drake.core.particle_filter import BACKENDS, DEVICES, JITTERS, LIKELIHOODS, WEIGHTINGS
     from ijpf_drake.core.paths import make_path
     from ijpf_drake.core.resampling import SCHEMES
+    from ijpf_drake.sim.disturbances import CheckDisturbance
     from ijpf_drake.sim.objects import get_object
     from ijpf_drake.sim.scene import CheckHandSimulationConfig
     from ijpf_drake.systems.controller import AT_LIMIT
@@ -528,6 +569,11 @@ def ValidateScenario(scenario: Scenario) -> Scenario:
                          "!SimulationStation {...} or !HardwareStation {...}")
     choice("task_space", scenario.task_space, ("position", "pose"))
     positive("duration", scenario.duration)
+    if scenario.disturbances and not isinstance(scenario.station, SimulationStation):
+        raise ValueError("scenario disturbances act on the simulated hand; a "
+                         "!HardwareStation scenario takes none (remove them)")
+    for index, disturbance in enumerate(scenario.disturbances):
+        CheckDisturbance(disturbance, where=f"scenario disturbances[{index}]")
     if isinstance(scenario.station, SimulationStation):
         try:
             get_object(scenario.station.object_name)  # a catalogue name or an object file
@@ -594,6 +640,25 @@ def ValidateScenario(scenario: Scenario) -> Scenario:
             "and needs one that can forget: estimator.name 'particle_filter' with "
             f"filter.variant 'tempered' (got estimator.name {scenario.estimator.name!r}, "
             f"filter.variant {scenario.filter.variant!r})")
+    reidentify = controller.reidentify
+    positive("controller.reidentify.after", reidentify.after, integer=True, zero=True)
+    if reidentify.after and controller.refine != "particle_filter":
+        raise ValueError(
+            f"scenario controller.reidentify.after is {reidentify.after!r}: re-identification "
+            "re-explores with the identifying filter and needs controller.refine "
+            f"'particle_filter' (got {controller.refine!r}); set after: 0 to turn it off")
+    if not (isinstance(reidentify.quantile, float) and 0.5 < reidentify.quantile <= 1.0):
+        raise ValueError(f"scenario controller.reidentify.quantile is {reidentify.quantile!r}; "
+                         "expected a probability in (0.5, 1] (1: no predictive check)")
+    if not (isinstance(reidentify.broaden, (int, float)) and 0.0 < reidentify.broaden <= 1.0):
+        raise ValueError(f"scenario controller.reidentify.broaden is {reidentify.broaden!r}; "
+                         "expected a number in (0, 1]")
+    positive("controller.reidentify.moves", reidentify.moves, integer=True)
+    if reidentify.moves % 2:
+        raise ValueError(f"scenario controller.reidentify.moves is {reidentify.moves!r}; "
+                         "expected an even number (each move out is followed by the move back)")
+    positive("controller.reidentify.amplitude", reidentify.amplitude)
+    positive("controller.reidentify.max_count", reidentify.max_count, integer=True)
 
     positive("pom.period", scenario.pom.period)
     if scenario.estimator.name == "particle_filter":  # the options its variant takes

@@ -20,11 +20,14 @@ key under the seed:
     reproduce them: ``experiments/convergence.py`` replays a run's moves);
 ``"exploration"`` (key ``(1,)``)
     the self-identification system's exploratory moves;
+``"reidentification"`` (key ``(2,)``)
+    the controller's exploratory moves when it re-identifies a grasp that
+    changed (``controller.reidentify_after``);
 ``"identification_replay"`` (key ``()``)
     the estimators of ``experiments/identification_replay.py``, seeded with
     the recorded grasp's seed itself.
 
-``(0,)`` and ``(1,)`` are the two children of ``SeedSequence(seed).spawn(2)``
+``(0,)``, ``(1,)`` and ``(2,)`` are the first children of ``SeedSequence(seed).spawn(3)``
 and ``()`` is ``default_rng(seed)``'s stream, the values these parts drew
 before this module gathered them, so that no seeded number changed.
 """
@@ -37,6 +40,7 @@ PURPOSES: dict[str, tuple[int, ...]] = {
     "pom_noise": (),
     "filter": (0,),
     "exploration": (1,),
+    "reidentification": (2,),
     "identification_replay": (),
 }
 """The spawn key of each purpose under a run's seed."""

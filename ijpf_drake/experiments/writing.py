@@ -130,6 +130,7 @@ def execute_run(job: RunJob) -> dict:
     import traceback
 
     from ijpf_drake.core import metrics
+    from ijpf_drake.report import control_step_errors
     from ijpf_drake.run import run
 
     record = {"object": job.object_name, "path": job.path_name,
@@ -161,6 +162,7 @@ def execute_run(job: RunJob) -> dict:
                 "waypoint_error_mm_mean", "waypoint_error_mm_std", "step_error_mm_mean",
                 "step_error_mm_std", "control_steps", "saturated_steps", "clipped_goals",
                 "tension_holds", "following_error_min_rad", "identification_seconds",
+                "re_identifications",
                 "sim_seconds", "wall_seconds", "fault", "stop_reason"):
         record[key] = summary.get(key)
     record["random_seed"] = scenario.random_seed
@@ -168,12 +170,7 @@ def execute_run(job: RunJob) -> dict:
     control = handles.controller.get_state(handles.controller.GetMyContextFromRoot(context))
     identification = handles.self_identification.get_state(
         handles.self_identification.GetMyContextFromRoot(context))
-    steps = control.steps
-    if len(steps) >= 2:
-        step_errors = metrics.step_errors([s.target for s in steps[:-1]],
-                                          [s.position for s in steps[1:]])
-    else:
-        step_errors = np.zeros((0, 3))
+    step_errors = control_step_errors(control.steps)
     residuals = np.array([w.error for w in control.waypoints]).reshape(-1, 3)
     waypoint_errors = metrics.waypoint_errors(residuals) if len(residuals) else np.zeros(0)
     goal = (control.anchor[:3] + handles.waypoints if control.anchor is not None

@@ -37,6 +37,7 @@ from ijpf_drake.sim.scene import (
     HandSimulationConfig,
     ModelOScene,
     MotorServo,
+    ObjectPush,
     ObjectSupportForce,
 )
 
@@ -63,6 +64,7 @@ __all__ = [
     "MOTOR_MAX_SPEED",
     "ModelOScene",
     "MotorServo",
+    "ObjectPush",
     "ObjectSupportForce",
     "OBJECT_NAMES",
     "ObjectSpec",

@@ -88,8 +88,9 @@ The object starts at its grasp pose, held by a weld constraint to the palm
 and weightless (:class:`ObjectSupportForce` at fraction 1), both active in
 the default context; :func:`ijpf_drake.sim.grasp.AcquireGrasp` closes the
 fingers, then releases both. The plant's applied-spatial-force input is
-taken by the support; feed extra forces through its ``extra_spatial_forces``
-input.
+taken by the support, and the support's ``extra_spatial_forces`` input by the
+:class:`ObjectPush` (a grasp-change disturbance), which passes on the stiction
+springs' forces.
 """
 
 
@@ -126,6 +127,7 @@ from pydrake.multibody.tree import (
     RigidBody,
 )
 from pydrake.systems.framework import (
+    BasicVector,
     Context,
     DiagramBuilder,
     DiscreteValues,
@@ -248,8 +250,10 @@ class ModelOScene:
         servo: the :class:`MotorServo`.
         support_force: the :class:`ObjectSupportForce` (its
             ``extra_spatial_forces`` input reaches the plant's
-            applied-spatial-force input, which it occupies; with
-            ``config.pad_stiction`` the stiction springs occupy it).
+            applied-spatial-force input, which it occupies; the
+            :class:`ObjectPush` occupies it, and carries the stiction springs'
+            forces with ``config.pad_stiction``; feed extra forces through
+            the push's ``spatial_forces_in`` input when the stiction is off).
         camera: the palm ``RgbdSensor`` (None when disabled).
         motor_goal_input: the servo's goal input (3, rad).
         motor_measured_output: measured spool angles (3, rad).
@@ -263,7 +267,9 @@ class ModelOScene:
         motor_joints: the three spool joints, [right, left, thumb].
         finger_joints: {finger: (proximal joint, distal joint)}.
         stiction: the :class:`ijpf_drake.sim.stiction.PadStiction` (None
-            unless ``config.pad_stiction``).
+            unless ``config.pad_stiction``; its forces pass through ``push``).
+        push: the :class:`ObjectPush` (its forces reach ``support_force``'s
+            ``extra_spatial_forces``).
     """
 
     config: HandSimulationConfig
@@ -288,6 +294,7 @@ class ModelOScene:
     motor_joints: tuple
     finger_joints: dict
     stiction: LeafSystem | None = None
+    push: LeafSystem | None = None
 
 
 class MotorServo(LeafSystem):
@@ -549,12 +556,14 @@ def AddModelOScene(builder: DiagramBuilder, *, config: HandSimulationConfig,
     support_force.set_name("object_support_force")
     builder.Connect(support_force.get_output_port(),
                     plant.get_applied_spatial_force_input_port())
+    push = builder.AddSystem(ObjectPush(body=object_body))
+    push.set_name("object_push")
+    builder.Connect(push.get_output_port(), support_force.GetInputPort("extra_spatial_forces"))
     stiction = None
     if config.pad_stiction:
         stiction = _add_stiction(builder, plant, object_body, spec, hand_instance,
                                  config.time_step)
-        builder.Connect(stiction.get_output_port(),
-                        support_force.GetInputPort("extra_spatial_forces"))
+        builder.Connect(stiction.get_output_port(), push.GetInputPort("spatial_forces_in"))
 
     camera_frame = plant.GetFrameByName("camera_optical", hand_instance)
     camera = None
@@ -588,7 +597,69 @@ def AddModelOScene(builder: DiagramBuilder, *, config: HandSimulationConfig,
         motor_joints=motor_joints,
         finger_joints=finger_joints,
         stiction=stiction,
+        push=push,
     )
+
+
+class ObjectPush(LeafSystem):
+    """A short external push on the grasped object (a grasp-change disturbance).
+
+    .. pydrake_system::
+
+        name: ObjectPush
+        input_ports:
+        - spatial_forces_in (optional)
+        output_ports:
+        - spatial_forces
+
+    ``spatial_forces`` is what ``spatial_forces_in`` carries (when connected)
+    plus, while ``start <= t < start + duration``, a force ``force_W`` (N,
+    world frame) at the object's centre of mass. The push lives in the
+    system's numeric parameter ``[start, duration, fx, fy, fz]``: none by
+    default (``start`` infinite); the simulation driver sets it with
+    :meth:`SetPush` when the push is due (see
+    :mod:`ijpf_drake.sim.disturbances`). It holds no state, so a grasp copied
+    into a station (``run.CopyStationState``) is unaffected.
+
+    Args:
+        body: the pushed body.
+    """
+
+    def __init__(self, *, body: RigidBody):
+        super().__init__()
+        self._body_index = body.index()
+        self._com = np.asarray(body.default_com())
+        self._parameter = self.DeclareNumericParameter(
+            BasicVector(np.array([np.inf, 0.0, 0.0, 0.0, 0.0])))
+        self._in = self.DeclareAbstractInputPort(
+            "spatial_forces_in", AbstractValue.Make([ExternallyAppliedSpatialForce()]))
+        self.DeclareAbstractOutputPort(
+            "spatial_forces", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
+            self._calc, {self.time_ticket(), self.all_parameters_ticket(),
+                         self._in.ticket()})
+
+    def _calc(self, context: Context, output) -> None:
+        forces = list(self._in.Eval(context)) if self._in.HasValue(context) else []
+        start, duration, *force = context.get_numeric_parameter(self._parameter).value()
+        if start <= context.get_time() < start + duration:
+            push = ExternallyAppliedSpatialForce()
+            push.body_index = self._body_index
+            push.p_BoBq_B = self._com
+            push.F_Bq_W = SpatialForce(np.zeros(3), np.asarray(force))
+            forces.append(push)
+        output.set_value(forces)
+
+    def SetPush(self, context: Context, *, start: float, duration: float, force_W) -> None:
+        """Pushes the object with ``force_W`` (3, N, world frame) from ``start`` for
+        ``duration`` seconds."""
+        force_W = np.asarray(force_W, dtype=float)
+        if force_W.shape != (3,) or not np.all(np.isfinite(force_W)):
+            raise ValueError(f"force_W must be 3 finite newtons, got {force_W!r}")
+        if not (np.isfinite(start) and np.isfinite(duration) and duration > 0.0):
+            raise ValueError(f"a push needs a finite start and a positive duration (s), got "
+                             f"start {start!r}, duration {duration!r}")
+        context.get_mutable_numeric_parameter(self._parameter).SetFromVector(
+            np.concatenate([[start, duration], force_W]))
 
 
 def _set_relaxation_time(plant: MultibodyPlant, scene_graph: SceneGraph,

@@ -56,6 +56,27 @@ default: a memory of about ten moves,
 the transition of a Jacobian that drifts along the path; the same innovation
 gate leaves out steps that miss the prediction.
 
+Re-identification (``reidentify.after`` > 0, with ``refine: particle_filter``;
+:class:`~ijpf_drake.scenario.ReidentificationConfig`). A grasp can change in
+the middle of a path (a push shifts the object, a tendon stretches) by more
+than the refinement follows. A control step *fails* when the POM move it
+made is outside the filter's posterior predictive (its statistic, about
+chi-square with d degrees of freedom, above the ``reidentify.quantile`` of
+that distribution, or outside the innovation gate) or when the error to the
+waypoint grew by more than ``tolerance``. After ``reidentify.after`` failed
+steps in a row the controller holds the path: it discounts the posterior's
+evidence by ``reidentify.broaden`` (the filter's ``forget``) and makes
+``reidentify.moves`` exploratory moves, one per period, each move out (the
+most informative of 32 within ``reidentify.amplitude`` and the motor
+limits, :func:`~ijpf_drake.core.exploration.choose_move`) followed by the
+move back, folding every one into the filter without the gate; it then takes
+the filter's estimate and resumes the waypoint it was on (its step count
+starts again). The moves are :class:`ControlStep` records of ``kind``
+``"explore"``; each re-identification is recorded
+(:attr:`ControllerState.re_identifications`: start and end time, waypoint,
+failed steps, moves folded in; at most ``reidentify.max_count`` per run). A
+dropped object is still the ``max_error`` fault.
+
 Waypoints are offsets (m, camera frame) from the POM position at the moment
 control starts, so that a path is written around wherever the grasp settled.
 With the ``pose`` task space the orientation target is the orientation at
@@ -77,8 +98,11 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from ijpf_drake.core.control import AT_LIMIT, damped_inverse_jacobian, limited_command
+from ijpf_drake.core.convergence import chi_square_quantile
 from ijpf_drake.core.estimators import ESTIMATORS, InverseJacobianEstimator
+from ijpf_drake.core.exploration import draw_move, keep_within
 from ijpf_drake.core.pose import pose_delta, task_space_dimension
+from ijpf_drake.core.seeds import derive_rng
 from ijpf_drake.scenario import ControllerConfig
 from ijpf_drake.systems._records import deepcopy_sharing_records, read_only
 from ijpf_drake.systems.particle_filter import Phase, _check_limits
@@ -142,6 +166,43 @@ class PosteriorRefiner:
         self._filter.forget(self._forgetting)
         self._filter.update(np.asarray(u, dtype=float), np.asarray(chi_delta, dtype=float))
 
+    def predictive_statistic(self, u, chi_delta, *, extra_variance=0.0) -> float:
+        """``(chi - mean)^T cov^-1 (chi - mean)`` of the POM move ``chi_delta`` of ``u``
+        under the filter's posterior predictive, its covariance plus ``extra_variance``
+        on the diagonal (about chi-square with d degrees of freedom when the filter is
+        right)."""
+        mean, cov = self._filter.predictive(np.asarray(u, dtype=float))
+        cov = cov + np.diag(np.broadcast_to(extra_variance, mean.shape))
+        miss = np.asarray(chi_delta, dtype=float) - mean
+        return float(miss @ np.linalg.solve(cov, miss))
+
+
+def _check_reidentify(config, refine: str):
+    """``config`` (a ReidentificationConfig) checked; raises ValueError in one line."""
+    after = config.after
+    if isinstance(after, bool) or not isinstance(after, int) or after < 0:
+        raise ValueError(f"reidentify.after must be an integer >= 0 (0: off), got {after!r}")
+    if after and refine != "particle_filter":
+        raise ValueError(f"reidentify.after {after!r} needs refine 'particle_filter' (the "
+                         f"filter that re-explores), got refine {refine!r}")
+    if not (0.5 < config.quantile <= 1.0):
+        raise ValueError(f"reidentify.quantile must be in (0.5, 1] (1: no predictive check), "
+                         f"got {config.quantile!r}")
+    if not (0.0 < config.broaden <= 1.0):
+        raise ValueError(f"reidentify.broaden must be in (0, 1], got {config.broaden!r}")
+    if isinstance(config.moves, bool) or not isinstance(config.moves, int) or (
+            config.moves < 2 or config.moves % 2):
+        raise ValueError(f"reidentify.moves must be an even integer >= 2, got "
+                         f"{config.moves!r}")
+    if not (np.isfinite(config.amplitude) and config.amplitude > 0):
+        raise ValueError(f"reidentify.amplitude must be a positive number of radians, got "
+                         f"{config.amplitude!r}")
+    if isinstance(config.max_count, bool) or not isinstance(config.max_count, int) or (
+            config.max_count < 1):
+        raise ValueError(f"reidentify.max_count must be an integer >= 1, got "
+                         f"{config.max_count!r}")
+    return config
+
 
 @dataclasses.dataclass(frozen=True)
 class ControlStep:
@@ -154,9 +215,14 @@ class ControlStep:
     command: np.ndarray  # (m,) motor delta sent, rad
     saturated: bool
     pose: np.ndarray | None = None  # (7,) the whole POM pose the step was computed from
+    kind: str = "control"  # or "explore": a move of a re-identification
+    inverse_jacobian: np.ndarray | None = None  # (m, d) the estimate the step was made with
+    # The posterior-predictive statistic of the previous step's POM move (refine
+    # particle_filter; NaN otherwise or when the move was too small to use).
+    predictive: float = float("nan")
 
     def __post_init__(self):
-        for name in ("target", "position", "command", "pose"):
+        for name in ("target", "position", "command", "pose", "inverse_jacobian"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, read_only(getattr(self, name)))
 
@@ -193,6 +259,13 @@ class ControllerState:
     next_step_time: float = 0.0
     clipped_goals: int = 0
     tension_holds: int = 0  # steps in which a slack tendon's motor was held (min_tension)
+    failures: int = 0  # control steps in a row the estimate failed (reidentify.after)
+    last_error: float = float("nan")  # error to the waypoint at the previous step (m)
+    last_predictive: float = float("nan")
+    last_rejected: bool = False  # the innovation gate left the last step's move out
+    reidentifying: dict | None = None  # the re-identification under way
+    re_identifications: list = dataclasses.field(default_factory=list)  # finished ones
+    rng: np.random.Generator | None = None  # the re-identification's moves
     fault: str | None = None  # why control stopped early (see max_error)
     steps: list = dataclasses.field(default_factory=list)  # ControlStep records
     waypoints: list = dataclasses.field(default_factory=list)  # WaypointResult records
@@ -271,10 +344,19 @@ class InverseJacobianController(LeafSystem):
         min_tension: a motor whose following error (goal minus
             ``hand.position_measured``, rad) is below this is not loosened
             (see the module doc); 0 never reads the measured angles.
+        reidentify: when and how to re-identify a grasp that changed (see the
+            module doc; ``after`` 0 is off).
         damping: the steps use
             :func:`~ijpf_drake.core.control.damped_inverse_jacobian` of the
             estimate with this damping (m/rad for position, >= 0; 0 is the
             paper's plain ``J+``).
+
+    ``random_seed`` seeds the re-identification's moves (the
+    ``"reidentification"`` stream of :mod:`ijpf_drake.core.seeds`).
+    ``step_noise`` (d,) is the std of a control step's POM-move noise per entry
+    (one POM sample before the step and one after; the filter's own noise
+    model is that of the averaged exploration samples), added to the
+    posterior predictive that tells a failed step; zeros when None.
     """
 
     def __init__(
@@ -286,6 +368,8 @@ class InverseJacobianController(LeafSystem):
         motor_lower,
         motor_upper,
         config: ControllerConfig | None = None,
+        random_seed: int = 0,
+        step_noise=None,
     ):
         super().__init__()
         config = ControllerConfig() if config is None else config
@@ -362,6 +446,15 @@ class InverseJacobianController(LeafSystem):
             except TypeError as error:
                 raise ValueError(f"refine_options {self._refine_options!r} do not fit the "
                                  f"{refine!r} estimator: {error}") from error
+        self._reidentify = _check_reidentify(config.reidentify, refine)
+        step_noise = np.zeros(self._n_task) if step_noise is None else np.asarray(
+            step_noise, dtype=float)
+        if step_noise.shape != (self._n_task,) or not np.all(np.isfinite(step_noise)) or np.any(
+                step_noise < 0):
+            raise ValueError(f"step_noise must be {self._n_task} finite numbers >= 0 (the std "
+                             f"of a control step's POM move noise), got {step_noise!r}")
+        self._step_variance = step_noise ** 2
+        self._random_seed = int(random_seed)
         self._waypoints = waypoints.copy()
         self._tolerance = float(tolerance)
         self._max_step = float(max_step)
@@ -431,6 +524,7 @@ class InverseJacobianController(LeafSystem):
                 state.refiner = ESTIMATORS[self._refine](
                     np.linalg.pinv(state.inverse_jacobian), **self._refine_options)
             state.next_step_time = time
+            state.rng = derive_rng(self._random_seed, "reidentification")
         if time + 1e-9 < state.next_step_time or not valid:
             return EventStatus.Succeeded()
         if not np.all(np.isfinite(pose)):
@@ -438,8 +532,18 @@ class InverseJacobianController(LeafSystem):
 
         position = pose[:3]
         if state.refiner is not None and state.steps:
-            self._refine_from_last_step(state, pose)
+            if state.steps[-1].kind == "explore":
+                self._fold_exploration(state, pose)
+            else:
+                self._refine_from_last_step(state, pose)
         error = self._target(state) - position
+        if state.steps and state.steps[-1].kind == "control":
+            grew = (state.steps_on_waypoint > 0 and np.isfinite(state.last_error)
+                    and np.linalg.norm(error) > state.last_error + self._tolerance)
+            state.failures = state.failures + 1 if (
+                grew or state.last_rejected
+                or state.last_predictive > self._failure_threshold()) else 0
+            state.last_rejected = False
         if np.linalg.norm(error) > self._max_error:
             state.fault = (f"the POM is {1e3 * np.linalg.norm(error):.1f} mm from waypoint "
                            f"{state.waypoint_index} (more than max_error "
@@ -448,6 +552,12 @@ class InverseJacobianController(LeafSystem):
             _logger.warning("control stopped at t = %.2f s: %s", time, state.fault)
             state.phase = Phase.DONE
             return EventStatus.Succeeded()
+        if state.reidentifying is not None or (
+                self._reidentify.after and state.failures >= self._reidentify.after
+                and len(state.re_identifications) < self._reidentify.max_count):
+            if self._reidentify_step(state, pose, time):
+                return EventStatus.Succeeded()
+            error = self._target(state) - position
         while state.steps_on_waypoint > 0 and (
                 np.linalg.norm(error) < self._tolerance or self._relaxed(state, error)):
             state.waypoints.append(WaypointResult(
@@ -467,6 +577,7 @@ class InverseJacobianController(LeafSystem):
                 return EventStatus.Succeeded()
             error = self._target(state) - position
 
+        state.last_error = float(np.linalg.norm(error))  # to the waypoint this step is for
         target_pose = np.concatenate([self._target(state), state.anchor[3:]])
         delta = pose_delta(pose, target_pose, task_space=self._task_space)
         command, saturated, limited = limited_command(
@@ -480,7 +591,9 @@ class InverseJacobianController(LeafSystem):
                          goals)
         state.steps.append(ControlStep(
             time=time, waypoint_index=state.waypoint_index, target=self._target(state),
-            position=position, command=goals - state.goals, saturated=saturated, pose=pose))
+            position=position, command=goals - state.goals, saturated=saturated, pose=pose,
+            inverse_jacobian=state.inverse_jacobian, predictive=state.last_predictive))
+        state.last_predictive = float("nan")
         state.goals = goals
         state.steps_on_waypoint += 1
         state.next_step_time = time + self._period
@@ -515,14 +628,85 @@ class InverseJacobianController(LeafSystem):
                 or not np.any(last.command)):
             return
         predicted = state.refiner.estimate() @ last.command
+        if self._refine == "particle_filter":
+            state.last_predictive = state.refiner.predictive_statistic(
+                last.command, chi_delta, extra_variance=self._step_variance)
         if np.linalg.norm((chi_delta - predicted)[:3]) > self._refine_max_innovation:
             state.refinements_rejected += 1  # a slip or a contact change, not the Jacobian
+            state.last_rejected = True  # a failed step for reidentify.after
             return
         # The forward Jacobian, chi_delta = J u: the exact motor move is the
         # regressor, the noisy POM move the target (no errors-in-variables bias).
         state.refiner.update(chi_delta, last.command)
         state.inverse_jacobian = np.linalg.pinv(state.refiner.estimate())
         state.refinements += 1
+
+    def _failure_threshold(self) -> float:
+        if self._reidentify.quantile >= 1.0:
+            return np.inf
+        return chi_square_quantile(self._reidentify.quantile, self._n_task)
+
+    def _fold_exploration(self, state: ControllerState, pose: np.ndarray) -> None:
+        """Folds a re-identification move (no innovation gate: the grasp changed)."""
+        last = state.steps[-1]
+        chi_delta = pose_delta(last.pose, pose, task_space=self._task_space)
+        if np.any(last.command):
+            state.refiner.posterior.update(np.asarray(last.command, dtype=float), chi_delta)
+            state.reidentifying["moves"] += 1
+
+    def _reidentify_step(self, state: ControllerState, pose: np.ndarray, time: float) -> bool:
+        """Starts, continues or ends a re-identification; True while it holds the path.
+
+        It starts by discounting the posterior's evidence by ``reidentify.broaden``,
+        then makes ``reidentify.moves`` exploratory moves (out, chosen by expected
+        information gain, and back), one per period, and ends by taking the
+        filter's estimate and resuming the waypoint it was on.
+        """
+        config = self._reidentify
+        if state.reidentifying is None:
+            posterior = state.refiner.posterior
+            posterior.forget(config.broaden)
+            state.reidentifying = dict(time=float(time), waypoint=int(state.waypoint_index),
+                                       failures=int(state.failures), moves=0, made=0,
+                                       origin=state.goals.copy())
+            _logger.warning("control at t = %.2f s: the estimate failed %d steps in a row on "
+                            "waypoint %d; re-identifying (%d moves)", time, state.failures,
+                            state.waypoint_index, config.moves)
+        episode = state.reidentifying
+        if episode["made"] < config.moves:
+            origin = episode["origin"]
+            if episode["made"] % 2:
+                move = origin - state.goals  # back to where the moves are taken about
+            else:
+                posterior = state.refiner.posterior
+                low = np.maximum(self._lower - state.goals, -config.amplitude)
+                high = np.minimum(self._upper - state.goals, config.amplitude)
+                move = draw_move(
+                    "information", amplitude=config.amplitude, n_motors=self._n_motors,
+                    rng=state.rng, feasible=lambda u: keep_within(u, low=low, high=high),
+                    estimate=posterior.estimate(), row_covariance=posterior.row_covariance(),
+                    noise_variance=posterior.noise_variance())
+            goals = np.clip(state.goals + move, self._lower, self._upper)
+            state.steps.append(ControlStep(
+                time=time, waypoint_index=state.waypoint_index, target=self._target(state),
+                position=pose[:3], command=goals - state.goals, saturated=False, pose=pose,
+                kind="explore", inverse_jacobian=state.inverse_jacobian))
+            state.last_predictive = float("nan")
+            state.goals = goals
+            episode["made"] += 1
+            state.next_step_time = time + self._period
+            return True
+        state.inverse_jacobian = np.asarray(state.refiner.posterior.estimate(), dtype=float)
+        state.re_identifications.append(dict(
+            time=episode["time"], end_time=float(time), waypoint=episode["waypoint"],
+            failures=episode["failures"], moves=episode["moves"]))
+        state.reidentifying = None
+        state.failures = 0
+        state.last_error = float("nan")
+        state.steps_on_waypoint = 0
+        _logger.warning("control at t = %.2f s: re-identified with %d moves; resuming waypoint "
+                        "%d", time, episode["moves"], state.waypoint_index)
+        return False
 
     def _advance(self, state: ControllerState):
         state.waypoint_index += 1

@@ -23,7 +23,7 @@ def test_the_streams_of_a_run_differ_and_repeat():
     # Purposes with different spawn keys draw different streams; "pom_noise" and
     # "identification_replay" share the seed's own (they never meet in one run).
     keys = {PURPOSES[purpose]: draw for purpose, draw in draws.items()}
-    assert len(set(keys.values())) == len(keys) == 3
+    assert len(set(keys.values())) == len(keys) == 4
     assert tuple(derive_rng(3, "filter").random(8)) == draws["filter"]
     assert tuple(derive_rng(4, "filter").random(8)) != draws["filter"]
 

@@ -6,6 +6,10 @@ vector ``rotation_jacobian @ (motor - motor0)``. It exports the same
 ``hand.position`` / ``hand.position_measured`` ports as the hand stations and
 the ground truth as ``pom.true_pose``.
 
+Optionally the grasp changes at ``change_time``: from then on the POM moves by
+``jacobian_after`` times the motors' motion since that moment (a push that
+shifted the object, a spring that changed), continuously.
+
 Optionally each motor pulls a tendon that goes slack below ``slack_angle``:
 above it the tendon's pull makes the servo lag its goal by
 ``lag_fraction * (goal - slack_angle)`` (a stiff spring against a position
@@ -25,9 +29,12 @@ from ijpf_drake.scenario import ControllerConfig, ExplorationConfig, FilterConfi
 class LinearHand(LeafSystem):
     def __init__(self, *, jacobian, initial_motors, rotation_jacobian=None, time_constant=0.03,
                  time_step=0.002, initial_position=(0.0, 0.0, 0.06), slack_angle=None,
-                 lag_fraction=0.0):
+                 lag_fraction=0.0, jacobian_after=None, change_time=np.inf):
         super().__init__()
         self._jacobian = np.asarray(jacobian, dtype=float)
+        self._jacobian_after = (self._jacobian if jacobian_after is None
+                                else np.asarray(jacobian_after, dtype=float))
+        self._change_time = float(change_time)
         m = self._jacobian.shape[1]
         self._slack = np.full(m, -np.inf) if slack_angle is None else np.asarray(
             slack_angle, dtype=float)
@@ -38,6 +45,8 @@ class LinearHand(LeafSystem):
         self._position0 = np.asarray(initial_position, dtype=float)
         self._alpha = time_step / time_constant
         self._motor_state = self.DeclareDiscreteState(self._motor0)
+        # The motors when the grasp changed (NaN before).
+        self._changed_at = self.DeclareDiscreteState(np.full(m, np.nan))
         self.DeclareVectorInputPort("hand.position", m)
         self.DeclareStateOutputPort("hand.position_measured", self._motor_state)
         self.DeclareVectorOutputPort("pom.true_pose", 7, self._calc_pose,
@@ -46,6 +55,9 @@ class LinearHand(LeafSystem):
 
     def _update(self, context, discrete_state):
         motors = context.get_discrete_state(self._motor_state).get_value()
+        if context.get_time() >= self._change_time and np.isnan(
+                context.get_discrete_state(self._changed_at).get_value()[0]):
+            discrete_state.get_mutable_vector(self._changed_at).SetFromVector(motors)
         goals = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
         lag = self._lag_fraction * np.where(
             np.isfinite(self._slack), np.maximum(0.0, goals - self._slack), 0.0)
@@ -56,6 +68,11 @@ class LinearHand(LeafSystem):
         motors = context.get_discrete_state(self._motor_state).get_value()
         motion = np.maximum(motors, self._slack) - np.maximum(self._motor0, self._slack)
         position = self._position0 + self._jacobian @ motion
+        changed_at = context.get_discrete_state(self._changed_at).get_value()
+        if not np.isnan(changed_at[0]):
+            since = motion - (np.maximum(changed_at, self._slack)
+                              - np.maximum(self._motor0, self._slack))
+            position += (self._jacobian_after - self._jacobian) @ since
         q = quaternion_multiply(np.array([1.0, 0, 0, 0]),
                                 rotation_vector_to_quaternion(self._rotation_jacobian @ motion))
         output.SetFromVector(np.concatenate([position, q]))

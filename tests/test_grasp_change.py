@@ -1,0 +1,48 @@
+"""The grasp-change scenarios of ``diagrams/simulation.yaml``, reduced (2,000 particles):
+the grasp changes after the fourth waypoint of the letter I, the controller notices (the
+push) and re-identifies, and the letter is finished. That the run fails without the
+re-identification is shown where it does, on the linear hand
+(``tests/systems/test_controller_reidentify.py``): on the simulated hand the identifying
+filter's refinement alone finishes these letters too."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from ijpf_drake.run import run
+from ijpf_drake.scenario import LoadScenario
+
+SIMULATION = "diagrams/simulation.yaml"
+
+
+# The push slides the object in the grasp: the next step's move is left out by the
+# innovation gate and the controller re-identifies. The thumb's weaker spring moves the
+# held POM by about 1 mm over half a second while control goes on; whether a step's
+# error grows enough to be noticed depends on the run (ijpf experiment writing on its
+# 3 seeds: re-identified after the change on 1 of 3; all 3 complete with or without).
+@pytest.mark.parametrize("name, kind, noticed", [("grasp_change_push", "Push", True),
+                                                 ("grasp_change_tendon", "SpringChange", False)])
+def test_a_grasp_change_mid_path_is_re_identified_and_the_path_finished(name, kind, noticed,
+                                                                         tmp_path):
+    scenario = LoadScenario(filename=SIMULATION, scenario_name=name,
+                            scenario_text="{filter: {n_particles: 2000}}")
+    summary = run(scenario=scenario, out_dir=tmp_path, progress=False, replay=False).summary
+    (fired,) = summary["disturbances"]
+    assert fired["kind"] == kind and fired["waypoints_reached"] == 4
+    events = summary["re_identification_events"]
+    assert len(events) == summary["re_identifications"]
+    if noticed:
+        assert any(fired["time"] <= event["time"] <= fired["time"] + 1.0 for event in events)
+    assert all(event["moves"] == scenario.controller.reidentify.moves for event in events)
+    assert summary["completed"] and summary["stop_reason"] is None
+    assert json.loads((tmp_path / "summary.json").read_text())["re_identifications"] == (
+        summary["re_identifications"])
+    with open(tmp_path / "steps.csv") as file:
+        rows = list(csv.DictReader(file))
+    explore = [row for row in rows if row["kind"] == "explore"]
+    assert len(explore) == scenario.controller.reidentify.moves * len(events)
+    assert summary["control_steps"] == len(rows) - len(explore)
+    estimates = np.load(tmp_path / "log.npz")["control_inverse_jacobian"]
+    assert estimates.shape == (len(rows), 3, 3) and np.all(np.isfinite(estimates))
