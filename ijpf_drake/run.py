@@ -221,7 +221,7 @@ def _RunHardware(scenario: Scenario, out_dir, meshcat, progress: bool,
             handles.station.close()
         summary = summarise(handles, simulator.get_context(), start_time=start_time,
                             wall_seconds=wall_clock.perf_counter() - started)
-        summary.update(started=True, interrupted=stop.signal_name,
+        summary.update(started=True, interrupted=stop.signal_name, disturbances=[],
                        torque_on_at_exit=list(driver.torque_on_at_exit or []),
                        bus_faults=driver.fault_report(), **_FaultFields(fault))
         if fault is None and summary["fault"] is not None:
@@ -259,7 +259,8 @@ def _StartFaultSummary(scenario: Scenario, error, interrupted, wall_seconds: flo
         "station": station_name(scenario), "scenario_object": None, "path": scenario.path.name,
         "random_seed": scenario.random_seed, "started": False, "converged": False,
         "iterations": 0, "completed": False, "waypoints_reached": 0,
-        "waypoints_total": None, "stop_reason": "fault", "sim_seconds": 0.0,
+        "waypoints_total": None, "stop_reason": "fault", "re_identifications": 0,
+        "re_identification_events": [], "disturbances": [], "sim_seconds": 0.0,
         "wall_seconds": float(wall_seconds), **_FaultFields(error), "interrupted": interrupted,
         "torque_on_at_exit": list(getattr(error, "torque_on_at_exit", None) or []),
         "bus_faults": getattr(error, "bus_faults", None),

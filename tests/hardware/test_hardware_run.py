@@ -97,6 +97,7 @@ def test_a_fatal_fault_exits_3_and_keeps_summary_and_log(
     assert status == 3
     assert summary["fault_kind"] == "hardware" and summary["started"]
     assert summary["stop_reason"] == "fault"
+    assert summary["re_identifications"] == 0 and summary["disturbances"] == []
     detail = summary["fault_detail"]
     assert detail["port"] == config.port and detail["motor_id"] == 1
     assert detail["operation"].endswith("reading present_position")
@@ -130,6 +131,7 @@ def test_a_start_outside_the_range_exits_3_with_a_summary(replay_media, tmp_path
         status, summary, out = _RunCli(config, replay_media, tmp_path, duration=1.0)
         assert emulator.torque_enabled() == []
     assert status == 3 and summary["started"] is False
+    assert summary["re_identifications"] == 0 and summary["stop_reason"] == "fault"
     assert "the left motor (id 3) is at -0.250 rad" in summary["fault"]
     assert not (out / "log.npz").exists()
     assert emulator.goals_outside_limits() == [] and emulator.goal_record == []
