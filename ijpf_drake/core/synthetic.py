@@ -403,6 +403,23 @@ def gaussian_posterior_mean(prior, u_moves, chi_moves, sigma: float) -> np.ndarr
     return out
 
 
+def _student_mixture(rng, centres, roots, shares, samples: int, dof: float):
+    """``samples`` draws of the mixture of multivariate Student-t components (``centres``,
+    Cholesky ``roots``, weights ``shares``, ``dof`` degrees of freedom), each component
+    drawn its share of the samples, and the mixture's log density at every draw."""
+    counts = [int(samples * share) for share in shares[:-1]]
+    counts.append(samples - sum(counts))
+    size = len(centres[0])
+    points = np.concatenate([
+        centres[c] + (rng.standard_normal((counts[c], size)) @ roots[c].T)
+        / np.sqrt(rng.chisquare(dof, counts[c]) / dof)[:, np.newaxis]
+        for c in range(len(shares))])
+    log_q = np.logaddexp.reduce(
+        [math.log(shares[c]) + _log_student(points, centres[c], roots[c], dof)
+         for c in range(len(shares))], axis=0)
+    return points, log_q
+
+
 def _log_student(points: np.ndarray, centre: np.ndarray, root: np.ndarray, dof: float) -> np.ndarray:
     """Log density (up to the constant of ``dof`` and the size) of a multivariate t with
     scale ``root root^T`` at ``points`` (n, p)."""
@@ -615,7 +632,6 @@ def _forward_posterior_tall(mean, std, prior, u_moves, chi_moves, sigma2, var, r
     three times), the density in ``rho`` carried to ``J`` by ``|det drho/dJ| = det(J^T
     J)^-d``."""
     m, d = mean.shape
-    size = d * m
     row_sigma = np.sqrt(sigma2 + mean**2 @ var)
     starts = [np.linalg.pinv(gaussian_posterior_mean(prior, u_moves, chi_moves, row_sigma)),
               np.linalg.pinv(mean)]
@@ -632,15 +648,7 @@ def _forward_posterior_tall(mean, std, prior, u_moves, chi_moves, sigma2, var, r
     centres.append(centres[0])
     roots.append(3.0 * roots[0])
     shares = [0.8 / len(assignments)] * len(assignments) + [0.2]
-    counts = [int(samples * share) for share in shares[:-1]]
-    counts.append(samples - sum(counts))
-    points = np.concatenate([
-        centres[c] + (rng.standard_normal((counts[c], size)) @ roots[c].T)
-        / np.sqrt(rng.chisquare(dof, counts[c]) / dof)[:, np.newaxis]
-        for c in range(len(shares))])
-    log_q = np.logaddexp.reduce(
-        [math.log(shares[c]) + _log_student(points, centres[c], roots[c], dof)
-         for c in range(len(shares))], axis=0)
+    points, log_q = _student_mixture(rng, centres, roots, shares, samples, dof)
     jacobian = points.reshape(-1, d, m)
     with np.errstate(all="ignore"):
         gram = np.einsum("ncj,nck->njk", jacobian, jacobian)
@@ -750,7 +758,6 @@ def forward_posterior(prior, u_moves, chi_moves, *, sigma: float, chi_noise,
             defensive_fraction=defensive_fraction, defensive_scale=defensive_scale,
             noise_prior_scale=noise_prior_scale, noise_scale_max=noise_scale_max)
     inflation = 3.0 if inflation is None else inflation
-    size = m * d
     # The proposal's components: the Laplace approximation, the prior, the wide prior.
     row_sigma = np.sqrt(sigma2 + mean**2 @ var)
     start = gaussian_posterior_mean(prior, u_moves, chi_moves, row_sigma)
@@ -772,15 +779,7 @@ def forward_posterior(prior, u_moves, chi_moves, *, sigma: float, chi_noise,
         roots += [prior_root, defensive_scale * prior_root]
         centres += [mean.reshape(-1)] * 2
         shares = [0.8 / 2**m] * 2**m + [0.1, 0.1]
-    counts = [int(samples * share) for share in shares[:-1]]
-    counts.append(samples - sum(counts))
-    points = np.concatenate([
-        centres[c] + (rng.standard_normal((counts[c], size)) @ roots[c].T)
-        / np.sqrt(rng.chisquare(dof, counts[c]) / dof)[:, np.newaxis]
-        for c in range(len(shares))])
-    log_q = np.logaddexp.reduce(
-        [math.log(shares[c]) + _log_student(points, centres[c], roots[c], dof)
-         for c in range(len(shares))], axis=0)
+    points, log_q = _student_mixture(rng, centres, roots, shares, samples, dof)
     rho = points.reshape(-1, m, d)
     with np.errstate(all="ignore"):
         jacobian = np.linalg.inv(rho)

@@ -95,3 +95,19 @@ def controller_config(**fields) -> ControllerConfig:
     1 mm tolerance and 0.03 rad steps, ``fields`` on top."""
     return ControllerConfig(**{"tolerance": 1e-3, "max_step": 0.03, "max_error": np.inf,
                                "refine": "none", "refine_max_innovation": np.inf, **fields})
+
+
+def tempered_posterior(mean, *, std_fraction: float, floor_fraction: float,
+                       n_particles: int, seed: int):
+    """A tempered filter whose posterior (its prior: no move yet) is about ``mean`` (an
+    inverse Jacobian), with std ``std_fraction |mean| + floor_fraction max|mean|``."""
+    from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
+    from ijpf_drake.core.tempered_filter import TemperedInverseJacobianFilter
+
+    mean = np.asarray(mean, dtype=float)
+    prior = InverseJacobianPrior(
+        mean=mean, std=std_fraction * np.abs(mean) + floor_fraction * np.abs(mean).max(),
+        metadata=PriorMetadata(hand="linear", task_space="position", units="rad/m",
+                               n_samples=1, perturbation_rad=0.0, method="test"))
+    return TemperedInverseJacobianFilter(prior, n_particles=n_particles, chi_noise=2.8e-5,
+                                         rng=np.random.default_rng(seed))

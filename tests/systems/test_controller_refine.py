@@ -14,7 +14,7 @@ from ijpf_drake.scenario import GroundTruthPom
 from ijpf_drake.systems.controller import InverseJacobianController
 from ijpf_drake.systems.particle_filter import Phase
 from ijpf_drake.systems.pom_estimator import GroundTruthPomEstimator
-from tests.systems.linear_hand import LinearHand, controller_config
+from tests.systems.linear_hand import LinearHand, controller_config, tempered_posterior
 
 LOWER = np.zeros(3)
 UPPER = np.full(3, 2.0)
@@ -241,16 +241,8 @@ def test_bad_relaxed_settings_are_rejected(options, match):
 
 def _wrong_posterior(n_particles=2000):
     """A tempered filter whose posterior (its prior: no move yet) is about the wrong estimate."""
-    from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
-    from ijpf_drake.core.tempered_filter import TemperedInverseJacobianFilter
-
-    mean = np.linalg.inv(WRONG)
-    prior = InverseJacobianPrior(mean=mean, std=0.3 * np.abs(mean) + 0.05 * np.abs(mean).max(),
-                                 metadata=PriorMetadata(hand="linear", task_space="position",
-                                                        units="rad/m", n_samples=1,
-                                                        perturbation_rad=0.0, method="test"))
-    return TemperedInverseJacobianFilter(prior, n_particles=n_particles, chi_noise=2.8e-5,
-                                         rng=np.random.default_rng(3))
+    return tempered_posterior(np.linalg.inv(WRONG), std_fraction=0.3, floor_fraction=0.05,
+                              n_particles=n_particles, seed=3)
 
 
 def test_the_identifying_filter_keeps_learning_during_control():

@@ -14,13 +14,11 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from ijpf_drake.core.paths import make_path
-from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
-from ijpf_drake.core.tempered_filter import TemperedInverseJacobianFilter
 from ijpf_drake.scenario import GroundTruthPom, ReidentificationConfig
 from ijpf_drake.systems.controller import InverseJacobianController
 from ijpf_drake.systems.particle_filter import Phase
 from ijpf_drake.systems.pom_estimator import GroundTruthPomEstimator
-from tests.systems.linear_hand import LinearHand, controller_config
+from tests.systems.linear_hand import LinearHand, controller_config, tempered_posterior
 
 LOWER = np.zeros(3)
 UPPER = np.full(3, 2.0)
@@ -40,13 +38,8 @@ PATH = make_path("square", size=0.002, spacing=0.0005)
 
 def _posterior(n_particles=1000):
     """A tempered filter concentrated about the grasp's Jacobian before the change."""
-    mean = np.linalg.inv(JACOBIAN)
-    prior = InverseJacobianPrior(mean=mean, std=0.05 * np.abs(mean) + 0.02 * np.abs(mean).max(),
-                                 metadata=PriorMetadata(hand="linear", task_space="position",
-                                                        units="rad/m", n_samples=1,
-                                                        perturbation_rad=0.0, method="test"))
-    return TemperedInverseJacobianFilter(prior, n_particles=n_particles, chi_noise=2.8e-5,
-                                         rng=np.random.default_rng(5))
+    return tempered_posterior(np.linalg.inv(JACOBIAN), std_fraction=0.05, floor_fraction=0.02,
+                              n_particles=n_particles, seed=5)
 
 
 def run(after: int, *, seed: int = 0, change_time: float = CHANGE_TIME, quantile: float = 1.0):
