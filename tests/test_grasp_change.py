@@ -1,5 +1,5 @@
-"""The grasp-change scenarios of ``diagrams/simulation.yaml``, reduced (2,000 particles):
-the grasp changes after the fourth waypoint of the letter I, the controller notices (the
+"""The grasp-change scenarios of ``diagrams/simulation.yaml`` (one seed each, the letter I;
+the study is 3 seeds, README's results): the grasp changes after the fourth waypoint of the letter I, the controller notices (the
 push) and re-identifies, and the letter is finished. That the run fails without the
 re-identification is shown where it does, on the linear hand
 (``tests/systems/test_controller_reidentify.py``): on the simulated hand the identifying
@@ -26,8 +26,7 @@ SIMULATION = "diagrams/simulation.yaml"
                                                  ("grasp_change_tendon", "SpringChange", False)])
 def test_a_grasp_change_mid_path_is_re_identified_and_the_path_finished(name, kind, noticed,
                                                                          tmp_path):
-    scenario = LoadScenario(filename=SIMULATION, scenario_name=name,
-                            scenario_text="{filter: {n_particles: 2000}}")
+    scenario = LoadScenario(filename=SIMULATION, scenario_name=name)
     summary = run(scenario=scenario, out_dir=tmp_path, progress=False, replay=False).summary
     (fired,) = summary["disturbances"]
     assert fired["kind"] == kind and fired["waypoints_reached"] == 4
