@@ -168,9 +168,9 @@ def ApplyControllerConfig(scenario: Scenario, builder: DiagramBuilder, station: 
         waypoints=waypoints, task_space=scenario.task_space,
         n_motors=len(station.motor_lower), motor_lower=station.motor_lower,
         motor_upper=station.motor_upper, config=scenario.controller,
-        random_seed=scenario.random_seed, step_noise=derived_chi_noise(dataclasses.replace(
-            scenario, exploration=dataclasses.replace(scenario.exploration,
-                                                      average_samples=1)))))
+        random_seed=scenario.random_seed,
+        # A control step's POM move is one sample before it and one after.
+        step_noise=derived_chi_noise(scenario, average_samples=1)))
 
 
 def ConnectIdentificationAndControl(builder, *, pom, self_id, controller, measured_port,

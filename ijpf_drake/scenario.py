@@ -397,16 +397,18 @@ def baseline_estimator_options(config: FilterConfig, *, options: dict | None = N
     return {"sigma": config.sigma, "chi_noise": chi_noise, **dict(options or {})}
 
 
-def derived_chi_noise(scenario: Scenario):
+def derived_chi_noise(scenario: Scenario, *, average_samples: int | None = None):
     """The std of a POM delta's noise per entry: ``sqrt(2 / k)`` times one POM sample's
-    (``k`` = ``exploration.average_samples``), 3 numbers (position) or 6 (pose)."""
+    (``k`` = ``average_samples``, by default ``exploration.average_samples``), 3 numbers
+    (position) or 6 (pose)."""
     import math
 
     if isinstance(scenario.pom, GroundTruthPom):
         position, rotation = scenario.pom.position_noise, scenario.pom.rotation_noise
     else:
         position, rotation = CAMERA_POM_NOISE
-    factor = math.sqrt(2.0 / scenario.exploration.average_samples)
+    samples = scenario.exploration.average_samples if average_samples is None else average_samples
+    factor = math.sqrt(2.0 / samples)
     values = [factor * position] * 3
     if scenario.task_space == "pose":
         values += [factor * rotation] * 3

@@ -447,6 +447,9 @@ class InverseJacobianController(LeafSystem):
                 raise ValueError(f"refine_options {self._refine_options!r} do not fit the "
                                  f"{refine!r} estimator: {error}") from error
         self._reidentify = _check_reidentify(config.reidentify, refine)
+        # The predictive statistic above which a step failed (inf: no predictive check).
+        self._failure_threshold = (np.inf if self._reidentify.quantile >= 1.0 else
+                                   chi_square_quantile(self._reidentify.quantile, self._n_task))
         step_noise = np.zeros(self._n_task) if step_noise is None else np.asarray(
             step_noise, dtype=float)
         if step_noise.shape != (self._n_task,) or not np.all(np.isfinite(step_noise)) or np.any(
@@ -542,7 +545,7 @@ class InverseJacobianController(LeafSystem):
                     and np.linalg.norm(error) > state.last_error + self._tolerance)
             state.failures = state.failures + 1 if (
                 grew or state.last_rejected
-                or state.last_predictive > self._failure_threshold()) else 0
+                or state.last_predictive > self._failure_threshold) else 0
             state.last_rejected = False
         if np.linalg.norm(error) > self._max_error:
             state.fault = (f"the POM is {1e3 * np.linalg.norm(error):.1f} mm from waypoint "
@@ -640,11 +643,6 @@ class InverseJacobianController(LeafSystem):
         state.refiner.update(chi_delta, last.command)
         state.inverse_jacobian = np.linalg.pinv(state.refiner.estimate())
         state.refinements += 1
-
-    def _failure_threshold(self) -> float:
-        if self._reidentify.quantile >= 1.0:
-            return np.inf
-        return chi_square_quantile(self._reidentify.quantile, self._n_task)
 
     def _fold_exploration(self, state: ControllerState, pose: np.ndarray) -> None:
         """Folds a re-identification move (no innovation gate: the grasp changed)."""
