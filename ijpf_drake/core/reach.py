@@ -314,13 +314,19 @@ def config_sha256(values: Mapping) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
-def files_sha256(paths: Sequence[str | os.PathLike]) -> str:
-    """The first 12 hex digits of the sha256 of the files' bytes, in order."""
+def contents_sha256(contents: Sequence[bytes]) -> str:
+    """The first 12 hex digits of the sha256 of ``contents``, in order, each ended by a
+    zero byte."""
     digest = hashlib.sha256()
-    for path in paths:
-        digest.update(Path(path).read_bytes())
+    for content in contents:
+        digest.update(content)
         digest.update(b"\0")
     return digest.hexdigest()[:12]
+
+
+def files_sha256(paths: Sequence[str | os.PathLike]) -> str:
+    """The first 12 hex digits of the sha256 of the files' bytes, in order."""
+    return contents_sha256([Path(path).read_bytes() for path in paths])
 
 
 def empty_table() -> dict:

@@ -22,7 +22,7 @@ key under the seed:
     the self-identification system's exploratory moves;
 ``"reidentification"`` (key ``(2,)``)
     the controller's exploratory moves when it re-identifies a grasp that
-    changed (``controller.reidentify_after``);
+    changed (``controller.reidentify``);
 ``"identification_replay"`` (key ``()``)
     the estimators of ``experiments/identification_replay.py``, seeded with
     the recorded grasp's seed itself.

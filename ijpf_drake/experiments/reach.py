@@ -85,19 +85,15 @@ def reach_keys(object_name: str, config) -> dict[str, str]:
 def _object_sha256(spec) -> str:
     """The object's source file and SDF; an SDF generated outside the repository (a user
     object's) is hashed without its comments, whose header names the checkout's folder."""
-    import hashlib
     import re
 
     root = Path(__file__).resolve().parents[2]
     sdf = Path(spec.sdf_path).resolve()
     if sdf.is_relative_to(root):
         return core_reach.files_sha256([spec.source, spec.sdf_path])
-    digest = hashlib.sha256()
-    digest.update(Path(spec.source).read_bytes())
-    digest.update(b"\0")
-    digest.update(re.sub(rb"<!--.*?-->", b"", sdf.read_bytes(), flags=re.DOTALL))
-    digest.update(b"\0")
-    return digest.hexdigest()[:12]
+    return core_reach.contents_sha256([
+        Path(spec.source).read_bytes(),
+        re.sub(rb"<!--.*?-->", b"", sdf.read_bytes(), flags=re.DOTALL)])
 
 
 def paper_paths(object_name: str, scenario_file=None) -> list[tuple[str, str, np.ndarray]]:
