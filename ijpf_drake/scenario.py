@@ -171,8 +171,10 @@ class ReidentificationConfig:
     starts (the filter's ``forget``); ``moves`` exploratory moves (an even
     number: each move out, chosen by expected information gain within
     ``amplitude`` rad per motor and the motor limits, is followed by the move
-    back), one per control period; control then resumes at the waypoint it
-    was on. ``max_count`` bounds the re-identifications of one run.
+    back), one per control period, each pose the mean of ``samples`` POM
+    samples (10: a third of a second of a 30 Hz camera); control then resumes
+    at the waypoint it was on. ``max_count``
+    bounds the re-identifications of one run.
     """
 
     after: int = 0
@@ -181,6 +183,7 @@ class ReidentificationConfig:
     moves: int = 6
     amplitude: float = 0.03
     max_count: int = 5
+    samples: int = 10
 
 
 @dataclasses.dataclass
@@ -661,6 +664,7 @@ def ValidateScenario(scenario: Scenario) -> Scenario:
                          "expected an even number (each move out is followed by the move back)")
     positive("controller.reidentify.amplitude", reidentify.amplitude)
     positive("controller.reidentify.max_count", reidentify.max_count, integer=True)
+    positive("controller.reidentify.samples", reidentify.samples, integer=True)
 
     positive("pom.period", scenario.pom.period)
     if scenario.estimator.name == "particle_filter":  # the options its variant takes

@@ -72,6 +72,10 @@ def test_every_shipped_scenario_is_valid(filename):
     ("{controller: {tolerance: 0.0}}", r"controller.tolerance is 0.0; expected a positive"),
     ("{controller: {min_tension: -1.0e-3}}", r"controller.min_tension is -0.001; expected a "
                                              r"finite number >= 0"),
+    ("{controller: {reidentify: {samples: 0}}}", r"controller.reidentify.samples is 0; "
+                                                 r"expected an integer >= 1"),
+    ("{controller: {reidentify: {after: -1}}}", r"controller.reidentify.after is -1; "
+                                                r"expected an integer >= 0"),
     ("{pom: !GroundTruthPom {period: 0.0}}", r"pom.period is 0.0; expected a positive"),
 ])
 def test_a_bad_field_is_named_in_one_line_when_the_scenario_is_loaded(overrides, message):

@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="moves after which the errors are compared (default 10)")
     parser.add_argument("--max_moves", type=int, default=20,
                         help="moves per problem, the convergence budget (default 20)")
+    parser.add_argument("--replicates", type=int, default=1,
+                        help="move sequences per problem (default 1; more: the errors are "
+                             "also compared on average, within_1p5x_exact_on_average)")
     parser.add_argument("--particles", type=int, default=10_000,
                         help="particles of the particle filters (default 10,000)")
     parser.add_argument("--estimators", default=",".join(ESTIMATORS),
@@ -43,6 +46,7 @@ def run_cli(args: argparse.Namespace) -> int:
     records = bench_identification.benchmark(
         problems=args.problems, seed=args.seed, moves=args.moves, max_moves=args.max_moves,
         n_particles=args.particles, estimators=options.parse_names(args.estimators),
+        replicates=args.replicates,
         progress=not args.no_progress, on_checked=arguments_checked)
     command = common.invoked_command()
     print(dumps_strict(records, indent=2) if args.json

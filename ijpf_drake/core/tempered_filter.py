@@ -467,22 +467,34 @@ class TemperedInverseJacobianFilter:
                         self._var_chi, self._sigma2, u, mean, cov, noise)
         return mean, cov + noise
 
-    def update(self, u, chi_delta) -> FilterUpdate:
+    def update(self, u, chi_delta, *, weight: float = 1.0) -> FilterUpdate:
         """Fold in one move ``u`` (m,) and the POM delta ``chi_delta`` (d,) it caused.
+
+        ``weight`` in (0, 1] is how many moves of the filter's noise this one counts
+        as: its likelihood is raised to ``weight`` (a power likelihood), which is
+        the likelihood of a POM delta whose noise variance is ``1 / weight`` times
+        ``chi_noise^2`` (exactly in its residual term while the motors' ``sigma``
+        is small against the POM's noise). The controller folds a control step's
+        single-sample POM move into a filter whose ``chi_noise`` is that of
+        averaged exploration poses with the ratio of the two variances.
 
         Returns:
             A :class:`~ijpf_drake.core.particle_filter.FilterUpdate`.
 
         Raises:
-            ValueError: wrong shapes or non-finite values.
+            ValueError: wrong shapes, non-finite values or a weight outside (0, 1].
         """
+        if isinstance(weight, bool) or not isinstance(weight, (int, float, np.floating)) or not (
+                0.0 < weight <= 1.0):
+            raise ValueError(f"weight must be a number in (0, 1] (the move's share of a move "
+                             f"of the filter's noise), got {weight!r}")
         u, chi = check_move(u, chi_delta, prior=self._prior)
         previous = self.estimate()
         residual = u - previous @ chi
         mean, cov = self.predictive(u)
         miss = chi - mean
         predictive = float(miss @ np.linalg.solve(cov, miss))
-        ess, stages, proposed, accepted = self._fold(u, chi)
+        ess, stages, proposed, accepted = self._fold(u, chi, float(weight))
         self._refresh_estimate()
         self._iterations += 1
         check = self._test.check(estimate=self.estimate(), row_covariance=self._blocks,
@@ -551,8 +563,9 @@ class TemperedInverseJacobianFilter:
         return (self._scc + phi * np.outer(chi, chi), self._suc + phi * np.outer(u, chi),
                 self._suu + phi * np.outer(u, u), self._st + phi)
 
-    def _fold(self, u: np.ndarray, chi: np.ndarray):
-        """Fold one move in; returns (smallest ESS, stages, proposed, accepted).
+    def _fold(self, u: np.ndarray, chi: np.ndarray, weight: float = 1.0):
+        """Fold one move in, its likelihood raised to ``weight``; returns (smallest ESS,
+        stages, proposed, accepted).
 
         Leaves the normalised weights, the mean and the row covariances up to date.
         """
@@ -561,6 +574,8 @@ class TemperedInverseJacobianFilter:
         target = self._ess_fraction * self._n
         kernels.increment(x, self._jacobians, m, d, self._learn, self._var_chi, self._sigma2, u,
                           chi, inc)
+        if weight != 1.0:
+            inc *= weight
         phi = 0.0
         smallest = float(self._n)
         stages = proposed = accepted = 0
@@ -579,7 +594,8 @@ class TemperedInverseJacobianFilter:
                                                     self._blocks, d))
             phi = 1.0 if last else min(1.0, phi + delta)
             stages += 1
-            proposed_now, accepted_now = self._resample_move(self._statistics(u, chi, phi))
+            proposed_now, accepted_now = self._resample_move(
+                self._statistics(u, chi, weight * phi))
             proposed += proposed_now
             accepted += accepted_now
             if phi >= 1.0:  # the move is in (folded whole, or by rounding): refresh the moments
@@ -587,10 +603,12 @@ class TemperedInverseJacobianFilter:
             else:
                 kernels.increment(x, self._jacobians, m, d, self._learn, self._var_chi,
                                   self._sigma2, u, chi, inc)
-        self._scc += np.outer(chi, chi)
-        self._suc += np.outer(u, chi)
-        self._suu += np.outer(u, u)
-        self._st += 1.0
+                if weight != 1.0:
+                    inc *= weight
+        self._scc += weight * np.outer(chi, chi)
+        self._suc += weight * np.outer(u, chi)
+        self._suu += weight * np.outer(u, u)
+        self._st += weight
         return smallest, stages, proposed, accepted
 
     @staticmethod

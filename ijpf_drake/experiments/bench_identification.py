@@ -96,6 +96,15 @@ filters against the exact posterior of their own model; null for the others),
 ``updates_per_s`` (the updates of this run over their wall time, the
 estimator's construction included) and ``by_task_space`` (the same numbers
 for position and pose apart).
+
+**How much of a miss is chance** (``--replicates R``, 1 by default): each
+problem is also run on ``R - 1`` more move sequences (sequence ``r`` of problem
+``i`` from ``default_rng([S, i, 1, r])``). The rates then count every run
+(``runs``, ``problems`` times ``R``), and ``within_1p5x_exact_on_average``
+is the fraction of problems whose error, averaged over their ``R``
+sequences, is within 1.5x the exact posterior's average (null for ``R`` =
+1). One run's error is a draw, and so is the exact posterior's: the
+averaged rate tells an estimator that is worse from one that was unlucky.
 """
 
 from __future__ import annotations
@@ -275,7 +284,7 @@ def _against(name: str, results: list[dict], *, moves: int, reference: str):
             table = result[reference]["errors_at"]
             reference_at = table.get
         mine = result[name]
-        error = mine["errors"][moves - 1] if "errors" in mine else mine["errors_at"][moves]
+        error = _error_at(mine, moves)
         reference_error = reference_at(moves)
         n += 1
         within += error <= max(WITHIN_FACTOR * reference_error, reference_error + _WITHIN_SLACK)
@@ -284,6 +293,28 @@ def _against(name: str, results: list[dict], *, moves: int, reference: str):
             false += mine["errors"][converged - 1] > max(FALSE_FACTOR * reference_at(converged),
                                                          _FALSE_FLOOR)
     return n, within, false
+
+
+def _error_at(entry: dict, moves: int) -> float:
+    return entry["errors"][moves - 1] if "errors" in entry else entry["errors_at"][moves]
+
+
+def _within_on_average(name: str, results: list[dict], *, moves: int):
+    """The fraction of problems whose error after ``moves``, averaged over the problem's
+    move sequences (``--replicates``), is within 1.5x the exact posterior's average;
+    None with one sequence a problem."""
+    errors: dict = {}
+    for result in results:
+        mine = _error_at(result[name], moves)
+        exact = result["exact"]["errors"][moves - 1]
+        errors.setdefault(result["problem"], []).append((mine, exact))
+    if not errors or max(len(pairs) for pairs in errors.values()) < 2:
+        return None
+    within = 0
+    for pairs in errors.values():
+        mine, exact = np.mean(pairs, axis=0)
+        within += mine <= max(WITHIN_FACTOR * exact, exact + _WITHIN_SLACK)
+    return within / len(errors)
 
 
 def _summarise(name: str, results: list[dict], *, moves: int) -> dict:
@@ -316,6 +347,7 @@ def _summarise(name: str, results: list[dict], *, moves: int) -> dict:
         if mine["min_ess"] is not None:
             min_ess = mine["min_ess"] if min_ess is None else min(min_ess, mine["min_ess"])
     n = len(results)
+    problems = len({result["problem"] for result in results})
     has_rule = name not in ("exact", *FORWARD_MODELS)
     forward_n, forward_within, forward_false = _against(name, results, moves=moves,
                                                         reference="exact_forward")
@@ -324,8 +356,10 @@ def _summarise(name: str, results: list[dict], *, moves: int) -> dict:
         own_n, own_within, own_false = _against(name, results, moves=moves,
                                                 reference=OWN_MODEL[name])
     return {
-        "problems": n,
+        "problems": problems,
+        "runs": n,
         "within_1p5x_exact": within / n if n else None,
+        "within_1p5x_exact_on_average": _within_on_average(name, results, moves=moves),
         "false_convergence_rate": (false / n) if (n and has_rule) else None,
         "converged_rate": (converged / n) if (n and has_rule) else None,
         "median_moves_to_converge": float(np.median(to_converge)) if to_converge else None,
@@ -341,15 +375,20 @@ def _summarise(name: str, results: list[dict], *, moves: int) -> dict:
 
 
 def benchmark(*, problems: int = 240, seed: int = 0, moves: int = 10, max_moves: int = 20,
-              n_particles: int = 10_000, estimators=ESTIMATORS,
+              n_particles: int = 10_000, estimators=ESTIMATORS, replicates: int = 1,
               progress: bool = True, on_checked=None) -> list[dict]:
     """Run the benchmark; returns one record per estimator (module docstring).
+
+    ``replicates`` move sequences per problem (the first is the one of
+    ``replicates=1``): the rates count every problem and sequence, and
+    ``within_1p5x_exact_on_average`` compares errors averaged over a problem's
+    sequences.
 
     ``on_checked`` (no arguments) is called once the options are checked, before any
     problem runs (the command layer's ``arguments_checked``: an error after it is a fault).
     """
     for name, value in (("problems", problems), ("moves", moves), ("max_moves", max_moves),
-                        ("n_particles", n_particles)):
+                        ("n_particles", n_particles), ("replicates", replicates)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     if moves > max_moves:
@@ -364,16 +403,19 @@ def benchmark(*, problems: int = 240, seed: int = 0, moves: int = 10, max_moves:
 
     timings: dict = {}
     results = []
-    for i, problem in enumerate(tqdm(make_problems(problems, seed), disable=not progress,
-                                     desc="bench identification")):
-        move_rng = np.random.default_rng([seed, i, 1])
+    runs = [(i, problem, r) for i, problem in enumerate(make_problems(problems, seed))
+            for r in range(replicates)]
+    for i, problem, r in tqdm(runs, disable=not progress, desc="bench identification"):
+        move_rng = np.random.default_rng([seed, i, 1] if r == 0 else [seed, i, 1, r])
         sequence = make_move_sequence(problem, max_moves, move_rng)
-        results.append(run_problem(problem, sequence, estimators=estimators,
-                                   n_particles=n_particles, seed=seed * 100_003 + i,
-                                   timings=timings, compared_at=moves))
+        result = run_problem(problem, sequence, estimators=estimators, n_particles=n_particles,
+                             seed=seed * 100_003 + i + 1_000_003 * r, timings=timings,
+                             compared_at=moves)
+        results.append({**result, "problem": i, "replicate": r})
     records = []
     for name in estimators:
-        record = {"estimator": name, **_summarise(name, results, moves=moves)}
+        record = {"estimator": name, "replicates": replicates,
+                  **_summarise(name, results, moves=moves)}
         record["particles"] = (n_particles if name in ("particle_filter", "tempered_plain", "paper")
                                else None)
         count, seconds = timings.get(name, (0, 0.0))
@@ -415,6 +457,16 @@ def format_table(records: list[dict], *, command: str | None) -> str:
             f"{_cell(record['median_moves_to_converge'], '.1f')} | "
             f"{_cell(record['median_error'], '.3f')} | {_cell(record['min_ess'], '.0f')} | "
             f"{_cell(record['updates_per_s'], '.0f')} |")
+    if records and records[0].get("replicates", 1) > 1:
+        count = records[0]["replicates"]
+        lines += ["", f"{count} move sequences per problem ({records[0]['runs']} runs of each "
+                  "estimator): within 1.5x the exact posterior's error in each run, and with "
+                  "the errors averaged over a problem's sequences:", "",
+                  "| estimator | within 1.5x exact (each run) | within 1.5x exact (on average) |",
+                  "| --- | --- | --- |"]
+        for record in records:
+            lines.append(f"| {record['estimator']} | {_cell(record['within_1p5x_exact'], '.1%')} "
+                         f"| {_cell(record['within_1p5x_exact_on_average'], '.1%')} |")
     for space in ("position", "pose"):
         lines += ["", f"{space}:", "",
                   "| estimator | within 1.5x exact | false convergence | converged | "

@@ -54,7 +54,12 @@ it forgets the moves before by ``refine_options.forgetting`` (0.9 by
 default: a memory of about ten moves,
 :meth:`~ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter.forget`),
 the transition of a Jacobian that drifts along the path; the same innovation
-gate leaves out steps that miss the prediction.
+gate leaves out steps that miss the prediction. A control step's POM move is
+the difference of two single POM samples, noisier than the averaged poses of
+exploration the filter's ``chi_noise`` describes; it is folded in as a move of
+that noise all the same (``refine_options.weight``, 1 by default, raises its
+likelihood to a power: about ``1 / k`` would weigh it by its noise with ``k``
+exploration samples, and then the refinement lags behind the simulated hand).
 
 Re-identification (``reidentify.after`` > 0, with ``refine: particle_filter``;
 :class:`~ijpf_drake.scenario.ReidentificationConfig`). A grasp can change in
@@ -66,15 +71,19 @@ that distribution, or outside the innovation gate) or when the error to the
 waypoint grew by more than ``tolerance``. After ``reidentify.after`` failed
 steps in a row the controller holds the path: it discounts the posterior's
 evidence by ``reidentify.broaden`` (the filter's ``forget``) and makes
-``reidentify.moves`` exploratory moves, one per period, each move out (the
-most informative of 32 within ``reidentify.amplitude`` and the motor
-limits, :func:`~ijpf_drake.core.exploration.choose_move`) followed by the
-move back, folding every one into the filter without the gate; it then takes
+``reidentify.moves`` exploratory moves, each move out (the most informative
+of 32 within ``reidentify.amplitude`` and the motor limits,
+:func:`~ijpf_drake.core.exploration.choose_move`) followed by the move back,
+a period apart, each POM move between two poses of ``reidentify.samples``
+(10) averaged POM samples, folding every one into the filter without the
+gate; it then takes
 the filter's estimate and resumes the waypoint it was on (its step count
 starts again). The moves are :class:`ControlStep` records of ``kind``
 ``"explore"``; each re-identification is recorded
 (:attr:`ControllerState.re_identifications`: start and end time, waypoint,
-failed steps, moves folded in; at most ``reidentify.max_count`` per run). A
+failed steps and what failed them, ``reasons``, a count per ``"gate"``,
+``"growth"`` and ``"predictive"``; moves folded in; at most
+``reidentify.max_count`` per run). A
 dropped object is still the ``max_error`` fault.
 
 Waypoints are offsets (m, camera frame) from the POM position at the moment
@@ -101,7 +110,7 @@ from ijpf_drake.core.control import AT_LIMIT, damped_inverse_jacobian, limited_c
 from ijpf_drake.core.convergence import chi_square_quantile
 from ijpf_drake.core.estimators import ESTIMATORS, InverseJacobianEstimator
 from ijpf_drake.core.exploration import draw_move, keep_within
-from ijpf_drake.core.pose import pose_delta, task_space_dimension
+from ijpf_drake.core.pose import average_poses, pose_delta, task_space_dimension
 from ijpf_drake.core.seeds import derive_rng
 from ijpf_drake.scenario import ControllerConfig
 from ijpf_drake.systems._records import deepcopy_sharing_records, read_only
@@ -138,10 +147,11 @@ class PosteriorRefiner:
     The refiner interface of the controller (``estimate()`` the forward Jacobian,
     ``update(chi_delta, u)``) over a copy of the self-identification system's
     filter: each update forgets the moves before by ``forgetting`` and folds in
-    the control step's move.
+    the control step's move, its likelihood raised to ``weight`` (1: a move of
+    the filter's own noise model).
     """
 
-    def __init__(self, posterior, *, forgetting: float = 0.9):
+    def __init__(self, posterior, *, forgetting: float = 0.9, weight: float = 1.0):
         if not callable(getattr(posterior, "forget", None)):
             raise ValueError(
                 f"controller.refine 'particle_filter' needs a filter that can forget "
@@ -152,6 +162,10 @@ class PosteriorRefiner:
                              f"{forgetting!r}")
         self._filter = copy.deepcopy(posterior)
         self._forgetting = float(forgetting)
+        if isinstance(weight, bool) or not (0.0 < weight <= 1.0):
+            raise ValueError(f"refine_options.weight must be a number in (0, 1], got "
+                             f"{weight!r}")
+        self._weight = float(weight)
 
     @property
     def posterior(self):
@@ -164,7 +178,8 @@ class PosteriorRefiner:
 
     def update(self, chi_delta, u) -> None:
         self._filter.forget(self._forgetting)
-        self._filter.update(np.asarray(u, dtype=float), np.asarray(chi_delta, dtype=float))
+        self._filter.update(np.asarray(u, dtype=float), np.asarray(chi_delta, dtype=float),
+                            weight=self._weight)
 
     def predictive_statistic(self, u, chi_delta, *, extra_variance=0.0) -> float:
         """``(chi - mean)^T cov^-1 (chi - mean)`` of the POM move ``chi_delta`` of ``u``
@@ -201,6 +216,9 @@ def _check_reidentify(config, refine: str):
             config.max_count < 1):
         raise ValueError(f"reidentify.max_count must be an integer >= 1, got "
                          f"{config.max_count!r}")
+    if isinstance(config.samples, bool) or not isinstance(config.samples, int) or (
+            config.samples < 1):
+        raise ValueError(f"reidentify.samples must be an integer >= 1, got {config.samples!r}")
     return config
 
 
@@ -260,6 +278,7 @@ class ControllerState:
     clipped_goals: int = 0
     tension_holds: int = 0  # steps in which a slack tendon's motor was held (min_tension)
     failures: int = 0  # control steps in a row the estimate failed (reidentify.after)
+    failure_reasons: dict = dataclasses.field(default_factory=dict)  # of those steps, by kind
     last_error: float = float("nan")  # error to the waypoint at the previous step (m)
     last_predictive: float = float("nan")
     last_rejected: bool = False  # the innovation gate left the last step's move out
@@ -435,11 +454,12 @@ class InverseJacobianController(LeafSystem):
             raise ValueError(f"damping must be a number >= 0 (m/rad for position), got {damping!r}")
         self._damping = float(damping)
         if refine == "particle_filter":
-            unknown = sorted(set(self._refine_options) - {"forgetting"})
-            forgetting = self._refine_options["forgetting"]
-            if unknown or isinstance(forgetting, bool) or not (0.0 < forgetting <= 1.0):
+            unknown = sorted(set(self._refine_options) - {"forgetting", "weight"})
+            if unknown or any(isinstance(value, bool) or not (0.0 < value <= 1.0)
+                              for value in self._refine_options.values()):
                 raise ValueError(f"refine_options {self._refine_options!r} do not fit refine "
-                                 f"'particle_filter': it takes forgetting, a number in (0, 1]")
+                                 f"'particle_filter': it takes forgetting and weight, "
+                                 f"numbers in (0, 1]")
         elif refine != "none":  # a bad option fails here, not when control starts
             try:
                 ESTIMATORS[refine](np.eye(self._n_task, self._n_motors), **self._refine_options)
@@ -534,18 +554,24 @@ class InverseJacobianController(LeafSystem):
             raise ValueError(f"pom.pose is not finite while pom.valid is set: {pose!r}")
 
         position = pose[:3]
-        if state.refiner is not None and state.steps:
-            if state.steps[-1].kind == "explore":
-                self._fold_exploration(state, pose)
-            else:
+        # A re-identification folds its moves itself, on averaged poses (_reidentify_step).
+        if state.refiner is not None and state.steps and state.reidentifying is None:
+            if state.steps[-1].kind == "control":
                 self._refine_from_last_step(state, pose)
         error = self._target(state) - position
-        if state.steps and state.steps[-1].kind == "control":
+        if state.steps and state.steps[-1].kind == "control" and state.reidentifying is None:
             grew = (state.steps_on_waypoint > 0 and np.isfinite(state.last_error)
                     and np.linalg.norm(error) > state.last_error + self._tolerance)
-            state.failures = state.failures + 1 if (
-                grew or state.last_rejected
-                or state.last_predictive > self._failure_threshold) else 0
+            reasons = [name for name, failed in (
+                ("gate", state.last_rejected), ("growth", grew),
+                ("predictive", state.last_predictive > self._failure_threshold)) if failed]
+            if reasons:
+                state.failures += 1
+                for name in reasons:
+                    state.failure_reasons[name] = state.failure_reasons.get(name, 0) + 1
+            else:
+                state.failures = 0
+                state.failure_reasons = {}
             state.last_rejected = False
         if np.linalg.norm(error) > self._max_error:
             state.fault = (f"the POM is {1e3 * np.linalg.norm(error):.1f} mm from waypoint "
@@ -645,32 +671,60 @@ class InverseJacobianController(LeafSystem):
         state.refinements += 1
 
     def _fold_exploration(self, state: ControllerState, pose: np.ndarray) -> None:
-        """Folds a re-identification move (no innovation gate: the grasp changed)."""
+        """Folds a re-identification move (no innovation gate: the grasp changed), its POM
+        move between two poses of ``reidentify.samples`` averaged samples."""
         last = state.steps[-1]
         chi_delta = pose_delta(last.pose, pose, task_space=self._task_space)
         if np.any(last.command):
             state.refiner.posterior.update(np.asarray(last.command, dtype=float), chi_delta)
             state.reidentifying["moves"] += 1
 
+    def _averaged_pose(self, episode: dict, pose: np.ndarray, time: float):
+        """Adds ``pose`` to the re-identification's samples if it is a new value; their
+        average once there are ``reidentify.samples`` (or fewer after ``samples`` control
+        periods of collecting), else None."""
+        samples = episode.setdefault("samples", [])
+        if not samples:
+            episode["collecting_since"] = time
+        if not samples or not np.array_equal(pose, samples[-1]):
+            samples.append(pose.copy())
+        count = self._reidentify.samples
+        if len(samples) < count and (
+                time - episode["collecting_since"] < count * self._period - 1e-9):
+            return None
+        averaged = average_poses(np.array(samples))
+        samples.clear()
+        return averaged
+
     def _reidentify_step(self, state: ControllerState, pose: np.ndarray, time: float) -> bool:
         """Starts, continues or ends a re-identification; True while it holds the path.
 
         It starts by discounting the posterior's evidence by ``reidentify.broaden``,
         then makes ``reidentify.moves`` exploratory moves (out, chosen by expected
-        information gain, and back), one per period, and ends by taking the
-        filter's estimate and resuming the waypoint it was on.
+        information gain, and back), each a period after the last and once
+        ``reidentify.samples`` POM samples are averaged for the pose it starts from
+        (the pose the last move ended at), and ends by taking the filter's estimate
+        and resuming the waypoint it was on.
         """
         config = self._reidentify
         if state.reidentifying is None:
             posterior = state.refiner.posterior
             posterior.forget(config.broaden)
             state.reidentifying = dict(time=float(time), waypoint=int(state.waypoint_index),
-                                       failures=int(state.failures), moves=0, made=0,
+                                       failures=int(state.failures),
+                                       reasons=dict(state.failure_reasons), moves=0, made=0,
                                        origin=state.goals.copy())
             _logger.warning("control at t = %.2f s: the estimate failed %d steps in a row on "
                             "waypoint %d; re-identifying (%d moves)", time, state.failures,
                             state.waypoint_index, config.moves)
         episode = state.reidentifying
+        averaged = self._averaged_pose(episode, pose, time)
+        if averaged is None:  # still collecting: the motors hold
+            state.next_step_time = time
+            return True
+        pose = averaged
+        if episode["made"]:
+            self._fold_exploration(state, pose)
         if episode["made"] < config.moves:
             origin = episode["origin"]
             if episode["made"] % 2:
@@ -697,9 +751,10 @@ class InverseJacobianController(LeafSystem):
         state.inverse_jacobian = np.asarray(state.refiner.posterior.estimate(), dtype=float)
         state.re_identifications.append(dict(
             time=episode["time"], end_time=float(time), waypoint=episode["waypoint"],
-            failures=episode["failures"], moves=episode["moves"]))
+            failures=episode["failures"], reasons=episode["reasons"], moves=episode["moves"]))
         state.reidentifying = None
         state.failures = 0
+        state.failure_reasons = {}
         state.last_error = float("nan")
         state.steps_on_waypoint = 0
         _logger.warning("control at t = %.2f s: re-identified with %d moves; resuming waypoint "

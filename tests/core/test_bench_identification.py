@@ -16,7 +16,7 @@ from tests.experiments.command_input import Refuses
 KEYS = {"estimator", "problems", "within_1p5x_exact", "false_convergence_rate",
         "median_moves_to_converge", "min_ess", "particles", "updates_per_s",
         "within_1p5x_exact_forward", "false_convergence_rate_forward", "within_1p5x_own_model",
-        "false_convergence_rate_own_model"}
+        "false_convergence_rate_own_model", "runs", "replicates", "within_1p5x_exact_on_average"}
 
 
 def test_the_problems_are_fixed_by_the_seed_and_alternate_task_spaces():
@@ -59,6 +59,26 @@ def test_the_records_have_every_key_and_the_exact_posterior_is_its_own_limit(mon
         assert 0.0 <= by_name[name]["within_1p5x_own_model"] <= 1.0
     assert by_name["rls"]["within_1p5x_own_model"] is None
     json.dumps(records, allow_nan=False)
+
+
+def test_replicates_run_more_move_sequences_and_compare_averages():
+    names = ("tempered_plain", "rls", "exact")
+    one = benchmark(problems=2, seed=2, moves=3, max_moves=4, n_particles=300,
+                    estimators=names, progress=False)
+    three = benchmark(problems=2, seed=2, moves=3, max_moves=4, n_particles=300,
+                      estimators=names, replicates=3, progress=False)
+    for single, many in zip(one, three, strict=True):
+        assert single["problems"] == many["problems"] == 2
+        assert (single["runs"], many["runs"]) == (2, 6)
+        assert single["within_1p5x_exact_on_average"] is None
+        assert 0.0 <= many["within_1p5x_exact_on_average"] <= 1.0
+        assert many["replicates"] == 3
+    exact = {r["estimator"]: r for r in three}["exact"]
+    assert exact["within_1p5x_exact_on_average"] == 1.0
+    table = bench_identification.format_table(three, command=None)
+    assert "3 move sequences per problem (6 runs of each estimator)" in table
+    with pytest.raises(ValueError, match="replicates must be an integer >= 1"):
+        benchmark(problems=1, replicates=0, progress=False)
 
 
 def test_the_command_prints_json_writes_its_page_and_rejects_bad_options(capsys, tmp_path):

@@ -76,6 +76,26 @@ def _grid_posterior(mu, std, u, chi, var, sigma2=0.0):
     return grid, density, mean, float(((grid - mean) ** 2) @ density)
 
 
+def _one_by_one_filter(mu, std, noise, *, seed, n=20_000):
+    """The plain-model filter (noise known, no defensive part) of a 1 x 1 ``rho`` with
+    the prior ``N(mu, std^2)``."""
+    prior = InverseJacobianPrior.__new__(InverseJacobianPrior)
+    prior._mean, prior._std, prior._metadata = np.array([[mu]]), np.array([[std]]), None
+    return TemperedInverseJacobianFilter(prior, n_particles=n, chi_noise=noise, sigma=0.0,
+                                         learn_noise=False, defensive_fraction=0.0,
+                                         rng=np.random.default_rng(seed))
+
+
+def _assert_moments(pf, grid, density):
+    """The cloud's mean and variance are those of ``density`` on ``grid`` (normalised here)."""
+    density = density / density.sum()
+    mean = float(grid @ density)
+    variance = float(((grid - mean) ** 2) @ density)
+    assert abs(pf.posterior_mean()[0, 0] - mean) < 5 * math.sqrt(variance / (pf.n_particles / 2))
+    assert abs(pf.row_covariance()[0, 0, 0] / variance - 1.0) < 0.08
+    return variance
+
+
 @pytest.mark.parametrize("sigma2", [0.0, 0.1**2])
 def test_the_metropolis_move_leaves_the_exact_posterior_invariant(sigma2):
     # rho is 1 x 1, J = 1 / rho: the posterior of the forward model is known on a grid,
@@ -143,12 +163,8 @@ def test_forgetting_follows_the_discounted_posterior_of_a_one_by_one_problem():
     mu, std, noise = 2.0, 0.6, 0.05
     u = rng.uniform(-0.2, 0.2, 12)
     chi = u / np.r_[np.full(8, 2.5), np.full(4, 1.8)] + noise * rng.standard_normal(12)
-    prior = InverseJacobianPrior.__new__(InverseJacobianPrior)
-    prior._mean, prior._std, prior._metadata = np.array([[mu]]), np.array([[std]]), None
     n = 20_000
-    pf = TemperedInverseJacobianFilter(prior, n_particles=n, chi_noise=noise, sigma=0.0,
-                                       learn_noise=False, defensive_fraction=0.0,
-                                       rng=np.random.default_rng(6))
+    pf = _one_by_one_filter(mu, std, noise, seed=6, n=n)
     assert pf.forget(0.5) == n  # nothing to forget yet
     for k in range(8):
         pf.update(np.array([u[k]]), np.array([chi[k]]))
@@ -158,12 +174,31 @@ def test_forgetting_follows_the_discounted_posterior_of_a_one_by_one_problem():
     grid, first, _, _ = _grid_posterior(mu, std, u[:8], chi[:8], noise**2)
     _, last, _, _ = _grid_posterior(mu, std, u[8:], chi[8:], noise**2)
     prior_density = np.exp(-0.5 * ((grid - mu) / std) ** 2)
-    density = np.sqrt(first / prior_density) * last  # prior^0.5 L8^0.5 * prior L4 / prior
-    density /= density.sum()
-    mean = float(grid @ density)
-    variance = float(((grid - mean) ** 2) @ density)
-    assert abs(pf.posterior_mean()[0, 0] - mean) < 5 * math.sqrt(variance / (n / 2))
-    assert abs(pf.row_covariance()[0, 0, 0] / variance - 1.0) < 0.08
+    _assert_moments(pf, grid, np.sqrt(first / prior_density) * last)  # p^.5 L8^.5 * p L4 / p
+
+
+def test_a_weighted_move_counts_as_a_move_of_larger_noise():
+    # Four moves of the filter's noise, then four whose noise std is twice it, folded
+    # with weight 1/4: the target is the grid posterior with each move's own noise
+    # (the power likelihood is that Gaussian's where the noise scale is not learnt).
+    rng = np.random.default_rng(5)
+    mu, std, noise = 2.0, 0.6, 0.05
+    u = rng.uniform(-0.2, 0.2, 8)
+    scale = np.r_[np.ones(4), np.full(4, 2.0)]
+    chi = u / 2.5 + scale * noise * rng.standard_normal(8)
+    pf = _one_by_one_filter(mu, std, noise, seed=8)
+    for k in range(8):
+        pf.update(np.array([u[k]]), np.array([chi[k]]), weight=1.0 / scale[k] ** 2)
+    grid, first, _, _ = _grid_posterior(mu, std, u[:4], chi[:4], noise**2)
+    _, last, _, _ = _grid_posterior(mu, std, u[4:], chi[4:], 4.0 * noise**2)
+    variance = _assert_moments(pf, grid, first * last / np.exp(-0.5 * ((grid - mu) / std) ** 2))
+    # The same moves at full weight give a narrower posterior: the weight is used.
+    _, full, _, _ = _grid_posterior(mu, std, u, chi, noise**2)
+    full_variance = float(((grid - float(grid @ full)) ** 2) @ full)
+    assert full_variance < 0.8 * variance
+    for weight in (0.0, 1.5, -1.0, True, "1"):
+        with pytest.raises(ValueError, match="weight must be a number in"):
+            pf.update(np.array([u[0]]), np.array([chi[0]]), weight=weight)
 
 
 def test_forgetting_tracks_a_jacobian_that_changes():

@@ -270,8 +270,17 @@ def test_refine_particle_filter_needs_a_filter_that_forgets_and_good_options():
     with pytest.raises(ValueError, match="needs a filter that can forget .*filter.variant "
                                          "'tempered'.* is InverseJacobianParticleFilter"):
         PosteriorRefiner(classic)
-    for options in ({"forgetting": 0.0}, {"forgetting": 1.5}, {"window": 3}):
+    for options in ({"forgetting": 0.0}, {"forgetting": 1.5}, {"window": 3}, {"weight": 0.0},
+                    {"weight": True}):
         with pytest.raises(ValueError, match="do not fit refine 'particle_filter'"):
             InverseJacobianController(waypoints=PATH, motor_lower=LOWER, motor_upper=UPPER,
                                       config=controller_config(refine="particle_filter",
                                                                refine_options=options))
+
+
+def test_a_weighted_refinement_learns_less_from_each_step():
+    # refine_options.weight raises each control step's likelihood to a power: at 0.05 the
+    # same run refines the wrong estimate less (it ends further from the truth).
+    full = run("particle_filter", posterior=_wrong_posterior(500))
+    weak = run("particle_filter", {"weight": 0.05}, posterior=_wrong_posterior(500))
+    assert relative_error(weak.inverse_jacobian) > relative_error(full.inverse_jacobian)

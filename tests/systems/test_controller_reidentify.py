@@ -85,8 +85,15 @@ def test_a_grasp_that_changes_mid_path_is_re_identified_and_the_path_finished():
     assert len(state.re_identifications) >= 1
     first = state.re_identifications[0]
     assert first["time"] >= CHANGE_TIME and first["moves"] == 6
+    # What made the steps fail is recorded: every failed step has a reason or more.
+    assert set(first["reasons"]) <= {"gate", "growth", "predictive"}
+    assert sum(first["reasons"].values()) >= first["failures"] >= 3
     explore = [step for step in state.steps if step.kind == "explore"]
     assert len(explore) == 6 * len(state.re_identifications)
+    # Each move starts from a pose of 10 averaged samples (0.01 s apart) taken at least a
+    # control period (0.1 s) after the move before.
+    times = np.array([step.time for step in explore[:6]])
+    assert np.all(np.diff(times) >= 0.1 + 9 * 0.01 - 1e-9)
     # Each move out is followed by the move back: the hand ends where it started.
     for out, back in zip(explore[0::2], explore[1::2], strict=True):
         assert np.allclose(out.command + back.command, 0.0, atol=1e-12)
@@ -122,6 +129,7 @@ def test_the_predictive_check_notices_the_change_too():
     (dict(moves=3), "reidentify.moves must be an even integer"),
     (dict(amplitude=0.0), "reidentify.amplitude must be a positive"),
     (dict(max_count=0), "reidentify.max_count must be an integer >= 1"),
+    (dict(samples=0), "reidentify.samples must be an integer >= 1"),
 ])
 def test_bad_reidentification_settings_are_rejected(fields, match):
     config = dataclasses.replace(ReidentificationConfig(after=3), **fields)
@@ -136,3 +144,4 @@ def test_reidentification_needs_the_particle_filter_refinement():
         InverseJacobianController(waypoints=PATH, motor_lower=LOWER, motor_upper=UPPER,
                                   config=controller_config(
                                       refine="rls", reidentify=ReidentificationConfig(after=3)))
+
