@@ -173,8 +173,8 @@ class ReidentificationConfig:
     ``amplitude`` rad per motor and the motor limits, is followed by the move
     back), one per control period, each pose the mean of ``samples`` POM
     samples (10: a third of a second of a 30 Hz camera); control then resumes
-    at the waypoint it was on. ``max_count``
-    bounds the re-identifications of one run.
+    at the waypoint it was on. ``max_count`` bounds the re-identifications of
+    one run.
     """
 
     after: int = 0

@@ -474,9 +474,8 @@ class TemperedInverseJacobianFilter:
         as: its likelihood is raised to ``weight`` (a power likelihood), which is
         the likelihood of a POM delta whose noise variance is ``1 / weight`` times
         ``chi_noise^2`` (exactly in its residual term while the motors' ``sigma``
-        is small against the POM's noise). The controller folds a control step's
-        single-sample POM move into a filter whose ``chi_noise`` is that of
-        averaged exploration poses with the ratio of the two variances.
+        is small against the POM's noise): the controller's ``refine_options:
+        {weight: w}``.
 
         Returns:
             A :class:`~ijpf_drake.core.particle_filter.FilterUpdate`.
@@ -572,10 +571,14 @@ class TemperedInverseJacobianFilter:
         x, log_w, inc = self._x, self._log_w, self._inc
         m, d = self._m, self._d
         target = self._ess_fraction * self._n
-        kernels.increment(x, self._jacobians, m, d, self._learn, self._var_chi, self._sigma2, u,
-                          chi, inc)
-        if weight != 1.0:
-            inc *= weight
+
+        def increment():  # each particle's log likelihood of the move, raised to weight
+            kernels.increment(x, self._jacobians, m, d, self._learn, self._var_chi,
+                              self._sigma2, u, chi, inc)
+            if weight != 1.0:
+                inc[:] *= weight
+
+        increment()
         phi = 0.0
         smallest = float(self._n)
         stages = proposed = accepted = 0
@@ -601,10 +604,7 @@ class TemperedInverseJacobianFilter:
             if phi >= 1.0:  # the move is in (folded whole, or by rounding): refresh the moments
                 inc[:] = 0.0
             else:
-                kernels.increment(x, self._jacobians, m, d, self._learn, self._var_chi,
-                                  self._sigma2, u, chi, inc)
-                if weight != 1.0:
-                    inc *= weight
+                increment()
         self._scc += weight * np.outer(chi, chi)
         self._suc += weight * np.outer(u, chi)
         self._suu += weight * np.outer(u, u)

@@ -110,11 +110,11 @@ from ijpf_drake.core.control import AT_LIMIT, damped_inverse_jacobian, limited_c
 from ijpf_drake.core.convergence import chi_square_quantile
 from ijpf_drake.core.estimators import ESTIMATORS, InverseJacobianEstimator
 from ijpf_drake.core.exploration import draw_move, keep_within
-from ijpf_drake.core.pose import average_poses, pose_delta, task_space_dimension
+from ijpf_drake.core.pose import pose_delta, task_space_dimension
 from ijpf_drake.core.seeds import derive_rng
 from ijpf_drake.scenario import ControllerConfig
 from ijpf_drake.systems._records import deepcopy_sharing_records, read_only
-from ijpf_drake.systems.particle_filter import Phase, _check_limits
+from ijpf_drake.systems.particle_filter import Phase, _check_limits, collect_average
 
 _logger = logging.getLogger(__name__)
 
@@ -554,12 +554,14 @@ class InverseJacobianController(LeafSystem):
             raise ValueError(f"pom.pose is not finite while pom.valid is set: {pose!r}")
 
         position = pose[:3]
-        # A re-identification folds its moves itself, on averaged poses (_reidentify_step).
-        if state.refiner is not None and state.steps and state.reidentifying is None:
-            if state.steps[-1].kind == "control":
-                self._refine_from_last_step(state, pose)
+        # A control step just ended (a re-identification folds its own moves, on averaged
+        # poses, in _reidentify_step).
+        after_control = (bool(state.steps) and state.steps[-1].kind == "control"
+                         and state.reidentifying is None)
+        if after_control and state.refiner is not None:
+            self._refine_from_last_step(state, pose)
         error = self._target(state) - position
-        if state.steps and state.steps[-1].kind == "control" and state.reidentifying is None:
+        if after_control:
             grew = (state.steps_on_waypoint > 0 and np.isfinite(state.last_error)
                     and np.linalg.norm(error) > state.last_error + self._tolerance)
             reasons = [name for name, failed in (
@@ -686,15 +688,10 @@ class InverseJacobianController(LeafSystem):
         samples = episode.setdefault("samples", [])
         if not samples:
             episode["collecting_since"] = time
-        if not samples or not np.array_equal(pose, samples[-1]):
-            samples.append(pose.copy())
         count = self._reidentify.samples
-        if len(samples) < count and (
-                time - episode["collecting_since"] < count * self._period - 1e-9):
-            return None
-        averaged = average_poses(np.array(samples))
-        samples.clear()
-        return averaged
+        return collect_average(samples, pose, count=count,
+                               collecting_for=time - episode["collecting_since"],
+                               max_wait=count * self._period)
 
     def _reidentify_step(self, state: ControllerState, pose: np.ndarray, time: float) -> bool:
         """Starts, continues or ends a re-identification; True while it holds the path.

@@ -109,6 +109,22 @@ class SelfIdentificationState:
         return deepcopy_sharing_records(self, memo, ("history",))
 
 
+def collect_average(samples: list, pose: np.ndarray, *, count: int, collecting_for: float,
+                    max_wait: float):
+    """Adds ``pose`` to ``samples`` if it is a new value; their average once complete.
+
+    Complete: ``count`` distinct samples, or fewer once ``collecting_for`` (s) has
+    reached ``max_wait``. ``samples`` is then cleared; None while incomplete.
+    """
+    if not samples or not np.array_equal(pose, samples[-1]):
+        samples.append(pose.copy())
+    if len(samples) < count and collecting_for < max_wait - 1e-9:
+        return None
+    averaged = average_poses(np.array(samples))
+    samples.clear()
+    return averaged
+
+
 def _check_limits(lower, upper, n_motors):
     lower = np.asarray(lower, dtype=float).reshape(-1)
     upper = np.asarray(upper, dtype=float).reshape(-1)
@@ -470,19 +486,9 @@ class SelfIdentificationSystem(LeafSystem):
         return EventStatus.Succeeded()
 
     def _collect(self, state, pose, collecting_for: float):
-        """Adds ``pose`` to the samples if it is a new value; their average once complete.
-
-        Complete: ``average_samples`` distinct samples, or fewer once
-        ``collecting_for`` (s) has reached ``max_wait``. The samples are then
-        cleared.
-        """
-        if not state.samples or not np.array_equal(pose, state.samples[-1]):
-            state.samples.append(pose.copy())
-        if len(state.samples) < self._average_samples and collecting_for < self._max_wait - 1e-9:
-            return None
-        averaged = average_poses(np.array(state.samples))
-        state.samples = []
-        return averaged
+        """:func:`collect_average` of ``average_samples`` into the state's samples."""
+        return collect_average(state.samples, pose, count=self._average_samples,
+                               collecting_for=collecting_for, max_wait=self._max_wait)
 
     @staticmethod
     def _enter(state, phase, time):
