@@ -1,6 +1,7 @@
 # Named simulation scenarios of the Model O writing with a grasped object.
 # Letters and shapes are 10 mm (the paper does not give its letter sizes; its
-# Fig. 5 paths are 5.4 and 12.1 mm), centred on where the POM settles.
+# Fig. 5 paths are 5.4 and 12.1 mm), centred on where the POM settles, but
+# for two paths sized to their grasp's reach (the cuboid's A, the pear's star).
 # Run one with:  ijpf run diagrams/simulation.yaml --scenario NAME --out out/NAME
 # (the first scenario is the default). The schema is ijpf_drake/scenario.py:
 # keys left out keep their defaults there. Units: m, rad, s.
@@ -73,11 +74,19 @@ write_ICRA_R_hexagon_truth:
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_R, size: 0.01}
 
+# The cuboid's A and the pear's star are sized to their grasps' reach, 7 mm
+# instead of 10: with the grasp's own inverse Jacobian as the prior
+# (scripts/oracle_prior.py, controller.refine: none) the cuboid's A reaches 11 of
+# 19 waypoints at 10 mm and 12 of 16 at 8 mm, and completes at 7; the pear's
+# star reaches 13 of 21 at 10 mm and completes at 7 (models/reach.json: at
+# 10 mm both leave the ray polygon, the cuboid's feet by the +x+y and -x+y
+# rays, which end at the lower motor limit, the pear's left points by the
+# -x+y ray, which ends slack; docs/results/known_limits.md).
 write_ICRA_A_cuboid_truth:
   random_seed: 14
   station: !SimulationStation {object_name: white_cuboid}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
-  path: {name: letter_A, size: 0.01}
+  path: {name: letter_A, size: 0.007}
 
 # The shapes of the paper's Fig. 5.
 heart_small_prism_truth:
@@ -96,7 +105,7 @@ star_pear_truth:
   random_seed: 23
   station: !SimulationStation {object_name: yellow_pear}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
-  path: {name: star, size: 0.01}
+  path: {name: star, size: 0.007}
 
 brush_pattern_truth:
   random_seed: 24
@@ -105,10 +114,11 @@ brush_pattern_truth:
   path: {name: brush, size: 0.01}
 
 # The grasp changes in the middle of the letter I (sim/disturbances.py): the
-# identifying filter keeps learning during control (refine: particle_filter,
-# the tempered filter, returning moves, 30 POM samples a pose) and the
-# controller re-identifies when a control step's POM move is left out by the
-# innovation gate or the error to the waypoint grows (reidentify.after: 1).
+# identifying filter keeps learning during control (the defaults: the
+# tempered filter, returning moves, 30 POM samples a pose, refine:
+# particle_filter) and the controller re-identifies as soon as one control
+# step's POM move is left out by the innovation gate or the error to the
+# waypoint grows (reidentify.after: 1; the default waits for 2).
 # grasp_change_tendon: after 4 waypoints the thumb's springs lose half their
 # stiffness (the held POM moves 1.2 mm). grasp_change_push: after 4 waypoints a 12 N push
 # across the fingers for 0.2 s slides the object in the grasp.
@@ -117,9 +127,7 @@ grasp_change_tendon:
   station: !SimulationStation {object_name: yellow_cylinder}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_I, size: 0.01}
-  filter: {variant: tempered, tolerance: 0.5}
-  exploration: {pattern: return, average_samples: 30}
-  controller: {refine: particle_filter, reidentify: {after: 1}}
+  controller: {reidentify: {after: 1}}
   disturbances:
     - !SpringChange {after_waypoints: 4, finger: thumb, factor: 0.5}
 
@@ -128,8 +136,6 @@ grasp_change_push:
   station: !SimulationStation {object_name: yellow_cylinder}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_I, size: 0.01}
-  filter: {variant: tempered, tolerance: 0.5}
-  exploration: {pattern: return, average_samples: 30}
-  controller: {refine: particle_filter, reidentify: {after: 1}}
+  controller: {reidentify: {after: 1}}
   disturbances:
     - !Push {after_waypoints: 4, force: [12.0, 0.0, 0.0], duration: 0.2}

@@ -47,7 +47,13 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from ijpf_drake.core.paths import make_path
 from ijpf_drake.core.pose import task_space_dimension
 from ijpf_drake.core.prior import InverseJacobianPrior
-from ijpf_drake.scenario import CameraPom, GroundTruthPom, Scenario, derived_chi_noise
+from ijpf_drake.scenario import (
+    CameraPom,
+    GroundTruthPom,
+    ResolvedControllerConfig,
+    Scenario,
+    derived_chi_noise,
+)
 from ijpf_drake.station import HandStation, MakeHandStation
 from ijpf_drake.systems.controller import InverseJacobianController
 from ijpf_drake.systems.particle_filter import SelfIdentificationSystem
@@ -167,7 +173,7 @@ def ApplyControllerConfig(scenario: Scenario, builder: DiagramBuilder, station: 
     return builder.AddNamedSystem("controller", InverseJacobianController(
         waypoints=waypoints, task_space=scenario.task_space,
         n_motors=len(station.motor_lower), motor_lower=station.motor_lower,
-        motor_upper=station.motor_upper, config=scenario.controller,
+        motor_upper=station.motor_upper, config=ResolvedControllerConfig(scenario),
         random_seed=scenario.random_seed,
         # A control step's POM move is one sample before it and one after.
         step_noise=derived_chi_noise(scenario, average_samples=1)))

@@ -49,20 +49,21 @@ from ijpf_drake.sim.disturbances import Push, SpringChange
 class FilterConfig:
     """Options of the self-identification filter (``core/filters.py``).
 
-    ``variant`` picks the filter: ``"classic"`` (the default: Algorithm 1's
-    filter with the options below, one weight per particle and the roughened
-    jitter; the variant that writes the main job and the writing experiment
-    on this hand), ``"tempered"`` (``core/tempered_filter.py``: tempered
-    resample-move on the forward model with the POM noise, learnt noise
-    scales, a defensive prior and the shared convergence test; closer to the
-    truth on recorded exploration of the simulated hand, but its posterior
-    stays wider than ``tolerance`` after 40 moves of 0.02 rad, so it does not
-    hand over to the controller: docs/results/known_limits.md) or ``"paper"``
-    (Algorithm 1 as printed). An option that the variant does not take must
-    stay at its default (the Diagram refuses it otherwise).
+    ``variant`` picks the filter: ``"tempered"`` (the default,
+    ``core/tempered_filter.py``: tempered resample-move on the forward model
+    with the POM noise, learnt noise scales, a defensive prior and the shared
+    convergence test at ``tolerance``; with returning exploratory moves and
+    the filter refining and re-identifying during control, the defaults of
+    :class:`ExplorationConfig` and :class:`ControllerConfig`, it wrote 39 of
+    the writing experiment's 40 runs whole against the classic filter's 34:
+    docs/results/writing.md), ``"classic"`` (Algorithm 1's filter with the
+    options below, one weight per particle and the roughened jitter; the
+    default until December 2026) or ``"paper"`` (Algorithm 1 as printed). An
+    option that the variant does not take must stay at its default (the
+    Diagram refuses it otherwise).
     """
 
-    variant: str = "classic"
+    variant: str = "tempered"
     n_particles: int = 10_000
     # The motors' own noise (rad).
     sigma: float = 0.002
@@ -76,12 +77,14 @@ class FilterConfig:
     # "tempered": the ESS each tempering stage keeps (over N), Metropolis
     # steps per resampling, the defensive prior mixture (weight and std of
     # its wide part), and the shared convergence test (relative motion
-    # spread tolerance, predictive-check quantile; patience below).
+    # spread tolerance, predictive-check quantile; patience below). At a
+    # tolerance of 0.1 the posterior stays wider than that after 40 moves of
+    # 0.02 rad on the simulated hand; 0.5 hands over after 5 to 18 updates.
     ess_fraction: float = 0.5
     move_steps: int = 3
     defensive_fraction: float = 0.1
     defensive_scale: float = 5.0
-    tolerance: float = 0.1
+    tolerance: float = 0.5
     quantile: float = 0.99
     patience: int = 3
     # "classic" and "paper": None is the filter's default for the jitter
@@ -133,12 +136,13 @@ class ExplorationConfig:
     max_wait: float = 1.0
     max_iterations: int = 40
     # POM samples averaged for each pose the filter sees (1: the paper's
-    # one). 10: an exploratory move shifts the simulated POM across the
-    # fingers and along the palm normal by about as much as 0.05 mm of noise
-    # on single samples, and the filter then settles on whichever particle
-    # fits that noise (the yellow cylinder's letter I, seed 1, was dropped
-    # with 1 sample and written with 10, at tag hand-2ms).
-    average_samples: int = 10
+    # one). An exploratory move shifts the simulated POM across the fingers
+    # and along the palm normal by about as much as 0.05 mm of noise on
+    # single samples, and the filter then settles on whichever particle fits
+    # that noise (the yellow cylinder's letter I, seed 1, was dropped with 1
+    # sample and written with 10, at tag hand-2ms); 30 (a second of a 30 Hz
+    # camera) is what the tempered filter was measured with.
+    average_samples: int = 30
     # How each exploratory move is chosen (core/exploration.py): "random"
     # (the paper's, uniform within the amplitude) or "information" (of
     # `candidates` moves at full amplitude, the one with the largest expected
@@ -146,17 +150,20 @@ class ExplorationConfig:
     # row_covariance() and noise_variance()).
     strategy: str = "random"
     candidates: int = 32
-    # Where each move starts (core/exploration.py PATTERNS): "walk" (the
-    # paper's: from where the last move left the motors) or "return" (a move
-    # out from the initial goals, then the move back, both shown to the filter).
-    pattern: str = "walk"
+    # Where each move starts (core/exploration.py PATTERNS): "return" (the
+    # default: a move out from the initial goals, then the move back, both
+    # shown to the filter, so every update counts one) or "walk" (the paper's:
+    # from where the last move left the motors).
+    pattern: str = "return"
 
 
 @dataclasses.dataclass
 class ReidentificationConfig:
     """When and how the controller re-identifies a grasp that changed (``systems/controller.py``).
 
-    ``after`` (0, the default, is off) the number of control steps in a row the
+    ``after`` (0 is off; None, the default, is 2 when the controller refines
+    with the identifying filter, ``refine: particle_filter``, and 0 otherwise:
+    :func:`ResolveControllerConfig`) the number of control steps in a row the
     estimate fails (a POM move that the innovation gate ``refine_max_innovation``
     leaves out, an error to the waypoint that grew by more than ``tolerance``,
     or, with ``quantile`` below 1, a POM move whose posterior-predictive
@@ -177,7 +184,7 @@ class ReidentificationConfig:
     one run.
     """
 
-    after: int = 0
+    after: int | None = None
     quantile: float = 1.0
     broaden: float = 0.3
     moves: int = 6
@@ -202,8 +209,11 @@ class ControllerConfig:
     ``at_limit`` what a step does with a motor that would pass its limit:
     ``"redistribute"`` (the other motors take over, least squares on the
     estimate's forward Jacobian) or ``"clip"`` (the goal is only clipped);
-    ``refine`` ``"rls"`` by default: every control step refines the
-    estimate from the move it made (``systems/controller.py``), with
+    ``refine``: every control step refines the estimate from the move it
+    made (``systems/controller.py``); None, the default, is
+    ``"particle_filter"`` (the identifying filter keeps folding in the control
+    steps) where the scenario identifies with the tempered particle filter and
+    ``"rls"`` otherwise (:func:`ResolveControllerConfig`); with
     ``refine_options`` the estimator's keyword arguments, over the defaults
     of ``REFINE_DEFAULTS`` there (for ``"rls"``: forgetting 0.9;
     ``initial_covariance`` 1 rad^-2, so the first steps barely move the
@@ -223,9 +233,9 @@ class ControllerConfig:
     the default, is the paper's ``J+``) steps with the damped least-squares
     inverse (``damped_inverse_jacobian`` in ``core/control.py``): a
     direction the hand moves the POM along by less than ``damping`` per rad
-    gets a smaller gain. ``reidentify`` (:class:`ReidentificationConfig`; off
-    by default) holds the path and re-explores when the estimate keeps failing
-    to predict the control steps' POM moves.
+    gets a smaller gain. ``reidentify`` (:class:`ReidentificationConfig`; on
+    with ``refine: particle_filter``) holds the path and re-explores when the
+    estimate keeps failing to predict the control steps' POM moves.
     Write YAML exponents with a sign (``1.0e+1``): YAML 1.1 reads ``1.0e1``
     as a string.
     """
@@ -238,7 +248,7 @@ class ControllerConfig:
     max_steps_per_waypoint: int = 30
     max_error: float = 0.02
     at_limit: str = "redistribute"
-    refine: str = "rls"
+    refine: str | None = None
     refine_options: dict[str, int | float] = dataclasses.field(default_factory=dict)
     refine_min_move: float = 0.0
     refine_max_innovation: float = 1e-3
@@ -416,6 +426,36 @@ def derived_chi_noise(scenario: Scenario, *, average_samples: int | None = None)
     if scenario.task_space == "pose":
         values += [factor * rotation] * 3
     return values
+
+
+#: Failed control steps in a row before re-identification, where it is on by default.
+DEFAULT_REIDENTIFY_AFTER = 2
+
+
+def ResolveControllerConfig(config: ControllerConfig, *,
+                            tempered_filter: bool) -> ControllerConfig:
+    """``config`` with its derived defaults filled in: ``refine`` None is
+    ``"particle_filter"`` when the run identifies with the tempered particle
+    filter (``tempered_filter``; it can forget and keep learning along the
+    path) and ``"rls"`` otherwise; ``reidentify.after`` None is
+    :data:`DEFAULT_REIDENTIFY_AFTER` with ``refine: particle_filter`` and 0
+    (off) otherwise. Values given are kept."""
+    refine = config.refine
+    if refine is None:
+        refine = "particle_filter" if tempered_filter else "rls"
+    after = config.reidentify.after
+    if after is None:
+        after = DEFAULT_REIDENTIFY_AFTER if refine == "particle_filter" else 0
+    return dataclasses.replace(config, refine=refine,
+                               reidentify=dataclasses.replace(config.reidentify, after=after))
+
+
+def ResolvedControllerConfig(scenario: Scenario) -> ControllerConfig:
+    """:func:`ResolveControllerConfig` of ``scenario.controller`` for the scenario's
+    own identifying estimator."""
+    tempered = (scenario.estimator.name == "particle_filter"
+                and scenario.filter.variant == "tempered")
+    return ResolveControllerConfig(scenario.controller, tempered_filter=tempered)
 
 
 def LoadScenario(*, filename: "str | os.PathLike | None" = None,
@@ -620,7 +660,7 @@ def ValidateScenario(scenario: Scenario) -> Scenario:
     positive("exploration.average_samples", exploration.average_samples, integer=True)
     positive("exploration.candidates", exploration.candidates, integer=True)
 
-    controller = scenario.controller
+    controller = ResolvedControllerConfig(scenario)
     choice("controller.refine", controller.refine, ("none", *ESTIMATORS, "particle_filter"))
     choice("controller.at_limit", controller.at_limit, AT_LIMIT)
     positive("controller.tolerance", controller.tolerance)

@@ -26,9 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
 from ijpf_drake.experiments import common
-from ijpf_drake.experiments.convergence import true_inverse_jacobian
+from ijpf_drake.experiments.convergence import ORACLE_STD_FRACTION, ORACLE_STEP, oracle_prior
 
 
 def main(argv=None) -> int:
@@ -37,27 +36,24 @@ def main(argv=None) -> int:
     parser.add_argument("--path", default="square",
                         help="path whose base scenario is used (default: square)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the scenario")
-    parser.add_argument("--step", type=float, default=0.01, help="motor step (rad, > 0)")
-    parser.add_argument("--std_fraction", type=float, default=1e-3,
-                        help="prior std as a fraction of each entry (> 0, default 1e-3)")
+    parser.add_argument("--step", type=float, default=ORACLE_STEP,
+                        help=f"motor step (rad, > 0, default {ORACLE_STEP:g})")
+    parser.add_argument("--std_fraction", type=float, default=ORACLE_STD_FRACTION,
+                        help=f"prior std as a fraction of each entry (> 0, default "
+                             f"{ORACLE_STD_FRACTION:g})")
     parser.add_argument("--scenario_text", default="{}", help="YAML overrides")
     parser.add_argument("--out", required=True, help="the prior file to write (.npz)")
     args = parser.parse_args(argv)
-    if not (args.std_fraction > 0 and np.isfinite(args.std_fraction)):
-        parser.error(f"--std_fraction must be a positive number, got {args.std_fraction!r}")
     scenario = common.build_scenario(object_name=args.object, path_name=args.path,
                                      seed=args.seed, scenario_text=args.scenario_text)
-    if scenario.task_space != "position":
-        parser.error(f"the oracle prior is for task space 'position', the scenario has "
-                     f"{scenario.task_space!r}")
-    truth = true_inverse_jacobian(scenario, step=args.step)
-    mean = truth.inverse_jacobian
-    std = args.std_fraction * (np.abs(mean) + np.abs(mean).max())
     command = "python scripts/oracle_prior.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    prior = InverseJacobianPrior(mean=mean, std=std, metadata=PriorMetadata(
-        hand="yale_model_o", task_space="position", units="rad/m", n_samples=1,
-        perturbation_rad=float(args.step),
-        method=f"oracle: central differences of the settled {args.object} grasp ({command})"))
+    try:
+        prior, truth = oracle_prior(
+            scenario, step=args.step, std_fraction=args.std_fraction,
+            method=f"oracle: central differences of the settled {args.object} grasp ({command})")
+    except ValueError as error:
+        parser.error(str(error))
+    mean = prior.mean
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     prior.save(out)

@@ -20,7 +20,11 @@ from ijpf_drake.prior_sampling.validation import measure_grasps
 
 # A run that grasps, identifies and takes its first control steps (control
 # starts about 4.3 s after the grasp in the main job).
-SHORT_RUN = "{duration: 5.5}"
+# The classic filter on the paper's walk of moves, 10 samples a pose: identified in
+# a few simulated seconds (the default tempered filter's 30-sample returning moves
+# take about 15).
+SHORT_RUN = ("{duration: 5.5, filter: {variant: classic}, "
+             "exploration: {pattern: walk, average_samples: 10}}")
 
 
 @pytest.mark.parametrize("text", ["local:0", "local", "local:-2", "local:x", "slurm:4", ""])

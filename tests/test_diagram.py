@@ -10,7 +10,12 @@ from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
 from ijpf_drake.core.records import dumps_strict
 from ijpf_drake.diagram import BuildHandDiagram
 from ijpf_drake.run import run
-from ijpf_drake.scenario import ApplyScenarioOverrides, LoadScenario, scenario_names
+from ijpf_drake.scenario import (
+    ApplyScenarioOverrides,
+    LoadScenario,
+    ResolvedControllerConfig,
+    scenario_names,
+)
 from ijpf_drake.station import SIMULATION_ONLY_PORTS, STATION_PORTS, StationPortSizes
 
 SIMULATION = "diagrams/simulation.yaml"
@@ -40,7 +45,7 @@ def test_station_exports_the_station_ports():
     ("{prior_file: /nonexistent/prior.npz}", FileNotFoundError, "nonexistent"),
     ("{path: {name: spiral}}", ValueError, "spiral"),
     ("{task_space: orientation}", ValueError, "orientation"),
-    ("{filter: {resampling: lottery}}", ValueError, "lottery"),
+    ("{filter: {variant: classic, resampling: lottery}}", ValueError, "lottery"),
     ("{filter: {chi_noise: -1.0e-5}}", ValueError, "chi_noise"),
     ("{controller: {refine: newton}}", ValueError, "newton"),
     ("{controller: {refine: rls, refine_options: {forgetting: 2.0}}}", ValueError,
@@ -143,8 +148,9 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
     # paper's 1 mm tolerance gave it 0.453 +/- 0.242 mm.
     assert 0 < summary["waypoint_error_mm_mean"] < 0.3
     assert all(0 < value < 1.0 for value in summary["step_error_mm_mean"])
-    # The scenarios' controller refines the estimate from its own steps.
-    assert scenario.controller.refine == "rls"
+    # The scenarios' controller refines the estimate from its own steps, with the
+    # identifying filter (the default with the tempered filter).
+    assert ResolvedControllerConfig(scenario).refine == "particle_filter"
     # Each step is folded in at the next tick, the last one's too (when the
     # last waypoint is reached), unless its POM did not move.
     assert 0 < summary["refinements"] + summary["refinements_rejected"] <= summary["control_steps"]
@@ -157,9 +163,11 @@ def test_end_to_end_identifies_and_writes(name, tmp_path):
 def test_camera_pom_follows_the_tag_in_a_short_run(tmp_path):
     """The camera path on every commit: 1.5 s of the camera scenario after its grasp
     (the palm camera rendered, the AprilTag detected, a filter update from it), with
-    500 particles. The detected POM must match the simulation's true tag pose."""
+    500 particles and 10 frames a pose (the default 30 take a second each). The
+    detected POM must match the simulation's true tag pose."""
     scenario = LoadScenario(filename=SIMULATION, scenario_name="write_I_oval_camera",
-                            scenario_text="{duration: 1.5, filter: {n_particles: 500}}")
+                            scenario_text="{duration: 1.5, filter: {n_particles: 500}, "
+                                          "exploration: {average_samples: 10}}")
     result = run(scenario=scenario, out_dir=tmp_path, progress=False)
     assert result.summary["sim_seconds"] == pytest.approx(1.5, abs=0.05)
     log = np.load(tmp_path / "log.npz")

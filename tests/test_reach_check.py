@@ -173,3 +173,19 @@ def test_the_shipped_table_has_every_object_on_the_shipped_hand():
         assert record["contains_paper_path"] is (
             None if not pairs else all(fit["inside_box"] for fit in record["paper_paths"]))
         assert [ray["ray"] for ray in record["rays"]] == list(core_reach.ray_directions("xy"))
+
+
+def test_every_paper_path_lies_inside_its_grasps_measured_reach():
+    # The cuboid's A and the pear's star are sized to their reach (7 mm, the oracle
+    # writes them whole; diagrams/simulation.yaml): at 10 mm they leave the ray polygon.
+    table = core_reach.load_table(_reach_check.DEFAULT_REACH_TABLE)
+    for pair in common.PAPER_PAIRS:
+        scenario = common.build_scenario(object_name=pair.object_name,
+                                         path_name=pair.path_name, seed=0)
+        for verdict in study.scenario_verdicts(scenario, table):
+            assert verdict.status == "inside", verdict.message
+    for name, path in [("white_cuboid", "letter_A"), ("yellow_pear", "star")]:
+        full_size = common.build_scenario(object_name=name, path_name=path, seed=0,
+                                          scenario_text="{path: {size: 0.01}}")
+        assert [verdict.status for verdict in study.scenario_verdicts(full_size, table)] in (
+            ["corner"], ["outside"])

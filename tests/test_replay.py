@@ -26,7 +26,11 @@ from ijpf_drake.scenario import LoadScenario
 SIMULATION = "diagrams/simulation.yaml"
 SCENARIO = "write_I_cylinder_truth"
 # A run that grasps, identifies and takes its first control steps.
-SHORT_RUN = "{duration: 5.5}"
+# The classic filter on the paper's walk of moves, 10 samples a pose: identified in
+# a few simulated seconds (the default tempered filter's 30-sample returning moves
+# take about 15).
+SHORT_RUN = ("{duration: 5.5, filter: {variant: classic}, "
+             "exploration: {pattern: walk, average_samples: 10}}")
 
 
 @pytest.fixture(scope="module")

@@ -27,15 +27,16 @@ def _options(text: str = "{}") -> dict:
     return filter_options(scenario.filter, derived_chi_noise=derived_chi_noise(scenario))
 
 
-def test_the_default_is_the_classic_filter_without_the_noise_term():
+def test_the_default_is_the_tempered_filter_and_classic_has_no_noise_term():
     options = _options()
-    assert options["variant"] == "classic"
-    assert options["weighting"] == "joint" and options["chi_noise"] == 0.0
+    assert options["variant"] == "tempered" and options["tolerance"] == 0.5
+    classic = _options("{filter: {variant: classic}}")
+    assert classic["weighting"] == "joint" and classic["chi_noise"] == 0.0
 
 
 def test_the_tempered_filter_gets_the_pom_noise_derived():
     options = _options("{filter: {variant: tempered}}")
-    expected = 5e-5 * math.sqrt(2.0 / 10.0)
+    expected = 5e-5 * math.sqrt(2.0 / 30.0)  # 30 samples a pose, the default
     assert options["chi_noise"] == pytest.approx([expected] * 3)
     assert "jitter" not in options and "weighting" not in options
     # Set, it is taken as it is; without a POM source to derive it from, it must be set.
@@ -50,7 +51,7 @@ def test_a_baseline_shares_the_filter_noise_model():
     options = baseline_estimator_options(scenario.filter, options=scenario.estimator.options,
                                          derived_chi_noise=derived_chi_noise(scenario))
     assert options["sigma"] == 3e-3 and options["forgetting"] == 0.95
-    assert options["chi_noise"] == pytest.approx([5e-5 * math.sqrt(2.0 / 10.0)] * 3)
+    assert options["chi_noise"] == pytest.approx([5e-5 * math.sqrt(2.0 / 30.0)] * 3)
     assert baseline_estimator_options(FilterConfig())["chi_noise"] == 0.0
 
 

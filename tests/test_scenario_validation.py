@@ -53,7 +53,8 @@ def test_every_shipped_scenario_is_valid(filename):
                                     r"\['particle_filter', 'broyden'"),
     ("{exploration: {strategy: greedy}}", r"exploration.strategy is 'greedy'; expected one of "
                                           r"\['random', 'information'\]"),
-    ("{exploration: {strategy: information}}", r"exploration.strategy 'information' chooses "
+    ("{filter: {variant: classic}, exploration: {strategy: information}}",
+     r"exploration.strategy 'information' chooses "
                                                r"moves by the posterior's row covariance, "
                                                r"which filter.variant 'classic' does not"),
     ("{exploration: {pattern: zigzag}}", r"exploration.pattern is 'zigzag'; expected one of "
@@ -63,7 +64,8 @@ def test_every_shipped_scenario_is_valid(filename):
     ("{exploration: {average_samples: 0}}", r"exploration.average_samples is 0"),
     ("{controller: {refine: magic}}", r"controller.refine is 'magic'; expected one of "
                                       r"\['none', 'broyden', 'rls', 'kalman', 'particle_filter'\]"),
-    ("{controller: {refine: particle_filter}}", r"controller.refine 'particle_filter' keeps "
+    ("{filter: {variant: classic}, controller: {refine: particle_filter}}",
+     r"controller.refine 'particle_filter' keeps "
                                                 r"the identifying filter learning and needs "
                                                 r".*got estimator.name 'particle_filter', "
                                                 r"filter.variant 'classic'"),
@@ -76,6 +78,9 @@ def test_every_shipped_scenario_is_valid(filename):
                                                  r"expected an integer >= 1"),
     ("{controller: {reidentify: {after: -1}}}", r"controller.reidentify.after is -1; "
                                                 r"expected an integer >= 0"),
+    ("{controller: {refine: rls, reidentify: {after: 2}}}",
+     r"controller.reidentify.after is 2: re-identification re-explores with the identifying "
+     r"filter and needs controller.refine 'particle_filter' \(got 'rls'\)"),
     ("{pom: !GroundTruthPom {period: 0.0}}", r"pom.period is 0.0; expected a positive"),
 ])
 def test_a_bad_field_is_named_in_one_line_when_the_scenario_is_loaded(overrides, message):

@@ -27,9 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reference_repeats", type=int, default=None,
                         help="timed runs of the reference (default: --repeats)")
     parser.add_argument("--variant", choices=["classic", "tempered"], default="classic",
-                        help="the fast filter: classic (the Diagram's default, Algorithm 1's "
-                             "filter with --weighting, --dtype, --backend) or tempered "
-                             "(core/tempered_filter.py); default classic")
+                        help="the fast filter: classic (Algorithm 1's filter with "
+                             "--weighting, --dtype, --backend) or tempered "
+                             "(core/tempered_filter.py, the Diagram's default filter); "
+                             "default classic")
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32",
                         help="particle storage of the fast filter (default: float32)")
     parser.add_argument("--backend", choices=list(BACKENDS), default="numba",

@@ -4,6 +4,10 @@ Before the runs start, each pair's path is checked against its object's reach
 (:mod:`ijpf_drake.commands._reach_check`): a warning line on stderr for a path
 that leaves the reach box or whose reach is unknown; ``--strict`` refuses
 (exit status 2) instead.
+
+``--oracle`` starts every run from its grasp's own inverse Jacobian, refined by
+RLS along the path (:func:`ijpf_drake.experiments.writing.oracle_overrides`): a
+run that then stops short fails on the grasp's reach, not on the identification.
 """
 
 from __future__ import annotations
@@ -19,6 +23,9 @@ from ijpf_drake.commands import (
     executor_from_args,
 )
 from ijpf_drake.commands._reach_check import add_reach_arguments, check_scenarios
+
+#: What the title of an ``--oracle`` page adds.
+ORACLE_TITLE = ": every run from its grasp's own inverse Jacobian (--oracle)"
 
 #: The fixed caption of each combined figure on the results page.
 CAPTIONS = {
@@ -37,6 +44,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     options.add_report_argument(parser, example="docs/results/writing.md")
     add_cluster_arguments(parser)
     add_reach_arguments(parser)
+    parser.add_argument("--oracle", action="store_true",
+                        help="start every run from its grasp's own inverse Jacobian, "
+                             "refined by RLS along the path, no re-identification: what the "
+                             "grasps can write whatever the identification (task space "
+                             "position)")
 
 
 def check_reach(args: argparse.Namespace) -> list:
@@ -68,7 +80,7 @@ def run_cli(args: argparse.Namespace) -> int:
             workers=args.workers, cross=args.cross, scenario_file=args.scenario_file,
             scenario_text=args.scenario_text, progress=not args.no_progress,
             figures=not args.no_figures, command=command, executor=executor,
-            replay_html=args.replay,
+            replay_html=args.replay, oracle=args.oracle,
             on_checked=arguments_checked)
     print(results.tables)
     print(f"wrote {results.out}/summary.json and tables.md"
@@ -76,7 +88,7 @@ def run_cli(args: argparse.Namespace) -> int:
     if args.report:
         figures = [(path, CAPTIONS[path.name]) for path in results.figures
                    if path.name in CAPTIONS]
-        page = report.write_page(args.report, title=writing.TITLE, command=command,
+        page = report.write_page(args.report, title=writing.TITLE + (ORACLE_TITLE if args.oracle else ""), command=command,
                                  body=results.body, figures=figures)
         print(f"wrote {page}", file=sys.stderr)
     failed = [r for r in results.records if r["error"]]

@@ -14,7 +14,8 @@ Three variants, one interface (``update(u, chi_delta)`` returning a
     :class:`~ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter`:
     adaptive tempering with resample-move against the posterior of every move,
     the POM noise in the likelihood, a defensive prior mixture and the shared
-    convergence test (:mod:`ijpf_drake.core.convergence`), on the forward
+    convergence test (:mod:`ijpf_drake.core.convergence`); the Diagram's
+    default (``FilterConfig.variant``), on the forward
     model ``chi_delta = pinv(rho) u + noise`` (task spaces ``"position"`` and
     ``"pose"``; at most as many motors as task dimensions). It
     also offers ``row_covariance()`` and ``noise_variance()`` (active
@@ -25,7 +26,7 @@ Three variants, one interface (``update(u, chi_delta)`` returning a
     with one weight per particle (``weighting="joint"``), the Gaussian
     likelihood, the weighted std as jitter (``jitter="paper"``) and Eq. 9 with
     the paper's epsilon 9e-15.
-``"classic"`` (the default, the Diagram's)
+``"classic"`` (the Diagram's default until December 2026)
     the same class with every option of its own (``weighting``, ``jitter``,
     ``likelihood``, ``chi_noise``, ...).
 

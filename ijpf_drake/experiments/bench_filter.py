@@ -88,7 +88,7 @@ def time_fast(problem, moves, *, n_particles: int, dtype, backend: str, seed: in
               device: str = "auto") -> float:
     """Seconds from before the initial particles are drawn to the last update.
 
-    ``variant="classic"`` times the Diagram's default filter, Algorithm 1's
+    ``variant="classic"`` times the classic filter, Algorithm 1's
     with those options (``device`` for ``backend="torch"``); ``"tempered"``
     :class:`~ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter`
     (float64 numba, told the problem's POM noise; ``dtype``, ``backend``,

@@ -259,6 +259,47 @@ def true_inverse_jacobian(scenario, *, step: float = PAPER_TRUTH_STEP,
                         motor_goals=goals, step=float(step), settle_time=float(settle_time))
 
 
+#: The motor step (rad) of the oracle prior's central differences (:func:`oracle_prior`).
+ORACLE_STEP = 0.01
+
+#: The oracle prior's std as a fraction of each entry (plus that of the largest).
+ORACLE_STD_FRACTION = 1e-3
+
+
+def oracle_prior(scenario, *, step: float = ORACLE_STEP,
+                 std_fraction: float = ORACLE_STD_FRACTION, method: str = ""):
+    """An "oracle" prior: ``scenario``'s settled grasp's own inverse Jacobian, nearly certain.
+
+    A diagnostic that separates what identification gets wrong from what the
+    grasp cannot reach: the mean is :func:`true_inverse_jacobian` with motor
+    steps of ``step`` rad (held one control period), the std ``std_fraction``
+    of each entry's magnitude plus that fraction of the largest one. Returns
+    ``(prior, truth)``: an :class:`ijpf_drake.core.prior.InverseJacobianPrior`
+    (``method`` is recorded in its metadata) and the :class:`TrueJacobian`.
+
+    Raises:
+        ValueError: a task space other than ``position``, a ``std_fraction``
+            that is not a positive number, or a bad ``step``
+            (:func:`true_inverse_jacobian`).
+    """
+    from ijpf_drake.core.prior import InverseJacobianPrior, PriorMetadata
+
+    if scenario.task_space != "position":
+        raise ValueError(f"the oracle prior is for task space 'position', the scenario has "
+                         f"{scenario.task_space!r}")
+    if not (math.isfinite(std_fraction) and std_fraction > 0):
+        raise ValueError(f"std_fraction must be a positive number, got {std_fraction!r}")
+    truth = true_inverse_jacobian(scenario, step=step)
+    mean = truth.inverse_jacobian
+    std = std_fraction * (np.abs(mean) + np.abs(mean).max())
+    prior = InverseJacobianPrior(mean=mean, std=std, metadata=PriorMetadata(
+        hand="yale_model_o", task_space="position", units="rad/m", n_samples=1,
+        perturbation_rad=float(step),
+        method=method or f"oracle: central differences of the settled "
+                         f"{scenario.station.object_name} grasp"))
+    return prior, truth
+
+
 def secant_inverse_jacobian(scenario, *, amplitude: float | None = None,
                             dwell: float | None = None,
                             average_samples: int | None = None) -> TrueJacobian:

@@ -88,6 +88,8 @@ class RunJob:
         run_dir: where the run's own outputs go (None: nowhere).
         tag: free text the experiment uses to tell runs apart (e.g. the estimator).
         replay: also write ``run_dir/replay.html`` (:mod:`ijpf_drake.replay`).
+        oracle: start from the grasp's own inverse Jacobian
+            (:func:`oracle_overrides`) instead of the scenario's prior.
     """
 
     object_name: str
@@ -100,6 +102,29 @@ class RunJob:
     run_dir: str | None = None
     tag: str = ""
     replay: bool = False
+    oracle: bool = False
+
+
+def oracle_overrides(scenario, run_dir: str | None) -> dict:
+    """The late overrides of an oracle run of ``scenario``: the prior is its settled
+    grasp's own inverse Jacobian, nearly certain
+    (:func:`ijpf_drake.experiments.convergence.oracle_prior`, saved as
+    ``run_dir/oracle_prior.npz``, or in a temporary folder without ``run_dir``),
+    refined along the path by RLS (``controller.refine: rls``: the Jacobian changes
+    along a path, and with ``refine: none`` the small heart's seed 0 missed one of
+    its 64 waypoints with no motor at a limit), no re-identification. Such a run
+    tells what the grasp can reach from what identification gets wrong."""
+    import tempfile
+
+    from ijpf_drake.experiments.convergence import oracle_prior
+
+    prior, _ = oracle_prior(scenario)
+    folder = Path(run_dir) if run_dir is not None else Path(tempfile.mkdtemp(prefix="ijpf_oracle_"))
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "oracle_prior.npz"
+    prior.save(path)
+    return {"prior_file": str(path),
+            "controller": {"refine": "rls", "reidentify": {"after": 0}}}
 
 
 def _actual_path(handles, context) -> np.ndarray:
@@ -144,6 +169,13 @@ def execute_run(job: RunJob) -> dict:
             object_name=job.object_name, path_name=job.path_name, seed=job.seed,
             scenario_file=job.scenario_file, scenario_text=job.scenario_text,
             overrides=job.overrides, late_overrides=job.late_overrides)
+        if job.oracle:
+            scenario = common.build_scenario(
+                object_name=job.object_name, path_name=job.path_name, seed=job.seed,
+                scenario_file=job.scenario_file, scenario_text=job.scenario_text,
+                overrides=job.overrides,
+                late_overrides={**(job.late_overrides or {}),
+                                **oracle_overrides(scenario, job.run_dir)})
         result = run(scenario=scenario, out_dir=job.run_dir, progress=False,
                      replay=job.replay)
     except Exception as error:  # a failed run is a result, recorded with its reason
@@ -459,7 +491,8 @@ def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | N
                 cross: bool = False, scenario_file=None, scenario_text: str = "{}",
                 progress: bool = True, figures: bool = True,
                 command: str = "(Python API)", executor=None,
-                replay_html: bool = False, on_checked=None) -> WritingResults:
+                replay_html: bool = False, oracle: bool = False,
+                on_checked=None) -> WritingResults:
     """Runs the writing experiments (module docstring) and writes ``out``.
 
     Args:
@@ -479,6 +512,9 @@ def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | N
         executor: run on this executor (e.g. a Dask cluster's,
             :func:`ijpf_drake.cluster.open_executor`) instead of local processes.
         replay_html: each run also writes its ``replay.html``.
+        oracle: every run starts from its grasp's own inverse Jacobian, refined
+            by RLS along the path (:func:`oracle_overrides`): what the grasps can
+            write, whatever the identification; task space ``position`` only.
         on_checked: called once every input has been checked, before the first
             simulation (the command layer marks there that a later error is a
             fault of the run, not bad input).
@@ -492,8 +528,12 @@ def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | N
     seed_list = common.resolve_seeds(seeds)
     out = None if out is None else Path(out)
     for name, path in pairs:  # fail on a bad scenario before spending time on runs
-        common.build_scenario(object_name=name, path_name=path, seed=seed_list[0],
-                              scenario_file=scenario_file, scenario_text=scenario_text)
+        scenario = common.build_scenario(object_name=name, path_name=path, seed=seed_list[0],
+                                         scenario_file=scenario_file,
+                                         scenario_text=scenario_text)
+        if oracle and scenario.task_space != "position":
+            raise ValueError(f"oracle runs are for task space 'position'; the {name} "
+                             f"{path} scenario has {scenario.task_space!r}")
     if on_checked is not None:
         on_checked()
     jobs = [RunJob(object_name=name, path_name=path, seed=seed,
@@ -501,7 +541,8 @@ def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | N
                    scenario_text=scenario_text,
                    run_dir=None if out is None else str(
                        out / "runs" / common.run_name(name, path, seed)),
-                   replay=replay_html and out is not None)
+                   replay=replay_html and out is not None, oracle=oracle,
+                   tag="oracle" if oracle else "")
             for name, path in pairs for seed in seed_list]
     resume = None if out is None else out / ".resume"
     runs = common.run_jobs(execute_run, jobs, workers=workers, progress=progress,

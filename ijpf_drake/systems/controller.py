@@ -35,7 +35,8 @@ not completed).
 With ``refine: none`` the estimate stays as self-identification left it:
 Algorithm 2 as printed. With ``refine`` set to one of the baseline
 estimators of :mod:`ijpf_drake.core.estimators` (``"rls"``, the default of
-:class:`~ijpf_drake.scenario.ControllerConfig`, ``"kalman"`` or ``"broyden"``), every
+:class:`~ijpf_drake.scenario.ControllerConfig` without the tempered filter,
+``"kalman"`` or ``"broyden"``), every
 control step also refines it from the move it just made: the estimator,
 started from ``pinv(J+)``, fits the forward Jacobian ``chi_delta = J u``
 (the exact motor move is the regressor and the noisy POM move the target, so
@@ -46,7 +47,8 @@ contact that changed) is left out. This tracks a Jacobian that changes along
 a path of several millimetres (the paper's closing remark: the filter is
 fast enough to update itself as the system changes).
 
-With ``refine: particle_filter`` it is the identifying filter itself that
+With ``refine: particle_filter`` (the default of a scenario that identifies
+with the tempered filter) it is the identifying filter itself that
 keeps learning: the controller copies the self-identification system's
 posterior (``ijpf.posterior``, the tempered filter, ``filter.variant:
 tempered``) when control starts, and before each step's move is folded in
@@ -61,7 +63,8 @@ that noise all the same (``refine_options.weight``, 1 by default, raises its
 likelihood to a power: about ``1 / k`` would weigh it by its noise with ``k``
 exploration samples, and then the refinement lags behind the simulated hand).
 
-Re-identification (``reidentify.after`` > 0, with ``refine: particle_filter``;
+Re-identification (``reidentify.after`` > 0, with ``refine: particle_filter``,
+where it is on by default after 2 failed steps;
 :class:`~ijpf_drake.scenario.ReidentificationConfig`). A grasp can change in
 the middle of a path (a push shifts the object, a tendon stretches) by more
 than the refinement follows. A control step *fails* when the POM move it
@@ -112,7 +115,7 @@ from ijpf_drake.core.estimators import ESTIMATORS, InverseJacobianEstimator
 from ijpf_drake.core.exploration import draw_move, keep_within
 from ijpf_drake.core.pose import pose_delta, task_space_dimension
 from ijpf_drake.core.seeds import derive_rng
-from ijpf_drake.scenario import ControllerConfig
+from ijpf_drake.scenario import ControllerConfig, ResolveControllerConfig
 from ijpf_drake.systems._records import deepcopy_sharing_records, read_only
 from ijpf_drake.systems.particle_filter import Phase, _check_limits, collect_average
 
@@ -327,7 +330,10 @@ class InverseJacobianController(LeafSystem):
         motor_lower, motor_upper: goal limits (rad); goals never leave them
             (a clipped goal is logged and counted).
         config: the :class:`~ijpf_drake.scenario.ControllerConfig` (the
-            scenario's ``controller``; its defaults when None).
+            scenario's ``controller``, resolved for it by
+            :func:`~ijpf_drake.scenario.ResolvedControllerConfig`; its defaults
+            when None). A ``refine`` or ``reidentify.after`` left None resolves
+            as for a run without the tempered filter: ``"rls"``, and off.
 
     The fields of ``config``:
 
@@ -394,6 +400,9 @@ class InverseJacobianController(LeafSystem):
         config = ControllerConfig() if config is None else config
         if not isinstance(config, ControllerConfig):
             raise ValueError(f"config must be ControllerConfig(...), got {config!r}")
+        # The Diagram hands over its scenario's resolved config; on its own the
+        # controller has no identifying filter to refine with.
+        config = ResolveControllerConfig(config, tempered_filter=False)
         tolerance, max_step, period = config.tolerance, config.max_step, config.period
         relaxed_tolerance = (None if np.isnan(config.relaxed_tolerance)
                              else config.relaxed_tolerance)

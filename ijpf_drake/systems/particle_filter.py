@@ -4,8 +4,8 @@ The system runs the paper's Algorithm 1 against the hand: it samples the POM,
 commands a small exploratory move of the finger motors (random, as in the
 paper, or the most informative of a few candidates: ``strategy``), waits until
 the hand has settled, samples the POM again and feeds the pair to the core
-filter (:func:`ijpf_drake.core.filters.make_filter`: by default the classic
-filter, or the tempered resample-move one, or Algorithm 1 as printed), until the filter has
+filter (:func:`ijpf_drake.core.filters.make_filter`: by default the tempered
+resample-move filter, or the classic one, or Algorithm 1 as printed), until the filter has
 converged by its own test. All numerics live in ``core/``; this module only
 sequences them.
 
@@ -224,10 +224,10 @@ class SelfIdentificationSystem(LeafSystem):
             with ``row_covariance()`` and ``noise_variance()``.
         candidates: moves scored per exploratory move by ``"information"``, >= 1.
         pattern: where each move starts (:data:`~ijpf_drake.core.exploration.PATTERNS`):
-            ``"walk"`` (the paper's, default: from the goals the last move
-            left) or ``"return"`` (odd moves go out from the initial goals by
-            the strategy's move, even moves bring the goals back to them; the
-            filter sees both).
+            ``"return"`` (the scenario's default: odd moves go out from the
+            initial goals by the strategy's move, even moves bring the goals
+            back to them; the filter sees both) or ``"walk"`` (the paper's:
+            from the goals the last move left).
     """
 
     def __init__(

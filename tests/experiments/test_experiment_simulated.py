@@ -26,9 +26,13 @@ from ijpf_drake.scenario import Scenario
 
 OBJECT, PATH, SEED = "yellow_cylinder", "letter_I", 0
 # The paper's 1 mm waypoint tolerance: 2,000 particles identify less closely
-# than the default 10,000, for which the scenarios use 0.3 mm.
-REDUCED = ("{filter: {n_particles: 2000}, exploration: {max_iterations: 12}, "
-           "path: {size: 0.004}, controller: {tolerance: 0.001}}")
+# than the default 10,000, for which the scenarios use 0.3 mm. The classic
+# filter on the paper's walk of moves, 10 samples a pose, identifies in a few
+# simulated seconds (the default tempered filter's returning moves of 30
+# samples take about 15).
+REDUCED = ("{filter: {variant: classic, n_particles: 2000}, exploration: {max_iterations: 12, "
+           "pattern: walk, average_samples: 10}, path: {size: 0.004}, "
+           "controller: {tolerance: 0.001}}")
 
 
 def _with_duration(scenario_text: str, duration: float) -> str:

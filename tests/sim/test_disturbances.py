@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 from pydrake.systems.framework import DiagramBuilder
 
-from ijpf_drake.scenario import HardwareStation, LoadScenario, Scenario, ValidateScenario
+from ijpf_drake.scenario import (
+    HardwareStation,
+    LoadScenario,
+    ResolvedControllerConfig,
+    Scenario,
+    ValidateScenario,
+)
 from ijpf_drake.sim import AddModelOScene, HandSimulationConfig
 from ijpf_drake.sim.disturbances import (
     CheckDisturbance,
@@ -115,9 +121,16 @@ def test_a_scenario_lists_its_disturbances_in_yaml_and_they_are_checked():
 def test_reidentification_needs_the_particle_filter_refinement_in_a_scenario():
     with pytest.raises(ValueError, match="controller.reidentify.after is 3: re-identification "
                                          "re-explores with the identifying filter"):
-        LoadScenario(scenario_text="{controller: {reidentify: {after: 3}}}")
+        LoadScenario(scenario_text="{filter: {variant: classic}, "
+                                   "controller: {reidentify: {after: 3}}}")
     tempered = "filter: {variant: tempered}, controller: {refine: particle_filter, "
     with pytest.raises(ValueError, match="reidentify.moves is 5; expected an even number"):
         LoadScenario(scenario_text="{" + tempered + "reidentify: {after: 3, moves: 5}}}")
     scenario = LoadScenario(scenario_text="{" + tempered + "reidentify: {after: 3}}}")
     assert scenario.controller.reidentify.after == 3
+    # Left out, it is on after 2 failed steps with the tempered filter's refinement (the
+    # defaults) and off with any other.
+    resolved = ResolvedControllerConfig(LoadScenario())
+    assert (resolved.refine, resolved.reidentify.after) == ("particle_filter", 2)
+    resolved = ResolvedControllerConfig(LoadScenario(scenario_text="{estimator: {name: kalman}}"))
+    assert (resolved.refine, resolved.reidentify.after) == ("rls", 0)

@@ -79,15 +79,17 @@ class LinearHand(LeafSystem):
 
 
 def filter_config(**fields) -> FilterConfig:
-    """The filter these tests identify the stand-in hand with: the core
-    filter's own defaults (sigma 3 mrad, per-motor weighting), ``fields`` on top."""
-    return FilterConfig(**{"sigma": 3e-3, "weighting": "per_motor", **fields})
+    """The filter these tests identify the stand-in hand with: the classic filter
+    with the core filter's own defaults (sigma 3 mrad, per-motor weighting),
+    ``fields`` on top."""
+    return FilterConfig(**{"variant": "classic", "sigma": 3e-3, "weighting": "per_motor",
+                           **fields})
 
 
 def exploration_config(**fields) -> ExplorationConfig:
-    """The scenario's exploration with one POM sample per pose (the paper's), ``fields``
-    on top."""
-    return ExplorationConfig(**{"average_samples": 1, **fields})
+    """The paper's exploration: a random walk of moves, one POM sample per pose,
+    ``fields`` on top."""
+    return ExplorationConfig(**{"average_samples": 1, "pattern": "walk", **fields})
 
 
 def controller_config(**fields) -> ControllerConfig:
