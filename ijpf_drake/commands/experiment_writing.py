@@ -88,7 +88,8 @@ def run_cli(args: argparse.Namespace) -> int:
     if args.report:
         figures = [(path, CAPTIONS[path.name]) for path in results.figures
                    if path.name in CAPTIONS]
-        page = report.write_page(args.report, title=writing.TITLE + (ORACLE_TITLE if args.oracle else ""), command=command,
+        title = writing.TITLE + (ORACLE_TITLE if args.oracle else "")
+        page = report.write_page(args.report, title=title, command=command,
                                  body=results.body, figures=figures)
         print(f"wrote {page}", file=sys.stderr)
     failed = [r for r in results.records if r["error"]]

@@ -63,6 +63,7 @@ seeds; the iterations statistics count converged runs.
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -157,6 +158,7 @@ def execute_run(job: RunJob) -> dict:
     from ijpf_drake.core import metrics
     from ijpf_drake.report import control_step_errors
     from ijpf_drake.run import run
+    from ijpf_drake.scenario import ApplyScenarioOverrides
 
     record = {"object": job.object_name, "path": job.path_name,
               "label": common.pair_label(job.object_name, job.path_name), "seed": job.seed,
@@ -169,13 +171,9 @@ def execute_run(job: RunJob) -> dict:
             object_name=job.object_name, path_name=job.path_name, seed=job.seed,
             scenario_file=job.scenario_file, scenario_text=job.scenario_text,
             overrides=job.overrides, late_overrides=job.late_overrides)
-        if job.oracle:
-            scenario = common.build_scenario(
-                object_name=job.object_name, path_name=job.path_name, seed=job.seed,
-                scenario_file=job.scenario_file, scenario_text=job.scenario_text,
-                overrides=job.overrides,
-                late_overrides={**(job.late_overrides or {}),
-                                **oracle_overrides(scenario, job.run_dir)})
+        if job.oracle:  # on top of everything, as the late overrides are
+            scenario = ApplyScenarioOverrides(
+                scenario, json.dumps(oracle_overrides(scenario, job.run_dir)))
         result = run(scenario=scenario, out_dir=job.run_dir, progress=False,
                      replay=job.replay)
     except Exception as error:  # a failed run is a result, recorded with its reason
