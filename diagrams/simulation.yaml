@@ -1,7 +1,8 @@
 # Named simulation scenarios of the Model O writing with a grasped object.
 # Letters and shapes are 10 mm (the paper does not give its letter sizes; its
 # Fig. 5 paths are 5.4 and 12.1 mm), centred on where the POM settles, but
-# for two paths sized to their grasp's reach (the cuboid's A, the pear's star).
+# for the cuboid's A, placed where its grasp reaches, and the pear's star,
+# sized to its grasp's reach.
 # Run one with:  ijpf run diagrams/simulation.yaml --scenario NAME --out out/NAME
 # (the first scenario is the default). The schema is ijpf_drake/scenario.py:
 # keys left out keep their defaults there. Units: m, rad, s.
@@ -74,19 +75,22 @@ write_ICRA_R_hexagon_truth:
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_R, size: 0.01}
 
-# The cuboid's A and the pear's star are sized to their grasps' reach, 7 mm
-# instead of 10: with the grasp's own inverse Jacobian as the prior
-# (scripts/oracle_prior.py, controller.refine: none) the cuboid's A reaches 11 of
-# 19 waypoints at 10 mm and 12 of 16 at 8 mm, and completes at 7; the pear's
-# star reaches 13 of 21 at 10 mm and completes at 7 (models/reach.json: at
-# 10 mm both leave the ray polygon, the cuboid's feet by the +x+y and -x+y
-# rays, which end at the lower motor limit, the pear's left points by the
-# -x+y ray, which ends slack; docs/results/known_limits.md).
+# The cuboid's A is the paper's 10 mm, placed 3 mm along -y (down in the
+# camera image), where its grasp reaches further: centred on where control
+# starts its feet leave the ray polygon of models/reach.json by 0.80 mm (the
+# +x+y and -x+y rays end at the lower motor limit), and from the grasp's own
+# inverse Jacobian (ijpf experiment writing --oracle) it reaches 11 of its 19
+# waypoints, against 19 of 19 placed here (1.13 mm inside the polygon: ijpf
+# experiment writing --objects white_cuboid --paths letter_A --fit_reach
+# prints this place). The pear's star is sized to its grasp's reach, 7 mm
+# instead of 10: placed anywhere at 10 mm it stays within 0.12 mm of the
+# polygon's edge and reaches 13 of 21 waypoints from its own inverse Jacobian,
+# and it completes at 7 (docs/results/known_limits.md).
 write_ICRA_A_cuboid_truth:
   random_seed: 14
   station: !SimulationStation {object_name: white_cuboid}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
-  path: {name: letter_A, size: 0.007}
+  path: {name: letter_A, size: 0.01, offset: [0.0, -0.003, 0.0]}
 
 # The shapes of the paper's Fig. 5.
 heart_small_prism_truth:

@@ -49,12 +49,13 @@ from ijpf_drake.scenario import SimulationStation, station_name
 from ijpf_drake.systems.particle_filter import Phase
 
 
-def control_step_errors(steps) -> np.ndarray:
+def control_step_errors(steps, *, from_waypoint: int = 0) -> np.ndarray:
     """|target_k - position_(k+1)| for consecutive steps (see module docstring), (n, 3) m;
     a re-identification's exploratory moves (``kind`` ``explore``) aim at no target and
-    are left out."""
+    are left out, and so are the steps aimed at a waypoint before ``from_waypoint``
+    (1: the approach from where control starts to the path's first waypoint)."""
     pairs = [(step, after) for step, after in zip(steps[:-1], steps[1:])
-             if step.kind == "control"]
+             if step.kind == "control" and step.waypoint_index >= from_waypoint]
     if not pairs:
         return np.zeros((0, 3))
     return metrics.step_errors(np.array([step.target for step, _ in pairs]),

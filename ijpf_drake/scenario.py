@@ -54,9 +54,10 @@ class FilterConfig:
     with the POM noise, learnt noise scales, a defensive prior and the shared
     convergence test at ``tolerance``; with returning exploratory moves and
     the filter refining and re-identifying during control, the defaults of
-    :class:`ExplorationConfig` and :class:`ControllerConfig`, it wrote 39 of
-    the writing experiment's 40 runs whole against the classic filter's 34:
-    docs/results/writing.md), ``"classic"`` (Algorithm 1's filter with the
+    :class:`ExplorationConfig` and :class:`ControllerConfig`, it wrote all 40
+    of the writing experiment's runs whole, against 34 of 40 for the classic
+    filter on the paper's walk of 0.02 rad moves: docs/results/writing.md,
+    README's results), ``"classic"`` (Algorithm 1's filter with the
     options below, one weight per particle and the roughened jitter; the
     default until December 2026) or ``"paper"`` (Algorithm 1 as printed). An
     option that the variant does not take must stay at its default (the
@@ -79,7 +80,9 @@ class FilterConfig:
     # its wide part), and the shared convergence test (relative motion
     # spread tolerance, predictive-check quantile; patience below). At a
     # tolerance of 0.1 the posterior stays wider than that after 40 moves of
-    # 0.02 rad on the simulated hand; 0.5 hands over after 5 to 18 updates.
+    # 0.02 rad on the simulated hand; 0.5 hands over after 5 to 18 updates
+    # with moves of 0.02 rad and 5 to 26 with the default 0.06
+    # (docs/results/writing.md).
     ess_fraction: float = 0.5
     move_steps: int = 3
     defensive_fraction: float = 0.1
@@ -128,7 +131,15 @@ class EstimatorConfig:
 class ExplorationConfig:
     """The self-identification state machine (``systems/particle_filter.py``)."""
 
-    amplitude: float = 0.02
+    # The largest exploratory move per motor (rad). 0.06, three times the
+    # paper's 0.02 and about one control step (controller.max_step, 0.05): a
+    # move of 0.02 rad shifts the simulated POM across the fingers by about
+    # as much as its noise. On the writing experiment's seeds 0 and 1 (16
+    # runs, ijpf experiment writing --seeds 2 --scenario_text '{exploration:
+    # {amplitude: A}}'): 10.00 updates to converge at 0.04 and 8.25 at 0.06,
+    # every run whole; on its 5 seeds 10.60 ± 6.16 at 0.06, 40 of 40 whole,
+    # against 11.72 ± 4.09 and 39 of 40 at 0.02 (commit 10ca755).
+    amplitude: float = 0.06
     max_excursion: float = 0.08
     period: float = 0.01
     dwell: float = 0.25

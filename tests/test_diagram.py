@@ -246,3 +246,21 @@ def test_following_error_min_is_the_settled_lag_before_each_step():
     assert np.allclose(following_error_min(handles, None, [step(0.015), step(0.04)]),
                        [0.01, 0.02])
     assert following_error_min(handles, None, []) is None
+
+
+def test_control_step_errors_leave_out_exploration_and_the_approach_when_asked():
+    from ijpf_drake.report import control_step_errors
+    from ijpf_drake.systems.controller import ControlStep
+
+    def step(waypoint, target_x, position_x, kind="control"):
+        return ControlStep(time=0.0, waypoint_index=waypoint, target=np.array([target_x, 0, 0]),
+                           position=np.array([position_x, 0.0, 0.0]), command=np.zeros(3),
+                           saturated=False, kind=kind)
+
+    # Two steps towards waypoint 0 (the approach), a re-identification move, then the path.
+    steps = [step(0, 3.0, 0.0), step(0, 3.0, 2.0), step(1, 5.0, 2.9),
+             step(1, 5.0, 3.0, kind="explore"), step(1, 5.0, 4.5), step(2, 6.0, 5.2)]
+    every = control_step_errors(steps)[:, 0]
+    assert np.allclose(every, [1.0, 0.1, 2.0, 0.2])  # |target - the next step's position|
+    assert np.allclose(control_step_errors(steps, from_waypoint=1)[:, 0], [2.0, 0.2])
+    assert control_step_errors(steps, from_waypoint=3).shape == (0, 3)

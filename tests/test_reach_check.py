@@ -176,16 +176,21 @@ def test_the_shipped_table_has_every_object_on_the_shipped_hand():
 
 
 def test_every_paper_path_lies_inside_its_grasps_measured_reach():
-    # The cuboid's A and the pear's star are sized to their reach (7 mm, the oracle
-    # writes them whole; diagrams/simulation.yaml): at 10 mm they leave the ray polygon.
+    # The cuboid's 10 mm A is placed 3 mm along -y, the pear's star sized to 7 mm
+    # (diagrams/simulation.yaml; the oracle writes both whole): centred at 10 mm they
+    # leave the ray polygon.
     table = core_reach.load_table(_reach_check.DEFAULT_REACH_TABLE)
     for pair in common.PAPER_PAIRS:
         scenario = common.build_scenario(object_name=pair.object_name,
                                          path_name=pair.path_name, seed=0)
         for verdict in study.scenario_verdicts(scenario, table):
             assert verdict.status == "inside", verdict.message
+    cuboid_a = common.build_scenario(object_name="white_cuboid", path_name="letter_A", seed=0)
+    assert cuboid_a.path.size == 0.01
+    fit, _ = study.scenario_path_fit(cuboid_a, table)
+    assert not fit.changed and fit.clearance_mm >= core_reach.FIT_CLEARANCE_MM
     for name, path in [("white_cuboid", "letter_A"), ("yellow_pear", "star")]:
-        full_size = common.build_scenario(object_name=name, path_name=path, seed=0,
-                                          scenario_text="{path: {size: 0.01}}")
-        assert [verdict.status for verdict in study.scenario_verdicts(full_size, table)] in (
+        centred = common.build_scenario(object_name=name, path_name=path, seed=0,
+                                        scenario_text="{path: {size: 0.01, offset: [0, 0, 0]}}")
+        assert [verdict.status for verdict in study.scenario_verdicts(centred, table)] in (
             ["corner"], ["outside"])

@@ -24,6 +24,15 @@ line on stderr unless it is inside:
   object, which ``ijpf sim reach --object NAME --write TABLE`` does once for
   every later run (``--reach_table TABLE`` then reads it).
 
+With ``--fit_reach`` each simulated path is first fitted to its reach
+(:func:`fit_scenarios`): the largest size, and the shift in its writing
+plane, at which every waypoint lies
+:data:`~ijpf_drake.core.reach.FIT_CLEARANCE_MM` inside the ray polygon and
+the box (the path's own size and place when it already does); one line on
+stderr says what was fitted (``PROG: note: path ... fitted to its reach: ...``)
+and the check then judges the fitted path. A path that fits at no size, or
+whose reach is unknown, runs as asked, with a warning.
+
 A hardware scenario is not checked: its reach is the real hand's.
 """
 
@@ -34,6 +43,7 @@ import sys
 from pathlib import Path
 
 from ijpf_drake.commands import UsageError
+from ijpf_drake.core import reach as core_reach
 
 #: The shipped reach table.
 DEFAULT_REACH_TABLE = Path(__file__).resolve().parents[2] / "models" / "reach.json"
@@ -49,6 +59,47 @@ def add_reach_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the reach table the paths are checked against (default: the "
                              "shipped models/reach.json; write one with ijpf sim reach --object "
                              "NAME --write PATH)")
+    parser.add_argument("--fit_reach", action="store_true",
+                        help="fit each simulated path to its object's reach first: the largest "
+                             "size, and the shift in its writing plane, that keeps every waypoint "
+                             f"{core_reach.FIT_CLEARANCE_MM:g} mm inside it (default: run the "
+                             "paths as asked)")
+
+
+def _table(args: argparse.Namespace) -> tuple[dict, str]:
+    """The reach table of ``args`` and the name its messages use."""
+    given = getattr(args, "reach_table", None)
+    path = Path(given) if given else DEFAULT_REACH_TABLE
+    table_name = str(given) if given else "models/reach.json"
+    try:
+        return core_reach.load_table(path), table_name
+    except FileNotFoundError:
+        if given:
+            raise UsageError(f"--reach_table {given!r} does not exist; write it with ijpf sim "
+                             "reach --object NAME --write PATH") from None
+        return core_reach.empty_table(), f"{table_name} (missing)"
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+
+
+def fit_scenarios(scenarios, args: argparse.Namespace, *, prog: str, stream=None) -> list:
+    """With ``args.fit_reach``, each scenario's path fitted to its reach (module
+    doc): a list, one entry per scenario, of the overrides that write the fitted
+    path (None where the path runs as asked); without it, all None."""
+    from ijpf_drake.experiments.reach import fit_overrides, scenario_path_fit
+
+    if not getattr(args, "fit_reach", False):
+        return [None] * len(scenarios)
+    stream = sys.stderr if stream is None else stream
+    table, table_name = _table(args)
+    fitted = []
+    for scenario in scenarios:
+        fit, message = scenario_path_fit(scenario, table, table_name=table_name)
+        if message is not None:
+            kind = "note" if fit is not None else "warning"
+            print(f"{prog}: {kind}: {message}", file=stream)
+        fitted.append(fit_overrides(fit) if fit is not None and fit.changed else None)
+    return fitted
 
 
 def check_scenarios(scenarios, args: argparse.Namespace, *, prog: str, stream=None) -> list:
@@ -59,7 +110,6 @@ def check_scenarios(scenarios, args: argparse.Namespace, *, prog: str, stream=No
         UsageError: with ``args.strict``, the first path that leaves its reach or
             whose reach is unknown; a table that is not a reach table.
     """
-    from ijpf_drake.core import reach as core_reach
     from ijpf_drake.experiments.reach import scenario_verdicts
     from ijpf_drake.scenario import station_name
 
@@ -67,19 +117,7 @@ def check_scenarios(scenarios, args: argparse.Namespace, *, prog: str, stream=No
     simulated = [scenario for scenario in scenarios if station_name(scenario) == "simulation"]
     if not simulated:
         return []
-    given = getattr(args, "reach_table", None)
-    path = Path(given) if given else DEFAULT_REACH_TABLE
-    table_name = str(given) if given else "models/reach.json"
-    try:
-        table = core_reach.load_table(path)
-    except FileNotFoundError:
-        if given:
-            raise UsageError(f"--reach_table {given!r} does not exist; write it with ijpf sim "
-                             "reach --object NAME --write PATH") from None
-        table = core_reach.empty_table()
-        table_name = f"{table_name} (missing)"
-    except ValueError as error:
-        raise UsageError(str(error)) from None
+    table, table_name = _table(args)
     verdicts = []
     for scenario in simulated:
         verdicts += scenario_verdicts(scenario, table, table_name=table_name)

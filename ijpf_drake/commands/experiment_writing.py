@@ -3,7 +3,9 @@
 Before the runs start, each pair's path is checked against its object's reach
 (:mod:`ijpf_drake.commands._reach_check`): a warning line on stderr for a path
 that leaves the reach box or whose reach is unknown; ``--strict`` refuses
-(exit status 2) instead.
+(exit status 2) instead. ``--fit_reach`` first fits each pair's path to that
+reach (its size and its place in the writing plane); the results page lists
+every pair's path as it ran.
 
 ``--oracle`` starts every run from its grasp's own inverse Jacobian, refined by
 RLS along the path (:func:`ijpf_drake.experiments.writing.oracle_overrides`): a
@@ -13,6 +15,7 @@ run that then stops short fails on the grasp's reach, not on the identification.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 from ijpf_drake.commands import _experiment_options as options
@@ -22,10 +25,13 @@ from ijpf_drake.commands import (
     checking,
     executor_from_args,
 )
-from ijpf_drake.commands._reach_check import add_reach_arguments, check_scenarios
+from ijpf_drake.commands._reach_check import add_reach_arguments, check_scenarios, fit_scenarios
 
 #: What the title of an ``--oracle`` page adds.
 ORACLE_TITLE = ": every run from its grasp's own inverse Jacobian (--oracle)"
+
+#: What the title of a ``--fit_reach`` page adds.
+FIT_TITLE = ": every path fitted to its grasp's reach (--fit_reach)"
 
 #: The fixed caption of each combined figure on the results page.
 CAPTIONS = {
@@ -51,11 +57,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "position)")
 
 
-def check_reach(args: argparse.Namespace) -> list:
-    """The reach check of every pair's path (module doc); the scenarios are built as
-    :func:`ijpf_drake.experiments.writing.run_writing` builds them (bad input raises
-    ``UsageError``)."""
+def check_reach(args: argparse.Namespace) -> dict:
+    """The reach fit (``--fit_reach``) and check of every pair's path (module doc);
+    the scenarios are built as :func:`ijpf_drake.experiments.writing.run_writing`
+    builds them (bad input raises ``UsageError``). Returns the fitted paths'
+    overrides, ``{(object, path): overrides}``, for the pairs whose path the fit
+    changed."""
     from ijpf_drake.experiments import common
+    from ijpf_drake.scenario import ApplyScenarioOverrides
 
     with checking():
         pairs = common.resolve_pairs(args.objects, args.paths, cross=args.cross)
@@ -64,7 +73,13 @@ def check_reach(args: argparse.Namespace) -> list:
                                            scenario_file=args.scenario_file,
                                            scenario_text=args.scenario_text)
                      for name, path in pairs]
-        return check_scenarios(scenarios, args, prog="ijpf experiment writing")
+        prog = "ijpf experiment writing"
+        fitted = fit_scenarios(scenarios, args, prog=prog)
+        scenarios = [scenario if fit is None else ApplyScenarioOverrides(scenario,
+                                                                         json.dumps(fit))
+                     for scenario, fit in zip(scenarios, fitted, strict=True)]
+        check_scenarios(scenarios, args, prog=prog)
+        return {pair: fit for pair, fit in zip(pairs, fitted, strict=True) if fit is not None}
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -72,7 +87,7 @@ def run_cli(args: argparse.Namespace) -> int:
     from ijpf_drake.experiments import common, report, writing
 
     seeds = options.parse_seeds(args.seeds)
-    check_reach(args)
+    path_overrides = check_reach(args)
     command = common.invoked_command()
     with executor_from_args(args) as executor:
         results = writing.run_writing(
@@ -80,7 +95,7 @@ def run_cli(args: argparse.Namespace) -> int:
             workers=args.workers, cross=args.cross, scenario_file=args.scenario_file,
             scenario_text=args.scenario_text, progress=not args.no_progress,
             figures=not args.no_figures, command=command, executor=executor,
-            replay_html=args.replay, oracle=args.oracle,
+            replay_html=args.replay, oracle=args.oracle, path_overrides=path_overrides,
             on_checked=arguments_checked)
     print(results.tables)
     print(f"wrote {results.out}/summary.json and tables.md"
@@ -88,7 +103,8 @@ def run_cli(args: argparse.Namespace) -> int:
     if args.report:
         figures = [(path, CAPTIONS[path.name]) for path in results.figures
                    if path.name in CAPTIONS]
-        title = writing.TITLE + (ORACLE_TITLE if args.oracle else "")
+        title = (writing.TITLE + (ORACLE_TITLE if args.oracle else "")
+                 + (FIT_TITLE if args.fit_reach else ""))
         page = report.write_page(args.report, title=title, command=command,
                                  body=results.body, figures=figures)
         print(f"wrote {page}", file=sys.stderr)

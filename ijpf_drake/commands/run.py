@@ -12,7 +12,9 @@ before anything is built, so a bad name, field or value ends the command at once
 with one line and exit status 2. A simulated scenario's path is then checked
 against its object's reach (:mod:`ijpf_drake.commands._reach_check`: one warning
 line on stderr when it leaves the reach box or the reach is unknown; with
-``--strict`` exit status 2 instead; hardware scenarios are not checked). The
+``--strict`` exit status 2 instead; hardware scenarios are not checked); with
+``--fit_reach`` the path is first fitted to that reach (its size and its place
+in the writing plane, one note line on stderr). The
 run itself is :func:`ijpf_drake.run.run`; its summary's headline numbers are printed as strict JSON, the files it wrote and any
 fault to stderr. Exit status 0 done, 1 ran but did not complete, 3 fault.
 """
@@ -20,6 +22,7 @@ fault to stderr. Exit status 0 done, 1 ran but did not complete, 3 fault.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 from ijpf_drake.commands import (
@@ -30,7 +33,7 @@ from ijpf_drake.commands import (
     load_scenario_from_args,
     scenario_file_from_args,
 )
-from ijpf_drake.commands._reach_check import add_reach_arguments, check_scenarios
+from ijpf_drake.commands._reach_check import add_reach_arguments, check_scenarios, fit_scenarios
 from ijpf_drake.core.records import dumps_strict
 
 #: The summary keys ``ijpf run`` prints.
@@ -64,6 +67,11 @@ def run_cli(args: argparse.Namespace) -> int:
         return 0
     name, scenario = load_scenario_from_args(args)
     with checking():
+        fitted = fit_scenarios([scenario], args, prog="ijpf run")[0]
+        if fitted is not None:
+            from ijpf_drake.scenario import ApplyScenarioOverrides
+
+            scenario = ApplyScenarioOverrides(scenario, json.dumps(fitted))
         check_scenarios([scenario], args, prog="ijpf run")
     arguments_checked()
     meshcat = None

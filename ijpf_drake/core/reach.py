@@ -456,3 +456,151 @@ def judge_path(record: Mapping | None, *, object_name: str, path_name: str, wayp
                + (f"; also {', '.join(others)}" if others else "") + f"; {table_name})")
     return ReachVerdict(status="outside", object=object_name, path=path_name, fit=fit,
                         message=message)
+
+
+#: The clearance (mm) :func:`fit_path` leaves between a fitted path and its
+#: reach: every waypoint at least this far inside the ray polygon and the box.
+#: From the grasps' own inverse Jacobians (``ijpf experiment writing --oracle``,
+#: seed 0): the white cuboid's A completed 14 of 14 waypoints centred at 7 mm
+#: (0.92 mm of clearance) and 12 of 16 at 8 mm (0.35 mm), and 19 of 19 at 10 mm
+#: when shifted 3 mm along -y (1.13 mm); its 10 mm I reached 8 of 12 centred
+#: (0.33 mm outside). The rays measure straight moves from the settled POM; a
+#: path drifts off them, so it needs this margin.
+FIT_CLEARANCE_MM = 1.0
+
+#: The steps of :func:`fit_path`'s search: sizes (mm) down from the asked one,
+#: and shifts (mm) of the path in its writing plane.
+FIT_SIZE_STEP_MM = 0.5
+FIT_SHIFT_STEP_MM = 0.25
+
+#: The smallest size (mm) :func:`fit_path` tries before it gives up.
+FIT_MIN_SIZE_MM = 2.0
+
+
+@dataclasses.dataclass
+class PathFit:
+    """Where and how large a path fits its reach (:func:`fit_path`); lengths in mm.
+
+    Attributes:
+        path: the path's name.
+        asked_size_mm, size_mm: the size asked for and the size fitted.
+        asked_offset_mm, offset_mm: the path's offset (3,) asked for and fitted
+            (the asked one shifted in the writing plane).
+        asked_clearance_mm, clearance_mm: how far inside the reach the path's
+            waypoint nearest its edge lies, as asked and as fitted (negative:
+            outside).
+        changed: whether the fit moved or shrank the path (False when the path
+            as asked already cleared its reach by the required clearance).
+    """
+
+    path: str
+    asked_size_mm: float
+    size_mm: float
+    asked_offset_mm: list[float]
+    offset_mm: list[float]
+    asked_clearance_mm: float
+    clearance_mm: float
+    changed: bool
+
+    def describe(self, object_name: str | None = None) -> str:
+        """One line: what was fitted, from what (of ``object_name``'s grasp, if given)."""
+        whose = f"path {self.path!r}" + (f" of {object_name!r}" if object_name else "")
+        if not self.changed:
+            return (f"{whose} clears its reach by {self.clearance_mm:.2f} mm as asked "
+                    f"({self.size_mm:g} mm)")
+        shift = np.subtract(self.offset_mm, self.asked_offset_mm)
+        return (f"{whose} fitted to its reach: {self.size_mm:g} mm (asked "
+                f"{self.asked_size_mm:g}), shifted by ({shift[0]:+.2f}, {shift[1]:+.2f}, "
+                f"{shift[2]:+.2f}) mm, {self.clearance_mm:.2f} mm clear (asked: "
+                f"{self.asked_clearance_mm:+.2f})")
+
+
+def _clearances(points: np.ndarray, shifts: np.ndarray, vertices: np.ndarray,
+                low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """For each in-plane shift (s, 2), the least signed clearance (mm) of the
+    shifted points (k, 2) inside both the polygon and the box [low, high]."""
+    moved = (shifts[:, None, :] + points[None, :, :]).reshape(-1, 2)
+    clearance = np.minimum(moved - low, high - moved).min(axis=1)
+    if vertices is not None:
+        inside = inside_polygon(moved, vertices)
+        edge = distance_to_polygon(moved, vertices)
+        clearance = np.minimum(clearance, np.where(inside, edge, -edge))
+    return clearance.reshape(len(shifts), len(points)).min(axis=1)
+
+
+def fit_path(path: str, make_waypoints, *, size_mm: float, offset_mm, box_min_mm, box_max_mm,
+             extents: Mapping[str, float] | None = None, plane: str = "xy",
+             clearance_mm: float = FIT_CLEARANCE_MM) -> PathFit | None:
+    """The largest size, and the shift in its writing ``plane``, at which a path
+    clears its reach by ``clearance_mm``: every waypoint that far inside the ray
+    polygon (of ``extents``; the box alone when they are None or lack a ray of
+    the plane) and the box, in the plane's two axes (the axis out of the plane
+    is left as asked, and must be inside the box).
+
+    ``make_waypoints(size_mm, offset_mm)`` returns the path's waypoint offsets
+    (k, 3) in mm for a size and offset (mm). A path that already clears its
+    reach as asked is returned unchanged; otherwise, from ``size_mm`` down in
+    steps of :data:`FIT_SIZE_STEP_MM`, every shift on a grid of
+    :data:`FIT_SHIFT_STEP_MM` that keeps the path in the box is tried, and the
+    first size with a shift that clears is fitted at the shift that clears most
+    (the smallest shift among equals); a path whose waypoints do not change
+    with its size (the hearts) is only shifted. None when no size down to
+    :data:`FIT_MIN_SIZE_MM` clears, or the path leaves the box out of the plane.
+
+    Raises:
+        ValueError: a non-positive size or a negative clearance.
+    """
+    if not (math.isfinite(size_mm) and size_mm > 0.0):
+        raise ValueError(f"path {path!r}: size must be a positive length in mm, got {size_mm!r}")
+    if not (math.isfinite(clearance_mm) and clearance_mm >= 0.0):
+        raise ValueError(f"clearance must be a length >= 0 mm, got {clearance_mm!r}")
+    if plane not in PLANES:
+        raise ValueError(f"unknown plane {plane!r}; expected one of {tuple(PLANES)!r}")
+    first, second = PLANES[plane]
+    normal = 3 - first - second
+    try:
+        vertices = None if extents is None else ray_polygon(extents, plane)
+    except ValueError:
+        vertices = None  # not every ray of the plane measured: the box alone
+    box_min, box_max = np.asarray(box_min_mm, dtype=float), np.asarray(box_max_mm, dtype=float)
+    low, high = box_min[[first, second]], box_max[[first, second]]
+    asked_offset = np.asarray(offset_mm, dtype=float)
+
+    def flat(size):
+        waypoints = np.asarray(make_waypoints(size, asked_offset), dtype=float).reshape(-1, 3)
+        return waypoints, waypoints[:, [first, second]]
+
+    waypoints, points = flat(size_mm)
+    asked = float(_clearances(points, np.zeros((1, 2)), vertices, low, high)[0])
+    out_of_plane = waypoints[:, normal]
+    if np.any(out_of_plane < box_min[normal]) or np.any(out_of_plane > box_max[normal]):
+        return None
+
+    def fitted(size, shift, clearance):
+        offset = asked_offset.copy()
+        offset[[first, second]] += shift
+        return PathFit(path=path, asked_size_mm=float(size_mm), size_mm=float(size),
+                       asked_offset_mm=asked_offset.tolist(), offset_mm=offset.tolist(),
+                       asked_clearance_mm=asked, clearance_mm=float(clearance),
+                       changed=bool(size != size_mm or np.any(shift != 0.0)))
+
+    if asked >= clearance_mm:
+        return fitted(size_mm, np.zeros(2), asked)
+    sizes = np.arange(size_mm, FIT_MIN_SIZE_MM - 1e-9, -FIT_SIZE_STEP_MM)
+    if len(sizes) > 1 and np.allclose(flat(float(sizes[1]))[0], waypoints):
+        sizes = sizes[:1]  # a path of its own size (the hearts): shifts only
+    for size in sizes:
+        _, points = flat(float(size))
+        lower = np.ceil((low - points.min(axis=0)) / FIT_SHIFT_STEP_MM)
+        upper = np.floor((high - points.max(axis=0)) / FIT_SHIFT_STEP_MM)
+        if np.any(lower > upper):
+            continue  # wider than the box in the plane
+        grid = [FIT_SHIFT_STEP_MM * np.arange(lo, hi + 1) for lo, hi in zip(lower, upper)]
+        shifts = np.stack(np.meshgrid(*grid, indexing="ij"), axis=-1).reshape(-1, 2)
+        clearance = _clearances(points, shifts, vertices, low, high)
+        best = clearance.max()
+        if best >= clearance_mm:
+            ties = np.flatnonzero(clearance >= best - 1e-9)
+            pick = ties[np.argmin(np.linalg.norm(shifts[ties], axis=1))]
+            return fitted(float(size), shifts[pick], best)
+    return None

@@ -38,7 +38,11 @@ The run check (:func:`scenario_verdicts`, what ``ijpf run`` and ``ijpf
 experiment writing`` do before running): a simulated scenario's path against
 the table's record of its object, when the record's keys equal the
 scenario's; ``"unknown"`` when the table has no such record; no verdict for a
-hardware scenario (its reach is not simulated).
+hardware scenario (its reach is not simulated). The fit
+(:func:`scenario_path_fit`, ``--fit_reach`` of the same commands): the
+path's size and offset at which it clears its reach by
+:data:`ijpf_drake.core.reach.FIT_CLEARANCE_MM`, as overrides
+(:func:`fit_overrides`).
 """
 
 from __future__ import annotations
@@ -405,6 +409,64 @@ def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "_-." else "_" for c in name)
 
 
+def _scenario_record(scenario, table: Mapping, table_name: str):
+    """``(object name, record or None, why it is None)`` of a simulated scenario."""
+    from ijpf_drake.sim.objects import get_object
+
+    station = scenario.station
+    name = get_object(station.object_name).name
+    record, why = core_reach.lookup(table, object_name=name,
+                                    keys=reach_keys(station.object_name, station),
+                                    table_name=table_name)
+    return name, record, why
+
+
+def scenario_path_fit(scenario, table: Mapping, *, table_name: str = "the reach table",
+                      clearance_mm: float = core_reach.FIT_CLEARANCE_MM):
+    """The path of a simulated ``scenario`` fitted to ``table``'s record of its
+    object (:func:`ijpf_drake.core.reach.fit_path`: the largest size, and the
+    shift in the writing plane, that keeps every waypoint ``clearance_mm`` inside
+    the reach); ``(fit, message)``. ``fit`` is None, and ``message`` says why,
+    when the reach is unknown or no size fits; for a hardware scenario both are
+    None."""
+    from ijpf_drake.core.paths import make_path
+    from ijpf_drake.scenario import station_name
+
+    if station_name(scenario) != "simulation":
+        return None, None
+    config = scenario.path
+    name, record, why = _scenario_record(scenario, table, table_name)
+    if record is None:
+        return None, (f"the reach of {name!r} is unknown ({why}); path {config.name!r} "
+                      "runs as asked")
+
+    def waypoints_mm(size_mm, offset_mm):
+        return 1e3 * make_path(config.name, size=1e-3 * size_mm, spacing=config.spacing,
+                               plane=config.plane, offset=1e-3 * np.asarray(offset_mm),
+                               anchor=config.anchor)
+
+    extents = {ray["ray"]: ray["extent_mm"] for ray in record.get("rays", [])} or None
+    plane = record.get("options", {}).get("plane", config.plane)
+    if plane != config.plane:
+        return None, (f"the reach of {name!r} was measured in the {plane} plane, path "
+                      f"{config.name!r} is in {config.plane}; it runs as asked")
+    fit = core_reach.fit_path(config.name, waypoints_mm, size_mm=1e3 * config.size,
+                              offset_mm=1e3 * np.asarray(config.offset, dtype=float),
+                              box_min_mm=record["box_min_mm"], box_max_mm=record["box_max_mm"],
+                              extents=extents, plane=plane, clearance_mm=clearance_mm)
+    if fit is None:
+        return None, (f"path {config.name!r} fits the reach of {name!r} ({table_name}) at no "
+                      f"size down to {core_reach.FIT_MIN_SIZE_MM:g} mm with "
+                      f"{clearance_mm:g} mm of clearance; it runs as asked")
+    return fit, f"{fit.describe(name)} ({table_name})"
+
+
+def fit_overrides(fit: core_reach.PathFit) -> dict:
+    """The scenario overrides (YAML schema, metres) that write a fitted path."""
+    return {"path": {"size": 1e-3 * fit.size_mm,
+                     "offset": [1e-3 * value for value in fit.offset_mm]}}
+
+
 def scenario_verdicts(scenario, table: Mapping, *,
                       table_name: str = "the reach table") -> list[core_reach.ReachVerdict]:
     """The path of a simulated ``scenario`` against ``table``'s record of its object
@@ -414,13 +476,7 @@ def scenario_verdicts(scenario, table: Mapping, *,
 
     if station_name(scenario) != "simulation":
         return []
-    station = scenario.station
-    object_name = station.object_name
-    keys = reach_keys(object_name, station)
-    from ijpf_drake.sim.objects import get_object
-
-    name = get_object(object_name).name
-    record, why = core_reach.lookup(table, object_name=name, keys=keys, table_name=table_name)
+    name, record, why = _scenario_record(scenario, table, table_name)
     return [core_reach.judge_path(record, object_name=name, path_name=scenario.path.name,
                                   waypoints_m=ApplyPathConfig(scenario), why_unknown=why,
                                   table_name=table_name)]

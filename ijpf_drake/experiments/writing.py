@@ -33,14 +33,20 @@ What ``out`` receives:
   ``_std``, ``step_error_mm_mean`` / ``_std`` (x, y, z), ``control_steps``,
   ``saturated_steps``, ``sim_seconds``, ``wall_seconds``, ``fault`` (None, or
   why the controller stopped early and held the motors, e.g. the object left
-  the grasp: ``ControllerConfig.max_error``), ``run_dir`` and ``error`` (None,
-  or why the run failed: a failed run is recorded, not dropped);
+  the grasp: ``ControllerConfig.max_error``), ``approach_steps`` (the control
+  steps to the path's first waypoint, which Table II leaves out),
+  ``path_size_mm``, ``path_offset_mm``, ``path_extent_mm`` and
+  ``path_fitted`` (the path as it ran; fitted: by ``--fit_reach``,
+  ``path_overrides``), ``run_dir`` and ``error`` (None, or why the run
+  failed: a failed run is recorded, not dropped);
 - ``aggregate.json``: the statistics of the tables below;
 - ``runs.csv`` (the records), ``steps.csv`` (every control step's absolute
   error per axis, mm), ``waypoints.csv`` (every reached waypoint's L2
   error, mm);
 - ``tables.md``: Table II (per-step absolute error per axis, mean ± std over
-  every control step of every seed of a pair, next to the paper's), the
+  every control step along the path of every seed of a pair, next to the
+  paper's; the approach to the first waypoint counted apart), the paths as
+  they ran, the
   waypoint L2 error over all waypoints of the "ICRA" letters (paper 0.453 ±
   0.242 mm) and of every pair, and the iterations to converge (paper 5.43 ±
   2.77);
@@ -55,7 +61,11 @@ What ``out`` receives:
 
 The per-step error is the one of :mod:`ijpf_drake.run`: ``|target - POM|``
 per axis, with the POM measured at the next control step (once the commanded
-move has settled); the waypoint error is the L2 residual when a waypoint is
+move has settled), over the steps aimed at the path's waypoints from its first
+on: the steps of the approach from where control starts to the first waypoint
+(up to half the path's extent away, more for a path placed off-centre) are
+counted apart (``approach_steps``), since the paper's Table II is of the
+path. The waypoint error is the L2 residual when a waypoint is
 declared reached. Statistics are pooled over the steps (waypoints) of all
 seeds; the iterations statistics count converged runs.
 """
@@ -64,11 +74,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from ijpf_drake.core.reach import FIT_CLEARANCE_MM
 from ijpf_drake.experiments import common
 
 #: How many points of a POM path a run hands back for the figures (at most).
@@ -91,6 +102,8 @@ class RunJob:
         replay: also write ``run_dir/replay.html`` (:mod:`ijpf_drake.replay`).
         oracle: start from the grasp's own inverse Jacobian
             (:func:`oracle_overrides`) instead of the scenario's prior.
+        path_fitted: the late overrides write the path fitted to its grasp's
+            reach (``--fit_reach``); the record says so.
     """
 
     object_name: str
@@ -104,6 +117,7 @@ class RunJob:
     tag: str = ""
     replay: bool = False
     oracle: bool = False
+    path_fitted: bool = False
 
 
 def oracle_overrides(scenario, run_dir: str | None) -> dict:
@@ -200,7 +214,15 @@ def execute_run(job: RunJob) -> dict:
     control = handles.controller.get_state(handles.controller.GetMyContextFromRoot(context))
     identification = handles.self_identification.get_state(
         handles.self_identification.GetMyContextFromRoot(context))
-    step_errors = control_step_errors(control.steps)
+    # Table II is of the path: the approach to its first waypoint is counted apart.
+    step_errors = control_step_errors(control.steps, from_waypoint=1)
+    record["approach_steps"] = int(sum(step.kind == "control" and step.waypoint_index == 0
+                                       for step in control.steps[:-1]))
+    waypoints_mm = 1e3 * np.asarray(handles.waypoints).reshape(-1, 3)
+    record["path_size_mm"] = 1e3 * float(scenario.path.size)
+    record["path_offset_mm"] = [1e3 * float(v) for v in scenario.path.offset]
+    record["path_extent_mm"] = (waypoints_mm.max(axis=0) - waypoints_mm.min(axis=0)).tolist()
+    record["path_fitted"] = job.path_fitted
     residuals = np.array([w.error for w in control.waypoints]).reshape(-1, 3)
     waypoint_errors = metrics.waypoint_errors(residuals) if len(residuals) else np.zeros(0)
     goal = (control.anchor[:3] + handles.waypoints if control.anchor is not None
@@ -257,6 +279,11 @@ def _pair_statistics(runs: list[dict]) -> dict:
         "waypoint_error_mm_std": common.mean_std_or_nan(waypoints)[1],
         "iterations_mean": common.mean_std_or_nan(iterations)[0],
         "iterations_std": common.mean_std_or_nan(iterations)[1],
+        "approach_steps": int(sum(r.get("approach_steps") or 0 for r in records)),
+        # The path as it ran (the same for every seed of the pair; None for runs that raised).
+        "path_as_run": next(({"extent_mm": r["path_extent_mm"],
+                              "offset_mm": r["path_offset_mm"], "fitted": r["path_fitted"]}
+                             for r in records if "path_extent_mm" in r), None),
     }
 
 
@@ -325,23 +352,45 @@ def format_tables(stats: dict, *, command: str | None, seeds: Sequence[int],
         "",
         "## Table II: per-step absolute position error (mm, mean ± std)",
         "",
-        "Ours: every control step of every seed of the pair, `|target - POM|` per axis with "
-        "the POM measured at the next step. Paper: Table II (one run on the real hand).",
+        "Ours: every control step along the path of every seed of the pair, `|target - "
+        "POM|` per axis with the POM measured at the next step; the steps of the approach "
+        "from where control starts to the path's first waypoint are counted apart "
+        "(approach). Paper: Table II (one run on the real hand).",
         "",
     ]
     rows = []
     for pair in stats["pairs"]:
         paper = common.paper_pair(pair["object"], pair["path"])
         cells = [pair["label"], pair["object"], f"{pair['completed']}/{pair['runs']}",
-                 pair["control_steps"]]
+                 pair["control_steps"], pair["approach_steps"]]
         for axis in range(3):
             cells.append(common.format_pm(pair["step_error_mm_mean"][axis],
                                           pair["step_error_mm_std"][axis]))
             cells.append(common.format_pm(*paper.table2_mm[axis]) if paper else "—")
         rows.append(cells)
     lines.append(common.markdown_table(
-        ["Experiment", "object", "completed", "steps", "X ours", "X paper", "Y ours", "Y paper",
-         "Z ours", "Z paper"], rows))
+        ["Experiment", "object", "completed", "steps", "approach", "X ours", "X paper", "Y ours",
+         "Y paper", "Z ours", "Z paper"], rows))
+    lines += ["", "## The paths as they ran", "",
+              "Each path's extent and its offset (`path.offset`, of its centre, or of its "
+              "start with `anchor: start`) from where control starts (mm, camera frame); "
+              "*fitted to reach*: sized and placed by `--fit_reach` so "
+              "that every waypoint lies at least "
+              f"{FIT_CLEARANCE_MM:g} mm inside its grasp's measured reach "
+              "(`models/reach.json`), instead of the size and place the scenario asks for.",
+              ""]
+    rows = []
+    for pair in stats["pairs"]:
+        path = pair.get("path_as_run")
+        if path is None:
+            rows.append([pair["label"], pair["object"], "—", "—", "—"])
+            continue
+        rows.append([pair["label"], pair["object"],
+                     " x ".join(f"{v:.1f}" for v in path["extent_mm"]),
+                     "(" + ", ".join(f"{v:+.2f}" for v in path["offset_mm"]) + ")",
+                     "fitted to reach" if path["fitted"] else "as asked"])
+    lines.append(common.markdown_table(["Experiment", "object", "extent (mm)", "offset (mm)",
+                                        "size and place"], rows))
     icra = stats["icra"]
     lines += ["", "## Waypoint L2 error (mm, mean ± std; Section IV-D)", "",
               "Over the waypoints reached (a waypoint counts as reached within the "
@@ -490,7 +539,7 @@ def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | N
                 progress: bool = True, figures: bool = True,
                 command: str = "(Python API)", executor=None,
                 replay_html: bool = False, oracle: bool = False,
-                on_checked=None) -> WritingResults:
+                path_overrides: Mapping | None = None, on_checked=None) -> WritingResults:
     """Runs the writing experiments (module docstring) and writes ``out``.
 
     Args:
@@ -513,6 +562,10 @@ def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | N
         oracle: every run starts from its grasp's own inverse Jacobian, refined
             by RLS along the path (:func:`oracle_overrides`): what the grasps can
             write, whatever the identification; task space ``position`` only.
+        path_overrides: ``{(object, path): overrides}`` applied last to that
+            pair's runs, the path fitted to its grasp's reach
+            (:func:`ijpf_drake.experiments.reach.fit_overrides`, what
+            ``--fit_reach`` passes); the records and the page say which.
         on_checked: called once every input has been checked, before the first
             simulation (the command layer marks there that a later error is a
             fault of the run, not bad input).
@@ -525,10 +578,16 @@ def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | N
     pairs = common.resolve_pairs(objects, paths, cross=cross)
     seed_list = common.resolve_seeds(seeds)
     out = None if out is None else Path(out)
+    path_overrides = dict(path_overrides or {})
+    unknown = sorted(set(path_overrides) - set(pairs))
+    if unknown:
+        raise ValueError(f"path_overrides for pairs that do not run: {unknown}; "
+                         f"the pairs are {pairs}")
     for name, path in pairs:  # fail on a bad scenario before spending time on runs
         scenario = common.build_scenario(object_name=name, path_name=path, seed=seed_list[0],
                                          scenario_file=scenario_file,
-                                         scenario_text=scenario_text)
+                                         scenario_text=scenario_text,
+                                         late_overrides=path_overrides.get((name, path)))
         if oracle and scenario.task_space != "position":
             raise ValueError(f"oracle runs are for task space 'position'; the {name} "
                              f"{path} scenario has {scenario.task_space!r}")
@@ -540,7 +599,9 @@ def run_writing(*, objects=None, paths=None, seeds=3, out=None, workers: int | N
                    run_dir=None if out is None else str(
                        out / "runs" / common.run_name(name, path, seed)),
                    replay=replay_html and out is not None, oracle=oracle,
-                   tag="oracle" if oracle else "")
+                   tag="oracle" if oracle else "",
+                   late_overrides=path_overrides.get((name, path)),
+                   path_fitted=(name, path) in path_overrides)
             for name, path in pairs for seed in seed_list]
     resume = None if out is None else out / ".resume"
     runs = common.run_jobs(execute_run, jobs, workers=workers, progress=progress,

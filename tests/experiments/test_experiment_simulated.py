@@ -111,10 +111,19 @@ def test_reduced_writing_follows_the_path(tmp_path, scenario_text, monkeypatch, 
     assert len(actual) > 10 and float(np.max(distance)) < 3.0
     stats = results.aggregate
     assert stats["pairs"][0]["control_steps"] == len(run["step_errors_mm"]) > 0
+    # Table II is of the path: the steps to its first waypoint are the approach (the 4 mm
+    # I centred on where control starts: 2 mm away), counted apart.
+    assert record["approach_steps"] >= 1
+    assert stats["pairs"][0]["approach_steps"] == record["approach_steps"]
+    assert record["control_steps"] >= len(run["step_errors_mm"]) + record["approach_steps"]
+    assert record["path_size_mm"] == pytest.approx(4.0) and record["path_fitted"] is False
+    assert record["path_extent_mm"][1] == pytest.approx(4.0)
+    assert stats["pairs"][0]["path_as_run"]["extent_mm"] == record["path_extent_mm"]
     assert stats["icra"]["waypoints"] == record["waypoints_reached"]
     assert stats["icra"]["waypoints_total"] == record["waypoints_total"]
     tables = (tmp_path / "tables.md").read_text()
     assert "Table II" in tables and "0.453 ± 0.242" in tables and "5.43 ± 2.77" in tables
+    assert "## The paths as they ran" in tables and "| as asked |" in tables
     # No relaxed tolerance by default; the tables say when waypoints were relaxed.
     assert stats["waypoints_relaxed"] == record["waypoints_relaxed"] == 0
     assert "relaxed" not in tables

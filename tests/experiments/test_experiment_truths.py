@@ -23,10 +23,14 @@ def scenario():
 
 def test_secant_and_central_truths_of_the_settled_grasp(scenario):
     central = true_inverse_jacobian(scenario)
-    secant = secant_inverse_jacobian(scenario, average_samples=3)
+    # The paper's exploratory amplitude (the scenario's default is 0.06 rad, at which
+    # the cylinder's secant Jacobian is far from its central one: stiction).
+    secant = secant_inverse_jacobian(scenario, amplitude=0.02, average_samples=3)
     assert central.kind == "central" and central.step == PAPER_TRUTH_STEP
     assert (secant.kind, secant.step, secant.settle_time, secant.average_samples) == (
-        "secant", scenario.exploration.amplitude, scenario.exploration.dwell, 3)
+        "secant", 0.02, scenario.exploration.dwell, 3)
+    assert secant_inverse_jacobian(scenario, average_samples=1).step == (
+        scenario.exploration.amplitude)
     np.testing.assert_array_equal(central.motor_goals, secant.motor_goals)
     for truth in (central, secant):
         assert truth.jacobian.shape == (3, 3) and np.all(np.isfinite(truth.jacobian))

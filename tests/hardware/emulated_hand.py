@@ -59,6 +59,10 @@ def HardwareScenario(config: DynamixelConfig, media, *, duration=1.0, extra: str
 
 # A scenario that is done within a few seconds on a still tag: a baseline estimator
 # that hands over after one update and a path 10 um across (every waypoint reached).
+# The replayed tag does not follow the motors, so the exploratory moves are the
+# paper's 0.02 rad: at the default 0.06 the moves the estimate predicts are far
+# beyond the still tag's noise, and the shared test's predictive check never passes.
 DONE_EXTRA = (
-    "estimator: {name: rls, options: {tolerance: 1.0e+9, patience: 1}}, path: {size: 1.0e-5}"
+    "estimator: {name: rls, options: {tolerance: 1.0e+9, patience: 1}}, path: {size: 1.0e-5}, "
+    "exploration: {amplitude: 0.02}"
 )

@@ -87,9 +87,10 @@ def filter_config(**fields) -> FilterConfig:
 
 
 def exploration_config(**fields) -> ExplorationConfig:
-    """The paper's exploration: a random walk of moves, one POM sample per pose,
-    ``fields`` on top."""
-    return ExplorationConfig(**{"average_samples": 1, "pattern": "walk", **fields})
+    """The paper's exploration: a random walk of moves of up to 0.02 rad, one POM
+    sample per pose, ``fields`` on top."""
+    return ExplorationConfig(**{"amplitude": 0.02, "average_samples": 1, "pattern": "walk",
+                                **fields})
 
 
 def controller_config(**fields) -> ControllerConfig:
