@@ -85,8 +85,12 @@ def test_a_path_of_its_own_size_is_only_moved_or_not_fitted():
         return square(6.0, offset_mm)  # ignores the size, as the hearts do
 
     fit = _fit(make=fixed, size=10.0)
-    assert fit.size_mm == 10.0 and fit.offset_mm[1] < 0.0
+    assert fit.own_size and fit.size_mm == 10.0 and fit.offset_mm[1] < 0.0
     assert _clearance(fixed(0, fit.offset_mm)) >= core_reach.FIT_CLEARANCE_MM
+    assert "fitted to its reach: its own size, shifted by (+0.00, -" in fit.describe()
+    assert _fit(make=fixed, size=10.0, offset=fit.offset_mm).describe().endswith(
+        "as asked")  # no size said for a path of its own size
+    assert not _fit(size=2.0).own_size
 
     def huge(size_mm, offset_mm):
         return square(12.0, offset_mm)

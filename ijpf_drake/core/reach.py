@@ -491,6 +491,8 @@ class PathFit:
             outside).
         changed: whether the fit moved or shrank the path (False when the path
             as asked already cleared its reach by the required clearance).
+        own_size: the path's waypoints do not change with its size (the
+            hearts): it is only moved, and its size is not said.
     """
 
     path: str
@@ -501,16 +503,18 @@ class PathFit:
     asked_clearance_mm: float
     clearance_mm: float
     changed: bool
+    own_size: bool = False
 
     def describe(self, object_name: str | None = None) -> str:
         """One line: what was fitted, from what (of ``object_name``'s grasp, if given)."""
         whose = f"path {self.path!r}" + (f" of {object_name!r}" if object_name else "")
         if not self.changed:
-            return (f"{whose} clears its reach by {self.clearance_mm:.2f} mm as asked "
-                    f"({self.size_mm:g} mm)")
+            return (f"{whose} clears its reach by {self.clearance_mm:.2f} mm as asked"
+                    + ("" if self.own_size else f" ({self.size_mm:g} mm)"))
         shift = np.subtract(self.offset_mm, self.asked_offset_mm)
-        return (f"{whose} fitted to its reach: {self.size_mm:g} mm (asked "
-                f"{self.asked_size_mm:g}), shifted by ({shift[0]:+.2f}, {shift[1]:+.2f}, "
+        size = ("its own size" if self.own_size else
+                f"{self.size_mm:g} mm (asked {self.asked_size_mm:g})")
+        return (f"{whose} fitted to its reach: {size}, shifted by ({shift[0]:+.2f}, {shift[1]:+.2f}, "
                 f"{shift[2]:+.2f}) mm, {self.clearance_mm:.2f} mm clear (asked: "
                 f"{self.asked_clearance_mm:+.2f})")
 
@@ -571,6 +575,8 @@ def fit_path(path: str, make_waypoints, *, size_mm: float, offset_mm, box_min_mm
         return waypoints, waypoints[:, [first, second]]
 
     waypoints, points = flat(size_mm)
+    smaller = size_mm - FIT_SIZE_STEP_MM
+    own_size = bool(smaller > 0.0 and np.allclose(flat(smaller)[0], waypoints))
     asked = float(_clearances(points, np.zeros((1, 2)), vertices, low, high)[0])
     out_of_plane = waypoints[:, normal]
     if np.any(out_of_plane < box_min[normal]) or np.any(out_of_plane > box_max[normal]):
@@ -582,12 +588,13 @@ def fit_path(path: str, make_waypoints, *, size_mm: float, offset_mm, box_min_mm
         return PathFit(path=path, asked_size_mm=float(size_mm), size_mm=float(size),
                        asked_offset_mm=asked_offset.tolist(), offset_mm=offset.tolist(),
                        asked_clearance_mm=asked, clearance_mm=float(clearance),
-                       changed=bool(size != size_mm or np.any(shift != 0.0)))
+                       changed=bool(size != size_mm or np.any(shift != 0.0)),
+                       own_size=own_size)
 
     if asked >= clearance_mm:
         return fitted(size_mm, np.zeros(2), asked)
     sizes = np.arange(size_mm, FIT_MIN_SIZE_MM - 1e-9, -FIT_SIZE_STEP_MM)
-    if len(sizes) > 1 and np.allclose(flat(float(sizes[1]))[0], waypoints):
+    if own_size:
         sizes = sizes[:1]  # a path of its own size (the hearts): shifts only
     for size in sizes:
         _, points = flat(float(size))
