@@ -82,24 +82,33 @@ def _table(args: argparse.Namespace) -> tuple[dict, str]:
         raise UsageError(str(error)) from None
 
 
-def fit_scenarios(scenarios, args: argparse.Namespace, *, prog: str, stream=None) -> list:
+def fit_scenarios(scenarios, args: argparse.Namespace, *, prog: str,
+                  stream=None) -> tuple[list, list]:
     """With ``args.fit_reach``, each scenario's path fitted to its reach (module
-    doc): a list, one entry per scenario, of the overrides that write the fitted
-    path (None where the path runs as asked); without it, all None."""
-    from ijpf_drake.experiments.reach import fit_overrides, scenario_path_fit
+    doc): ``(scenarios, overrides)``, the scenarios with their fitted paths and,
+    one entry per scenario, the overrides that wrote each (None where the path
+    runs as asked); without it, the scenarios as given and all None."""
+    import json
 
+    from ijpf_drake.experiments.reach import fit_overrides, scenario_path_fit
+    from ijpf_drake.scenario import ApplyScenarioOverrides
+
+    scenarios = list(scenarios)
     if not getattr(args, "fit_reach", False):
-        return [None] * len(scenarios)
+        return scenarios, [None] * len(scenarios)
     stream = sys.stderr if stream is None else stream
     table, table_name = _table(args)
-    fitted = []
+    fitted, overrides = [], []
     for scenario in scenarios:
         fit, message = scenario_path_fit(scenario, table, table_name=table_name)
         if message is not None:
             kind = "note" if fit is not None else "warning"
             print(f"{prog}: {kind}: {message}", file=stream)
-        fitted.append(fit_overrides(fit) if fit is not None and fit.changed else None)
-    return fitted
+        override = fit_overrides(fit) if fit is not None and fit.changed else None
+        fitted.append(scenario if override is None
+                      else ApplyScenarioOverrides(scenario, json.dumps(override)))
+        overrides.append(override)
+    return fitted, overrides
 
 
 def check_scenarios(scenarios, args: argparse.Namespace, *, prog: str, stream=None) -> list:

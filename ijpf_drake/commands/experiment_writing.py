@@ -15,7 +15,6 @@ run that then stops short fails on the grasp's reach, not on the identification.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from ijpf_drake.commands import _experiment_options as options
@@ -64,7 +63,6 @@ def check_reach(args: argparse.Namespace) -> dict:
     overrides, ``{(object, path): overrides}``, for the pairs whose path the fit
     changed."""
     from ijpf_drake.experiments import common
-    from ijpf_drake.scenario import ApplyScenarioOverrides
 
     with checking():
         pairs = common.resolve_pairs(args.objects, args.paths, cross=args.cross)
@@ -74,10 +72,7 @@ def check_reach(args: argparse.Namespace) -> dict:
                                            scenario_text=args.scenario_text)
                      for name, path in pairs]
         prog = "ijpf experiment writing"
-        fitted = fit_scenarios(scenarios, args, prog=prog)
-        scenarios = [scenario if fit is None else ApplyScenarioOverrides(scenario,
-                                                                         json.dumps(fit))
-                     for scenario, fit in zip(scenarios, fitted, strict=True)]
+        scenarios, fitted = fit_scenarios(scenarios, args, prog=prog)
         check_scenarios(scenarios, args, prog=prog)
         return {pair: fit for pair, fit in zip(pairs, fitted, strict=True) if fit is not None}
 

@@ -22,7 +22,6 @@ fault to stderr. Exit status 0 done, 1 ran but did not complete, 3 fault.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from ijpf_drake.commands import (
@@ -67,11 +66,7 @@ def run_cli(args: argparse.Namespace) -> int:
         return 0
     name, scenario = load_scenario_from_args(args)
     with checking():
-        fitted = fit_scenarios([scenario], args, prog="ijpf run")[0]
-        if fitted is not None:
-            from ijpf_drake.scenario import ApplyScenarioOverrides
-
-            scenario = ApplyScenarioOverrides(scenario, json.dumps(fitted))
+        (scenario,), _ = fit_scenarios([scenario], args, prog="ijpf run")
         check_scenarios([scenario], args, prog="ijpf run")
     arguments_checked()
     meshcat = None
