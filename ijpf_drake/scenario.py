@@ -138,7 +138,7 @@ class ExplorationConfig:
     # runs, ijpf experiment writing --seeds 2 --scenario_text '{exploration:
     # {amplitude: A}}'): 10.00 updates to converge at 0.04 and 8.25 at 0.06,
     # every run whole; on its 5 seeds 10.60 ± 6.16 at 0.06, 40 of 40 whole,
-    # against 11.72 ± 4.09 and 39 of 40 at 0.02 (commit 10ca755).
+    # against 11.72 ± 4.09 and 39 of 40 at 0.02 (git tag paper-moves).
     amplitude: float = 0.06
     max_excursion: float = 0.08
     period: float = 0.01
