@@ -54,9 +54,10 @@ class FilterConfig:
     with the POM noise, learnt noise scales, a defensive prior and the shared
     convergence test at ``tolerance``; with returning exploratory moves and
     the filter refining and re-identifying during control, the defaults of
-    :class:`ExplorationConfig` and :class:`ControllerConfig`, it wrote all 40
-    of the writing experiment's runs whole, against 34 of 40 for the classic
-    filter on the paper's walk of 0.02 rad moves: docs/results/writing.md,
+    :class:`ExplorationConfig` and :class:`ControllerConfig`, it wrote 39 of
+    the writing experiment's 40 runs whole (the 40th all but one waypoint),
+    against 34 of 40 for the classic filter on the paper's walk of 0.02 rad
+    moves: docs/results/writing.md,
     README's results), ``"classic"`` (Algorithm 1's filter with the
     options below, one weight per particle and the roughened jitter; the
     default until December 2026) or ``"paper"`` (Algorithm 1 as printed). An
@@ -66,8 +67,16 @@ class FilterConfig:
 
     variant: str = "tempered"
     n_particles: int = 10_000
-    # The motors' own noise (rad).
-    sigma: float = 0.002
+    # The motors' noise in the likelihood (rad): what a move's motor
+    # displacement may differ from the one commanded, i.e. the plant's
+    # unrepeatability along the directions the hand moves the POM in. None:
+    # TEMPERED_SIGMA (8 mrad) for "tempered" and DEFAULT_SIGMA (2 mrad) for
+    # the others (resolved_sigma). The simulated hand's moves out and back
+    # differ by up to half a move (stiction in the tendons and pads), which
+    # 2 mrad calls impossible: the predictive check then failed for 15 or
+    # more updates on seed 3 of the writing experiment (TEMPERED_SIGMA has
+    # the numbers).
+    sigma: float | None = None
     # The std (m; rad for rotation entries) of the noise on each entry of a
     # POM delta, propagated through every particle into its likelihood.
     # None: derived from the POM source (its per-sample noise, or
@@ -80,9 +89,11 @@ class FilterConfig:
     # its wide part), and the shared convergence test (relative motion
     # spread tolerance, predictive-check quantile; patience below). At a
     # tolerance of 0.1 the posterior stays wider than that after 40 moves of
-    # 0.02 rad on the simulated hand; 0.5 hands over after 5 to 18 updates
-    # with moves of 0.02 rad and 5 to 26 with the default 0.06
-    # (docs/results/writing.md).
+    # 0.02 rad on the simulated hand; 0.5 hands over after 5 to 14 updates
+    # with the default moves and sigma (docs/results/writing.md). At 1.0 it
+    # handed over after 6.31 updates on seeds 0 and 1 (sigma 2 mrad), but 2
+    # of their 16 runs stopped short (ijpf experiment writing --seeds 2
+    # --scenario_text '{filter: {tolerance: 1.0, sigma: 0.002}}').
     ess_fraction: float = 0.5
     move_steps: int = 3
     defensive_fraction: float = 0.1
@@ -108,6 +119,32 @@ class FilterConfig:
     # "joint": one weight per particle, Algorithm 1 as printed; "per_motor":
     # each motor's row weighed and resampled on its own.
     weighting: str = "joint"
+
+
+TEMPERED_SIGMA = 0.008
+"""``filter.sigma`` of the tempered filter where the scenario leaves it out (rad).
+
+The writing experiment's 5 seeds (``ijpf experiment writing --seeds 5 --scenario_text
+'{filter: {sigma: S}}'``, 40 runs each): at 2 mrad (the default before) 40 whole, 1270
+of 1270 waypoints, 10.60 +/- 6.16 updates to converge (95th percentile 25: the
+predictive check failed for 15 or more updates on five grasps of seed 3); at 8 mrad 39
+whole, 1269 of 1270 (the small heart of seed 0 left one waypoint 0.40 mm away, 0.1 mm
+outside the tolerance), 7.68 +/- 2.16 updates (95th percentile 12); at 12 mrad 39
+whole, 1265 of 1270 (the brush of seed 4 five waypoints short after five
+re-identifications), 7.48 +/- 1.66 (95th percentile 10). docs/results/writing.md is
+the 8 mrad run."""
+
+
+def resolved_sigma(config: "FilterConfig") -> float:
+    """``config.sigma``, or where it is None the default of its variant:
+    :data:`TEMPERED_SIGMA` for ``"tempered"``, ``core.estimators.DEFAULT_SIGMA``
+    (2 mrad, the one Algorithm 1's filters were tuned at) for the others. The
+    baseline estimators take the same value, so all are compared on one model."""
+    from ijpf_drake.core.estimators import DEFAULT_SIGMA
+
+    if config.sigma is not None:
+        return float(config.sigma)
+    return TEMPERED_SIGMA if config.variant == "tempered" else DEFAULT_SIGMA
 
 
 CAMERA_POM_NOISE = (5e-5, 1e-3)
@@ -138,7 +175,12 @@ class ExplorationConfig:
     # runs, ijpf experiment writing --seeds 2 --scenario_text '{exploration:
     # {amplitude: A}}'): 10.00 updates to converge at 0.04 and 8.25 at 0.06,
     # every run whole; on its 5 seeds 10.60 ± 6.16 at 0.06, 40 of 40 whole,
-    # against 11.72 ± 4.09 and 39 of 40 at 0.02 (git tag paper-moves).
+    # against 11.72 ± 4.09 and 39 of 40 at 0.02 (git tag paper-moves), both
+    # with filter.sigma 2 mrad, the default then. Walking (pattern: walk) at
+    # 0.06 and sigma 2 mrad: 12.94 updates on seeds 0 and 1 and the brush of
+    # seed 1 never converged (15 of 16 whole); "information" moves with
+    # returns: 3 of the first 4 runs stopped short (the screen was stopped
+    # there).
     amplitude: float = 0.06
     max_excursion: float = 0.08
     period: float = 0.01
@@ -393,6 +435,8 @@ def filter_options(config: FilterConfig, *, derived_chi_noise=None) -> dict:
         raise ValueError(f"filter options {ignored!r} do not apply to filter.variant "
                          f"{variant!r} (it takes {list(taken)!r})")
     options = {name: values[name] for name in taken if name in values}
+    if "sigma" in options:
+        options["sigma"] = resolved_sigma(config)
     if "dtype" in options:
         dtype = {"float32": np.float32, "float64": np.float64}.get(config.dtype)
         if dtype is None:
@@ -418,7 +462,7 @@ def baseline_estimator_options(config: FilterConfig, *, options: dict | None = N
     chi_noise = config.chi_noise
     if chi_noise is None:
         chi_noise = 0.0 if derived_chi_noise is None else derived_chi_noise
-    return {"sigma": config.sigma, "chi_noise": chi_noise, **dict(options or {})}
+    return {"sigma": resolved_sigma(config), "chi_noise": chi_noise, **dict(options or {})}
 
 
 def derived_chi_noise(scenario: Scenario, *, average_samples: int | None = None):
@@ -653,7 +697,8 @@ def ValidateScenario(scenario: Scenario) -> Scenario:
     config = scenario.filter
     choice("filter.variant", config.variant, VARIANTS)
     positive("filter.n_particles", config.n_particles, integer=True)
-    positive("filter.sigma", config.sigma)
+    if config.sigma is not None:
+        positive("filter.sigma", config.sigma)
     choice("filter.weighting", config.weighting, WEIGHTINGS)
     choice("filter.resampling", config.resampling, tuple(SCHEMES))
     choice("filter.likelihood", config.likelihood, LIKELIHOODS)

@@ -1,9 +1,11 @@
 """The grasp-change scenarios of ``diagrams/simulation.yaml`` (one seed each, the letter I;
-the study is 3 seeds, README's results): the grasp changes after the fourth waypoint of the letter I, the controller notices (the
-push) and re-identifies, and the letter is finished. That the run fails without the
-re-identification is shown where it does, on the linear hand
-(``tests/systems/test_controller_reidentify.py``): on the simulated hand the identifying
-filter's refinement alone finishes these letters too."""
+the study is 3 seeds, README's results): the grasp changes after the fourth waypoint of the
+letter I, the controller notices and re-identifies, and the letter is finished. That the
+run fails without the re-identification is tested where it is fast, on the linear hand
+(``tests/systems/test_controller_reidentify.py``); on the simulated hand the push
+scenario's seed stops 7 waypoints short without it (``ijpf run diagrams/simulation.yaml
+--scenario grasp_change_push --scenario_text '{controller: {reidentify: {after: 0}}}'``,
+5 of 12 waypoints, a run of over two minutes that goes to its duration cap)."""
 
 import csv
 import json
@@ -20,14 +22,14 @@ SIMULATION = "diagrams/simulation.yaml"
 NOTICE_STEPS = 10
 
 
-# The push slides the object in the grasp: within a few control steps a step's move is
-# left out by the innovation gate and the controller re-identifies (on this seed 2.0 s,
-# 7 steps, after the push; the refinement absorbs the first steps). The thumb's weaker spring moves the
-# held POM by about 1 mm over half a second while control goes on; whether a step's
-# error grows enough to be noticed depends on the run (ijpf experiment writing on its
-# 3 seeds: re-identified after the change on 1 of 3; all 3 complete with or without).
+# The push slides the object in the grasp: at the next control step its move is left out
+# by the innovation gate and the controller re-identifies (on this seed 0.23 s after the
+# push; without re-identification the letter stops 7 waypoints short). The thumb's weaker
+# spring moves the held POM by about 1 mm over half a second while control goes on; on
+# this seed the next step is left out (0.25 s after). The study of 3 seeds each (README's
+# results): all complete with re-identification, 2 of 3 each without.
 @pytest.mark.parametrize("name, kind, noticed", [("grasp_change_push", "Push", True),
-                                                 ("grasp_change_tendon", "SpringChange", False)])
+                                                 ("grasp_change_tendon", "SpringChange", True)])
 def test_a_grasp_change_mid_path_is_re_identified_and_the_path_finished(name, kind, noticed,
                                                                          tmp_path):
     scenario = LoadScenario(filename=SIMULATION, scenario_name=name)

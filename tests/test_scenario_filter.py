@@ -7,7 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from ijpf_drake.core.estimators import DEFAULT_SIGMA
 from ijpf_drake.scenario import (
+    TEMPERED_SIGMA,
     ApplyScenarioOverrides,
     FilterConfig,
     Scenario,
@@ -53,6 +55,18 @@ def test_a_baseline_shares_the_filter_noise_model():
     assert options["sigma"] == 3e-3 and options["forgetting"] == 0.95
     assert options["chi_noise"] == pytest.approx([5e-5 * math.sqrt(2.0 / 30.0)] * 3)
     assert baseline_estimator_options(FilterConfig())["chi_noise"] == 0.0
+
+
+def test_sigma_left_out_is_the_variants_own_and_shared_by_the_baselines():
+    assert _options()["sigma"] == TEMPERED_SIGMA
+    for variant in ("classic", "paper"):
+        assert _options(f"{{filter: {{variant: {variant}}}}}")["sigma"] == DEFAULT_SIGMA
+    assert baseline_estimator_options(FilterConfig())["sigma"] == TEMPERED_SIGMA
+    assert baseline_estimator_options(FilterConfig(variant="classic"))["sigma"] == DEFAULT_SIGMA
+    # Given, it is taken as it is by every variant.
+    assert _options("{filter: {sigma: 5.0e-3}}")["sigma"] == 5e-3
+    assert _options("{filter: {variant: classic, sigma: 5.0e-3}}")["sigma"] == 5e-3
+    assert TEMPERED_SIGMA != DEFAULT_SIGMA
 
 
 def test_the_derived_noise_follows_the_pom_and_the_averaging():

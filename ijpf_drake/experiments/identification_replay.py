@@ -15,7 +15,9 @@ central-difference one at the paper's +/-0.00025 rad). Every estimator starts
 from the same prior (``--prior``, the shipped position prior), sees the same
 moves one at a time, and shares one noise model: the POM delta's noise of the
 recording's protocol (``sqrt(2 / k)`` times one sample's) and the motors'
-``sigma`` (the scenarios' 2 mrad):
+``sigma`` a scenario gives it where it leaves ``filter.sigma`` out
+(:func:`ijpf_drake.scenario.resolved_sigma`: 8 mrad for the tempered filter and,
+as beside it in a Diagram, the baselines; 2 mrad for ``classic`` and ``paper``):
 
 ``tempered``
     :class:`~ijpf_drake.core.tempered_filter.TemperedInverseJacobianFilter`
@@ -55,7 +57,13 @@ DEFAULT_PRIOR = _ROOT / "models" / "priors" / "model_o_position.npz"
 DEFAULT_RECORDINGS = _ROOT / "docs" / "results" / "data" / "residuals.json"
 """The shipped recordings: 8 grasps of the simulated hand, 20 moves each, written by
 ``ijpf experiment residuals --seeds 0,1,2,3,4,5,6,7 --pair_seeds --moves 20 --dwells 0.25,1.0``."""
-SIGMA = 2e-3
+
+
+def _sigma(variant: str) -> float:
+    """The motors' ``sigma`` of a scenario that leaves ``filter.sigma`` out."""
+    from ijpf_drake.scenario import FilterConfig, resolved_sigma
+
+    return resolved_sigma(FilterConfig(variant=variant))
 
 
 def _estimator(name: str, prior, *, seed: int, chi_noise):
@@ -65,12 +73,13 @@ def _estimator(name: str, prior, *, seed: int, chi_noise):
 
     rng = derive_rng(seed, "identification_replay")
     if name == "tempered":
-        return make_filter("tempered", prior, rng=rng, sigma=SIGMA, chi_noise=chi_noise)
+        return make_filter("tempered", prior, rng=rng, sigma=_sigma("tempered"),
+                           chi_noise=chi_noise)
     if name == "classic":
-        return make_filter("classic", prior, rng=rng, sigma=SIGMA, weighting="joint")
+        return make_filter("classic", prior, rng=rng, sigma=_sigma("classic"), weighting="joint")
     if name == "paper":
-        return make_filter("paper", prior, rng=rng, sigma=SIGMA)
-    return make_estimator(name, prior, sigma=SIGMA, chi_noise=chi_noise)
+        return make_filter("paper", prior, rng=rng, sigma=_sigma("paper"))
+    return make_estimator(name, prior, sigma=_sigma("tempered"), chi_noise=chi_noise)
 
 
 def replay_grasp(grasp: dict, prior, *, recording: str, truth: str, moves, estimators) -> dict:
