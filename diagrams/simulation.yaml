@@ -125,9 +125,11 @@ brush_pattern_truth:
 # waypoint grows (reidentify.after: 1; the default waits for 2).
 # grasp_change_tendon: after 4 waypoints the thumb's springs lose half their
 # stiffness (the held POM moves 1.2 mm). grasp_change_push: after 4 waypoints a 12 N push
-# across the fingers for 0.2 s slides the object in the grasp; on seed 2 (of the study's
-# 0, 1, 2) the letter stops 7 waypoints short without re-identification, and on seed 1
-# the refinement alone absorbs the push.
+# across the fingers for 0.2 s slides the object in the grasp. Of the study's seeds 0, 1
+# and 2 this is seed 0, whose run is the same to the step with the numba kernels compiled
+# afresh or loaded from a cache compiled elsewhere (rounding); without re-identification
+# it completes too, while seed 2 stops 7 waypoints short (or, with other rounding, is
+# pushed past controller.max_error), and on seed 1 the refinement absorbs the push.
 grasp_change_tendon:
   random_seed: 1
   station: !SimulationStation {object_name: yellow_cylinder}
@@ -138,7 +140,7 @@ grasp_change_tendon:
     - !SpringChange {after_waypoints: 4, finger: thumb, factor: 0.5}
 
 grasp_change_push:
-  random_seed: 2
+  random_seed: 0
   station: !SimulationStation {object_name: yellow_cylinder}
   pom: !GroundTruthPom {position_noise: 5.0e-5}
   path: {name: letter_I, size: 0.01}

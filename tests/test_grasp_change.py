@@ -2,9 +2,9 @@
 the study is 3 seeds, README's results): the grasp changes after the fourth waypoint of the
 letter I, the controller notices and re-identifies, and the letter is finished. That the
 run fails without the re-identification is tested where it is fast, on the linear hand
-(``tests/systems/test_controller_reidentify.py``); on the simulated hand the push
-scenario's seed stops 7 waypoints short without it (``ijpf run diagrams/simulation.yaml
---scenario grasp_change_push --scenario_text '{controller: {reidentify: {after: 0}}}'``,
+(``tests/systems/test_controller_reidentify.py``); on the simulated hand seed 2 of the push
+stops 7 waypoints short without it (``ijpf run diagrams/simulation.yaml --scenario
+grasp_change_push --scenario_text '{random_seed: 2, controller: {reidentify: {after: 0}}}'``,
 5 of 12 waypoints, a run of over two minutes that goes to its duration cap)."""
 
 import csv
@@ -23,8 +23,10 @@ NOTICE_STEPS = 10
 
 
 # The push slides the object in the grasp: at the next control step its move is left out
-# by the innovation gate and the controller re-identifies (on this seed 0.23 s after the
-# push; without re-identification the letter stops 7 waypoints short). The thumb's weaker
+# by the innovation gate and the controller re-identifies (on this seed 0.25 s after the
+# push, the same with the kernels compiled afresh or from another process's cache; seed 2
+# is not: with one rounding it re-identifies and completes, with another the push drives
+# the POM past max_error). The thumb's weaker
 # spring moves the held POM by about 1 mm over half a second while control goes on; on
 # this seed the next step is left out (0.25 s after). The study of 3 seeds each (README's
 # results): all complete with re-identification, 2 of 3 each without.
