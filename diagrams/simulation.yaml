@@ -126,10 +126,11 @@ brush_pattern_truth:
 # grasp_change_tendon: after 4 waypoints the thumb's springs lose half their
 # stiffness (the held POM moves 1.2 mm). grasp_change_push: after 4 waypoints a 12 N push
 # across the fingers for 0.2 s slides the object in the grasp. Of the study's seeds 0, 1
-# and 2 this is seed 0, whose run is the same to the step with the numba kernels compiled
-# afresh or loaded from a cache compiled elsewhere (rounding); without re-identification
-# it completes too, while seed 2 stops 7 waypoints short (or, with other rounding, is
-# pushed past controller.max_error), and on seed 1 the refinement absorbs the push.
+# and 2 this is seed 0: it re-identifies 0.25 s after the push and completes whether the
+# numba kernels are compiled afresh or loaded from a cache compiled elsewhere (their
+# rounding differs at the 7th digit); without re-identification it completes too, while
+# seed 2 stops 7 waypoints short (or, with other rounding, is pushed past
+# controller.max_error), and on seed 1 the refinement absorbs the push.
 grasp_change_tendon:
   random_seed: 1
   station: !SimulationStation {object_name: yellow_cylinder}

@@ -26,10 +26,10 @@ NOTICE_STEPS = 10
 # by the innovation gate and the controller re-identifies (on this seed 0.25 s after the
 # push, the same with the kernels compiled afresh or from another process's cache; seed 2
 # is not: with one rounding it re-identifies and completes, with another the push drives
-# the POM past max_error). The thumb's weaker
-# spring moves the held POM by about 1 mm over half a second while control goes on; on
-# this seed the next step is left out (0.25 s after). The study of 3 seeds each (README's
-# results): all complete with re-identification, 2 of 3 each without.
+# the POM past max_error). The thumb's weaker spring moves the held POM by about 1 mm
+# over half a second while control goes on; on this seed the next step is left out
+# (0.25 s after). The study of 3 seeds each (README's results): all complete with
+# re-identification, 2 of 3 each without.
 @pytest.mark.parametrize("name, kind, noticed", [("grasp_change_push", "Push", True),
                                                  ("grasp_change_tendon", "SpringChange", True)])
 def test_a_grasp_change_mid_path_is_re_identified_and_the_path_finished(name, kind, noticed,
