@@ -24,6 +24,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import Context
 from pydrake.systems.sensors import ImageRgba8U
 
+from ijpf_drake.apriltag_detector import MakeAprilTagDetector
 from ijpf_drake.sim.model_o_parameters import MODEL_O
 from ijpf_drake.sim.scene import CAMERA_INTRINSICS, CameraIntrinsics, ModelOScene
 
@@ -61,9 +62,7 @@ def CalcPomPoseInCamera(scene: ModelOScene, root_context: Context) -> np.ndarray
 
 @functools.lru_cache(maxsize=1)
 def _detector():
-    from pupil_apriltags import Detector
-
-    return Detector(families="tag36h11", nthreads=1, quad_decimate=1.0, refine_edges=True)
+    return MakeAprilTagDetector(families="tag36h11", nthreads=1, quad_decimate=1.0, refine_edges=True)
 
 
 def _grey(image) -> np.ndarray:

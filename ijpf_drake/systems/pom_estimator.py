@@ -27,6 +27,7 @@ from pydrake.math import RotationMatrix
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U
 
+from ijpf_drake.apriltag_detector import MakeAprilTagDetector
 from ijpf_drake.core.pose import (
     quaternion_multiply,
     rotation_vector_to_quaternion,
@@ -125,8 +126,6 @@ class AprilTagPomEstimator(_SampledPoseSystem):
         if not isinstance(config, CameraPom):
             raise ValueError(f"config must be CameraPom(...), got {config!r}")
         super().__init__(period=config.period)
-        import pupil_apriltags
-
         tag_id, tag_size, family = config.tag_id, config.tag_size, config.family
         quad_decimate, threads = config.quad_decimate, config.threads
         if not (np.isfinite(tag_size) and tag_size > 0):
@@ -139,7 +138,7 @@ class AprilTagPomEstimator(_SampledPoseSystem):
             raise ValueError(f"camera_info must be a pydrake CameraInfo, got {camera_info!r}")
         self._camera_info = camera_info
         try:
-            self._detector = pupil_apriltags.Detector(
+            self._detector = MakeAprilTagDetector(
                 families=family, nthreads=int(threads), quad_decimate=float(quad_decimate))
         except Exception as error:  # pupil raises a bare RuntimeError for bad families
             raise ValueError(

@@ -4,12 +4,12 @@ import logging
 
 import cv2
 import numpy as np
-import pupil_apriltags
 import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import ImageRgba8U
 
+from ijpf_drake.apriltag_detector import MakeAprilTagDetector
 from ijpf_drake.hardware.camera import (
     DEFAULT_CALIBRATION_FILE,
     CameraCalibration,
@@ -80,7 +80,7 @@ def test_replay_outputs_images_from_which_the_tag_pose_is_recovered(
     config = UsbCameraConfig(
         source=str(tag_video), calibration_file=str(zero_distortion_calibration), undistort=False
     )
-    detector = pupil_apriltags.Detector(families="tag36h11", nthreads=1)
+    detector = MakeAprilTagDetector(families="tag36h11", nthreads=1)
     with UsbCamera(config=config) as camera:
         info = camera.camera_info()
         assert (info.width(), info.height(), info.focal_x()) == (WIDTH, HEIGHT, 622.0)
