@@ -58,7 +58,7 @@ def test_every_shipped_scenario_is_valid(filename):
                                                r"moves by the posterior's row covariance, "
                                                r"which filter.variant 'classic' does not"),
     ("{exploration: {pattern: zigzag}}", r"exploration.pattern is 'zigzag'; expected one of "
-                                         r"\['walk', 'return'\]"),
+                                         r"\['walk', 'return', 'cycle'\]"),
     ("{exploration: {max_iterations: 0}}", r"exploration.max_iterations is 0; expected an "
                                            r"integer >= 1"),
     ("{exploration: {average_samples: 0}}", r"exploration.average_samples is 0"),

@@ -18,6 +18,14 @@ more pair ``(u, chi_delta)``, from which it learns ``rho`` (m, d) in
     ``u ~ Uniform(-amplitude, amplitude)^m``, one ``rng.uniform`` call of
     size m, then ``feasible`` (:func:`random_move`). It ignores what the
     filter knows.
+``"orthogonal"``
+    :func:`orthogonal_move`: a random direction at full amplitude (its
+    largest ``|component|`` equals ``amplitude``) orthogonal to the
+    ``previous`` moves of its block; a block is m moves, so each block spans
+    the motor space in m orthogonal directions (the columns of a Haar-random
+    orthogonal matrix, drawn one at a time). Random uniform moves can leave
+    one motor almost still for several moves; the posterior then learns
+    nothing about its column and mispredicts the first move that uses it.
 ``"information"``
     :func:`choose_move`: ``candidates`` moves are drawn uniformly in
     ``[-amplitude, amplitude]^m`` and, by default (``scale_to_amplitude``),
@@ -89,16 +97,20 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-STRATEGIES = ("random", "information")
+STRATEGIES = ("random", "information", "orthogonal")
 """Names of the exploration strategies; ``"random"`` is the paper's."""
 
-PATTERNS = ("walk", "return")
+PATTERNS = ("walk", "return", "cycle")
 """Where each exploratory move starts (the self-identification system's
 ``exploration.pattern``): ``"walk"`` (the paper's) from wherever the last move
 left the motors, a random walk within the excursion box; ``"return"``
 alternates a move out from the initial goals (chosen by the strategy) with the
 move back to them, so every move the filter sees is taken about one pose
-(the way the secant truth is measured) and reverses the one before it."""
+(the way the secant truth is measured) and reverses the one before it;
+``"cycle"`` visits m vertices about the initial goals (m the number of motors,
+each vertex drawn by the strategy as a move from the initial goals) and then
+returns, so of every m + 1 moves the first m point in m independent
+directions (the return pattern shows each direction twice, out and back)."""
 
 DEFAULT_CANDIDATES = 32
 """Candidate moves scored by ``"information"`` per exploratory move."""
@@ -228,6 +240,34 @@ def random_move(*, amplitude: float, n_motors: int, rng: np.random.Generator,
                       dtype=np.float64)
 
 
+def orthogonal_move(*, amplitude: float, n_motors: int, rng: np.random.Generator,
+                    previous=(), feasible: Callable | None = None, bounds=None) -> np.ndarray:
+    """A random direction orthogonal to ``previous``, scaled to ``amplitude``, then ``feasible``.
+
+    One ``rng.standard_normal(n_motors)`` draw, projected onto the orthogonal
+    complement of the span of the rows of ``previous`` (``(k, n_motors)``, k <
+    n_motors: the moves of the current block so far) and scaled so that its
+    largest ``|component|`` is ``amplitude``. Drawn this way, the k-th moves of
+    a block are the directions of a Haar-random orthogonal matrix's columns.
+    """
+    amplitude = _check_amplitude(amplitude)
+    _check_rng(rng)
+    n_motors = int(n_motors)
+    previous = np.asarray(previous, dtype=np.float64).reshape(-1, n_motors)
+    if len(previous) >= n_motors:
+        raise ValueError(f"previous must hold fewer than n_motors = {n_motors} moves (a block), "
+                         f"got {len(previous)}")
+    direction = rng.standard_normal(n_motors)
+    if len(previous):
+        basis = np.linalg.qr(previous.T)[0]  # (n_motors, k), orthonormal
+        direction = direction - basis @ (basis.T @ direction)
+    largest = np.abs(direction).max()
+    if largest == 0:  # probability 0: a draw within the span of previous
+        direction, largest = np.eye(n_motors)[len(previous)], 1.0
+    keep = _feasibility(feasible, bounds)
+    return np.asarray(keep(direction * (amplitude / largest)), dtype=np.float64)
+
+
 def candidate_moves(*, amplitude: float, n_motors: int, candidates: int,
                     rng: np.random.Generator, scale_to_amplitude: bool = True) -> np.ndarray:
     """``(candidates, n_motors)`` uniform draws in ``[-amplitude, amplitude]^m`` (one rng call).
@@ -284,17 +324,22 @@ def choose_move(*, estimate, row_covariance, noise_variance, amplitude: float,
 def draw_move(strategy: str, *, amplitude: float, n_motors: int, rng: np.random.Generator,
               feasible: Callable | None = None, bounds=None, estimate=None,
               row_covariance=None, noise_variance=None, candidates: int = DEFAULT_CANDIDATES,
-              scale_to_amplitude: bool = True) -> np.ndarray:
+              scale_to_amplitude: bool = True, previous=()) -> np.ndarray:
     """One exploratory move by the strategy called ``strategy`` (:data:`STRATEGIES`).
 
-    ``"random"`` ignores the posterior arguments; ``"information"`` needs
-    ``estimate``, ``row_covariance`` and ``noise_variance`` (``n_motors``
-    must match the estimate).
+    ``"random"`` and ``"orthogonal"`` ignore the posterior arguments;
+    ``"orthogonal"`` takes ``previous``, the moves of its block so far (see
+    :func:`orthogonal_move`); ``"information"`` needs ``estimate``,
+    ``row_covariance`` and ``noise_variance`` (``n_motors`` must match the
+    estimate).
     """
     strategy = check_strategy(strategy)
     if strategy == "random":
         return random_move(amplitude=amplitude, n_motors=n_motors, rng=rng, feasible=feasible,
                            bounds=bounds)
+    if strategy == "orthogonal":
+        return orthogonal_move(amplitude=amplitude, n_motors=n_motors, rng=rng,
+                               previous=previous, feasible=feasible, bounds=bounds)
     if estimate is None or row_covariance is None or noise_variance is None:
         raise ValueError("strategy 'information' needs estimate, row_covariance and "
                          f"noise_variance, got estimate={estimate!r}, row_covariance="
@@ -338,12 +383,14 @@ def run_exploration(problem, *, strategy: str, n_moves: int, move_rng: np.random
     error = (problem.relative_error if problem.task_space == "position"
              else problem.relative_motion_error)
     errors = np.empty(int(n_moves))
+    block = []  # "orthogonal": the moves of the current block
     for index in range(int(n_moves)):
         noise_variance = mean ** 2 @ noise_variance_c
         move = draw_move(strategy, amplitude=problem.amplitude, n_motors=problem.n_motors,
                          rng=move_rng, estimate=mean, row_covariance=covariance,
                          noise_variance=noise_variance, candidates=candidates,
-                         scale_to_amplitude=scale_to_amplitude)
+                         scale_to_amplitude=scale_to_amplitude, previous=block)
+        block = [] if len(block) + 1 == problem.n_motors else [*block, move]
         chi = problem.observe(move, noise_rng)
         projected = covariance @ chi  # (m, d)
         innovation_variance = projected @ chi + noise_variance  # (m,)
@@ -360,6 +407,7 @@ COMPARED = (
     ("information", dict(strategy="information")),
     ("information unscaled", dict(strategy="information", scale_to_amplitude=False)),
     ("full-amplitude random direction", dict(strategy="information", candidates=1)),
+    ("orthogonal", dict(strategy="orthogonal")),
 )
 """What :func:`compare_strategies` runs: label -> :func:`run_exploration` options."""
 

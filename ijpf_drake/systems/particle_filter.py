@@ -104,6 +104,10 @@ class SelfIdentificationState:
     # before the next (EXPLORE).
     pose_held: np.ndarray | None = None
     settle_time: float | None = None  # when WAIT found the POM settled (None: not yet)
+    vertices: int = 0  # pattern "cycle": vertices visited since the goals left the origin
+    # strategy "orthogonal": the moves of the current block (offsets from where
+    # each was drawn from: the goals, or for "return" and "cycle" the origin)
+    block: list = dataclasses.field(default_factory=list)
 
     def __deepcopy__(self, memo):
         return deepcopy_sharing_records(self, memo, ("history",))
@@ -217,7 +221,9 @@ class SelfIdentificationSystem(LeafSystem):
             a scene at rest, gives fewer distinct ones).
         strategy: how exploratory moves are chosen (:mod:`ijpf_drake.core.exploration`):
             ``"random"`` (the paper's, default: uniform in
-            ``[-amplitude, amplitude]`` per motor) or ``"information"`` (of
+            ``[-amplitude, amplitude]`` per motor), ``"orthogonal"`` (at full
+            amplitude, each block of ``n_motors`` moves out in orthogonal
+            random directions) or ``"information"`` (of
             ``candidates`` moves at full amplitude, the one the estimator's
             posterior is least sure about relative to the noise: the largest
             expected information gain). ``"information"`` needs an estimator
@@ -226,8 +232,10 @@ class SelfIdentificationSystem(LeafSystem):
         pattern: where each move starts (:data:`~ijpf_drake.core.exploration.PATTERNS`):
             ``"return"`` (the scenario's default: odd moves go out from the
             initial goals by the strategy's move, even moves bring the goals
-            back to them; the filter sees both) or ``"walk"`` (the paper's:
-            from the goals the last move left).
+            back to them; the filter sees both), ``"cycle"`` (``n_motors``
+            moves from vertex to vertex about the initial goals, each vertex
+            the strategy's move from them, then the move back) or ``"walk"``
+            (the paper's: from the goals the last move left).
     """
 
     def __init__(
@@ -379,30 +387,48 @@ class SelfIdentificationSystem(LeafSystem):
         (:func:`~ijpf_drake.core.exploration.choose_move`) for the filter's
         current posterior, each candidate kept inside the same way. With
         ``pattern="return"``, a move that follows one out is the move back to
-        ``state.origin`` (no draw).
+        ``state.origin`` (no draw). With ``pattern="cycle"``, the draw is the
+        next vertex's offset from ``state.origin`` and the move goes there from
+        the current goals; after ``n_motors`` vertices the move is back to
+        ``state.origin``.
         """
         if self._pattern == "return" and not np.array_equal(state.goals, state.origin):
             return state.origin - state.goals  # back to the pose every move is taken about
+        if self._pattern == "cycle" and state.vertices >= self._n_motors:
+            state.vertices = 0
+            return state.origin - state.goals
         low = np.maximum(self._lower, state.origin - self._max_excursion)
         high = np.minimum(self._upper, state.origin + self._max_excursion)
+        # The draw is a move from `start`: the current goals, or for "cycle"
+        # the origin (a vertex's offset); the move returned starts at the goals.
+        cycle = self._pattern == "cycle"
+        start = state.origin if cycle else state.goals
+        if cycle:
+            state.vertices += 1
 
         def keep_inside(move, log=True):
             move = np.array(move, dtype=float)
-            target = state.goals + move
+            target = start + move
             outside = (target < low) | (target > high)
             move[outside] = -move[outside]  # reflect back towards the centre
-            target = state.goals + move
+            target = start + move
             if np.any(target < low) or np.any(target > high):
                 clipped = np.clip(target, low, high)
                 if log:
                     _logger.info("exploratory move %r clipped to stay within %r..%r",
                                  move, low, high)
-                move = clipped - state.goals
-            return move
+                move = clipped - start
+            return start + move - state.goals if cycle else move
 
         if self._strategy == "random":
             return draw_move("random", amplitude=self._amplitude, n_motors=self._n_motors,
                              rng=state.rng, feasible=keep_inside)
+        if self._strategy == "orthogonal":
+            move = draw_move("orthogonal", amplitude=self._amplitude, n_motors=self._n_motors,
+                             rng=state.rng, feasible=keep_inside, previous=state.block)
+            offset = state.goals + move - start
+            state.block = [] if len(state.block) + 1 == self._n_motors else [*state.block, offset]
+            return move
         estimator = state.filter
         return draw_move(
             "information", amplitude=self._amplitude, n_motors=self._n_motors, rng=state.rng,

@@ -16,6 +16,7 @@ from ijpf_drake.core.exploration import (
     format_comparison,
     information_gain,
     keep_within,
+    orthogonal_move,
     random_move,
     run_exploration,
 )
@@ -140,6 +141,42 @@ def test_random_is_the_papers_uniform_draw_bit_for_bit():
     np.testing.assert_array_equal(by_name, expected[0])
 
 
+@pytest.mark.parametrize("n_motors", [3, 4])
+def test_orthogonal_blocks_span_the_motors_in_orthogonal_directions_at_full_amplitude(n_motors):
+    rng = np.random.default_rng(5)
+    for _ in range(3):  # three blocks
+        block = []
+        for _ in range(n_motors):
+            block.append(draw_move("orthogonal", amplitude=0.06, n_motors=n_motors, rng=rng,
+                                   previous=block))
+        block = np.array(block)
+        np.testing.assert_allclose(np.abs(block).max(axis=1), 0.06, rtol=1e-12)
+        unit = block / np.linalg.norm(block, axis=1, keepdims=True)
+        np.testing.assert_allclose(unit @ unit.T, np.eye(n_motors), atol=1e-12)
+    # One standard normal draw per move, so seeded blocks repeat.
+    again = orthogonal_move(amplitude=0.06, n_motors=3, rng=np.random.default_rng(5))
+    first = np.random.default_rng(5).standard_normal(3)
+    np.testing.assert_allclose(again, first * 0.06 / np.abs(first).max(), rtol=1e-15)
+
+
+def test_orthogonal_moves_are_made_feasible_and_a_full_block_is_refused():
+    low, high = np.array([-0.01, -0.06, -0.06]), np.array([0.01, 0.06, 0.06])
+    move = orthogonal_move(amplitude=0.06, n_motors=3, rng=np.random.default_rng(1),
+                           bounds=(low, high))
+    assert np.all(move >= low) and np.all(move <= high)
+    with pytest.raises(ValueError, match="previous must hold fewer than n_motors = 3 moves"):
+        orthogonal_move(amplitude=0.06, n_motors=3, rng=np.random.default_rng(1),
+                        previous=np.eye(3))
+
+
+def test_orthogonal_beats_random_on_synthetic_position_problems():
+    # Its gain is in the first block; by 10 moves random has caught up on some problems.
+    rows = compare_strategies(condition_numbers=(10.0,), moves=(3,), n_problems=20, seed=1)
+    by_name = {row["strategy"]: row for row in rows}
+    assert by_name["orthogonal"]["median"][3] < 0.7 * by_name["random"]["median"][3]
+    assert by_name["orthogonal"]["beats_random"][3] >= 0.7
+
+
 def test_seeded_choices_repeat_and_differ_between_seeds():
     posterior = dict(zip(("estimate", "row_covariance", "noise_variance"),
                          random_posterior(np.random.default_rng(4))))
@@ -154,7 +191,7 @@ def test_seeded_choices_repeat_and_differ_between_seeds():
 
 def test_bad_names_and_values_are_rejected():
     assert check_strategy("information") == "information"
-    assert STRATEGIES == ("random", "information")
+    assert STRATEGIES == ("random", "information", "orthogonal")
     for bad in ("greedy", "Random", None, 1):
         with pytest.raises(ValueError, match="unknown exploration strategy"):
             check_strategy(bad)

@@ -376,10 +376,57 @@ def test_return_pattern_alternates_a_move_out_with_the_move_back(monkeypatch, st
         np.testing.assert_array_equal(out, walk_moves)
 
 
+@pytest.mark.parametrize("strategy", ["random", "information"])
+def test_cycle_pattern_visits_one_vertex_per_motor_and_returns(monkeypatch, strategy):
+    import ijpf_drake.systems.particle_filter as module
+
+    problem = make_problem(task_space="position", condition_number=5.0,
+                           rng=np.random.default_rng(3))
+    monkeypatch.setattr(module, "make_estimator", lambda name, prior, **_: _FakeEstimator(prior))
+
+    def moves_of(pattern):
+        system = SelfIdentificationSystem(
+            prior=problem.prior, estimator_config=EstimatorConfig(name="kalman"),
+            exploration_config=exploration_config(pattern=pattern, strategy=strategy),
+            motor_lower=LOWER, motor_upper=UPPER, initial_goals=START, random_seed=3)
+        return _draw_moves(system, 8, jacobian=problem.jacobian)[0]
+
+    moves = moves_of("cycle")
+    goals = START + np.cumsum(moves, axis=0)
+    np.testing.assert_allclose(goals[[3, 7]], np.tile(START, (2, 1)), atol=1e-15)
+    vertices = goals[[0, 1, 2, 4, 5, 6]] - START
+    assert np.abs(vertices).max() <= 0.02 + 1e-15  # each vertex within the amplitude
+    assert np.linalg.matrix_rank(moves[:3]) == 3  # three moves, three directions
+    assert len({tuple(vertex) for vertex in vertices}) == 6
+    if strategy == "random":  # a vertex is the draw a move out of "return" would be
+        out = moves_of("return")[0:8:2]
+        np.testing.assert_allclose(vertices[:4], out, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("pattern", ["return", "cycle", "walk"])
+def test_orthogonal_strategy_moves_each_block_in_orthogonal_directions(pattern):
+    problem = make_problem(task_space="position", condition_number=5.0,
+                           rng=np.random.default_rng(3))
+    system = SelfIdentificationSystem(
+        prior=problem.prior, filter_config=filter_config(n_particles=100),
+        exploration_config=exploration_config(pattern=pattern, strategy="orthogonal",
+                                              max_excursion=0.05),
+        motor_lower=LOWER, motor_upper=UPPER, initial_goals=START, random_seed=3)
+    moves, _ = _draw_moves(system, 12)
+    goals = START + np.cumsum(moves, axis=0)
+    drawn = {"return": goals[0::2][:6] - START,  # the moves out
+             "cycle": goals[[0, 1, 2, 4, 5, 6]] - START,  # the vertices
+             "walk": moves[:6]}[pattern]
+    for block in (drawn[:3], drawn[3:6]):
+        np.testing.assert_allclose(np.abs(block).max(axis=1), 0.02, rtol=1e-12)
+        unit = block / np.linalg.norm(block, axis=1, keepdims=True)
+        np.testing.assert_allclose(unit @ unit.T, np.eye(3), atol=1e-12)
+
+
 def test_bad_exploration_pattern_is_rejected():
     problem = make_problem(task_space="position", rng=np.random.default_rng(0))
     with pytest.raises(ValueError, match="unknown exploration pattern 'zigzag'; expected one "
-                                         r"of \('walk', 'return'\)"):
+                                         r"of \('walk', 'return', 'cycle'\)"):
         SelfIdentificationSystem(prior=problem.prior, motor_lower=LOWER, motor_upper=UPPER,
                                  exploration_config=exploration_config(pattern="zigzag"))
 
