@@ -197,16 +197,31 @@ class ExplorationConfig:
     # camera) is what the tempered filter was measured with.
     average_samples: int = 30
     # How each exploratory move is chosen (core/exploration.py): "random"
-    # (the paper's, uniform within the amplitude) or "information" (of
+    # (the paper's, uniform within the amplitude), "information" (of
     # `candidates` moves at full amplitude, the one with the largest expected
     # information gain for the estimator's posterior; needs an estimator with
-    # row_covariance() and noise_variance()).
+    # row_covariance() and noise_variance()) or "orthogonal" (each block of
+    # one move per motor in orthogonal random directions, the largest
+    # component at the amplitude). On the writing experiment's 5 seeds
+    # (ijpf experiment writing --seeds 5 --scenario_text '{exploration:
+    # {strategy: orthogonal}}'): 40 of 40 whole, 1270 of 1270 waypoints,
+    # Table II at or below the paper's in 20 of 24, but 9.28 ± 3.89 updates
+    # (95th percentile 15.2: the brush took 11 to 25, its first move back
+    # undoing a third of its move out), against random's 39 of 40, 18 of 24 and
+    # 7.68 ± 2.16 (12); with amplitude 0.045 as well 39 of 40 (the cuboid's
+    # A of seed 1 17 of 19), 18 of 24 and 7.72 ± 2.01 (11). Random stays the
+    # default: fewer updates, the headline the paper measures.
     strategy: str = "random"
     candidates: int = 32
     # Where each move starts (core/exploration.py PATTERNS): "return" (the
     # default: a move out from the initial goals, then the move back, both
-    # shown to the filter, so every update counts one) or "walk" (the paper's:
-    # from where the last move left the motors).
+    # shown to the filter, so every update counts one), "cycle" (one vertex
+    # per motor about the initial goals, then back) or "walk" (the paper's:
+    # from where the last move left the motors). "cycle" on seeds 0 and 1
+    # (16 runs, --seeds 2 --scenario_text '{exploration: {pattern: cycle}}'):
+    # 8.38 ± 3.18 updates, 15 of 16 whole (the hexagon's R of seed 1 16 of
+    # 22), against return's 8.44 and 15 of 16: the spread falls sooner, but
+    # the moves between vertices fail the predictive check.
     pattern: str = "return"
 
 
@@ -296,6 +311,11 @@ class ControllerConfig:
     tolerance: float = 3e-4
     relaxed_tolerance: float = float("nan")
     relaxed_after: int = 30
+    # Many of the writing experiment's control steps are cut to max_step
+    # (saturated_steps in summary.json). At 0.1 (seeds 0 and 1, --seeds 2
+    # --scenario_text '{controller: {max_step: 0.1}}') 3 of the first 12 runs
+    # stopped short (the hearts: two pushed past max_error, one 2 waypoints
+    # short, each after 5 re-identifications); the screen was stopped there.
     max_step: float = 0.05
     period: float = 0.3
     max_steps_per_waypoint: int = 30
