@@ -94,6 +94,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "ijpf_drake.commands.experiment_frequency",
         "the paper's Table III: filter iterations per second, CPU and GPU",
     ),
+    ("experiment", "scenarios"): (
+        "ijpf_drake.commands.experiment_scenarios",
+        "every named scenario of a scenario file, one run each: the scenarios page",
+    ),
     ("sim", "grasp"): (
         "ijpf_drake.commands.sim_grasp",
         "grasp quality of the simulated Model O: holding, drift, Jacobian, tag (one object or all)",

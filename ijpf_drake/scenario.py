@@ -89,17 +89,26 @@ class FilterConfig:
     # its wide part), and the shared convergence test (relative motion
     # spread tolerance, predictive-check quantile; patience below). At a
     # tolerance of 0.1 the posterior stays wider than that after 40 moves of
-    # 0.02 rad on the simulated hand; 0.5 hands over after 5 to 14 updates
+    # 0.02 rad on the simulated hand; 0.5 hands over after 5 to 11 updates
     # with the default moves and sigma (docs/results/writing.md). At 1.0 it
     # handed over after 6.31 updates on seeds 0 and 1 (sigma 2 mrad), but 2
     # of their 16 runs stopped short (ijpf experiment writing --seeds 2
-    # --scenario_text '{filter: {tolerance: 1.0, sigma: 0.002}}').
+    # --scenario_text '{filter: {tolerance: 1.0, sigma: 0.002}}'). The
+    # predictive check's quantile is 0.999 (the chi-square bound of a window
+    # of 3 position updates 27.9 instead of 21.7): the simulated hand's moves
+    # back undo only part of some moves out, and at 0.99 the check failed on
+    # such moves for a few more updates. On the writing
+    # experiment's 5 seeds (ijpf experiment writing --seeds 5 --scenario_text
+    # '{filter: {quantile: Q}}'): at 0.999 7.33 ± 1.65 updates (5 to 11),
+    # 39 of 40 whole, 1269 of 1270 waypoints, Table II at or below the
+    # paper's in 18 of 24; at 0.99 7.68 ± 2.16 (5 to 14) and the same 39, 1269
+    # and 18 (git tag quantile-0.99).
     ess_fraction: float = 0.5
     move_steps: int = 3
     defensive_fraction: float = 0.1
     defensive_scale: float = 5.0
     tolerance: float = 0.5
-    quantile: float = 0.99
+    quantile: float = 0.999
     patience: int = 3
     # "classic" and "paper": None is the filter's default for the jitter
     # mode (9e-15, the paper's, for jitter "paper"; a relative spread for

@@ -2,20 +2,22 @@
 
 The Python API mirrors ``ijpf experiment ...``::
 
-    from ijpf_drake.experiments import run_writing, run_convergence, run_frequency
+    from ijpf_drake.experiments import (run_convergence, run_frequency, run_scenarios,
+                                        run_writing)
 
     writing = run_writing(seeds=3, out="out/writing")          # Table II, Fig. 4/5
     convergence = run_convergence(seeds=1, out="out/convergence")
     frequency = run_frequency(out="out/frequency")             # Table III
+    scenarios = run_scenarios(out="out/scenarios")             # every named scenario once
     print(writing.tables, convergence.tables, frequency.tables)
 
 Each function writes ``summary.json``, raw CSV/JSON (strict: ``null``, never
 ``NaN``), ``tables.md`` and figures into ``out`` and returns the records;
 :func:`ijpf_drake.experiments.report.write_page` (``--report PATH`` of every
 ``ijpf experiment ...`` and ``ijpf bench ...`` command) turns them into a
-results page. See
-:mod:`ijpf_drake.experiments.writing`, :mod:`ijpf_drake.experiments.convergence`
-and :mod:`ijpf_drake.experiments.frequency`. The modules are imported on first
+results page. See :mod:`ijpf_drake.experiments.writing`,
+:mod:`ijpf_drake.experiments.convergence`, :mod:`ijpf_drake.experiments.frequency`
+and :mod:`ijpf_drake.experiments.scenarios`. The modules are imported on first
 use, so importing this package costs nothing (no Drake).
 """
 
@@ -25,6 +27,7 @@ _API = {
     "run_writing": "ijpf_drake.experiments.writing",
     "run_convergence": "ijpf_drake.experiments.convergence",
     "run_frequency": "ijpf_drake.experiments.frequency",
+    "run_scenarios": "ijpf_drake.experiments.scenarios",
 }
 
 __all__ = sorted(_API)
