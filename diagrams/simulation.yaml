@@ -19,8 +19,7 @@ write_I_cylinder_truth:
 # The letter I through the rendered palm camera and AprilTag detection
 # (slower), written by the blue oval: the cylinder's tag, 43 mm from the
 # camera, leaves the view a few mm into the letter (its run reached 7 of 12).
-# Seed 0 writes all 12 waypoints on the shipped hand; seeds 1 and 2 reach 11
-# and 0 (docs/results/scenarios.md).
+# Seed 0 writes all 12 waypoints (docs/results/scenarios.md).
 write_I_oval_camera:
   random_seed: 0
   station: !SimulationStation {object_name: blue_oval}
@@ -28,7 +27,7 @@ write_I_oval_camera:
   path: {name: letter_I, size: 0.01}
 
 # The white cuboid writes the letter I; on the shipped hand it reaches only
-# the I's first 6 waypoints (docs/results/known_limits.md, its reach).
+# 8 of the I's 12 waypoints (docs/results/scenarios.md; known_limits.md, its reach).
 write_I_cuboid_truth:
   random_seed: 1
   station: !SimulationStation {object_name: white_cuboid}
@@ -126,11 +125,10 @@ brush_pattern_truth:
 # grasp_change_tendon: after 4 waypoints the thumb's springs lose half their
 # stiffness (the held POM moves 1.2 mm). grasp_change_push: after 4 waypoints a 12 N push
 # across the fingers for 0.2 s slides the object in the grasp. Of the study's seeds 0, 1
-# and 2 this is seed 0: it re-identifies 0.25 s after the push and completes whether the
-# numba kernels are compiled afresh or loaded from a cache compiled elsewhere (their
-# rounding differs at the 7th digit); without re-identification it completes too, while
-# seed 2 stops 7 waypoints short (or, with other rounding, is pushed past
-# controller.max_error), and on seed 1 the refinement absorbs the push.
+# and 2 (README's results) the push runs seed 0, re-identified 0.22 s after the push, and
+# the springs seed 1, re-identified 0.25 s after the change; all six runs complete, and
+# so they do without re-identification (the refinement during control absorbs these
+# changes; tests/systems/test_controller_reidentify.py shows a run that fails without).
 grasp_change_tendon:
   random_seed: 1
   station: !SimulationStation {object_name: yellow_cylinder}

@@ -2,10 +2,8 @@
 the study is 3 seeds, README's results): the grasp changes after the fourth waypoint of the
 letter I, the controller notices and re-identifies, and the letter is finished. That the
 run fails without the re-identification is tested where it is fast, on the linear hand
-(``tests/systems/test_controller_reidentify.py``); on the simulated hand seed 2 of the push
-stops 7 waypoints short without it (``ijpf run diagrams/simulation.yaml --scenario
-grasp_change_push --scenario_text '{random_seed: 2, controller: {reidentify: {after: 0}}}'``,
-5 of 12 waypoints, a run of over two minutes that goes to its duration cap)."""
+(``tests/systems/test_controller_reidentify.py``): on the simulated hand the refinement
+during control absorbs these changes, and the study's runs complete without it too."""
 
 import csv
 import json
@@ -23,13 +21,10 @@ NOTICE_STEPS = 10
 
 
 # The push slides the object in the grasp: at the next control step its move is left out
-# by the innovation gate and the controller re-identifies (on this seed 0.25 s after the
-# push, the same with the kernels compiled afresh or from another process's cache; seed 2
-# is not: with one rounding it re-identifies and completes, with another the push drives
-# the POM past max_error). The thumb's weaker spring moves the held POM by about 1 mm
-# over half a second while control goes on; on this seed the next step is left out
-# (0.25 s after). The study of 3 seeds each (README's results): all complete with
-# re-identification, 2 of 3 each without.
+# by the innovation gate and the controller re-identifies (on this seed 0.22 s after the
+# push). The thumb's weaker spring moves the held POM by about 1 mm over half a second
+# while control goes on; on this seed the next step is left out (0.25 s after). The study
+# of 3 seeds each (README's results): all complete, with re-identification and without.
 @pytest.mark.parametrize("name, kind, noticed", [("grasp_change_push", "Push", True),
                                                  ("grasp_change_tendon", "SpringChange", True)])
 def test_a_grasp_change_mid_path_is_re_identified_and_the_path_finished(name, kind, noticed,

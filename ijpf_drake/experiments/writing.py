@@ -48,8 +48,8 @@ What ``out`` receives:
   paper's; the approach to the first waypoint counted apart), the paths as
   they ran, the
   waypoint L2 error over all waypoints of the "ICRA" letters (paper 0.453 ±
-  0.242 mm) and of every pair, and the iterations to converge (paper 5.43 ±
-  2.77);
+  0.242 mm) and of every pair, and the iterations to converge (mean ± std,
+  range and 95th percentile; paper 5.43 ± 2.77);
 - ``figures/<run>.png``: goal path (red) and POM path (green), one per run;
   ``figures/writing.png``: every pair, all seeds overlaid; ``figures/fig4_icra.png``
   and ``figures/fig5_shapes.png``: the layout of the paper's Fig. 4 (I, C, R, A)
@@ -324,6 +324,7 @@ def aggregate(runs: list[dict]) -> dict:
             "std": common.mean_std_or_nan(iterations)[1],
             "min": int(min(iterations)) if iterations else None,
             "max": int(max(iterations)) if iterations else None,
+            "p95": float(np.percentile(iterations, 95)) if iterations else None,
             "paper": list(common.PAPER_ITERATIONS),
             "paper_vlr": list(common.PAPER_VLR_ITERATIONS),
         },
@@ -418,7 +419,8 @@ def format_tables(stats: dict, *, command: str | None, seeds: Sequence[int],
     rows = [["inverse-Jacobian particle filter (ours, simulated)",
              f"{iterations['converged']}/{iterations['runs']}",
              common.format_pm(iterations["mean"], iterations["std"], 2),
-             "—" if iterations["min"] is None else f"{iterations['min']}–{iterations['max']}"],
+             "—" if iterations["min"] is None else (f"{iterations['min']}–{iterations['max']}, "
+                                                   f"95th percentile {iterations['p95']:.1f}")],
             ["inverse-Jacobian particle filter (paper)", "—",
              common.format_pm(*common.PAPER_ITERATIONS, 2), "—"],
             ["VLR particle filter [18] (paper)", "—",

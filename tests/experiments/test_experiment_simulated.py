@@ -123,6 +123,10 @@ def test_reduced_writing_follows_the_path(tmp_path, scenario_text, monkeypatch, 
     assert stats["icra"]["waypoints_total"] == record["waypoints_total"]
     tables = (tmp_path / "tables.md").read_text()
     assert "Table II" in tables and "0.453 ± 0.242" in tables and "5.43 ± 2.77" in tables
+    # One run: its iterations are the range and the 95th percentile.
+    assert stats["iterations"]["p95"] == record["iterations"]
+    assert (f"{record['iterations']}–{record['iterations']}, 95th percentile "
+            f"{record['iterations']:.1f}") in tables
     assert "## The paths as they ran" in tables and "| as asked |" in tables
     # No relaxed tolerance by default; the tables say when waypoints were relaxed.
     assert stats["waypoints_relaxed"] == record["waypoints_relaxed"] == 0
