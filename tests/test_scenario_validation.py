@@ -52,7 +52,7 @@ def test_every_shipped_scenario_is_valid(filename):
     ("{estimator: {name: oracle}}", r"estimator.name is 'oracle'; expected one of "
                                     r"\['particle_filter', 'broyden'"),
     ("{exploration: {strategy: greedy}}", r"exploration.strategy is 'greedy'; expected one of "
-                                          r"\['random', 'information'\]"),
+                                          r"\['random', 'information', 'orthogonal'\]"),
     ("{filter: {variant: classic}, exploration: {strategy: information}}",
      r"exploration.strategy 'information' chooses "
                                                r"moves by the posterior's row covariance, "
