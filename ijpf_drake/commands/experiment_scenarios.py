@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ijpf_drake.commands import _experiment_options as options
 from ijpf_drake.commands import (
+    UsageError,
     add_cluster_arguments,
     arguments_checked,
-    checking,
     executor_from_args,
 )
+from ijpf_drake.commands import _experiment_options as options
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,18 +37,15 @@ def run_cli(args: argparse.Namespace) -> int:
     from ijpf_drake.experiments import common, report, scenarios
 
     names = None if args.names is None else list(options.parse_names(args.names))
-    with checking():
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
-        scenario_file, names = scenarios.check_names(args.scenario_file, names,
-                                                     args.scenario_text)
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
     command = common.invoked_command()
     with executor_from_args(args) as executor:
-        arguments_checked()
+        # A ValueError is bad input until the scenarios are checked (arguments_checked).
         results = scenarios.run_scenarios(
-            scenario_file=scenario_file, names=names, scenario_text=args.scenario_text,
+            scenario_file=args.scenario_file, names=names, scenario_text=args.scenario_text,
             out=args.out, workers=args.workers, progress=not args.no_progress,
-            executor=executor, command=command)
+            executor=executor, command=command, on_checked=arguments_checked)
     print(results.tables)
     print(f"wrote {results.out}/summary.json and tables.md", file=sys.stderr)
     if args.report:

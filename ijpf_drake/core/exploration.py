@@ -268,6 +268,12 @@ def orthogonal_move(*, amplitude: float, n_motors: int, rng: np.random.Generator
     return np.asarray(keep(direction * (amplitude / largest)), dtype=np.float64)
 
 
+def next_block(block, move, n_motors: int) -> list:
+    """The "orthogonal" strategy's block after ``move``: ``block`` with ``move`` added,
+    or empty once it holds ``n_motors`` moves (the next move starts a new block)."""
+    return [] if len(block) + 1 == int(n_motors) else [*block, move]
+
+
 def candidate_moves(*, amplitude: float, n_motors: int, candidates: int,
                     rng: np.random.Generator, scale_to_amplitude: bool = True) -> np.ndarray:
     """``(candidates, n_motors)`` uniform draws in ``[-amplitude, amplitude]^m`` (one rng call).
@@ -390,7 +396,7 @@ def run_exploration(problem, *, strategy: str, n_moves: int, move_rng: np.random
                          rng=move_rng, estimate=mean, row_covariance=covariance,
                          noise_variance=noise_variance, candidates=candidates,
                          scale_to_amplitude=scale_to_amplitude, previous=block)
-        block = [] if len(block) + 1 == problem.n_motors else [*block, move]
+        block = next_block(block, move, problem.n_motors)
         chi = problem.observe(move, noise_rng)
         projected = covariance @ chi  # (m, d)
         innovation_variance = projected @ chi + noise_variance  # (m,)

@@ -98,10 +98,10 @@ def _row(record: dict) -> list[str]:
     reached = f"{record['waypoints_reached']}/{record['waypoints_total']}"
     error = common.format_pm(record["waypoint_error_mm_mean"], record["waypoint_error_mm_std"])
     steps = ", ".join(f"{value:.3f}" for value in record["step_error_mm_mean"])
-    stop = record["stop_reason"] or ("fault: " + str(record["fault"]) if record["fault"] else "")
     return [record["scenario"], f"{record['scenario_object']}, {record['path']}",
             str(record["random_seed"]), updates, reached, error, steps,
-            f"{record['control_steps']} ({record['re_identifications']})", stop or "-"]
+            f"{record['control_steps']} ({record['re_identifications']})",
+            record["stop_reason"] or "-"]  # a fault is stop_reason "max_error"
 
 
 def format_tables(records: list[dict]) -> str:
@@ -124,25 +124,21 @@ def check_names(scenario_file=None, names=None, scenario_text: str = "{}"
 
     Raises:
         FileNotFoundError: no such scenario file.
-        ValueError: no name, a name that is not in the file (the file's names are
-            listed), a name given twice, or overrides that do not make a valid
-            scenario.
+        ValueError: no name, a name given twice, a name that is not in the file
+            (:func:`~ijpf_drake.scenario.LoadScenario` lists the file's names), or
+            overrides that do not make a valid scenario.
     """
     from ijpf_drake.scenario import LoadScenario, scenario_names
 
     scenario_file = str(scenario_file or DEFAULT_SCENARIO_FILE)
-    if not Path(scenario_file).is_file():
+    if not Path(scenario_file).is_file():  # before scenario_names reads it
         raise FileNotFoundError(f"scenario file {scenario_file!r} does not exist")
-    known = scenario_names(scenario_file)
-    names = list(known) if names is None else list(names)
+    names = scenario_names(scenario_file) if names is None else list(names)
     if not names:
-        raise ValueError(f"name at least one scenario of {scenario_file!r}: {known!r}")
+        raise ValueError(f"name at least one scenario of {scenario_file!r}: "
+                         f"{scenario_names(scenario_file)!r}")
+    common._refuse_repeats("names", names)
     for name in names:
-        if name not in known:
-            raise ValueError(f"scenario {name!r} is not in {scenario_file!r}; it holds "
-                             f"{known!r}")
-        if names.count(name) > 1:
-            raise ValueError(f"scenario {name!r} is named twice; name each once")
         LoadScenario(filename=scenario_file, scenario_name=name, scenario_text=scenario_text)
     return scenario_file, names
 
@@ -150,14 +146,19 @@ def check_names(scenario_file=None, names=None, scenario_text: str = "{}"
 def run_scenarios(*, scenario_file=None, names=None, scenario_text: str = "{}",
                   out="out/experiments/scenarios", workers: int | None = None,
                   progress: bool = True, executor=None,
-                  command: str = "ijpf experiment scenarios") -> ScenariosResults:
+                  command: str = "ijpf experiment scenarios",
+                  on_checked=None) -> ScenariosResults:
     """Runs every named scenario of ``scenario_file`` (or those in ``names``), one run
     each, and writes ``out/summary.json`` and ``out/tables.md`` (module doc).
+    ``on_checked`` (no arguments) is called once the inputs are checked, before the
+    first run.
 
     Raises:
         FileNotFoundError, ValueError: see :func:`check_names` (before any run).
     """
     scenario_file, names = check_names(scenario_file, names, scenario_text)
+    if on_checked is not None:
+        on_checked()
     out = Path(out)
     jobs = [ScenarioJob(scenario_file=scenario_file, name=name, scenario_text=scenario_text,
                         run_dir=str(out / "runs" / name)) for name in names]

@@ -51,6 +51,7 @@ from ijpf_drake.core.exploration import (
     check_pattern,
     check_strategy,
     draw_move,
+    next_block,
 )
 from ijpf_drake.core.filters import make_filter
 from ijpf_drake.core.pose import average_poses, pose_delta, task_space_dimension
@@ -426,8 +427,7 @@ class SelfIdentificationSystem(LeafSystem):
         if self._strategy == "orthogonal":
             move = draw_move("orthogonal", amplitude=self._amplitude, n_motors=self._n_motors,
                              rng=state.rng, feasible=keep_inside, previous=state.block)
-            offset = state.goals + move - start
-            state.block = [] if len(state.block) + 1 == self._n_motors else [*state.block, offset]
+            state.block = next_block(state.block, state.goals + move - start, self._n_motors)
             return move
         estimator = state.filter
         return draw_move(

@@ -61,7 +61,8 @@ def test_each_scenario_runs_once_and_the_page_says_how_it_ended(scenario_file, t
 
 @pytest.mark.parametrize("arguments, message", [
     (["--names", "nope"], r"scenario 'nope' is not in .*; it holds \['short', 'broken'\]"),
-    (["--names", "short,short"], "scenario 'short' is named twice"),
+    (["--names", "short,short"],
+     r"names: 'short' is named twice in \['short', 'short'\]; name each once"),
     (["--names", "short", "--scenario_text", "{filter: {n_particles: -1}}"],
      "filter.n_particles is -1"),
     (["--workers", "0"], "--workers must be >= 1"),
